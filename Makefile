@@ -1,0 +1,34 @@
+# `make demo` and `make test` each create and fill .venv from a fresh clone.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint bench clean venv
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	# torch from this machine's disk first (see ../shared/NOTES-deps.md), then the rest
+	$(BIN)/python -m pip install -q "torch==2.14.1" "torchvision==0.29.1"
+	$(BIN)/python -m pip install -q -e ".[all]"
+	# pyrender pins PyOpenGL==3.1.0, which lacks OSMesa: install it without its pins
+	$(BIN)/python -m pip install -q --no-deps "pyrender==0.1.45"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/synthrgbd demo --out demo_out
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+
+lint: $(STAMP)
+	$(BIN)/ruff check synthrgbd tests bench
+
+bench: $(STAMP)
+	for b in bench/bench_*.py; do $(BIN)/python $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) demo_out

@@ -1,0 +1,85 @@
+"""The renderer protocol: ``render(scene, camera) -> Frame``.
+
+Every backend returns the same :class:`Frame` for the same scene and camera (up to its documented
+tolerance): z-depth in metres at pixel centres, instance ids, NYU-40 class ids and camera-frame
+unit normals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from ..camera import Camera
+from ..scene.geometry import InstanceInfo, SceneGeometry, scene_geometry
+from ..scene.model import Scene
+
+
+@dataclass
+class Frame:
+    """One rendered view.
+
+    Attributes
+    ----------
+    depth : (H, W) float32
+        z-depth in metres (along the optical axis), 0 where nothing is hit.
+    instance : (H, W) int32
+        Instance ids (see :mod:`synthrgbd.scene.geometry` for the numbering), 0 = none.
+    class_id : (H, W) int32
+        NYU-40 class ids, 0 = unknown / nothing.
+    normals : (H, W, 3) float32
+        Unit surface normals in the camera frame, facing the camera; 0 where nothing is hit.
+    instances : list of InstanceInfo
+        The instance table; ``instances[i - 1]`` describes id ``i`` (detection category included).
+    camera : Camera
+    renderer : str
+    rgb : (H, W, 3) uint8 or None
+    """
+
+    depth: np.ndarray
+    instance: np.ndarray
+    class_id: np.ndarray
+    normals: np.ndarray
+    instances: list[InstanceInfo]
+    camera: Camera
+    renderer: str
+    rgb: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    def info(self, instance_id: int) -> InstanceInfo:
+        return self.instances[instance_id - 1]
+
+
+class Renderer(Protocol):
+    name: str
+
+    def render(self, scene: Scene, camera: Camera) -> Frame: ...
+
+
+class GeometryCache:
+    """Keeps the triangle soup (and a backend's acceleration structure) of the last scene rendered,
+    so that many views of one scene build it once."""
+
+    def __init__(self) -> None:
+        self._scene: Scene | None = None
+        self._value = None
+
+    def get(self, scene: Scene, build):
+        if self._scene is not scene:
+            self._value = build(scene_geometry(scene))
+            self._scene = scene
+        return self._value
+
+
+def orient_normals(normals_cam: np.ndarray, rays_cam: np.ndarray) -> np.ndarray:
+    """Flip normals so that they face the camera (n . ray <= 0), normalised, float32."""
+    flip = np.einsum("...i,...i->...", normals_cam, rays_cam) > 0
+    n = np.where(flip[..., None], -normals_cam, normals_cam)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    return (n / np.maximum(norm, 1e-12)).astype(np.float32)
+
+
+def labels_from_ids(instance: np.ndarray, geometry: SceneGeometry) -> np.ndarray:
+    return geometry.class_lut()[instance].astype(np.int32)
