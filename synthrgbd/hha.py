@@ -1,0 +1,467 @@
+"""Geocentric HHA encoding of depth (Gupta et al., ECCV 2014), exact to the authors' MATLAB code.
+
+HHA turns a depth map into three 8-bit channels a CNN can learn from:
+
+* **R, disparity**: ``31000 / max(Z_cm, 100)``; everything nearer than 31000 / 255.5 cm = 1.213 m
+  saturates at 255 (the 1 m clamp itself never shows in 8 bits); 4 m gives 78, 10 m gives 31.
+* **G, height** above the floor in centimetres; the floor is the lowest point of the frame, or 130 cm
+  below the camera when the lowest point is less than 90 cm below it; 255 cm and above saturate.
+* **B, angle** between the surface normal and gravity in degrees, plus 38 (``128 - 90``): the floor is
+  near 38, walls near 128, the ceiling near 218; a normal that cannot be estimated counts as 180.
+
+The steps follow rcnn-depth ``saveHHA.m`` / ``processDepthImage.m`` / ``computeNormalsSquareSupport.m``
+/ ``getYDir.m`` / ``getRMatrix.m`` (see ``docs/hha.md``), vectorised: box sums with ``cv2.boxFilter``
+and the 3x3 plane fits solved in closed form for every pixel at once.
+
+Pixel coordinates: the toolkit numbers pixel centres from 0 (:class:`synthrgbd.camera.Intrinsics`);
+the MATLAB code numbers them from 1. :func:`matlab_intrinsics` is the one place that converts a
+MATLAB camera matrix (such as the NYU toolbox's) to the toolkit's convention.
+
+Gravity: the public API speaks of the **up** direction in the OpenCV camera frame (``gravity`` =
+``Camera.gravity_in_camera()``). The MATLAB code works with ``yDir``, the downward direction (it
+starts from the camera's +y, which points down in an upright image); ``yDir = -gravity``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import Intrinsics
+from .errors import InputError
+
+__all__ = [
+    "Geocentric",
+    "geocentric",
+    "encode_hha",
+    "encode_disparity",
+    "matlab_intrinsics",
+    "NYU_MATLAB",
+    "DISPARITY_CONSTANT",
+    "MIN_DEPTH_CM",
+    "ANGLE_OFFSET",
+    "DEFAULT_FLOOR_DROP_CM",
+    "FLOOR_DROP_THRESHOLD_CM",
+]
+
+# The constants of saveHHA.m / processDepthImage.m.
+DISPARITY_CONSTANT = 31000.0  # R = 31000 / Z_cm: 1 m -> 310 (saturates), 2 m -> 155, 4 m -> 77.5
+MIN_DEPTH_CM = 100.0  # depth is clamped to >= 1 m before the division ("prevent large disparities")
+ANGLE_OFFSET = 128.0 - 90.0  # B = angle + 38: 0..217 degrees fit in 8 bits ("keeping some slack")
+FLOOR_DROP_THRESHOLD_CM = -90.0  # a lowest point less than 90 cm below the camera is not taken as floor
+DEFAULT_FLOOR_DROP_CM = -130.0  # ... then the floor is assumed 1.3 m below the camera
+
+_ANGLE_WINDOW_RADIUS = 3  # 7x7 normals for the angle channel
+_GRAVITY_WINDOW_RADIUS = 10  # 21x21 normals for the gravity estimate
+_GRAVITY_STAGES = ((45.0, 5), (15.0, 5))  # (threshold in degrees, iterations)
+_HOLE_MODES = ("zero", "matlab")
+
+
+def matlab_intrinsics(fx: float, fy: float, cx: float, cy: float, width: int = 640,
+                      height: int = 480) -> Intrinsics:
+    """Toolkit intrinsics from a MATLAB (1-based pixel) camera matrix.
+
+    MATLAB's ``getPointCloudFromZ`` uses ``X = (u - cx) Z / fx`` with ``u = 1..W``; the toolkit uses
+    ``u = 0..W-1``, so the same rays need ``cx - 1`` and ``cy - 1``.
+
+    Parameters
+    ----------
+    fx, fy, cx, cy : float
+        The MATLAB camera matrix entries (principal point 1-based).
+    width, height : int
+        Image size in pixels.
+
+    Returns
+    -------
+    Intrinsics
+        The same camera with a 0-based principal point.
+    """
+    return Intrinsics(float(fx), float(fy), float(cx) - 1.0, float(cy) - 1.0, int(width), int(height))
+
+
+# The NYU Depth v2 colour camera exactly as the authors' MATLAB code used it (NYU toolbox numbers,
+# 1-based): use it to reproduce their HHA of real NYUD2 frames.
+NYU_MATLAB = matlab_intrinsics(518.85790117450188, 519.46961112127485, 325.58244941119034,
+                               253.73616633400465, 640, 480)
+
+
+@dataclass(frozen=True)
+class Geocentric:
+    """The geocentric quantities behind an HHA image (all float64, camera = OpenCV frame).
+
+    Attributes
+    ----------
+    points : (H, W, 3) camera-frame points in metres (0 at holes).
+    normals : (H, W, 3) unit normals from the 7x7 plane fits, oriented as in the MATLAB code:
+        ``N.P >= 0``, i.e. pointing away from the camera; NaN where the window held no valid pixel.
+    gravity : (3,) unit **up** direction in the camera frame (given, or estimated from 21x21 normals).
+    height : (H, W) height above the floor in metres (the G channel is ``100 * height``).
+    angle : (H, W) angle between the normal and the downward direction in degrees (floor ~0, walls ~90,
+        ceiling ~180); 180 where the normal is NaN.
+    disparity : (H, W) ``31000 / max(Z_cm, 100)`` (the R channel before rounding).
+    valid : (H, W) bool, True where the depth held a measurement.
+    floor_offset : float, the camera height above the floor in metres that was used.
+    estimated_gravity : bool, whether ``gravity`` was estimated.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    gravity: np.ndarray
+    height: np.ndarray
+    angle: np.ndarray
+    disparity: np.ndarray
+    valid: np.ndarray
+    floor_offset: float
+    estimated_gravity: bool
+
+
+# ----------------------------------------------------------------------------------------------
+# input checking
+
+
+def _check_depth(depth, intrinsics: Intrinsics | None) -> np.ndarray:
+    try:
+        arr = np.asarray(depth)
+    except Exception as exc:  # pragma: no cover - exotic array-likes
+        raise InputError(f"depth: expected a 2-D array of metres, got {type(depth).__name__}") from exc
+    if arr.ndim != 2:
+        raise InputError(f"depth: expected a 2-D (H, W) array of metres, got shape {arr.shape}")
+    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+            or arr.dtype == bool):
+        raise InputError(f"depth: expected a numeric array, got dtype {arr.dtype}")
+    if intrinsics is not None:
+        if not isinstance(intrinsics, Intrinsics):
+            raise InputError(f"intrinsics: expected synthrgbd.camera.Intrinsics, got {type(intrinsics).__name__}")
+        if arr.shape != intrinsics.shape:
+            raise InputError(
+                f"depth: shape {arr.shape} does not match the intrinsics' (height, width) = {intrinsics.shape}"
+            )
+    return arr.astype(np.float64, copy=False)
+
+
+def _check_mask(missing, shape) -> np.ndarray | None:
+    if missing is None:
+        return None
+    m = np.asarray(missing)
+    if m.shape != shape:
+        raise InputError(f"missing: expected a bool mask of shape {shape}, got shape {m.shape}")
+    if m.dtype != bool:
+        if not (np.issubdtype(m.dtype, np.integer) or np.issubdtype(m.dtype, np.floating)):
+            raise InputError(f"missing: expected a bool mask, got dtype {m.dtype}")
+        m = m != 0
+    return m
+
+
+def _check_gravity(gravity) -> np.ndarray | None:
+    if gravity is None:
+        return None
+    g = np.asarray(gravity, dtype=np.float64).reshape(-1)
+    if g.shape != (3,) or not np.all(np.isfinite(g)) or np.linalg.norm(g) < 1e-9:
+        raise InputError(f"gravity: expected a finite non-zero 3-vector (up, camera frame), got {gravity!r}")
+    return g / np.linalg.norm(g)
+
+
+def _check_height(camera_height) -> float | None:
+    if camera_height is None:
+        return None
+    try:
+        h = float(camera_height)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"camera_height: expected metres above the floor, got {camera_height!r}") from exc
+    if not np.isfinite(h):
+        raise InputError(f"camera_height: expected a finite number of metres, got {camera_height!r}")
+    return h
+
+
+# ----------------------------------------------------------------------------------------------
+# the algorithm
+
+
+def _box(stack: np.ndarray, radius: int) -> np.ndarray:
+    """Unnormalised (2r+1)^2 box sums with zero padding: MATLAB ``filter2(ones(2r+1), f)``."""
+    import cv2
+
+    k = 2 * radius + 1
+    # One call over all channels: cv2 runs its running-sum row/column passes per channel internally,
+    # which is faster than nine separate calls.
+    return cv2.boxFilter(np.ascontiguousarray(stack), -1, (k, k), normalize=False,
+                         borderType=cv2.BORDER_CONSTANT)
+
+
+def _normals(xr: np.ndarray, yr: np.ndarray, inv_z: np.ndarray, valid: np.ndarray,
+             pc: np.ndarray, radius: int) -> np.ndarray:
+    """Least-squares plane ``n.P = 1`` in every (2r+1)^2 window (computeNormalsSquareSupport.m).
+
+    Rows of the system are ``[X/Z, Y/Z, 1]`` with target ``1/Z``; missing pixels are left out of the
+    sums. The unnormalised solution adj(AtA) Atb has the direction of inv(AtA) Atb up to the sign of
+    det(AtA), which the orientation step fixes anyway, so no division by the determinant is needed.
+    """
+    H, W = valid.shape
+    w = valid.astype(np.float64)
+    wx = xr * w
+    wy = yr * w
+    stack = np.empty((H, W, 9))
+    stack[..., 0] = wx * xr
+    stack[..., 1] = wx * yr
+    stack[..., 2] = wx
+    stack[..., 3] = wy * yr
+    stack[..., 4] = wy
+    stack[..., 5] = w
+    wz = inv_z * w
+    stack[..., 6] = xr * wz
+    stack[..., 7] = yr * wz
+    stack[..., 8] = wz
+    s = _box(stack, radius)
+    a1, a2, a3, a4, a5, a6, b1, b2, b3 = (s[..., i] for i in range(9))
+    A = a4 * a6 - a5 * a5
+    D = a3 * a5 - a2 * a6
+    G = a2 * a5 - a3 * a4
+    E = a1 * a6 - a3 * a3
+    Hh = a2 * a3 - a1 * a5
+    K = a1 * a4 - a2 * a2
+    n = np.empty((H, W, 3))
+    n[..., 0] = A * b1 + D * b2 + G * b3
+    n[..., 1] = D * b1 + E * b2 + Hh * b3
+    n[..., 2] = G * b1 + Hh * b2 + K * b3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n /= np.sqrt(np.einsum("ijk,ijk->ij", n, n))[..., None]
+        # Orient: Nz > 0 first, then N.P >= 0 with P the unmasked point (sign 0 or NaN counts as +1).
+        sz = np.where(n[..., 2] < 0, -1.0, 1.0)
+        dot = np.einsum("ijk,ijk->ij", n, pc) * sz
+        sp = np.where(dot < 0, -1.0, 1.0)
+    n *= (sz * sp)[..., None]
+    return n
+
+
+def _estimate_down(normals: np.ndarray) -> np.ndarray:
+    """getYDir.m: the downward direction from the normals, starting from the camera's +y."""
+    nn = normals.reshape(-1, 3)
+    nn = nn[~np.isnan(nn[:, 0])]
+    y = np.array([0.0, 1.0, 0.0])
+    if nn.shape[0] == 0:
+        return y
+    # The six distinct products of each normal, so that every iteration's A is one matrix-vector
+    # product with +1 / -1 / 0 weights.
+    prods = np.empty((nn.shape[0], 6))
+    prods[:, 0] = nn[:, 0] * nn[:, 0]
+    prods[:, 1] = nn[:, 0] * nn[:, 1]
+    prods[:, 2] = nn[:, 0] * nn[:, 2]
+    prods[:, 3] = nn[:, 1] * nn[:, 1]
+    prods[:, 4] = nn[:, 1] * nn[:, 2]
+    prods[:, 5] = nn[:, 2] * nn[:, 2]
+    for thresh, iters in _GRAVITY_STAGES:
+        cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
+        prev = None
+        for _ in range(iters):
+            sim = np.abs(nn @ y)
+            weights = (sim < sin_t).astype(np.float64) - (sim > cos_t)
+            if prev is not None and np.array_equal(weights, prev):
+                # The same sets give the same A, hence the same y: the remaining iterations of this
+                # stage are no-ops.
+                break
+            prev = weights
+            a = weights @ prods
+            A = np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
+            vals, vecs = np.linalg.eigh(A)
+            new = vecs[:, int(np.argmin(vals))]
+            s = np.sign(y @ new)
+            y = new * (s if s != 0 else 1.0)
+    return y
+
+
+def _rotation_to(y_dir: np.ndarray) -> np.ndarray:
+    """getRMatrix.m: the rotation taking [0, 1, 0] to ``y_dir`` (identity under 0.1 degrees)."""
+    yi = np.array([0.0, 1.0, 0.0])
+    yf = y_dir / np.linalg.norm(y_dir)
+    ax = np.cross(yi, yf)
+    nax = np.linalg.norm(ax)
+    phi = np.degrees(np.arccos(min(1.0, abs(float(yi @ yf)))))
+    if abs(phi) <= 0.1 or nax == 0:
+        return np.eye(3)
+    ax = ax / nax
+    phi = np.radians(phi)
+    S = np.array([[0.0, -ax[2], ax[1]], [ax[2], 0.0, -ax[0]], [-ax[1], ax[0], 0.0]])
+    return np.eye(3) + np.sin(phi) * S + (1 - np.cos(phi)) * (S @ S)
+
+
+def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height) -> dict:
+    """processDepthImage.m in centimetres; returns the arrays the encoder and :func:`geocentric` use."""
+    d = _check_depth(depth, intrinsics)
+    mask = _check_mask(missing, d.shape)
+    up = _check_gravity(gravity)
+    cam_h = _check_height(camera_height)
+
+    with np.errstate(invalid="ignore"):
+        has_depth = np.isfinite(d) & (d > 0)
+    z = np.where(has_depth, d * 100.0, 0.0)  # centimetres, as the MATLAB code wants
+    valid = has_depth if mask is None else has_depth & ~mask
+
+    u = (np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx
+    v = (np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy
+    xr = np.broadcast_to(u[None, :], d.shape)
+    yr = np.broadcast_to(v[:, None], d.shape)
+    pc = np.empty(d.shape + (3,))
+    pc[..., 0] = xr * z
+    pc[..., 1] = yr * z
+    pc[..., 2] = z
+    with np.errstate(divide="ignore"):
+        inv_z = np.where(valid, 1.0 / np.where(valid, z, 1.0), 0.0)
+
+    normals = _normals(xr, yr, inv_z, valid, pc, _ANGLE_WINDOW_RADIUS)
+    if up is None:
+        down = _estimate_down(_normals(xr, yr, inv_z, valid, pc, _GRAVITY_WINDOW_RADIUS))
+    else:
+        down = -up
+
+    R = _rotation_to(down)
+    # h = -(R' P)_y: only the second row of R' (the second column of R) is needed.
+    h = -(pc[..., 0] * R[0, 1] + pc[..., 1] * R[1, 1] + pc[..., 2] * R[2, 1])
+    if cam_h is None:
+        # prctile(h(:), 0) over every pixel, holes (P = 0, h = 0) included, as in the MATLAB code.
+        y_min = float(h.min())
+        if y_min > FLOOR_DROP_THRESHOLD_CM:
+            y_min = DEFAULT_FLOOR_DROP_CM
+    else:
+        y_min = -100.0 * cam_h
+    h -= y_min
+
+    with np.errstate(invalid="ignore"):
+        cos_a = np.einsum("ijk,k->ij", normals, down)
+        # MATLAB's max(-1, NaN) is -1, so an undefined normal ends up at 180 degrees.
+        cos_a = np.where(np.isnan(cos_a), -1.0, np.clip(cos_a, -1.0, 1.0))
+    angle = np.degrees(np.arccos(cos_a))
+    disparity = DISPARITY_CONSTANT / np.maximum(z, MIN_DEPTH_CM)
+    return {
+        "pc": pc, "normals": normals, "down": down, "h": h, "angle": angle, "disparity": disparity,
+        "has_depth": has_depth, "y_min": y_min, "estimated": up is None,
+    }
+
+
+def _to_uint8(x: np.ndarray) -> np.ndarray:
+    """MATLAB ``uint8``: round half away from zero, saturate to 0..255, NaN -> 0."""
+    with np.errstate(invalid="ignore"):
+        r = np.floor(np.abs(x) + 0.5) * np.sign(x)
+    r = np.nan_to_num(r, nan=0.0)
+    return np.clip(r, 0, 255).astype(np.uint8)
+
+
+def _check_holes(holes: str) -> str:
+    if holes not in _HOLE_MODES:
+        raise InputError(f"holes: expected one of {list(_HOLE_MODES)}, got {holes!r}")
+    return holes
+
+
+# ----------------------------------------------------------------------------------------------
+# public API
+
+
+def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | None = None, *,
+               gravity: np.ndarray | None = None, camera_height: float | None = None) -> Geocentric:
+    """Points, normals, gravity, height and angle of a depth map, as the HHA encoder computes them.
+
+    Parameters
+    ----------
+    depth : (H, W) array
+        z-depth in metres; 0 or NaN = no measurement.
+    intrinsics : Intrinsics
+        The camera (0-based principal point; see :func:`matlab_intrinsics`).
+    missing : (H, W) bool array, optional
+        True where the measurement is missing even though ``depth`` holds a value (a filled depth map
+        with its raw map's zeros). Masked pixels are left out of the normal fits only.
+    gravity : (3,) array, optional
+        The world up direction in the camera frame (``Camera.gravity_in_camera()``); estimated from
+        the normals when absent.
+    camera_height : float, optional
+        The camera's height above the floor in metres; when absent the floor is the lowest point of
+        the frame, or 1.3 m below the camera when that point is less than 0.9 m below it.
+
+    Returns
+    -------
+    Geocentric
+        See the class for the fields and their units.
+    """
+    r = _process(depth, intrinsics, missing, gravity, camera_height)
+    return Geocentric(
+        points=r["pc"] / 100.0,
+        normals=r["normals"],
+        gravity=-r["down"],
+        height=r["h"] / 100.0,
+        angle=r["angle"],
+        disparity=r["disparity"],
+        valid=r["has_depth"],
+        floor_offset=-r["y_min"] / 100.0,
+        estimated_gravity=r["estimated"],
+    )
+
+
+def encode_hha(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | None = None, *,
+               gravity: np.ndarray | None = None, camera_height: float | None = None,
+               holes: str = "zero") -> np.ndarray:
+    """HHA image of a depth map: R = disparity, G = height above the floor, B = angle with gravity.
+
+    Parameters
+    ----------
+    depth : (H, W) array
+        z-depth in metres; 0 or NaN = no measurement. For a raw + filled pair pass the filled map here
+        and the raw map's zeros as ``missing``.
+    intrinsics : Intrinsics
+        The camera, 0-based; a crop's intrinsics (``Intrinsics.crop``) carry the shifted principal point.
+    missing : (H, W) bool array, optional
+        True = the measurement is missing (left out of the normal fits; the geometry still comes from
+        ``depth``).
+    gravity : (3,) array, optional
+        World up in the camera frame; estimated as the authors do when absent.
+    camera_height : float, optional
+        Camera height above the floor in metres; estimated as the authors do when absent.
+    holes : {"zero", "matlab"}
+        What pixels without depth become: ``"zero"`` writes (0, 0, 0); ``"matlab"`` writes what the
+        MATLAB code would for a zero depth (disparity 255, the height of the camera, the angle of the
+        neighbours' plane).
+
+    Returns
+    -------
+    (H, W, 3) uint8
+        Channels in the authors' order (R, G, B) = (disparity, height in cm, angle + 38 degrees).
+    """
+    holes = _check_holes(holes)
+    r = _process(depth, intrinsics, missing, gravity, camera_height)
+    out = np.empty(r["h"].shape + (3,), dtype=np.uint8)
+    out[..., 0] = _to_uint8(r["disparity"])
+    out[..., 1] = _to_uint8(r["h"])
+    out[..., 2] = _to_uint8(r["angle"] + ANGLE_OFFSET)
+    if holes == "zero":
+        out[~r["has_depth"]] = 0
+    return out
+
+
+def encode_disparity(depth: np.ndarray, intrinsics: Intrinsics | None = None,
+                     missing: np.ndarray | None = None, *, holes: str = "zero") -> np.ndarray:
+    """The paper's disparity-only baseline: ``31000 / max(Z_cm, 100)`` in all three channels.
+
+    Parameters
+    ----------
+    depth : (H, W) array
+        z-depth in metres; 0 or NaN = no measurement.
+    intrinsics : Intrinsics, optional
+        Only checked against the depth's shape (disparity needs no camera).
+    missing : (H, W) bool array, optional
+        Accepted for symmetry with :func:`encode_hha`; disparity is a per-pixel function of the
+        (filled) depth, so the mask changes nothing.
+    holes : {"zero", "matlab"}
+        Pixels without depth become 0 (``"zero"``) or 255 (``"matlab"``: a zero depth clamps to 1 m).
+
+    Returns
+    -------
+    (H, W, 3) uint8
+    """
+    holes = _check_holes(holes)
+    d = _check_depth(depth, intrinsics)
+    _check_mask(missing, d.shape)
+    with np.errstate(invalid="ignore"):
+        has_depth = np.isfinite(d) & (d > 0)
+    z = np.where(has_depth, d * 100.0, 0.0)
+    disp = _to_uint8(DISPARITY_CONSTANT / np.maximum(z, MIN_DEPTH_CM))
+    if holes == "zero":
+        disp[~has_depth] = 0
+    return np.repeat(disp[..., None], 3, axis=2)

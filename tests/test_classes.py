@@ -1,0 +1,31 @@
+import pytest
+
+from synthrgbd.classes import (
+    DETECTION_CLASSES, NYU40_CLASSES, coco_category_id, detection_category, nyu40_id,
+)
+from tests.conftest import shared_path
+
+
+def test_19_categories_in_paper_order():
+    assert len(DETECTION_CLASSES) == 19
+    assert list(DETECTION_CLASSES) == sorted(DETECTION_CLASSES)
+    assert coco_category_id("bathtub") == 1 and coco_category_id("toilet") == 19
+
+
+def test_monitor_and_garbage_bin_fall_into_other_classes():
+    assert nyu40_id("monitor") == 40 and nyu40_id("garbage-bin") == 39
+    assert detection_category("garbage bin") == "garbage-bin"
+    assert detection_category("wall") is None
+    with pytest.raises(ValueError, match="unknown class"):
+        nyu40_id("spaceship")
+
+
+def test_mapping_agrees_with_the_nyud2_894_to_40_table():
+    scipy_io = pytest.importorskip("scipy.io")
+    m = scipy_io.loadmat(shared_path("nyud2_meta", "classMapping40.mat"))
+    assert [str(x[0]) for x in m["className"][0]] == list(NYU40_CLASSES)
+    names = [str(x[0]) for x in m["allClassName"][0]]
+    mapping = m["mapClass"][0]
+    for cat in DETECTION_CLASSES:
+        raw = cat.replace("-", " ")
+        assert nyu40_id(cat) == mapping[names.index(raw)], cat

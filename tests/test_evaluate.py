@@ -1,0 +1,204 @@
+"""The VOC box-AP evaluator and NMS on hand-built cases, each AP worked out by hand here."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from synthrgbd.cli import main
+from synthrgbd.errors import InputError
+from synthrgbd.training.boxes import box_iou, nms, xywh_to_xyxy
+from synthrgbd.training.evaluate import evaluate_detections, voc_ap
+
+A = [0, 0, 10, 10]
+B = [50, 50, 10, 10]
+C = [100, 0, 20, 20]
+FAR = [300, 300, 10, 10]
+
+
+def gt_set(boxes_by_image: dict[int, list[tuple[int, list]]], cats=("bed", "chair", "lamp"), crowd=()):
+    images = [{"id": i, "file_name": f"frames/f{i}/hha.png", "width": 640, "height": 480}
+              for i in sorted(boxes_by_image)]
+    anns = []
+    for iid, items in sorted(boxes_by_image.items()):
+        for cid, box in items:
+            anns.append({"id": len(anns) + 1, "image_id": iid, "category_id": cid, "bbox": box,
+                         "area": box[2] * box[3], "iscrowd": int(len(anns) + 1 in crowd)})
+    return {"images": images, "annotations": anns,
+            "categories": [{"id": k + 1, "name": n} for k, n in enumerate(cats)]}
+
+
+def det(iid, cid, box, score):
+    return {"image_id": iid, "category_id": cid, "bbox": box, "score": score}
+
+
+def test_perfect_detections_give_ap_one():
+    gt = gt_set({1: [(1, A), (1, B)], 2: [(1, C)]})
+    ev = evaluate_detections(gt, [det(1, 1, A, 0.9), det(1, 1, B, 0.8), det(2, 1, C, 0.7)])
+    assert ev.ap("bed") == pytest.approx(1.0)
+
+
+def test_duplicate_is_a_false_positive():
+    # ranked: A (TP, P=1, R=.5), A again (duplicate FP, P=1/2), B (TP, P=2/3, R=1)
+    # envelope: P(R<=.5) = 1, P(.5<R<=1) = 2/3  ->  AP = .5 * 1 + .5 * 2/3 = 5/6
+    gt = gt_set({1: [(1, A), (1, B)]})
+    ev = evaluate_detections(gt, [det(1, 1, A, 0.9), det(1, 1, A, 0.8), det(1, 1, B, 0.7)])
+    assert ev.ap("bed") == pytest.approx(5 / 6)
+
+
+def test_misses_cap_the_recall():
+    # 3 ground-truth boxes, one found first: R = 1/3 at P = 1, nothing more -> AP = 1/3
+    gt = gt_set({1: [(1, A), (1, B)], 2: [(1, C)]})
+    ev = evaluate_detections(gt, [det(1, 1, B, 0.5), det(2, 1, FAR, 0.4)])
+    assert ev.ap("bed") == pytest.approx(1 / 3)
+    # no detections at all: AP 0
+    assert evaluate_detections(gt, []).ap("bed") == 0.0
+
+
+def test_false_positive_ranked_first():
+    # FP (P=0), then A (P=1/2, R=.5), then B (P=2/3, R=1): envelope 2/3 everywhere -> AP = 2/3
+    gt = gt_set({1: [(1, A), (1, B)]})
+    ev = evaluate_detections(gt, [det(1, 1, FAR, 0.9), det(1, 1, A, 0.8), det(1, 1, B, 0.7)])
+    assert ev.ap("bed") == pytest.approx(2 / 3)
+
+
+def test_ties_keep_the_order_of_the_detections_list():
+    # FAR and A tie at 0.5. VOC's MATLAB sort is stable: the list order decides.
+    gt = gt_set({1: [(1, A), (1, B)]})
+    far_first = [det(1, 1, FAR, 0.5), det(1, 1, A, 0.5), det(1, 1, B, 0.3)]
+    a_first = [det(1, 1, A, 0.5), det(1, 1, FAR, 0.5), det(1, 1, B, 0.3)]
+    # FAR, A, B: P = 0, 1/2, 2/3 at R = 0, .5, 1 -> 2/3
+    assert evaluate_detections(gt, far_first).ap("bed") == pytest.approx(2 / 3)
+    # A, FAR, B: P = 1, 1/2, 2/3 at R = .5, .5, 1 -> .5 * 1 + .5 * 2/3 = 5/6
+    assert evaluate_detections(gt, a_first).ap("bed") == pytest.approx(5 / 6)
+
+
+def test_class_without_ground_truth_is_left_out_of_the_mean():
+    gt = gt_set({1: [(1, A), (2, B)]})
+    dets = [det(1, 1, A, 0.9), det(1, 2, FAR, 0.8), det(1, 2, B, 0.1), det(1, 3, C, 0.99)]
+    ev = evaluate_detections(gt, dets)
+    assert ev.ap("bed") == pytest.approx(1.0)
+    # chair: FAR (P=0) then B (P=1/2, R=1) -> AP = 1/2
+    assert ev.ap("chair") == pytest.approx(0.5)
+    lamp = [c for c in ev.classes if c.name == "lamp"][0]
+    assert lamp.ap is None and lamp.n_gt == 0 and lamp.n_det == 1
+    assert ev.mean_ap == pytest.approx(0.75)
+    d = ev.to_dict()
+    assert d["classes"]["lamp"]["ap"] is None and d["mean_ap"] == pytest.approx(0.75)
+    md = ev.to_markdown()
+    assert "| lamp | n/a | 0 | 1 |" in md and "| chair | 50.0 | 1 | 2 |" in md and "**75.0**" in md
+
+
+def test_iou_threshold_is_inclusive():
+    gt = gt_set({1: [(1, [0, 0, 10, 10])]})
+    # [0,0,20,10]: IoU = 100 / 200 = 0.5 exactly -> TP; [0,0,21,10]: 100/210 < .5 -> FP
+    assert evaluate_detections(gt, [det(1, 1, [0, 0, 20, 10], 1.0)]).ap("bed") == 1.0
+    assert evaluate_detections(gt, [det(1, 1, [0, 0, 21, 10], 1.0)]).ap("bed") == 0.0
+
+
+def test_match_goes_to_the_best_box_only_as_in_the_devkit():
+    # Two overlapping GT boxes; the second detection's best box is already taken -> FP even though
+    # it overlaps the other box by >= 0.5.  G1 = [0,0,10,10], G2 = [0,0,10,12]
+    g1, g2 = [0, 0, 10, 10], [0, 0, 10, 12]
+    gt = gt_set({1: [(1, g1), (1, g2)]})
+    # d1 = g1 exactly -> best g1 (IoU 1) TP; d2 = g1 again: best g1 (IoU 1 vs 100/120) taken -> FP
+    # ranked TP, FP: P = 1, 1/2 at R = .5, .5 -> AP = .5
+    ev = evaluate_detections(gt, [det(1, 1, g1, 0.9), det(1, 1, g1, 0.8)])
+    assert ev.ap("bed") == pytest.approx(0.5)
+
+
+def test_crowd_boxes_are_ignored():
+    gt = gt_set({1: [(1, A), (1, B)]}, crowd=(2,))
+    # B is crowd: not counted in recall; a detection on it is neither TP nor FP
+    ev = evaluate_detections(gt, [det(1, 1, B, 0.9), det(1, 1, A, 0.5)])
+    assert ev.ap("bed") == pytest.approx(1.0)
+    assert [c for c in ev.classes if c.name == "bed"][0].n_gt == 1
+
+
+def test_detections_on_other_images_or_classes_do_not_count():
+    gt = gt_set({1: [(1, A)], 2: []})
+    # the A-shaped box on image 2 is a false positive for bed; ranked first -> P = 0, then 1/2 -> AP 1/2
+    ev = evaluate_detections(gt, [det(2, 1, A, 0.9), det(1, 1, A, 0.8), det(1, 2, A, 0.95)])
+    assert ev.ap("bed") == pytest.approx(0.5)
+    # restricted to image 1 only the TP remains
+    assert evaluate_detections(gt, [det(2, 1, A, 0.9), det(1, 1, A, 0.8)], image_ids=[1]).ap("bed") == 1.0
+
+
+def brute_force_ap(tp_flags, n_gt):
+    """AP = sum over each true positive k of (1/n_gt) * max precision at any rank >= k."""
+    tp_flags = np.asarray(tp_flags, float)
+    prec = np.cumsum(tp_flags) / np.arange(1, len(tp_flags) + 1)
+    return sum(prec[k:].max() / n_gt for k in range(len(tp_flags)) if tp_flags[k])
+
+
+def test_voc_ap_matches_the_brute_force_definition():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        n = int(rng.integers(1, 30))
+        flags = rng.random(n) < 0.4
+        n_gt = int(flags.sum() + rng.integers(0, 4))
+        if n_gt == 0:
+            continue
+        ctp = np.cumsum(flags)
+        ap = voc_ap(ctp / n_gt, ctp / np.arange(1, n + 1))
+        assert ap == pytest.approx(brute_force_ap(flags, n_gt))
+
+
+def test_bad_input_names_the_field(tmp_path):
+    gt = gt_set({1: [(1, A)]})
+    with pytest.raises(InputError, match="category_id"):
+        evaluate_detections(gt, [det(1, 7, A, 0.9)])
+    with pytest.raises(InputError, match="image_id"):
+        evaluate_detections(gt, [det(9, 1, A, 0.9)])
+    with pytest.raises(InputError, match="bbox"):
+        evaluate_detections(gt, [det(1, 1, [0, 0, 1], 0.9)])
+    with pytest.raises(InputError, match="score"):
+        evaluate_detections(gt, [{"image_id": 1, "category_id": 1, "bbox": A}])
+    missing = tmp_path / "nope.json"
+    with pytest.raises(InputError, match="nope.json"):
+        evaluate_detections(missing, [])
+
+
+def test_box_iou_and_nms_match_torchvision():
+    torch = pytest.importorskip("torch")
+    ops = pytest.importorskip("torchvision.ops")
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(0, 100, (200, 2))
+    wh = rng.uniform(5, 60, (200, 2))
+    boxes = np.column_stack([xy, xy + wh])
+    scores = rng.random(200)
+    ref_iou = ops.box_iou(torch.from_numpy(boxes), torch.from_numpy(boxes)).numpy()
+    np.testing.assert_allclose(box_iou(boxes, boxes), ref_iou, atol=1e-12)
+    for thr in (0.3, 0.5, 0.7):
+        keep = nms(boxes, scores, thr)
+        ref = ops.nms(torch.from_numpy(boxes), torch.from_numpy(scores), thr).numpy()
+        np.testing.assert_array_equal(keep, ref)
+
+
+def test_nms_by_hand():
+    boxes = xywh_to_xyxy(np.array([[0, 0, 10, 10], [1, 0, 10, 10], [0, 0, 10, 20], [50, 50, 5, 5]]))
+    scores = np.array([0.9, 0.8, 0.7, 0.1])
+    # box1 vs box0: IoU 90/110 = .82 > .3 -> gone; box2 vs box0: 100/200 = .5 > .3 -> gone
+    assert nms(boxes, scores, 0.3).tolist() == [0, 3]
+    # at 0.5 box2 (IoU exactly .5) survives: suppression needs IoU > threshold
+    assert nms(boxes, scores, 0.5).tolist() == [0, 2, 3]
+    assert nms(np.zeros((0, 4)), np.zeros(0)).tolist() == []
+
+
+def test_evaluate_cli(tmp_path, capsys):
+    gt = gt_set({1: [(1, A), (2, B)]})
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "dets.json").write_text(json.dumps([det(1, 1, A, 0.9), det(1, 2, FAR, 0.8), det(1, 2, B, 0.1)]))
+    out = tmp_path / "ev"
+    rc = main(["evaluate", "--gt", str(tmp_path / "gt.json"), "--detections", str(tmp_path / "dets.json"),
+               "--out", str(out)])
+    assert rc == 0
+    res = json.loads((out / "ap.json").read_text())
+    assert res["classes"]["chair"]["ap"] == pytest.approx(0.5) and res["mean_ap"] == pytest.approx(0.75)
+    assert "| bed | 100.0 |" in (out / "ap.md").read_text()
+    assert "| chair | 50.0 |" in capsys.readouterr().out
+    (tmp_path / "bad.json").write_text("[{\"image_id\": 1}]")
+    assert main(["evaluate", "--gt", str(tmp_path / "gt.json"), "--detections", str(tmp_path / "bad.json")]) == 2
