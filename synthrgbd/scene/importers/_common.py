@@ -1,0 +1,246 @@
+"""What every importer shares: the batch report, safe ids, MATLAB file access and error helpers."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ...errors import InputError
+
+REPORT_NAME = "import_report.json"
+
+
+@dataclass
+class ImportReport:
+    """What a batch import converted and what it skipped (and why).
+
+    Attributes
+    ----------
+    importer : str
+        ``"sunrgbd"``, ``"nyud2"`` or ``"nyucad"``.
+    source : str
+        The file or folder that was read.
+    out : str
+        The output folder.
+    converted : list of dict
+        One entry per converted item: ``{"id", "source", "path", ...}``.
+    skipped : list of dict
+        One entry per item that could not be converted: ``{"source", "reason"}``.
+    notes : dict
+        Counters and remarks (for example class names that fell back to ``otherprop``).
+    """
+
+    importer: str
+    source: str
+    out: str
+    converted: list[dict] = field(default_factory=list)
+    skipped: list[dict] = field(default_factory=list)
+    notes: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """True when nothing was skipped."""
+        return not self.skipped
+
+    def skip(self, source: str, reason: str) -> None:
+        self.skipped.append({"source": str(source), "reason": str(reason)})
+
+    def count(self, key: str, name: str) -> None:
+        """Count one occurrence of ``name`` under ``notes[key]``."""
+        bucket = self.notes.setdefault(key, {})
+        bucket[name] = bucket.get(name, 0) + 1
+
+    def to_dict(self) -> dict:
+        return {"importer": self.importer, "source": self.source, "out": self.out,
+                "converted": self.converted, "skipped": self.skipped, "notes": self.notes}
+
+    def summary(self) -> str:
+        """A human-readable summary: counts, then every skipped item with its reason."""
+        lines = [f"{self.importer}: converted {len(self.converted)}, skipped {len(self.skipped)} "
+                 f"(from {self.source} into {self.out})"]
+        for key, value in sorted(self.notes.items()):
+            if isinstance(value, dict):
+                items = ", ".join(f"{k} x{v}" for k, v in sorted(value.items()))
+                lines.append(f"  {key}: {items}")
+            else:
+                lines.append(f"  {key}: {value}")
+        for s in self.skipped:
+            lines.append(f"  skipped {s['source']}: {s['reason']}")
+        return "\n".join(lines)
+
+    def write(self, out_dir: str | os.PathLike) -> Path:
+        """Write ``import_report.json`` into ``out_dir`` (atomically)."""
+        path = Path(out_dir) / REPORT_NAME
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n")
+        return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+_ID_BAD = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def safe_id(text: str) -> str:
+    """A file-name-safe id: runs of other characters become ``_``; never empty."""
+    out = _ID_BAD.sub("_", str(text)).strip("._")
+    return out or "scene"
+
+
+def progress(items: Iterable, total: int | None, desc: str, enabled: bool) -> Iterator:
+    """``items`` wrapped in a tqdm bar on stderr when ``enabled``."""
+    if not enabled:
+        yield from items
+        return
+    from tqdm import tqdm
+
+    yield from tqdm(items, total=total, desc=desc, unit="item", file=sys.stderr, leave=False)
+
+
+def fail(file: str | os.PathLike | None, field_: str, expected: str) -> InputError:
+    """An :class:`InputError` whose message names the file, the field and what was expected."""
+    where = "<input>" if file is None else str(file)
+    return InputError(f"{where}: {field_}: {expected}")
+
+
+# --- MATLAB v5 files (scipy) -------------------------------------------------------------------
+
+
+def load_mat_v5(path: str | os.PathLike, *, required: tuple[str, ...] = ()) -> dict:
+    """Load a MATLAB v5/v7 file with ``scipy.io.loadmat(squeeze_me=True, struct_as_record=False)``.
+
+    Raises
+    ------
+    InputError
+        When the file is missing, not a MATLAB file, truncated, or lacks a ``required`` variable.
+    """
+    import scipy.io
+
+    path = Path(path)
+    if not path.is_file():
+        raise fail(path, "$", "file not found")
+    if is_hdf5(path):
+        raise fail(path, "$", "this is a MATLAB v7.3 (HDF5) file; expected a MATLAB v5/v7 .mat file here")
+    try:
+        data = scipy.io.loadmat(str(path), squeeze_me=True, struct_as_record=False)
+    except Exception as exc:  # scipy raises many types for corrupt files
+        raise fail(path, "$", f"not a readable MATLAB .mat file ({type(exc).__name__}: {exc})") from None
+    for name in required:
+        if name not in data:
+            have = sorted(k for k in data if not k.startswith("__"))
+            raise fail(path, name, f"missing variable; the file holds {have}")
+    return data
+
+
+def is_hdf5(path: str | os.PathLike) -> bool:
+    """True when the file starts like an HDF5 file (MATLAB v7.3 writes a 512-byte header first)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(1024)
+    except OSError:
+        return False
+    sig = b"\x89HDF\r\n\x1a\n"
+    return head[:8] == sig or head[512:520] == sig
+
+
+def as_list(value: Any) -> list:
+    """A squeezed MATLAB struct / cell array (or a single element) as a Python list."""
+    if value is None:
+        return []
+    if isinstance(value, np.ndarray):
+        if value.dtype == object or value.dtype.names is None and value.ndim > 0 and not np.issubdtype(
+                value.dtype, np.number):
+            return list(value.ravel())
+        if value.size == 0:
+            return []
+        return [value]
+    return [value]
+
+
+def mfield(struct: Any, name: str, file, where: str, *, required: bool = True, default: Any = None) -> Any:
+    """Field ``name`` of a loadmat struct (a ``mat_struct``); raises :class:`InputError` when missing."""
+    if hasattr(struct, "_fieldnames"):
+        if name in struct._fieldnames:
+            return getattr(struct, name)
+    elif isinstance(struct, dict) and name in struct:
+        return struct[name]
+    elif not (hasattr(struct, "_fieldnames") or isinstance(struct, dict)):
+        raise fail(file, where, f"expected a MATLAB struct, got {type(struct).__name__}")
+    if required:
+        have = list(getattr(struct, "_fieldnames", None) or (struct.keys() if isinstance(struct, dict) else []))
+        raise fail(file, f"{where}.{name}", f"missing field; the struct has {have}")
+    return default
+
+
+def mstring(value: Any, file, where: str) -> str:
+    """A MATLAB char array as str."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, np.ndarray) and value.dtype.kind in "US":
+        return "".join(str(v) for v in value.ravel())
+    if isinstance(value, np.ndarray) and value.size == 0:
+        return ""
+    raise fail(file, where, f"expected a string, got {type(value).__name__}")
+
+
+def mnumeric(value: Any, file, where: str, shape: tuple | None = None) -> np.ndarray:
+    """A finite float64 array (optionally of ``shape``; ``-1`` = any length along that axis)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise fail(file, where, f"expected numbers, got {type(value).__name__}") from None
+    if shape is not None:
+        if arr.size == int(np.prod([s for s in shape if s != -1])) and -1 not in shape:
+            arr = arr.reshape(shape)
+        if arr.ndim != len(shape) or any(s != -1 and s != a for s, a in zip(shape, arr.shape)):
+            want = "x".join("N" if s == -1 else str(s) for s in shape)
+            raise fail(file, where, f"expected an array of shape {want}, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise fail(file, where, "expected finite numbers, found NaN or infinity")
+    return arr
+
+
+# --- MATLAB v7.3 files (HDF5, h5py) -------------------------------------------------------------
+
+
+def h5_string(f, obj, file, where: str) -> str:
+    """Decode a MATLAB char array stored in HDF5 (uint16 code units) from a dataset or a reference."""
+    import h5py
+
+    ds = f[obj] if isinstance(obj, h5py.Reference) else obj
+    if not isinstance(ds, h5py.Dataset):
+        raise fail(file, where, f"expected a MATLAB char array, got {type(ds).__name__}")
+    cls = ds.attrs.get("MATLAB_class", b"char")
+    cls = cls.decode() if isinstance(cls, bytes) else str(cls)
+    if cls != "char":
+        raise fail(file, where, f"expected a MATLAB char array, got MATLAB class {cls!r}")
+    if ds.attrs.get("MATLAB_empty", 0):
+        return ""
+    codes = np.asarray(ds[()]).T.ravel()  # MATLAB stores a 1xN char array as HDF5 (N, 1)
+    return "".join(chr(int(c)) for c in codes)
+
+
+def h5_cell_strings(f, name: str, file) -> list[str]:
+    """A MATLAB cell array of strings (a dataset of object references) as a list."""
+    import h5py
+
+    if name not in f:
+        raise fail(file, name, f"missing variable; the file holds {sorted(k for k in f if not k.startswith('#'))}")
+    ds = f[name]
+    if not isinstance(ds, h5py.Dataset) or ds.dtype != h5py.ref_dtype:
+        raise fail(file, name, "expected a cell array of strings (object references)")
+    refs = np.asarray(ds[()]).T.ravel()  # column-major order, as MATLAB indexes it
+    return [h5_string(f, r, file, f"{name}{{{i + 1}}}") for i, r in enumerate(refs)]
