@@ -178,78 +178,77 @@ def _check_height(camera_height) -> float | None:
 # the algorithm
 
 
-def _box(stack: np.ndarray, radius: int) -> np.ndarray:
+_BAND_ROWS = 40  # rows per block of the per-pixel solve: the temporaries stay in cache
+
+
+def _moments(xr: np.ndarray, yr: np.ndarray, inv_z: np.ndarray, valid: np.ndarray) -> list[np.ndarray]:
+    """The nine per-pixel terms of the plane fit: AtA = [x2, xy, x, y2, y, 1], Atb = [x/Z, y/Z, 1/Z].
+
+    ``xr = (u - cx) / fx`` is a (1, W) row and ``yr = (v - cy) / fy`` an (H, 1) column (X/Z and Y/Z do
+    not depend on depth); ``inv_z`` is 0 wherever ``valid`` is False, so missing pixels drop out of
+    every sum as the MATLAB NaN -> 0 step makes them.
+    """
+    w = valid.astype(np.float64)
+    wx = xr * w
+    wy = yr * w
+    return [wx * xr, wx * yr, wx, wy * yr, wy, w, xr * inv_z, yr * inv_z, inv_z]
+
+
+def _box(terms: list[np.ndarray], radius: int) -> list[np.ndarray]:
     """Unnormalised (2r+1)^2 box sums with zero padding: MATLAB ``filter2(ones(2r+1), f)``."""
     import cv2
 
     k = 2 * radius + 1
-    # One call over all channels: cv2 runs its running-sum row/column passes per channel internally,
-    # which is faster than nine separate calls.
-    return cv2.boxFilter(np.ascontiguousarray(stack), -1, (k, k), normalize=False,
-                         borderType=cv2.BORDER_CONSTANT)
+    # One 2-D call per term: faster than one interleaved multi-channel image here.
+    return [cv2.boxFilter(t, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT) for t in terms]
 
 
-def _normals(xr: np.ndarray, yr: np.ndarray, inv_z: np.ndarray, valid: np.ndarray,
-             pc: np.ndarray, radius: int) -> np.ndarray:
-    """Least-squares plane ``n.P = 1`` in every (2r+1)^2 window (computeNormalsSquareSupport.m).
+def _solve(sums: list[np.ndarray], px=None, py=None, pz=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit plane normals from the box sums (the closed-form 3x3 solve of computeNormalsSquareSupport.m).
 
-    Rows of the system are ``[X/Z, Y/Z, 1]`` with target ``1/Z``; missing pixels are left out of the
-    sums. The unnormalised solution adj(AtA) Atb has the direction of inv(AtA) Atb up to the sign of
-    det(AtA), which the orientation step fixes anyway, so no division by the determinant is needed.
+    The unnormalised solution adj(AtA) Atb has the direction of inv(AtA) Atb up to the sign of
+    det(AtA), which the orientation step fixes, so no division by the determinant is needed. With the
+    unmasked points ``px, py, pz`` the normals are oriented as MATLAB does (Nz > 0 first, then
+    N.P >= 0, a zero or NaN sign counting as +1); without them they are left unoriented (gravity uses
+    only n n^T and |n.y|). A window without valid pixels gives NaN.
     """
-    H, W = valid.shape
-    w = valid.astype(np.float64)
-    wx = xr * w
-    wy = yr * w
-    stack = np.empty((H, W, 9))
-    stack[..., 0] = wx * xr
-    stack[..., 1] = wx * yr
-    stack[..., 2] = wx
-    stack[..., 3] = wy * yr
-    stack[..., 4] = wy
-    stack[..., 5] = w
-    wz = inv_z * w
-    stack[..., 6] = xr * wz
-    stack[..., 7] = yr * wz
-    stack[..., 8] = wz
-    s = _box(stack, radius)
-    a1, a2, a3, a4, a5, a6, b1, b2, b3 = (s[..., i] for i in range(9))
-    A = a4 * a6 - a5 * a5
-    D = a3 * a5 - a2 * a6
-    G = a2 * a5 - a3 * a4
-    E = a1 * a6 - a3 * a3
-    Hh = a2 * a3 - a1 * a5
-    K = a1 * a4 - a2 * a2
-    n = np.empty((H, W, 3))
-    n[..., 0] = A * b1 + D * b2 + G * b3
-    n[..., 1] = D * b1 + E * b2 + Hh * b3
-    n[..., 2] = G * b1 + Hh * b2 + K * b3
+    shape = sums[0].shape
+    nx, ny, nz = np.empty(shape), np.empty(shape), np.empty(shape)
     with np.errstate(invalid="ignore", divide="ignore"):
-        n /= np.sqrt(np.einsum("ijk,ijk->ij", n, n))[..., None]
-        # Orient: Nz > 0 first, then N.P >= 0 with P the unmasked point (sign 0 or NaN counts as +1).
-        sz = np.where(n[..., 2] < 0, -1.0, 1.0)
-        dot = np.einsum("ijk,ijk->ij", n, pc) * sz
-        sp = np.where(dot < 0, -1.0, 1.0)
-    n *= (sz * sp)[..., None]
-    return n
+        for r0 in range(0, shape[0], _BAND_ROWS):
+            sl = slice(r0, r0 + _BAND_ROWS)
+            a1, a2, a3, a4, a5, a6, b1, b2, b3 = (t[sl] for t in sums)
+            A = a4 * a6 - a5 * a5
+            D = a3 * a5 - a2 * a6
+            G = a2 * a5 - a3 * a4
+            E = a1 * a6 - a3 * a3
+            Hh = a2 * a3 - a1 * a5
+            K = a1 * a4 - a2 * a2
+            x = A * b1 + D * b2 + G * b3
+            y = D * b1 + E * b2 + Hh * b3
+            z = G * b1 + Hh * b2 + K * b3
+            inv = 1.0 / np.sqrt(x * x + y * y + z * z)
+            if px is not None:
+                sign = np.where(z < 0, -inv, inv)
+                dot = (x * px[sl] + y * py[sl] + z * pz[sl]) * sign
+                inv = np.where(dot < 0, -sign, sign)
+            np.multiply(x, inv, out=nx[sl])
+            np.multiply(y, inv, out=ny[sl])
+            np.multiply(z, inv, out=nz[sl])
+    return nx, ny, nz
 
 
-def _estimate_down(normals: np.ndarray) -> np.ndarray:
+def _estimate_down(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray) -> np.ndarray:
     """getYDir.m: the downward direction from the normals, starting from the camera's +y."""
-    nn = normals.reshape(-1, 3)
-    nn = nn[~np.isnan(nn[:, 0])]
+    ok = ~np.isnan(nx)
+    nn = np.stack([nx[ok], ny[ok], nz[ok]], axis=1)
     y = np.array([0.0, 1.0, 0.0])
     if nn.shape[0] == 0:
         return y
     # The six distinct products of each normal, so that every iteration's A is one matrix-vector
-    # product with +1 / -1 / 0 weights.
-    prods = np.empty((nn.shape[0], 6))
-    prods[:, 0] = nn[:, 0] * nn[:, 0]
-    prods[:, 1] = nn[:, 0] * nn[:, 1]
-    prods[:, 2] = nn[:, 0] * nn[:, 2]
-    prods[:, 3] = nn[:, 1] * nn[:, 1]
-    prods[:, 4] = nn[:, 1] * nn[:, 2]
-    prods[:, 5] = nn[:, 2] * nn[:, 2]
+    # product with +1 (perpendicular) / -1 (parallel) / 0 weights.
+    prods = np.stack([nn[:, 0] * nn[:, 0], nn[:, 0] * nn[:, 1], nn[:, 0] * nn[:, 2],
+                      nn[:, 1] * nn[:, 1], nn[:, 1] * nn[:, 2], nn[:, 2] * nn[:, 2]], axis=0)
     for thresh, iters in _GRAVITY_STAGES:
         cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
         prev = None
@@ -257,11 +256,10 @@ def _estimate_down(normals: np.ndarray) -> np.ndarray:
             sim = np.abs(nn @ y)
             weights = (sim < sin_t).astype(np.float64) - (sim > cos_t)
             if prev is not None and np.array_equal(weights, prev):
-                # The same sets give the same A, hence the same y: the remaining iterations of this
-                # stage are no-ops.
+                # The same sets give the same A, hence the same y: the rest of this stage is a no-op.
                 break
             prev = weights
-            a = weights @ prods
+            a = prods @ weights
             A = np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
             vals, vecs = np.linalg.eigh(A)
             new = vecs[:, int(np.argmin(vals))]
@@ -285,7 +283,7 @@ def _rotation_to(y_dir: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(phi) * S + (1 - np.cos(phi)) * (S @ S)
 
 
-def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height) -> dict:
+def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, gravity_stride: int = 1) -> dict:
     """processDepthImage.m in centimetres; returns the arrays the encoder and :func:`geocentric` use."""
     d = _check_depth(depth, intrinsics)
     mask = _check_mask(missing, d.shape)
@@ -297,26 +295,25 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height) -> 
     z = np.where(has_depth, d * 100.0, 0.0)  # centimetres, as the MATLAB code wants
     valid = has_depth if mask is None else has_depth & ~mask
 
-    u = (np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx
-    v = (np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy
-    xr = np.broadcast_to(u[None, :], d.shape)
-    yr = np.broadcast_to(v[:, None], d.shape)
-    pc = np.empty(d.shape + (3,))
-    pc[..., 0] = xr * z
-    pc[..., 1] = yr * z
-    pc[..., 2] = z
+    xr = ((np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx)[None, :]
+    yr = ((np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None]
+    px, py = xr * z, yr * z
     with np.errstate(divide="ignore"):
         inv_z = np.where(valid, 1.0 / np.where(valid, z, 1.0), 0.0)
 
-    normals = _normals(xr, yr, inv_z, valid, pc, _ANGLE_WINDOW_RADIUS)
+    terms = _moments(xr, yr, inv_z, valid)
+    nx, ny, nz = _solve(_box(terms, _ANGLE_WINDOW_RADIUS), px, py, z)
     if up is None:
-        down = _estimate_down(_normals(xr, yr, inv_z, valid, pc, _GRAVITY_WINDOW_RADIUS))
+        sums = _box(terms, _GRAVITY_WINDOW_RADIUS)
+        if gravity_stride > 1:
+            sums = [np.ascontiguousarray(t[::gravity_stride, ::gravity_stride]) for t in sums]
+        down = _estimate_down(*_solve(sums))
     else:
         down = -up
 
     R = _rotation_to(down)
-    # h = -(R' P)_y: only the second row of R' (the second column of R) is needed.
-    h = -(pc[..., 0] * R[0, 1] + pc[..., 1] * R[1, 1] + pc[..., 2] * R[2, 1])
+    # h = -(R' P)_y: only the second column of R is needed.
+    h = -(px * R[0, 1] + py * R[1, 1] + z * R[2, 1])
     if cam_h is None:
         # prctile(h(:), 0) over every pixel, holes (P = 0, h = 0) included, as in the MATLAB code.
         y_min = float(h.min())
@@ -327,13 +324,13 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height) -> 
     h -= y_min
 
     with np.errstate(invalid="ignore"):
-        cos_a = np.einsum("ijk,k->ij", normals, down)
+        cos_a = nx * down[0] + ny * down[1] + nz * down[2]
         # MATLAB's max(-1, NaN) is -1, so an undefined normal ends up at 180 degrees.
         cos_a = np.where(np.isnan(cos_a), -1.0, np.clip(cos_a, -1.0, 1.0))
     angle = np.degrees(np.arccos(cos_a))
     disparity = DISPARITY_CONSTANT / np.maximum(z, MIN_DEPTH_CM)
     return {
-        "pc": pc, "normals": normals, "down": down, "h": h, "angle": angle, "disparity": disparity,
+        "px": px, "py": py, "z": z, "normals": (nx, ny, nz), "down": down, "h": h, "angle": angle, "disparity": disparity,
         "has_depth": has_depth, "y_min": y_min, "estimated": up is None,
     }
 
@@ -383,8 +380,8 @@ def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
     """
     r = _process(depth, intrinsics, missing, gravity, camera_height)
     return Geocentric(
-        points=r["pc"] / 100.0,
-        normals=r["normals"],
+        points=np.stack([r["px"], r["py"], r["z"]], axis=-1) / 100.0,
+        normals=np.stack(r["normals"], axis=-1),
         gravity=-r["down"],
         height=r["h"] / 100.0,
         angle=r["angle"],

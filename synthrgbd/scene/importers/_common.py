@@ -161,12 +161,10 @@ def as_list(value: Any) -> list:
     if value is None:
         return []
     if isinstance(value, np.ndarray):
-        if value.dtype == object or value.dtype.names is None and value.ndim > 0 and not np.issubdtype(
-                value.dtype, np.number):
-            return list(value.ravel())
         if value.size == 0:
             return []
-        return [value]
+        if value.dtype == object:
+            return list(value.ravel())
     return [value]
 
 

@@ -1,0 +1,26 @@
+"""``synthrgbd preview``: a contact sheet of random frames of a set (depth, sensor depth, HHA, boxes)."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "preview"
+HELP = "write a contact sheet of random frames of a set: depth, sensor depth, HHA and boxes"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("set_dir", metavar="DIR", help="a set made by `synthrgbd generate` (or an imported real set)")
+    p.add_argument("--out", default=None, help="PNG to write (default DIR/preview.png)")
+    p.add_argument("--frames", type=int, default=4, help="how many frames")
+    p.add_argument("--seed", type=int, default=0, help="which frames (a seed for the draw)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ..preview import set_preview
+
+    out = Path(args.out) if args.out else Path(args.set_dir) / "preview.png"
+    n = set_preview(args.set_dir, out, n_frames=args.frames, seed=args.seed)
+    print(f"{n} frames -> {out}")
+    return 0

@@ -1,0 +1,507 @@
+"""N x augmentation sets: sample views, render, apply a sensor model, encode HHA, annotate, write.
+
+The job is split into *chunks* of views of one scene. A chunk is computed by a worker (in this
+process, in local processes, or as Ray tasks) and returns the encoded files of its frames; only
+the driver writes, each frame into a temporary folder renamed into place, so an interrupted run
+leaves no partial frame and a re-run resumes. Every random draw is seeded from (seed, scene id,
+view index), so the files are byte-identical whatever the worker count or executor.
+
+Layout of a set: see docs/architecture.md ("Augmentation sets").
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import re
+import shutil
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .annotate import annotate
+from .camera import Intrinsics
+from .classes import DETECTION_CLASSES
+from .errors import InputError
+from .imageio import atomic_write_bytes, depth_to_mm, encode_png, write_json
+from .scene import Scene, load_scene
+from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
+from .viewpoints import ViewpointConfig, ViewpointSampler
+
+SET_FORMAT = "synthrgbd.set/1"
+EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """What a set is made of. Two runs with equal configs (and scenes) make byte-identical sets.
+
+    Parameters
+    ----------
+    ratio : int
+        Views per scene (the paper's "N x": N synthetic views per real image).
+    seed : int
+        Global seed.
+    renderer : str
+        Renderer backend name.
+    sensor : str
+        Sensor preset name (``synthrgbd noise --list``); ``sensor_params`` override its parameters.
+    cuboids : bool
+        Render the cuboidified scene (every object replaced by its oriented box; the paper's setup).
+    size : (width, height) or None
+        Image size; the intrinsics (the scene's first camera, else NYUD2's) are rescaled to it.
+    hha_gravity : "pose" or "estimate"
+        HHA with the gravity and camera height known from the pose, or estimated from depth as the
+        authors do for real frames.
+    """
+
+    ratio: int = 2
+    seed: int = 0
+    renderer: str = "raycast"
+    sensor: str = "gupta2014"
+    sensor_params: dict = field(default_factory=dict)
+    cuboids: bool = False
+    size: tuple[int, int] | None = None
+    hha_gravity: str = "pose"
+    min_area: int = 200
+    viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
+
+    def __post_init__(self) -> None:
+        if int(self.ratio) != self.ratio or self.ratio < 1:
+            raise InputError(f"ratio: expected a positive integer, got {self.ratio!r}")
+        if self.hha_gravity not in ("pose", "estimate"):
+            raise InputError(f"hha_gravity: expected 'pose' or 'estimate', got {self.hha_gravity!r}")
+        if self.size is not None:
+            w, h = self.size
+            if int(w) != w or int(h) != h or w < 16 or h < 16:
+                raise InputError(f"size: expected WxH with integers >= 16, got {self.size!r}")
+            object.__setattr__(self, "size", (int(w), int(h)))
+        if isinstance(self.viewpoints, dict):
+            object.__setattr__(self, "viewpoints", ViewpointConfig(**_tuples(self.viewpoints)))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["size"] = list(self.size) if self.size else None
+        d["viewpoints"] = self.viewpoints.to_dict()
+        return json.loads(json.dumps(d))
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "config") -> GenerateConfig:
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise InputError(f"{source}: unknown field(s) {', '.join(unknown)}: expected some of {', '.join(sorted(known))}")
+        d = dict(d)
+        if d.get("size") is not None:
+            d["size"] = tuple(d["size"])
+        if "viewpoints" in d:
+            try:
+                d["viewpoints"] = ViewpointConfig(**_tuples(d["viewpoints"]))
+            except TypeError as exc:
+                raise InputError(f"{source}: viewpoints: {exc}") from None
+        return cls(**d)
+
+
+def _tuples(d: dict) -> dict:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+
+@dataclass
+class Summary:
+    """What a run did."""
+
+    out: Path
+    written: int = 0
+    resumed: int = 0
+    failed_views: list[str] = field(default_factory=list)
+    bad_scenes: list[tuple[str, str]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.bad_scenes
+
+    def lines(self) -> list[str]:
+        fps = self.written / self.seconds if self.seconds > 0 else 0.0
+        out = [f"{self.written} frames written ({fps:.1f} frames/s), {self.resumed} already present, "
+               f"{len(self.failed_views)} views without a valid viewpoint, {len(self.bad_scenes)} bad scenes -> {self.out}"]
+        out += [f"  no valid viewpoint: {v}" for v in self.failed_views]
+        out += [f"  bad scene {p}: {why}" for p, why in self.bad_scenes]
+        return out
+
+
+def expand_scene_args(args: list[str]) -> list[Path]:
+    """Scene files from files, folders (their *.json) and globs, sorted, without duplicates."""
+    paths: list[Path] = []
+    for a in args:
+        p = Path(a)
+        if p.is_dir():
+            paths += sorted(p.glob("*.json"))
+        elif any(ch in a for ch in "*?["):
+            paths += [Path(x) for x in sorted(glob.glob(a))]
+        else:
+            paths.append(p)
+    seen, out = set(), []
+    for p in paths:
+        key = str(p.resolve())
+        if key not in seen:
+            seen.add(key)
+            out.append(p)
+    return out
+
+
+_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def frame_name(scene_id: str, view_index: int) -> str:
+    return f"{_SAFE.sub('_', scene_id)}__v{view_index:04d}"
+
+
+# ----------------------------------------------------------------------------- worker side
+
+_WORKER: dict = {}
+
+
+def _worker_tools(config: GenerateConfig):
+    key = json.dumps(config.to_dict(), sort_keys=True)
+    if _WORKER.get("key") != key:
+        from .renderers import make_renderer
+        from .sensor import get_model
+
+        _WORKER.update(key=key, renderer=make_renderer(config.renderer),
+                       sensor=get_model(config.sensor, **config.sensor_params))
+    return _WORKER["renderer"], _WORKER["sensor"]
+
+
+def intrinsics_for(scene: Scene, config: GenerateConfig) -> Intrinsics:
+    K = scene.cameras[0].intrinsics if scene.cameras else Intrinsics()
+    if config.size is not None and (K.width, K.height) != tuple(config.size):
+        K = K.scaled(*config.size)
+    return K
+
+
+def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list[dict]:
+    """Compute the frames of ``views`` of ``scene``: a list of {"name", "files": {name: bytes}} or
+    {"name", "failed": reason}. Pure: writes nothing."""
+    from pycocotools import mask as mask_utils
+
+    from .hha import encode_disparity, encode_hha
+
+    renderer, sensor = _worker_tools(config)
+    K = intrinsics_for(scene, config)
+    sampler = ViewpointSampler(scene, K, config.viewpoints, renderer)
+    results = []
+    for view in views:
+        name = frame_name(scene.id, view)
+        got = sampler.sample(rng_for(config.seed, scene.id, view, STREAM_VIEWPOINT))
+        if got is None:
+            results.append({"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries"})
+            continue
+        cam, frame, tries = got
+        noisy = sensor.apply(frame.depth, rng=rng_for(config.seed, scene.id, view, STREAM_SENSOR), camera=K,
+                             normals=frame.normals)
+        missing = ~(noisy > 0)
+        if config.hha_gravity == "pose":
+            hha = encode_hha(noisy, K, missing, gravity=cam.gravity_in_camera(), camera_height=float(cam.pose[2, 3]))
+        else:
+            hha = encode_hha(noisy, K, missing)
+        files = {
+            "depth.png": encode_png(depth_to_mm(frame.depth)),
+            "sensor_depth.png": encode_png(depth_to_mm(noisy)),
+            "hha.png": encode_png(hha),
+            "disparity.png": encode_png(encode_disparity(noisy, K, missing)),
+            "instance.png": encode_png(frame.instance.astype(np.uint16)),
+            "class.png": encode_png(frame.class_id.astype(np.uint16)),
+        }
+        if frame.rgb is not None:
+            files["rgb.png"] = encode_png(frame.rgb)
+        anns = []
+        for a in annotate(frame, min_area=None if config.min_area == 200 else _scaled(config.min_area, K)):
+            rle = mask_utils.encode(np.asfortranarray(a.mask.astype(np.uint8)))
+            d = a.to_dict()
+            d["segmentation"] = {"size": [int(x) for x in rle["size"]], "counts": rle["counts"].decode("ascii")}
+            anns.append(d)
+        meta = {
+            "frame": name, "scene_id": scene.id, "view_index": view, "split": "train",
+            "width": K.width, "height": K.height, "K": K.K.tolist(), "pose": cam.pose.tolist(),
+            "renderer": frame.renderer, "viewpoint_tries": tries,
+            "sensor": {"name": sensor.name, "params": sensor.params()},
+            "instances": [i.to_dict() for i in frame.instances], "annotations": anns,
+            "hashes": {k: hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())},
+        }
+        files["frame.json"] = (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode()
+        results.append({"name": name, "files": files})
+    return results
+
+
+def _scaled(min_area: int, K: Intrinsics) -> int:
+    from .annotate import scaled_min_area
+
+    return scaled_min_area(K.shape, min_area)
+
+
+def _chunk_job(args):
+    return _chunk_task(*args)
+
+
+def _chunk_task(scene, views, config_dict):
+    return render_chunk(scene, views, GenerateConfig.from_dict(config_dict))
+
+
+# ----------------------------------------------------------------------------- driver side
+
+def _write_frame(frames_dir: Path, result: dict) -> None:
+    name = result["name"]
+    if "failed" in result:
+        write_json(frames_dir / f"{name}.failed.json", {"frame": name, "reason": result["failed"]})
+        return
+    tmp = frames_dir / f".tmp-{name}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    for fname, data in result["files"].items():
+        with open(tmp / fname, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+    final = frames_dir / name
+    if final.exists():
+        shutil.rmtree(tmp)
+    else:
+        os.rename(tmp, final)
+
+
+def _identity(config: GenerateConfig, scenes: list[tuple[Path, Scene]]) -> dict:
+    return {"format": SET_FORMAT, "config": config.to_dict(),
+            "scenes": [{"id": s.id, "file": str(p)} for p, s in scenes]}
+
+
+def _check_or_claim(out: Path, identity: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "frames").mkdir(exist_ok=True)
+    marker = out / "config.json"
+    if marker.exists():
+        try:
+            old = json.loads(marker.read_text())
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{marker}: unreadable ({exc}); this folder is not a synthrgbd set") from None
+        if old != identity:
+            diff = sorted(k for k in set(old.get("config", {})) | set(identity["config"])
+                          if old.get("config", {}).get(k) != identity["config"].get(k))
+            if old.get("scenes") != identity["scenes"]:
+                diff.append("scenes")
+            raise InputError(f"{out}: this set was made with another configuration (differs in: "
+                             f"{', '.join(diff) or 'format'}); use another --out folder or delete it")
+    elif any((out / "frames").iterdir()):
+        raise InputError(f"{out}: holds frames but no config.json: not a set this tool made; use another --out")
+    else:
+        write_json(marker, identity)
+    for stale in (out / "frames").glob(".tmp-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+def load_scenes(paths: list[Path], cuboids: bool, summary: Summary) -> list[tuple[Path, Scene]]:
+    """Load every scene; bad ones are reported in ``summary`` and skipped. Scene ids must be unique."""
+    from .scene.cuboids import cuboidify
+
+    out, ids = [], {}
+    for p in paths:
+        try:
+            scene = load_scene(p)
+        except InputError as exc:
+            summary.bad_scenes.append((str(p), str(exc)))
+            continue
+        if scene.id in ids:
+            summary.bad_scenes.append((str(p), f"$.id: scene id {scene.id!r} is also used by {ids[scene.id]}"))
+            continue
+        ids[scene.id] = p
+        out.append((p, cuboidify(scene) if cuboids else scene))
+    return out
+
+
+def generate(scene_paths: list[str | os.PathLike], out: str | os.PathLike, config: GenerateConfig, *,
+             workers: int = 1, executor: str = "local", ray_address: str | None = None,
+             chunk_size: int | None = None, progress: bool = True) -> Summary:
+    """Make (or resume) an augmentation set.
+
+    Parameters
+    ----------
+    scene_paths : list of path-like
+        Scene files (use :func:`expand_scene_args` for folders and globs).
+    out : path-like
+        The set's folder. A folder made with another config is refused.
+    config : GenerateConfig
+    workers : int
+        Parallel workers (local processes, or Ray CPUs when starting a local Ray).
+    executor : "local" or "ray"
+    ray_address : str, optional
+        Address of a running Ray cluster ("auto" for the one on this machine).
+    chunk_size : int, optional
+        Views per task (default: 4 with several workers).
+    progress : bool
+        Show a progress bar (frames/s, ETA) on stderr.
+
+    Returns
+    -------
+    Summary
+    """
+    if executor not in EXECUTORS:
+        raise InputError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {executor!r}")
+    if int(workers) != workers or workers < 1:
+        raise InputError(f"--workers: expected an integer >= 1, got {workers!r}")
+    from .sensor import get_model
+
+    get_model(config.sensor, **config.sensor_params)  # fail early on a bad preset or parameter
+    out = Path(out)
+    summary = Summary(out)
+    t0 = time.perf_counter()
+    scenes = load_scenes([Path(p) for p in scene_paths], config.cuboids, summary)
+    _check_or_claim(out, _identity(config, scenes))
+    frames_dir = out / "frames"
+
+    todo: list[tuple[Scene, list[int]]] = []
+    size = chunk_size or (4 if workers > 1 or executor == "ray" else config.ratio)
+    n_todo = 0
+    for _, scene in scenes:
+        views = [v for v in range(config.ratio)
+                 if not (frames_dir / frame_name(scene.id, v)).is_dir()
+                 and not (frames_dir / f"{frame_name(scene.id, v)}.failed.json").exists()]
+        summary.resumed += config.ratio - len(views)
+        n_todo += len(views)
+        for i in range(0, len(views), size):
+            todo.append((scene, views[i : i + size]))
+
+    bar = _progress(n_todo, progress)
+    try:
+        for results in _run(todo, config, workers, executor, ray_address):
+            for r in results:
+                _write_frame(frames_dir, r)
+                if "failed" in r:
+                    summary.failed_views.append(r["name"])
+                else:
+                    summary.written += 1
+            bar.update(len(results))
+    finally:
+        bar.close()
+    _assemble(out, config, scenes, summary)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="frame", disable=not enabled or total == 0, file=sys.stderr,
+                dynamic_ncols=True, desc="generate")
+
+
+def _run(todo, config: GenerateConfig, workers: int, executor: str, ray_address: str | None):
+    """Yield the results of every chunk, in completion order (the driver's writes are order-free)."""
+    cfg = config.to_dict()
+    if executor == "ray":
+        yield from _run_ray(todo, cfg, workers, ray_address)
+    elif workers == 1:
+        for scene, views in todo:
+            yield render_chunk(scene, views, config)
+    else:
+        import multiprocessing as mp
+
+        # spawn: a forked child would inherit the driver's threads (OpenCV, Embree) in unknown states
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            pending = {pool.submit(_chunk_job, (scene, views, cfg)) for scene, views in todo}
+            try:
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        yield fut.result()
+            except BaseException:
+                for fut in pending:
+                    fut.cancel()
+                raise
+
+
+def _run_ray(todo, cfg: dict, workers: int, ray_address: str | None):
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise InputError("--executor ray needs Ray: pip install 'synthrgbd[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        kwargs = {"address": ray_address} if ray_address else {"num_cpus": workers}
+        ray.init(include_dashboard=False, ignore_reinit_error=True, log_to_driver=False, **kwargs)
+        started = True
+    try:
+        # top-level arguments: Ray resolves an ObjectRef only there
+        task = ray.remote(num_cpus=1)(_chunk_task)
+        scene_refs = {}
+        refs = []
+        for scene, views in todo:
+            if id(scene) not in scene_refs:
+                scene_refs[id(scene)] = ray.put(scene)
+            refs.append(task.remote(scene_refs[id(scene)], views, cfg))
+        pending = refs
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> None:
+    """Write annotations.json (COCO) and manifest.json from the frames on disk, in a fixed order."""
+    images, annotations, frames = [], [], []
+    for path, scene in scenes:
+        for view in range(config.ratio):
+            name = frame_name(scene.id, view)
+            meta_path = out / "frames" / name / "frame.json"
+            if not meta_path.exists():
+                continue
+            meta = json.loads(meta_path.read_text())
+            image_id = len(images) + 1
+            images.append({"id": image_id, "file_name": f"frames/{name}/hha.png", "width": meta["width"],
+                           "height": meta["height"], "frame_dir": f"frames/{name}", "scene_id": scene.id,
+                           "view_index": view, "split": meta["split"]})
+            for a in meta["annotations"]:
+                annotations.append({"id": len(annotations) + 1, "image_id": image_id, "category_id": a["category_id"],
+                                    "bbox": a["bbox"], "area": a["area"], "iscrowd": 0,
+                                    "segmentation": a["segmentation"], "instance_id": a["instance_id"],
+                                    "truncated": a["truncated"]})
+            frames.append({"frame": name, "scene_id": scene.id, "scene_file": str(path), "view_index": view,
+                           "pose": meta["pose"], "K": meta["K"], "sensor": meta["sensor"],
+                           "renderer": meta["renderer"], "files": meta["hashes"]})
+    coco = {"info": {"description": "synthrgbd augmentation set", "version": __version__},
+            "images": images, "annotations": annotations,
+            "categories": [{"id": i + 1, "name": c, "supercategory": "furniture"} for i, c in enumerate(DETECTION_CLASSES)]}
+    write_json(out / "annotations.json", coco)
+    write_json(out / "manifest.json", {
+        "format": SET_FORMAT, "kind": "synthetic", "config": config.to_dict(), "seed": config.seed,
+        "versions": _versions(), "frames": frames,
+        "scenes": [{"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+                   for p, s in scenes],
+        "failed_views": sorted(p.name[: -len(".failed.json")] for p in (out / "frames").glob("*.failed.json")),
+    })
+
+
+def _versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"synthrgbd": __version__, "python": ".".join(map(str, sys.version_info[:3]))}
+    for pkg in ("numpy", "trimesh", "embreex", "opencv-python-headless", "pycocotools"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def with_overrides(config: GenerateConfig, **changes) -> GenerateConfig:
+    """A copy of ``config`` with some fields changed (None values ignored)."""
+    return replace(config, **{k: v for k, v in changes.items() if v is not None})

@@ -1,0 +1,506 @@
+"""Procedural rooms: a rectangular room furnished with parametric furniture, plus Kinect-like cameras.
+
+:func:`random_room` draws everything from ``numpy.random.default_rng(seed)``: the same seed gives the
+same scene. Objects either stand on the floor (against a wall where they belong: beds, dressers,
+counters, doors, ...) or rest on a support where they belong (lamps on night-stands, tables, desks or
+dressers; monitors on desks; televisions on dressers, tables or counters; pillows on beds and
+sofas). Footprints are oriented rectangles kept apart by a clearance, inside the room polygon; an
+object on a support lies inside the support's free top surface (see
+:func:`synthrgbd.scene.furniture.support_surface`), so no two objects interpenetrate.
+
+Cameras stand 1.0-1.6 m above the floor, away from furniture, looking slightly down (pitch -5 to
+-30 degrees) towards the furniture; the candidate that sees the most detection-class instances
+(ray cast at a quarter of the resolution) wins.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from ..camera import Camera, Intrinsics, pose_from_angles
+from ..errors import InputError
+from .furniture import make_furniture, size_range, styles, support_surface
+from .geometry import scene_geometry
+from .model import Cuboid, MeshShape, Room, Scene, SceneObject, yaw_matrix
+
+ROOM_KINDS: tuple[str, ...] = ("bedroom", "living_room", "office", "kitchen", "bathroom", "classroom")
+
+# core: placed first (in order, as many as n_objects allows); extra: weights for the rest.
+_KINDS: dict[str, dict] = {
+    "bedroom": {
+        "area": (10.0, 18.0),
+        "core": ["bed", "pillow", "night-stand", "lamp", "pillow", "dresser", "door"],
+        "extra": {"night-stand": 1.0, "lamp": 1.0, "chair": 1.0, "box": 1.5, "garbage-bin": 0.7,
+                  "bookshelf": 0.7, "desk": 0.5, "television": 0.7, "pillow": 0.7, "monitor": 0.3},
+        "styles": {"table": ("pedestal",), "lamp": ("table",)},
+    },
+    "living_room": {
+        "area": (14.0, 26.0),
+        "core": ["sofa", "pillow", "table", "television", "dresser", "lamp", "chair"],
+        "extra": {"chair": 1.5, "bookshelf": 1.0, "table": 0.7, "box": 1.0, "pillow": 1.0,
+                  "garbage-bin": 0.4, "door": 0.4, "lamp": 1.0, "sofa": 0.4},
+        "styles": {"table": ("coffee", "pedestal"), "chair": ("armchair", "four_leg")},
+    },
+    "office": {
+        "area": (10.0, 22.0),
+        "core": ["desk", "chair", "monitor", "bookshelf", "garbage-bin", "box"],
+        "extra": {"desk": 1.0, "chair": 1.5, "monitor": 1.0, "box": 1.5, "garbage-bin": 0.5,
+                  "lamp": 0.5, "table": 0.5, "door": 0.4, "bookshelf": 0.7},
+        "styles": {"chair": ("office", "four_leg"), "desk": ("four_leg", "pedestal", "panel")},
+    },
+    "kitchen": {
+        "area": (9.0, 18.0),
+        "core": ["counter", "sink", "table", "chair", "chair", "garbage-bin"],
+        "extra": {"chair": 1.5, "counter": 0.8, "garbage-bin": 0.4, "box": 1.0, "door": 0.4,
+                  "television": 0.3, "lamp": 0.3, "table": 0.3},
+        "styles": {"table": ("four_leg", "pedestal"), "sink": ("vanity",), "chair": ("four_leg",)},
+    },
+    "bathroom": {
+        "area": (5.0, 9.0),
+        "core": ["toilet", "sink", "bathtub", "garbage-bin", "door"],
+        "extra": {"box": 1.0, "garbage-bin": 0.3, "counter": 0.5, "sink": 0.5, "lamp": 0.3, "toilet": 0.2},
+        "styles": {"counter": ("cabinet",), "lamp": ("table",)},
+    },
+    "classroom": {
+        "area": (25.0, 45.0),
+        "core": ["desk", "chair", "table", "chair", "chair", "bookshelf", "door"],
+        "extra": {"chair": 3.0, "table": 1.5, "desk": 1.2, "bookshelf": 0.5, "monitor": 0.4,
+                  "garbage-bin": 0.4, "box": 0.5, "television": 0.2},
+        "styles": {"chair": ("four_leg",), "table": ("four_leg",), "desk": ("four_leg", "panel")},
+    },
+}
+
+_WALL_CLASSES = {"bed", "bookshelf", "dresser", "counter", "toilet", "bathtub", "sink", "door", "desk",
+                 "sofa", "night-stand", "television"}
+_SUPPORTS = {"lamp": ("night-stand", "table", "desk", "dresser"), "monitor": ("desk", "table"),
+             "television": ("dresser", "table", "counter"), "pillow": ("bed", "sofa"),
+             "box": ("table", "desk", "dresser")}
+_ALWAYS_SUPPORTED = {"monitor", "pillow"}  # never on the floor
+# placement order: wall furniture, then the rest of the floor, then what stands on supports
+_ORDER = ["bed", "counter", "bathtub", "sofa", "bookshelf", "dresser", "desk", "toilet", "sink", "door",
+          "night-stand", "table", "chair", "garbage-bin", "box", "lamp", "television", "monitor", "pillow"]
+_FILLERS = ("box", "garbage-bin", "chair")
+_CLEARANCE = 0.05  # between floor footprints (m)
+_WALL_GAP = 0.01  # between a wall and the back of what stands against it (m)
+_MIN_VISIBLE_PX = 200  # at 640x480: the shipped scenes' visibility rule
+
+
+@dataclass
+class _Placed:
+    id: str
+    cls: str
+    style: str
+    mesh: trimesh.Trimesh
+    size: np.ndarray
+    x: float
+    y: float
+    yaw: float
+    z: float = 0.0
+    support: str | None = None
+    cuboid: bool = False
+
+    def corners(self, margin: float = 0.0) -> np.ndarray:
+        return _rect(self.x, self.y, self.size[0] / 2 + margin, self.size[1] / 2 + margin, self.yaw)
+
+    def top(self) -> dict | None:
+        """The free top surface in the local frame, or None."""
+        if self.cuboid:
+            w, d, h = self.size
+            return {"rect": [-w / 2, w / 2, -d / 2, d / 2], "z": float(h)} if self.cls in _SUPPORT_CLASSES else None
+        return support_surface(self.mesh)
+
+
+_SUPPORT_CLASSES = {c for v in _SUPPORTS.values() for c in v}
+
+
+def _rect(x: float, y: float, a: float, b: float, yaw_deg: float) -> np.ndarray:
+    """(4, 2) corners of a rectangle with half-sides a (local x) and b (local y)."""
+    R = yaw_matrix(yaw_deg)[:2, :2]
+    return np.array([[-a, -b], [a, -b], [a, b], [-a, b]]) @ R.T + [x, y]
+
+
+def _rects_overlap(c1: np.ndarray, c2: np.ndarray) -> bool:
+    """Separating-axis test for two convex quadrilaterals (touching counts as apart)."""
+    for c in (c1, c2):
+        for k in range(4):
+            e = c[(k + 1) % 4] - c[k]
+            axis = np.array([-e[1], e[0]])
+            p1, p2 = c1 @ axis, c2 @ axis
+            if p1.max() <= p2.min() + 1e-12 or p2.max() <= p1.min() + 1e-12:
+                return False
+    return True
+
+
+def random_room(seed: int, n_objects: int | None = None, *, kind: str | None = None, n_cameras: int = 1,
+                cuboid_fraction: float = 0.25, intrinsics: Intrinsics | None = None,
+                scene_id: str | None = None) -> Scene:
+    """A furnished rectangular room with Kinect-like cameras.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the only random generator used; the same seed (and arguments) gives the same scene.
+    n_objects : int, optional
+        Number of objects, 1 to 40; drawn from 5..25 when None.
+    kind : str, optional
+        One of :data:`ROOM_KINDS`; drawn when None. It sets the room size and the class mix.
+    n_cameras : int
+        Number of cameras stored in the scene (1 to 8), the best-scoring of the candidates.
+    cuboid_fraction : float
+        Share of objects built as :class:`Cuboid` instead of a mesh (0..1). With two or more objects
+        the scene always holds at least one of each.
+    intrinsics : Intrinsics, optional
+        The cameras' intrinsics; the NYUD2 colour camera by default.
+    scene_id : str, optional
+        The scene id; ``f"{kind}_{seed}"`` by default.
+
+    Returns
+    -------
+    Scene
+        Mesh objects are in-memory :class:`MeshShape` (``path`` None) in their model's local frame
+        with a rigid ``transform``; ``metadata`` records the generator, seed, kind and, per object,
+        the style and the id of its support (None = the floor).
+
+    Raises
+    ------
+    InputError
+        For an invalid argument.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"random_room: seed: expected a non-negative integer, got {seed!r}")
+    if n_objects is not None and (isinstance(n_objects, bool) or not isinstance(n_objects, (int, np.integer))
+                                  or not 1 <= n_objects <= 40):
+        raise InputError(f"random_room: n_objects: expected an integer from 1 to 40 or None, got {n_objects!r}")
+    if kind is not None and kind not in _KINDS:
+        raise InputError(f"random_room: kind: unknown room kind {kind!r}; expected one of {', '.join(ROOM_KINDS)}")
+    if isinstance(n_cameras, bool) or not isinstance(n_cameras, (int, np.integer)) or not 1 <= n_cameras <= 8:
+        raise InputError(f"random_room: n_cameras: expected an integer from 1 to 8, got {n_cameras!r}")
+    if not (isinstance(cuboid_fraction, (int, float)) and 0.0 <= cuboid_fraction <= 1.0):
+        raise InputError(f"random_room: cuboid_fraction: expected a number in [0, 1], got {cuboid_fraction!r}")
+    rng = np.random.default_rng(int(seed))
+    if kind is None:
+        kind = ROOM_KINDS[int(rng.integers(len(ROOM_KINDS)))]
+    n = int(rng.integers(5, 26)) if n_objects is None else int(n_objects)
+    spec = _KINDS[kind]
+    classes = _class_list(spec, n, rng)
+    flags = rng.random(n) < cuboid_fraction
+    if n >= 2 and (flags.all() or not flags.any()):
+        flags[int(rng.integers(n))] ^= True
+
+    floor_area = sum(float(np.prod(size_range(c)[:2].mean(axis=1))) for c in classes
+                     if c not in _ALWAYS_SUPPORTED)
+    area = max(rng.uniform(*spec["area"]), 2.8 * floor_area + 4.0)
+    height = float(rng.uniform(2.5, 3.0))
+    for _attempt in range(8):
+        aspect = rng.uniform(1.0, 1.6)
+        W, D = math.sqrt(area * aspect), math.sqrt(area / aspect)
+        placed = _furnish(classes, flags, spec, W, D, height, rng)
+        if placed is not None:
+            break
+        area *= 1.25
+    else:  # pragma: no cover - the area grows until everything fits
+        raise RuntimeError(f"random_room: could not place {n} objects (seed {seed})")
+
+    W, D = round(W, 4), round(D, 4)
+    objects = []
+    for p in placed:
+        if p.cuboid:
+            shape = Cuboid(np.array([p.x, p.y, p.z + p.size[2] / 2]), p.size.copy(), yaw_matrix(p.yaw), float(p.yaw))
+        else:
+            T = np.eye(4)
+            T[:3, :3] = yaw_matrix(p.yaw)
+            T[:3, 3] = [p.x, p.y, p.z]
+            shape = MeshShape(p.mesh, None, T, 1.0)
+        objects.append(SceneObject(p.id, p.cls, shape))
+    room = Room(np.array([[0.0, 0.0], [W, 0.0], [W, D], [0.0, D]]), round(height, 4))
+    meta = {"generator": "synthrgbd.scene.rooms.random_room", "seed": int(seed), "kind": kind,
+            "objects": {p.id: {"style": p.style, "support": p.support} for p in placed}}
+    scene = Scene(scene_id or f"{kind}_{int(seed)}", room, objects, metadata=meta)
+    cams = kinect_viewpoints(scene, rng, n_cameras, intrinsics or Intrinsics(),
+                             footprints=[p.corners() for p in placed if p.support is None])
+    scene.cameras = [c for c, _ in cams]
+    scene.camera_names = [f"kinect{i}" for i in range(len(cams))]
+    scene.metadata["camera_scores"] = [round(float(s), 4) for _, s in cams]
+    return scene
+
+
+def _class_list(spec: dict, n: int, rng: np.random.Generator) -> list[str]:
+    classes = list(spec["core"][:n])
+    names = list(spec["extra"])
+    w = np.array([spec["extra"][c] for c in names])
+    while len(classes) < n:
+        classes.append(names[int(rng.choice(len(names), p=w / w.sum()))])
+    return classes
+
+
+def _pick_style(cls: str, spec: dict, rng: np.random.Generator, floor: bool | None = None) -> str:
+    allowed = list(spec["styles"].get(cls, styles(cls)))
+    if cls == "lamp" and floor is not None:
+        allowed = ["floor"] if floor else ["table"]
+    return allowed[int(rng.integers(len(allowed)))]
+
+
+def _furnish(classes, flags, spec, W, D, H, rng) -> list[_Placed] | None:
+    """Place every object, or return None when the room is too small for them."""
+    order = sorted(range(len(classes)), key=lambda i: (_ORDER.index(classes[i]), i))
+    placed: dict[int, _Placed] = {}
+    counts: dict[str, int] = {}
+    for i in order:
+        cls = classes[i]
+        p = None
+        for candidate in (cls, *_FILLERS):
+            counts[candidate] = counts.get(candidate, 0) + 1
+            oid = f"{candidate.replace('-', '_')}{counts[candidate]}"
+            p = _place_one(oid, candidate, bool(flags[i]), spec, list(placed.values()), W, D, H, rng)
+            if p is not None:
+                break
+            counts[candidate] -= 1
+        if p is None:
+            return None
+        placed[i] = p
+    return [placed[i] for i in range(len(classes))]
+
+
+def _place_one(oid, cls, cuboid, spec, placed, W, D, H, rng) -> _Placed | None:
+    supports = [q for q in placed if q.cls in _SUPPORTS.get(cls, ()) and q.top() is not None]
+    on_support = cls in _ALWAYS_SUPPORTED or (
+        bool(supports) and cls in ("lamp", "television") and rng.random() < 0.85) or (
+        bool(supports) and cls == "box" and rng.random() < 0.3)
+    if on_support:
+        p = _on_support(oid, cls, cuboid, spec, placed, supports, H, rng)
+        if p is not None or cls in _ALWAYS_SUPPORTED:
+            return p
+    style = _pick_style(cls, spec, rng, floor=True)
+    mesh = make_furniture(cls, rng, style=style)
+    size = np.array(mesh.metadata["size"])
+    floor = [q for q in placed if q.support is None]
+    for _try in range(60):
+        pose = _floor_pose(cls, size, floor, W, D, rng)
+        if pose is None:
+            continue
+        p = _Placed(oid, cls, style, mesh, size, *pose, cuboid=cuboid)
+        c = p.corners()
+        if c[:, 0].min() < 0.005 or c[:, 1].min() < 0.005 or c[:, 0].max() > W - 0.005 or c[:, 1].max() > D - 0.005:
+            continue
+        cm = p.corners(_CLEARANCE / 2)
+        if any(_rects_overlap(cm, q.corners(_CLEARANCE / 2)) for q in floor):
+            continue
+        return p
+    return None
+
+
+def _floor_pose(cls, size, floor, W, D, rng) -> tuple[float, float, float] | None:
+    w, d = size[0], size[1]
+    partner = None
+    if cls == "night-stand":
+        partner = [q for q in floor if q.cls == "bed"]
+    elif cls == "chair":
+        partner = [q for q in floor if q.cls in ("desk", "table")] if rng.random() < 0.8 else []
+    if partner:
+        q = partner[int(rng.integers(len(partner)))]
+        R = yaw_matrix(q.yaw)[:2, :2]
+        if cls == "night-stand":  # beside the bed, against the same wall
+            side = 1 if rng.random() < 0.5 else -1
+            local = np.array([side * (q.size[0] / 2 + w / 2 + rng.uniform(0.03, 0.12)),
+                              -q.size[1] / 2 + d / 2 + rng.uniform(0.0, 0.02)])
+            yaw = q.yaw
+        else:  # at a side of the desk or table, facing it
+            side = 0 if q.cls == "desk" else int(rng.integers(4))
+            gap = rng.uniform(0.06, 0.25)
+            slide = rng.uniform(-0.35, 0.35)
+            if side in (0, 2):
+                sgn = 1 if side == 0 else -1
+                local = np.array([slide * max(q.size[0] - w, 0.0), sgn * (q.size[1] / 2 + d / 2 + gap)])
+                yaw = q.yaw + (180.0 if side == 0 else 0.0)
+            else:
+                sgn = 1 if side == 1 else -1
+                local = np.array([sgn * (q.size[0] / 2 + d / 2 + gap), slide * max(q.size[1] - w, 0.0)])
+                yaw = q.yaw + (90.0 if side == 1 else -90.0)
+            yaw += rng.normal(0.0, 8.0)
+        xy = R @ local + [q.x, q.y]
+        return float(xy[0]), float(xy[1]), float(yaw % 360.0)
+    if cls in _WALL_CLASSES:
+        wall = int(rng.integers(4))
+        length = W if wall in (0, 2) else D
+        if length < w + 0.02:
+            return None
+        s = rng.uniform(w / 2 + 0.01, length - w / 2 - 0.01)
+        off = d / 2 + (0.005 if cls == "door" else _WALL_GAP)
+        # wall k: its inward normal is local +y after a yaw of 0, 90, 180, 270 degrees
+        x, y = [(s, off), (W - off, s), (W - s, D - off), (off, D - s)][wall]
+        return float(x), float(y), float(90.0 * wall)
+    x, y = rng.uniform(0.0, W), rng.uniform(0.0, D)
+    if cls in ("table", "desk", "bookshelf", "dresser"):
+        yaw = 90.0 * int(rng.integers(4)) + rng.normal(0.0, 4.0)
+    else:
+        yaw = rng.uniform(0.0, 360.0)
+    return float(x), float(y), float(yaw % 360.0)
+
+
+def _on_support(oid, cls, cuboid, spec, placed, supports, H, rng) -> _Placed | None:
+    style = _pick_style(cls, spec, rng, floor=False)
+    mesh = make_furniture(cls, rng, style=style)
+    size = np.array(mesh.metadata["size"])
+    for _try in range(40):
+        q = supports[int(rng.integers(len(supports)))]
+        top = q.top()
+        x0, x1, y0, y1 = top["rect"]
+        w, d = size[0], size[1]
+        if cls == "pillow":  # at the head of the bed, against the back of the sofa
+            dyaw = rng.normal(0.0, 6.0)
+            ly = y0 + d / 2 + rng.uniform(0.02, 0.1)
+        elif cls in ("monitor", "television"):  # towards the back, screen to the front
+            dyaw = rng.normal(0.0, 10.0)
+            ly = y0 + max(w, d) / 2 + rng.uniform(0.0, 0.15)
+        else:
+            dyaw = rng.uniform(0.0, 360.0)
+            ly = rng.uniform(y0, y1)
+        lx = rng.uniform(x0, x1)
+        R = yaw_matrix(q.yaw)[:2, :2]
+        xy = R @ [lx, ly] + [q.x, q.y]
+        p = _Placed(oid, cls, style, mesh, size, float(xy[0]), float(xy[1]), float((q.yaw + dyaw) % 360.0),
+                    z=q.z + top["z"], support=q.id, cuboid=cuboid)
+        if p.z + size[2] > H - 0.05:
+            continue
+        local = (p.corners() - [q.x, q.y]) @ R  # into the support's frame
+        m = 0.005
+        if local[:, 0].min() < x0 + m or local[:, 0].max() > x1 - m or local[:, 1].min() < y0 + m \
+                or local[:, 1].max() > y1 - m:
+            continue
+        if any(o.support == q.id and _rects_overlap(p.corners(0.01), o.corners(0.01)) for o in placed):
+            continue
+        return p
+    return None
+
+
+def kinect_viewpoints(scene: Scene, rng: np.random.Generator, n_cameras: int = 1,
+                      intrinsics: Intrinsics | None = None, *, footprints: list[np.ndarray] | None = None,
+                      n_candidates: int = 48) -> list[tuple[Camera, float]]:
+    """Kinect-like cameras for a furnished room, best first.
+
+    Candidates stand 1.0-1.6 m high, at least 0.3 m from walls and floor furniture, and look
+    slightly down (pitch -5..-30 degrees) towards the objects. Each is ray cast at a quarter of the
+    resolution and scored by the number of detection-class instances it sees with at least 200 pixels
+    (scaled to 640x480), plus the share of the image they cover, less a penalty for views that start
+    closer than the Kinect's 0.5 m range.
+
+    Parameters
+    ----------
+    scene : Scene
+        A scene with a room (its floor polygon bounds the candidates' positions).
+    rng : numpy.random.Generator
+    n_cameras : int
+        How many to return; later ones keep 1 m from earlier ones where the candidates allow.
+    intrinsics : Intrinsics, optional
+        NYUD2 colour camera by default.
+    footprints : list of (4, 2) arrays, optional
+        Floor footprints to keep clear of; by default every object's axis-aligned box from above.
+    n_candidates : int
+        Candidates drawn.
+
+    Returns
+    -------
+    list of (Camera, score)
+    """
+    from matplotlib.path import Path as _MplPath
+
+    if scene.room is None:
+        raise InputError(f"kinect_viewpoints: scene {scene.id!r}: room: expected a room to place cameras in")
+    K = intrinsics or Intrinsics()
+    floor = np.asarray(scene.room.floor, dtype=np.float64)
+    if footprints is None:
+        footprints = []
+        for obj in scene.objects:
+            lo, hi = obj.world_mesh().bounds
+            footprints.append(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]))
+    polygon = _MplPath(floor)
+    geo = scene_geometry(scene)
+    mesh = trimesh.Trimesh(geo.vertices, geo.faces, process=False)
+    det = np.array([False] + [i.category is not None for i in geo.instances])
+    is_obj = np.array([False] + [i.kind == "object" for i in geo.instances])
+    small = K.scaled(max(K.width // 4, 1), max(K.height // 4, 1))
+    min_px = _MIN_VISIBLE_PX * small.width * small.height / (K.width * K.height)
+    rays = small.rays().reshape(-1, 3)
+    centres = np.array([obj.world_mesh().bounds.mean(axis=0) for obj in scene.objects]) \
+        if scene.objects else floor.mean(axis=0)[None].repeat(1, 0)
+    if centres.shape[1] == 2:
+        centres = np.column_stack([centres, np.full(len(centres), 0.5)])
+    lo, hi = floor.min(axis=0), floor.max(axis=0)
+    cands = []
+    for _ in range(n_candidates * 4):
+        if len(cands) >= n_candidates:
+            break
+        xy = rng.uniform(lo, hi)
+        # 0.3 m from the walls: the points of a small ring round the candidate must all be inside
+        ring = xy + 0.3 * np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [0.7, 0.7], [-0.7, -0.7], [0.7, -0.7],
+                                    [-0.7, 0.7]])
+        if not polygon.contains_points(ring).all():
+            continue
+        if any(_point_near_rect(xy, f, 0.3) for f in footprints):
+            continue
+        z = rng.uniform(1.0, 1.6)
+        target = centres[int(rng.integers(len(centres)))] * 0.5 + centres.mean(axis=0) * 0.5
+        delta = target - [xy[0], xy[1], z]
+        yaw = math.degrees(math.atan2(delta[1], delta[0])) + rng.normal(0.0, 10.0)
+        pitch = math.degrees(math.atan2(delta[2], math.hypot(delta[0], delta[1])))
+        pitch = float(np.clip(pitch + rng.normal(0.0, 4.0), -30.0, -5.0))
+        roll = rng.normal(0.0, 1.5)
+        pose = pose_from_angles([xy[0], xy[1], z], yaw, pitch, roll)
+        cands.append(Camera(K, pose))
+    scored = []
+    for cam in cands:
+        R, t = cam.pose[:3, :3], cam.pose[:3, 3]
+        dirs = rays @ R.T
+        tri, ray_idx, loc = mesh.ray.intersects_id(np.broadcast_to(t, dirs.shape), dirs, multiple_hits=False,
+                                                   return_locations=True)
+        inst = np.zeros(len(rays), dtype=np.int64)
+        inst[ray_idx] = geo.face_instance[tri]
+        depth = np.zeros(len(rays))
+        depth[ray_idx] = (loc - t) @ R[:, 2]
+        counts = np.bincount(inst, minlength=len(det))
+        visible = int(np.count_nonzero((counts >= min_px) & det))
+        cover = float(counts[is_obj].sum()) / len(rays)
+        near = float(np.count_nonzero((depth > 0) & (depth < 0.5))) / len(rays)
+        scored.append((visible + cover - 10.0 * max(near - 0.05, 0.0), cam))
+    if not scored:
+        raise InputError(f"kinect_viewpoints: scene {scene.id!r}: no free place for a camera in the room")
+    order = sorted(range(len(scored)), key=lambda i: -scored[i][0])
+    chosen: list[int] = []
+    for i in order:
+        if len(chosen) >= n_cameras:
+            break
+        if all(np.linalg.norm(scored[i][1].position[:2] - scored[j][1].position[:2]) >= 1.0 for j in chosen):
+            chosen.append(i)
+    for i in order:  # fewer well-separated candidates than asked: take the next best
+        if len(chosen) >= n_cameras:
+            break
+        if i not in chosen:
+            chosen.append(i)
+    return [(scored[i][1], scored[i][0]) for i in chosen]
+
+
+def _point_near_rect(p: np.ndarray, rect: np.ndarray, dist: float) -> bool:
+    """Whether point p lies within ``dist`` of the convex quadrilateral ``rect`` (or inside it)."""
+    inside = True
+    best = np.inf
+    for k in range(4):
+        a, b = rect[k], rect[(k + 1) % 4]
+        e = b - a
+        tt = np.clip(np.dot(p - a, e) / max(np.dot(e, e), 1e-12), 0.0, 1.0)
+        best = min(best, float(np.linalg.norm(p - (a + tt * e))))
+        cross = e[0] * (p[1] - a[1]) - e[1] * (p[0] - a[0])
+        inside &= bool(cross >= 0)
+    return inside or best < dist or _inside_cw(p, rect)
+
+
+def _inside_cw(p, rect) -> bool:
+    c = [(rect[(k + 1) % 4][0] - rect[k][0]) * (p[1] - rect[k][1]) - (rect[(k + 1) % 4][1] - rect[k][1])
+         * (p[0] - rect[k][0]) for k in range(4)]
+    return all(v <= 0 for v in c)
+
+
+__all__ = ["ROOM_KINDS", "kinect_viewpoints", "random_room"]

@@ -1,0 +1,587 @@
+"""Sensor-model components: each one maps a float64 depth map (metres, 0 = missing) to a new one.
+
+Every component is a frozen dataclass with a ``kind`` and a ``__call__(z, ctx)``; presets
+(:mod:`synthrgbd.sensor.presets`) chain them. Components never write into the array they are given,
+draw all randomness from ``ctx.rng`` (a ``numpy.random.Generator``) and are vectorised with numpy /
+OpenCV. Constants and their sources are documented in docs/sensor.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import ClassVar
+
+import cv2
+import numpy as np
+
+from ..camera import Intrinsics
+from ..errors import InputError
+from . import kinect
+
+
+class Context:
+    """What a component may read besides the depth: the generator, the camera and the normals.
+
+    The angle of incidence is computed once per ``apply`` from the given normals, or, when none were
+    given, from the *input* depth (so that noise added by earlier components does not feed back).
+    """
+
+    def __init__(self, rng: np.random.Generator, camera: Intrinsics, normals: np.ndarray | None,
+                 depth_in: np.ndarray) -> None:
+        self.rng = rng
+        self.camera = camera
+        self.normals = normals
+        self.depth_in = depth_in
+        self._cos: np.ndarray | None = None
+        self._rays: np.ndarray | None = None
+
+    @property
+    def rays(self) -> np.ndarray:
+        if self._rays is None:
+            self._rays = _rays(self.camera)
+        return self._rays
+
+    def cos_incidence(self) -> np.ndarray:
+        """(H, W) |cos| of the angle between the surface normal and the viewing ray (0 where unknown)."""
+        if self._cos is None:
+            n = self.normals if self.normals is not None else estimate_normals(self.depth_in, self.camera)
+            r = self.rays
+            rn = np.sqrt(np.einsum("...i,...i->...", r, r))
+            nn = np.sqrt(np.einsum("...i,...i->...", n, n))
+            dot = np.abs(np.einsum("...i,...i->...", n, r))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                c = dot / (rn * nn)
+            self._cos = np.where(np.isfinite(c), np.clip(c, 0.0, 1.0), 0.0)
+        return self._cos
+
+
+@lru_cache(maxsize=8)
+def _rays_cached(fx: float, fy: float, cx: float, cy: float, w: int, h: int) -> np.ndarray:
+    r = Intrinsics(fx, fy, cx, cy, w, h).rays()
+    r.setflags(write=False)
+    return r
+
+
+def _rays(cam: Intrinsics) -> np.ndarray:
+    return _rays_cached(cam.fx, cam.fy, cam.cx, cam.cy, int(cam.width), int(cam.height))
+
+
+def estimate_normals(depth: np.ndarray, camera: Intrinsics) -> np.ndarray:
+    """Camera-frame unit normals from a depth map by central differences of the back-projected points.
+
+    Parameters
+    ----------
+    depth : (H, W) array_like
+        z-depth in metres, 0 = missing.
+    camera : Intrinsics
+
+    Returns
+    -------
+    (H, W, 3) float64
+        Unit normals facing the camera; 0 where a pixel or one of its four neighbours is missing.
+    """
+    z = np.asarray(depth, dtype=np.float64)
+    P = _rays(camera) * z[..., None]
+    valid = z > 0
+    du = np.zeros_like(P)
+    dv = np.zeros_like(P)
+    du[:, 1:-1] = P[:, 2:] - P[:, :-2]
+    dv[1:-1] = P[2:] - P[:-2]
+    ok = np.zeros_like(valid)
+    ok[1:-1, 1:-1] = (valid[1:-1, 1:-1] & valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1]
+                      & valid[:-2, 1:-1])
+    n = np.cross(du, dv)
+    norm = np.sqrt(np.einsum("...i,...i->...", n, n))
+    ok &= norm > 0
+    n = np.where(ok[..., None], n / np.where(norm > 0, norm, 1.0)[..., None], 0.0)
+    # face the camera: n . P < 0
+    flip = np.einsum("...i,...i->...", n, P) > 0
+    return np.where(flip[..., None], -n, n)
+
+
+def _check(cond: bool, kind: str, field: str, expected: str, value) -> None:
+    if not cond:
+        raise InputError(f"sensor component {kind!r}: parameter {field!r} must be {expected}, got {value!r}")
+
+
+class Component:
+    """Base class: ``__call__(z, ctx) -> z`` with float64 depth, 0 = missing."""
+
+    kind: ClassVar[str] = "component"
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+# ----------------------------------------------------------------------------------------- geometry
+@dataclass(frozen=True)
+class RangeClip(Component):
+    """Depths outside ``[z_min, z_max]`` metres become missing (the sensor's working range)."""
+
+    z_min: float = kinect.Z_MIN
+    z_max: float = kinect.Z_MAX
+    kind: ClassVar[str] = "range_clip"
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.z_min < self.z_max, self.kind, "z_min/z_max", "0 <= z_min < z_max",
+               (self.z_min, self.z_max))
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        return np.where((z >= self.z_min) & (z <= self.z_max), z, 0.0)
+
+
+@dataclass(frozen=True)
+class DisparityLattice:
+    """The Kinect disparity lattice: ``raw = round(raw_offset - subpixel * d)``, ``d = f*b / z`` px.
+
+    With the NYU constants (f*b = 43.9125 px*m, 8 steps per pixel, offset 1092.5) depth levels are
+    ``z = 351.3 / (1092.5 - raw)``, the NYU toolbox conversion. Raw codes outside ``[0, raw_max]``
+    (11 bits, 2047 = invalid) are missing.
+    """
+
+    focal_baseline: float = kinect.FOCAL_BASELINE
+    subpixel: int = kinect.SUBPIXEL_STEPS
+    raw_offset: float = kinect.NYU_DEPTH_PARAM2
+    raw_max: int = kinect.RAW_INVALID - 1
+
+    def check(self, kind: str) -> None:
+        _check(self.focal_baseline > 0, kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+        _check(self.subpixel >= 1, kind, "subpixel", ">= 1", self.subpixel)
+        _check(self.raw_max >= 1, kind, "raw_max", ">= 1", self.raw_max)
+
+    def quantize_disparity(self, d: np.ndarray) -> np.ndarray:
+        """Disparity (px, 0 = missing) -> depth on the lattice (m, 0 = missing)."""
+        raw = np.rint(self.raw_offset - self.subpixel * d)
+        ok = (d > 0) & (raw >= 0) & (raw <= self.raw_max) & (raw < self.raw_offset)
+        den = np.where(ok, self.raw_offset - raw, 1.0)
+        return np.where(ok, self.focal_baseline * self.subpixel / den, 0.0)
+
+
+@dataclass(frozen=True)
+class Quantize(Component):
+    """Snap depth to the Kinect disparity lattice (1/8-pixel disparity steps)."""
+
+    lattice: DisparityLattice = DisparityLattice()
+    kind: ClassVar[str] = "quantize"
+
+    def __post_init__(self) -> None:
+        self.lattice.check(self.kind)
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        d = kinect.depth_to_disparity(z, self.lattice.focal_baseline)
+        return self.lattice.quantize_disparity(d)
+
+
+# -------------------------------------------------------------------------------------------- noise
+@dataclass(frozen=True)
+class LowResDisparityNoise(Component):
+    """Gupta et al. 2014: white Gaussian noise drawn on a grid ``factor`` times the frame size,
+    upsampled bilinearly and added to the disparity (px). ``sigma_px`` is the standard deviation of
+    the low-resolution samples; bilinear interpolation lowers the per-pixel standard deviation to about
+    2/3 of it on average (between the samples)."""
+
+    sigma_px: float = 0.0
+    factor: float = 0.25
+    focal_baseline: float = kinect.FOCAL_BASELINE
+    kind: ClassVar[str] = "lowres_disparity_noise"
+
+    def __post_init__(self) -> None:
+        _check(self.sigma_px >= 0, self.kind, "sigma_px", ">= 0", self.sigma_px)
+        _check(0 < self.factor <= 1, self.kind, "factor", "in (0, 1]", self.factor)
+        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+
+    def field(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+        """The upsampled noise field (H, W) in disparity pixels."""
+        H, W = shape
+        h, w = max(1, round(H * self.factor)), max(1, round(W * self.factor))
+        low = rng.standard_normal((h, w), dtype=np.float32) * np.float32(self.sigma_px)
+        if (h, w) == (H, W):
+            return low.astype(np.float64)
+        return cv2.resize(low, (W, H), interpolation=cv2.INTER_LINEAR).astype(np.float64)
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        noise = self.field(z.shape, ctx.rng)
+        d = kinect.depth_to_disparity(z, self.focal_baseline) + noise
+        return _disp_to_depth_keep_missing(d, z, self.focal_baseline)
+
+
+@dataclass(frozen=True)
+class DisparityNoise(Component):
+    """Per-pixel white Gaussian noise on the disparity (px); Handa et al. 2014 use 1/6 of a 1/8-px
+    step (``sigma_px = 1/48``)."""
+
+    sigma_px: float = 1.0 / 48.0
+    focal_baseline: float = kinect.FOCAL_BASELINE
+    kind: ClassVar[str] = "disparity_noise"
+
+    def __post_init__(self) -> None:
+        _check(self.sigma_px >= 0, self.kind, "sigma_px", ">= 0", self.sigma_px)
+        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        noise = ctx.rng.standard_normal(z.shape, dtype=np.float32).astype(np.float64) * self.sigma_px
+        d = kinect.depth_to_disparity(z, self.focal_baseline) + noise
+        return _disp_to_depth_keep_missing(d, z, self.focal_baseline)
+
+
+@dataclass(frozen=True)
+class CorrelatedNoise(Component):
+    """Low-frequency noise: a Gaussian random field with correlation length ``length_px`` (the
+    standard deviation of its Gaussian kernel, in pixels) and per-pixel standard deviation
+    ``sigma_px``, added to the disparity (px). Computed on a grid ``length_px / 2`` times coarser and
+    upsampled bilinearly, which keeps it cheap and changes the field negligibly."""
+
+    sigma_px: float = 0.05
+    length_px: float = 40.0
+    focal_baseline: float = kinect.FOCAL_BASELINE
+    kind: ClassVar[str] = "correlated_noise"
+
+    def __post_init__(self) -> None:
+        _check(self.sigma_px >= 0, self.kind, "sigma_px", ">= 0", self.sigma_px)
+        _check(self.length_px >= 0.5, self.kind, "length_px", ">= 0.5", self.length_px)
+        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+
+    def field(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+        H, W = shape
+        step = max(1.0, self.length_px / 2.0)
+        h, w = max(1, int(np.ceil(H / step))), max(1, int(np.ceil(W / step)))
+        s = self.length_px / step  # kernel sigma on the coarse grid
+        # pad so that the blur sees no border, then crop
+        pad = int(np.ceil(3 * s))
+        white = rng.standard_normal((h + 2 * pad, w + 2 * pad), dtype=np.float32)
+        k = 2 * pad + 1
+        smooth = cv2.GaussianBlur(white, (k, k), s, borderType=cv2.BORDER_REFLECT)[pad:pad + h, pad:pad + w]
+        # a unit white field blurred by a 2-D Gaussian of std s has std 1 / (2 sqrt(pi) s)
+        smooth = smooth * np.float32(self.sigma_px * 2.0 * np.sqrt(np.pi) * s)
+        if (h, w) == (H, W):
+            return smooth.astype(np.float64)
+        # align the coarse grid's cells with blocks of `step` pixels
+        up = cv2.resize(smooth, (int(round(w * step)), int(round(h * step))), interpolation=cv2.INTER_LINEAR)
+        return up[:H, :W].astype(np.float64)
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        d = kinect.depth_to_disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng)
+        return _disp_to_depth_keep_missing(d, z, self.focal_baseline)
+
+
+@dataclass(frozen=True)
+class AxialNoise(Component):
+    """Nguyen, Izadi & Lovell 2012 axial noise: per-pixel Gaussian depth noise with
+    ``sigma_z = a + b (z - z0)^2`` m, plus ``c / sqrt(z) * theta^2 / (pi/2 - theta)^2`` where the
+    angle of incidence theta exceeds ``angle_threshold_deg`` (60 degrees in the paper)."""
+
+    a: float = 0.0012
+    b: float = 0.0019
+    z0: float = 0.4
+    c: float = 0.0001
+    angle_threshold_deg: float = 60.0
+    kind: ClassVar[str] = "axial_noise"
+
+    def __post_init__(self) -> None:
+        for f in ("a", "b", "c"):
+            _check(getattr(self, f) >= 0, self.kind, f, ">= 0", getattr(self, f))
+        _check(0 <= self.angle_threshold_deg <= 90, self.kind, "angle_threshold_deg", "in [0, 90]",
+               self.angle_threshold_deg)
+
+    def sigma(self, z: np.ndarray, theta: np.ndarray | None) -> np.ndarray:
+        """sigma_z (m) for depth ``z`` (m) and incidence ``theta`` (rad, or None for no angle term)."""
+        s = self.a + self.b * (z - self.z0) ** 2
+        if theta is not None and self.c > 0:
+            th = np.minimum(theta, np.radians(89.0))  # the term diverges at grazing incidence
+            with np.errstate(divide="ignore", invalid="ignore"):
+                term = self.c / np.sqrt(np.maximum(z, 1e-6)) * th ** 2 / (np.pi / 2 - th) ** 2
+            s = s + np.where(th > np.radians(self.angle_threshold_deg), term, 0.0)
+        return s
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        theta = np.arccos(ctx.cos_incidence()) if self.c > 0 else None
+        noise = ctx.rng.standard_normal(z.shape, dtype=np.float32).astype(np.float64)
+        out = z + noise * self.sigma(z, theta)
+        return np.where((z > 0) & (out > 0), out, 0.0)
+
+
+@dataclass(frozen=True)
+class LateralNoise(Component):
+    """Gaussian lateral pixel shifts with bilinear resampling (Handa et al. 2014: ``sigma = 0.5`` px).
+    With ``angle_coeff > 0`` the shift grows with the incidence angle as in Nguyen et al. 2012,
+    ``sigma = sigma_px + angle_coeff * theta / (pi/2 - theta)`` (0.8 px and 0.035 there).
+
+    Where a bilinear footprint touches a missing pixel the nearest sample is taken instead, so holes
+    do not bleed into fake near depths."""
+
+    sigma_px: float = 0.5
+    angle_coeff: float = 0.0
+    kind: ClassVar[str] = "lateral_noise"
+
+    def __post_init__(self) -> None:
+        _check(self.sigma_px >= 0, self.kind, "sigma_px", ">= 0", self.sigma_px)
+        _check(self.angle_coeff >= 0, self.kind, "angle_coeff", ">= 0", self.angle_coeff)
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        H, W = z.shape
+        shifts = ctx.rng.standard_normal((2, H, W), dtype=np.float32)
+        sigma: np.ndarray | float = self.sigma_px
+        if self.angle_coeff > 0:
+            th = np.minimum(np.arccos(ctx.cos_incidence()), np.radians(85.0))
+            sigma = (self.sigma_px + self.angle_coeff * th / (np.pi / 2 - th)).astype(np.float32)
+        u = np.arange(W, dtype=np.float32)[None, :]
+        v = np.arange(H, dtype=np.float32)[:, None]
+        mx = np.clip(u + shifts[0] * sigma, 0, W - 1).astype(np.float32)
+        my = np.clip(v + shifts[1] * sigma, 0, H - 1).astype(np.float32)
+        z32 = z.astype(np.float32)
+        lin = cv2.remap(z32, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        wgt = cv2.remap((z32 > 0).astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        near = cv2.remap(z32, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        return np.where(wgt > 0.9999, lin, near).astype(np.float64)
+
+
+# ------------------------------------------------------------------------------------------ dropout
+@dataclass(frozen=True)
+class ProjectorShadow(Component):
+    """Pixels the IR projector cannot see become missing.
+
+    The projector sits at ``baseline`` (metres, camera frame; default 7.5 cm along +x) with the
+    camera's orientation and intrinsics. Every valid pixel is back-projected, projected into the
+    projector and z-buffered there (nearest projector pixel); a point farther than the nearest one
+    in its projector pixel by more than ``tolerance`` (relative) is in shadow. With a +x baseline the
+    shadow lies on the -x (left) side of a foreground object, ``f b (1/z_near - 1/z_far)`` px wide.
+    """
+
+    baseline: tuple[float, float, float] = (kinect.BASELINE_M, 0.0, 0.0)
+    tolerance: float = 0.02
+    kind: ClassVar[str] = "projector_shadow"
+
+    def __post_init__(self) -> None:
+        b = tuple(float(x) for x in self.baseline)
+        _check(len(b) == 3 and all(np.isfinite(b)), self.kind, "baseline", "3 finite numbers (m)",
+               self.baseline)
+        object.__setattr__(self, "baseline", b)
+        _check(self.tolerance >= 0, self.kind, "tolerance", ">= 0", self.tolerance)
+
+    def lit(self, z: np.ndarray, camera: Intrinsics, rays: np.ndarray) -> np.ndarray:
+        """(H, W) bool: True where the projector sees the surface point (False on missing pixels)."""
+        valid = z > 0
+        idx = np.flatnonzero(valid)
+        lit = np.zeros(z.size, dtype=bool)
+        if idx.size == 0:
+            return lit.reshape(z.shape)
+        P = rays.reshape(-1, 3)[idx] * z.reshape(-1)[idx, None]
+        Q = P - np.asarray(self.baseline)
+        qz = Q[:, 2]
+        front = qz > 1e-9
+        safe = np.where(front, qz, 1.0)
+        iu = np.rint(camera.fx * Q[:, 0] / safe + camera.cx).astype(np.int64)
+        iv = np.rint(camera.fy * Q[:, 1] / safe + camera.cy).astype(np.int64)
+        # points far outside the projector's image cannot occlude anything we test: leave them lit
+        ok = (front & (iu >= -camera.width) & (iu < 2 * camera.width)
+              & (iv >= -camera.height) & (iv < 2 * camera.height))
+        if not ok.any():
+            lit[idx] = True
+            return lit.reshape(z.shape)
+        iu0, iv0 = int(iu[ok].min()), int(iv[ok].min())
+        nu = int(iu[ok].max()) - iu0 + 1
+        nv = int(iv[ok].max()) - iv0 + 1
+        bins = (iv - iv0) * nu + (iu - iu0)
+        zbuf = np.full(nu * nv, np.inf)
+        np.minimum.at(zbuf, bins[ok], qz[ok])
+        seen = ~ok
+        seen[ok] = qz[ok] <= zbuf[bins[ok]] * (1.0 + self.tolerance)
+        lit[idx] = seen
+        return lit.reshape(z.shape)
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        return np.where(self.lit(z, ctx.camera, ctx.rays), z, 0.0)
+
+
+@dataclass(frozen=True)
+class GrazingDropout(Component):
+    """Dropout at grazing incidence: probability 0 below ``start_deg``, rising linearly to 1 at
+    ``end_deg`` (angle between the surface normal and the viewing ray). Uses the given normals, or
+    normals estimated from the input depth."""
+
+    start_deg: float = 75.0
+    end_deg: float = 85.0
+    kind: ClassVar[str] = "grazing_dropout"
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.start_deg <= self.end_deg <= 90, self.kind, "start_deg/end_deg",
+               "0 <= start_deg <= end_deg <= 90", (self.start_deg, self.end_deg))
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        theta = np.degrees(np.arccos(ctx.cos_incidence()))
+        span = max(self.end_deg - self.start_deg, 1e-9)
+        p = np.clip((theta - self.start_deg) / span, 0.0, 1.0)
+        drop = ctx.rng.random(z.shape, dtype=np.float32) < p
+        return np.where(drop, 0.0, z)
+
+
+@dataclass(frozen=True)
+class EdgeDropout(Component):
+    """Dropout along depth discontinuities: pixels within ``width_px`` of a jump larger than
+    ``threshold`` (relative to the depth) are dropped with ``probability``."""
+
+    threshold: float = 0.05
+    width_px: int = 1
+    probability: float = 0.5
+    kind: ClassVar[str] = "edge_dropout"
+
+    def __post_init__(self) -> None:
+        _check(self.threshold > 0, self.kind, "threshold", "> 0", self.threshold)
+        _check(int(self.width_px) == self.width_px and self.width_px >= 1, self.kind, "width_px",
+               "an integer >= 1", self.width_px)
+        _check(0 <= self.probability <= 1, self.kind, "probability", "in [0, 1]", self.probability)
+
+    def edges(self, z: np.ndarray) -> np.ndarray:
+        """(H, W) bool mask of the pixels near a depth jump (missing neighbours are ignored)."""
+        z32 = z.astype(np.float32)
+        valid = z32 > 0
+        k = np.ones((3, 3), np.uint8)
+        zmax = cv2.dilate(z32, k, borderType=cv2.BORDER_REPLICATE)
+        zmin = cv2.erode(np.where(valid, z32, np.float32(np.inf)), k, borderType=cv2.BORDER_REPLICATE)
+        jump = valid & (zmax - zmin > self.threshold * z32)
+        if self.width_px > 1:
+            kw = np.ones((2 * self.width_px - 1, 2 * self.width_px - 1), np.uint8)
+            jump = cv2.dilate(jump.astype(np.uint8), kw).astype(bool) & valid
+        return jump
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        drop = self.edges(z) & (ctx.rng.random(z.shape, dtype=np.float32) < self.probability)
+        return np.where(drop, 0.0, z)
+
+
+# ------------------------------------------------------------------------------ Handa dot windows
+@lru_cache(maxsize=4)
+def dot_pattern(shape: tuple[int, int], density: float, seed: int) -> np.ndarray:
+    """The projector's fixed dot pattern: a reproducible random binary image (bool, read-only).
+
+    The real Kinect pattern (the image ``kinect-pattern_3x3.png`` that simkinect reads) does not ship
+    here; a pattern with the same role is drawn from ``seed``. It is a property of the sensor, not of
+    a frame, so it does not come from the per-frame generator.
+    """
+    pat = np.random.default_rng(seed).random(shape) < density
+    pat.setflags(write=False)
+    return pat
+
+
+_WIN = 9
+_HALF = _WIN // 2
+
+
+@lru_cache(maxsize=4)
+def _dot_pairs(shape: tuple[int, int], density: float, seed: int):
+    """For every dot that can be a window centre, its dot neighbours in the 9x9 window and the
+    simkinect distance weight ``1 / (1.44 r^2)`` (1 at the centre)."""
+    H, W = shape
+    pat = dot_pattern(shape, density, seed)
+    centre_ok = np.zeros(shape, dtype=bool)
+    # simkinect's window loop: top-left corners r in [0, H - 9), so centres in [4, H - 6]
+    centre_ok[_HALF:H - _WIN + _HALF, _HALF:W - _WIN + _HALF] = True
+    centres = pat & centre_ok
+    ci, ni, wt = [], [], []
+    for dy in range(-_HALF, _HALF + 1):
+        for dx in range(-_HALF, _HALF + 1):
+            # centre c, neighbour c + (dy, dx) must be a dot (inside the image, guaranteed by centre_ok)
+            nb = np.zeros(shape, dtype=bool)
+            ys = slice(max(0, -dy), H - max(0, dy))
+            xs = slice(max(0, -dx), W - max(0, dx))
+            yd = slice(max(0, dy), H - max(0, -dy))
+            xd = slice(max(0, dx), W - max(0, -dx))
+            nb[ys, xs] = pat[yd, xd]
+            c = np.flatnonzero(centres & nb)
+            r2 = dy * dy + dx * dx
+            ci.append(c)
+            ni.append(c + dy * W + dx)
+            wt.append(np.full(c.size, 1.0 if r2 == 0 else 1.0 / (r2 * 1.2 ** 2)))
+    out = (np.concatenate(ci), np.concatenate(ni), np.concatenate(wt), np.flatnonzero(centres))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _fill_offsets() -> list[tuple[int, int]]:
+    # simkinect fills r^2 <= 9 around an accepted centre, the nearest centre winning (weight
+    # 1/(1+r^2)), ties going to the centre met first in raster order, i.e. the largest offset.
+    offs = [(dy, dx) for dy in range(-3, 4) for dx in range(-3, 4) if dy * dy + dx * dx <= 9]
+    return sorted(offs, key=lambda o: (o[0] ** 2 + o[1] ** 2, -o[0], -o[1]))
+
+
+_FILL = _fill_offsets()
+
+
+@dataclass(frozen=True)
+class DotWindowFilter(Component):
+    """Handa et al. 2014 (simkinect ``filterDisp``) 9x9 dot-window test, dropout and fill, vectorised.
+
+    For every projector dot (window centre) whose disparity is valid: if more than ``1/valid_ratio``
+    of the window's dots have a valid disparity, and more than that share are inliers
+    (``|d - mean| * w(r) < inlier_px`` with ``w = 1 / (1.44 r^2)``), the centre's disparity is kept
+    and spread to the pixels within radius 3; every pixel takes its nearest accepted centre, all
+    others become missing. ``dot_density`` and ``dot_seed`` make the (fixed) dot pattern."""
+
+    inlier_px: float = 0.1
+    valid_ratio: float = 1.2
+    dot_density: float = 0.1
+    dot_seed: int = 2014
+    focal_baseline: float = kinect.FOCAL_BASELINE
+    kind: ClassVar[str] = "dot_window"
+
+    def __post_init__(self) -> None:
+        _check(self.inlier_px > 0, self.kind, "inlier_px", "> 0", self.inlier_px)
+        _check(self.valid_ratio >= 1, self.kind, "valid_ratio", ">= 1", self.valid_ratio)
+        _check(0 < self.dot_density <= 1, self.kind, "dot_density", "in (0, 1]", self.dot_density)
+        _check(int(self.dot_seed) == self.dot_seed and self.dot_seed >= 0, self.kind, "dot_seed",
+               "an integer >= 0", self.dot_seed)
+        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+
+    def filter_disparity(self, d: np.ndarray) -> np.ndarray:
+        """Disparity (px, 0 = missing) -> filtered disparity (0 = missing)."""
+        H, W = d.shape
+        out = np.zeros((H, W), dtype=np.float64)
+        if H < _WIN + 1 or W < _WIN + 1:
+            return out
+        key = ((H, W), float(self.dot_density), int(self.dot_seed))
+        pat = dot_pattern(*key)
+        ci, ni, wt, centres = _dot_pairs(*key)
+        valid = d > 0
+        vf = valid.astype(np.float32)
+        box = dict(ksize=(_WIN, _WIN), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        n_dots = cv2.boxFilter(pat.astype(np.float32), -1, **box).reshape(-1)
+        n_valid_dots = cv2.boxFilter(vf * pat, -1, **box).reshape(-1)
+        n_valid = cv2.boxFilter(vf, -1, **box).reshape(-1)
+        s_valid = cv2.boxFilter(np.where(valid, d, 0.0), -1, **box).reshape(-1)
+        dflat = d.reshape(-1)
+        vflat = valid.reshape(-1)
+        thresh = n_dots / self.valid_ratio
+        cand = np.zeros(H * W, dtype=bool)
+        cand[centres] = vflat[centres] & (n_valid_dots[centres] > thresh[centres])
+        sel = cand[ci]
+        c_s, n_s = ci[sel], ni[sel]
+        mean = s_valid[c_s] / np.maximum(n_valid[c_s], 1.0)
+        good = vflat[n_s] & (np.abs(dflat[n_s] - mean) * wt[sel] < self.inlier_px)
+        count = np.bincount(c_s, weights=good, minlength=H * W)
+        accepted = cand & (count > thresh)
+        val = np.where(accepted, dflat, 0.0).reshape(H, W)
+        pad = np.pad(val, 3)
+        for dy, dx in _FILL:
+            src = pad[3 - dy:3 - dy + H, 3 - dx:3 - dx + W]  # value of the centre at p - (dy, dx)
+            np.copyto(out, src, where=(out == 0))
+        return out
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        d = self.filter_disparity(kinect.depth_to_disparity(z, self.focal_baseline))
+        return kinect.disparity_to_depth(d, self.focal_baseline)
+
+
+# -------------------------------------------------------------------------------------------- utils
+def _disp_to_depth_keep_missing(d: np.ndarray, z_in: np.ndarray, fb: float) -> np.ndarray:
+    """Back to depth; pixels missing on input stay missing, non-positive disparities become missing."""
+    ok = (z_in > 0) & (d > 0)
+    return np.where(ok, fb / np.where(ok, d, 1.0), 0.0)
+
+
+__all__ = [
+    "AxialNoise", "Component", "Context", "CorrelatedNoise", "DisparityLattice", "DisparityNoise",
+    "DotWindowFilter", "EdgeDropout", "GrazingDropout", "LateralNoise", "LowResDisparityNoise",
+    "ProjectorShadow", "Quantize", "RangeClip", "dot_pattern", "estimate_normals",
+]

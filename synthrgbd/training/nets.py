@@ -1,0 +1,120 @@
+"""The networks: AlexNet (as in the paper) and a small network for CPU runs, both exposing
+pool5 / fc6 / fc7 (after ReLU) for the SVM stage. Imports torch."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from ..errors import InputError
+
+log = logging.getLogger("synthrgbd.training")
+
+ARCHS = {"alexnet": 227, "small": 64}  # name -> native input size
+LAYERS = ("pool5", "fc6", "fc7")
+
+
+class RCNNNet(nn.Module):
+    """``body`` (convolutions up to pool5) -> fc6 -> ReLU -> dropout -> fc7 -> ReLU -> dropout -> cls.
+
+    ``cls`` has ``num_classes + 1`` outputs (0 = background).
+    """
+
+    def __init__(self, body: nn.Module, pool5_dim: int, fc_dim: int, num_classes: int, arch: str,
+                 input_size: int, dropout: float = 0.5) -> None:
+        super().__init__()
+        self.arch, self.input_size, self.num_classes = arch, input_size, num_classes
+        self.body = body
+        self.fc6 = nn.Linear(pool5_dim, fc_dim)
+        self.fc7 = nn.Linear(fc_dim, fc_dim)
+        self.cls = nn.Linear(fc_dim, num_classes + 1)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        p5 = torch.flatten(self.body(x), 1)
+        f6 = self.drop(torch.relu(self.fc6(p5)))
+        f7 = self.drop(torch.relu(self.fc7(f6)))
+        return self.cls(f7)
+
+    @torch.no_grad()
+    def extract(self, x: torch.Tensor, layer: str = "fc6") -> torch.Tensor:
+        """Features of ``layer`` (pool5, fc6 or fc7, after ReLU) with dropout off."""
+        if layer not in LAYERS:
+            raise InputError(f"unknown feature layer {layer!r}: expected one of {', '.join(LAYERS)}")
+        p5 = torch.flatten(self.body(x), 1)
+        if layer == "pool5":
+            return p5
+        f6 = torch.relu(self.fc6(p5))
+        return f6 if layer == "fc6" else torch.relu(self.fc7(f6))
+
+
+def _small_body() -> tuple[nn.Module, int]:
+    body = nn.Sequential(
+        nn.Conv2d(3, 32, 5, padding=2), nn.ReLU(inplace=True), nn.MaxPool2d(2),   # 64 -> 32
+        nn.Conv2d(32, 64, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 32 -> 16
+        nn.Conv2d(64, 96, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 16 -> 8
+        nn.Conv2d(96, 128, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 8 -> 4
+    )
+    return body, 128 * 4 * 4
+
+
+def _load_alexnet_imagenet(weights: str | None):
+    """The ImageNet state dict from a local path or torchvision's cache, or None (with the reason)."""
+    from torchvision.models import AlexNet_Weights
+
+    if weights in (None, "none", "random"):
+        return None, "random initialisation (weights=none)"
+    if weights not in ("imagenet", "auto"):
+        p = Path(weights)
+        if not p.is_file():
+            raise InputError(f"weights file {p} does not exist (expected a torchvision AlexNet state dict, "
+                             "'imagenet' or 'none')")
+        return torch.load(p, map_location="cpu", weights_only=True), f"ImageNet weights from {p}"
+    w = AlexNet_Weights.IMAGENET1K_V1
+    cache = Path(torch.hub.get_dir()) / "checkpoints" / Path(w.url).name
+    if not cache.is_file():
+        return None, f"random initialisation: torchvision's ImageNet AlexNet weights are not on disk ({cache})"
+    return torch.load(cache, map_location="cpu", weights_only=True), f"ImageNet weights from {cache}"
+
+
+def build_network(arch: str, num_classes: int, weights: str | None = "auto", dropout: float = 0.5) -> RCNNNet:
+    """Build ``alexnet`` or ``small`` with ``num_classes`` foreground classes.
+
+    Parameters
+    ----------
+    arch : str
+        ``alexnet`` (torchvision's, 227 x 227 input; ImageNet weights when torchvision has them
+        locally or ``weights`` names a state-dict file) or ``small`` (64 x 64 input, random init).
+    num_classes : int
+        Foreground classes; the classifier gets one more output for background.
+    weights : str, optional
+        ``auto``/``imagenet`` (local torchvision cache), a path, or ``none``.
+
+    Returns
+    -------
+    RCNNNet
+    """
+    if arch not in ARCHS:
+        raise InputError(f"unknown network {arch!r}: expected one of {', '.join(ARCHS)}")
+    if num_classes < 1:
+        raise InputError(f"num_classes must be >= 1, got {num_classes}")
+    if arch == "small":
+        body, dim = _small_body()
+        net = RCNNNet(body, dim, 256, num_classes, arch, ARCHS[arch], dropout)
+        log.info("network small: random initialisation")
+        return net
+    from torchvision.models import alexnet
+
+    tv = alexnet(weights=None)
+    state, how = _load_alexnet_imagenet(weights)
+    if state is not None:
+        tv.load_state_dict(state)
+    body = nn.Sequential(tv.features, tv.avgpool)
+    net = RCNNNet(body, 256 * 6 * 6, 4096, num_classes, arch, ARCHS[arch], dropout)
+    net.fc6.load_state_dict(tv.classifier[1].state_dict())
+    net.fc7.load_state_dict(tv.classifier[4].state_dict())
+    log.info("network alexnet: %s", how)
+    return net

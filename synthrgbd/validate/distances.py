@@ -1,0 +1,132 @@
+"""Distances between the statistics of a real frame and of a simulated one (0 = identical).
+
+=====================  ====================================================================
+statistic              distance (and why)
+=====================  ====================================================================
+``level_spacing``      relative error ``|s - r| / r`` of the overall spacing: one physical
+                       constant (1/(8fb)), so "x % off" is the readable measure; 1.0 when the
+                       simulation has no repeated depth levels at all.
+``noise``              mean over common depth bins of ``|ln(sigma_sim / sigma_real)|`` (a
+                       symmetric relative error): sigma spans an order of magnitude over depth,
+                       the log ratio weighs every bin alike and penalises 2x too much as much
+                       as 2x too little. Sigmas are floored at 1 micrometre.
+``missing``            absolute difference of the overall missing fractions.
+``missing_vs_depth``,  mean absolute difference of the per-bin missing fractions, weighted by
+``missing_vs_edge``,   the pixels per bin (the bins come from one clean surface, so they are the
+``missing_vs_angle``   same pixels in both frames).
+``autocorr``           mean absolute difference of the residual autocorrelation coefficients
+                       over lags 1..8 and both directions (coefficients already lie in [-1, 1]).
+``gradient``           Wasserstein-1 distance between the ``dz/z^2`` distributions (mm/m^2):
+                       a quantized frame concentrates on the lattice (0, +-2.85, ...) and a
+                       clean one near 0; KS would saturate near 1 for any such pair, W1 says
+                       how far the mass must move.
+=====================  ====================================================================
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .stats import FrameStatistics
+
+STATISTICS = ("level_spacing", "noise", "missing", "missing_vs_depth", "missing_vs_edge", "missing_vs_angle",
+              "autocorr", "gradient")
+NOISE_FLOOR_MM = 1e-3
+
+
+def _arr(x) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in x], dtype=np.float64)
+
+
+def _weighted_curve_diff(real: dict, sim: dict) -> float:
+    r, s = _arr(real["fraction"]), _arr(sim["fraction"])
+    w = np.asarray(real["pixels"], dtype=np.float64)
+    ok = np.isfinite(r) & np.isfinite(s) & (w > 0)
+    if not ok.any():
+        return float("nan")
+    return float(np.sum(w[ok] * np.abs(r[ok] - s[ok])) / np.sum(w[ok]))
+
+
+def statistic_distances(real: FrameStatistics, sim: FrameStatistics) -> dict[str, float]:
+    """Distance per statistic between a real frame's and a simulated frame's statistics.
+
+    Parameters
+    ----------
+    real, sim : FrameStatistics
+        From :func:`~synthrgbd.validate.stats.compute_statistics`, with the same clean surface.
+
+    Returns
+    -------
+    dict
+        One float per name in :data:`STATISTICS` (NaN where the real frame lacks the statistic).
+    """
+    from scipy.stats import wasserstein_distance
+
+    out: dict[str, float] = {}
+    r_ls, s_ls = real.level_spacing["overall"], sim.level_spacing["overall"]
+    if not np.isfinite(r_ls) or r_ls <= 0:
+        out["level_spacing"] = float("nan")
+    elif not np.isfinite(s_ls):
+        out["level_spacing"] = 1.0
+    else:
+        out["level_spacing"] = float(abs(s_ls - r_ls) / r_ls)
+
+    rn, sn = _arr(real.noise["sigma_mm"]), _arr(sim.noise["sigma_mm"])
+    ok = np.isfinite(rn)
+    if not ok.any():
+        out["noise"] = float("nan")
+    else:
+        # A bin the simulation cannot fit at all (too few valid tiles) counts as noise-free.
+        sn = np.where(np.isfinite(sn), sn, 0.0)
+        out["noise"] = float(np.mean(np.abs(np.log(np.maximum(sn[ok], NOISE_FLOOR_MM)
+                                                    / np.maximum(rn[ok], NOISE_FLOOR_MM)))))
+
+    out["missing"] = float(abs(sim.missing["overall"] - real.missing["overall"]))
+    out["missing_vs_depth"] = _weighted_curve_diff(real.missing["vs_depth"], sim.missing["vs_depth"])
+    out["missing_vs_edge"] = _weighted_curve_diff(real.missing["vs_edge_distance"],
+                                                  sim.missing["vs_edge_distance"])
+    out["missing_vs_angle"] = _weighted_curve_diff(real.missing["vs_angle"], sim.missing["vs_angle"])
+
+    diffs = []
+    for key in ("horizontal", "vertical"):
+        a, b = _arr(real.autocorr[key]), _arr(sim.autocorr[key])
+        ok = np.isfinite(a)
+        # No residual pairs in the simulation (nothing fitted) counts as uncorrelated.
+        diffs.append(np.abs(a[ok] - np.where(np.isfinite(b[ok]), b[ok], 0.0)))
+    d = np.concatenate(diffs)
+    out["autocorr"] = float(d.mean()) if d.size else float("nan")
+
+    if real.gradient_samples.size and sim.gradient_samples.size:
+        out["gradient"] = float(wasserstein_distance(real.gradient_samples, sim.gradient_samples))
+    else:
+        out["gradient"] = float("nan")
+    return out
+
+
+def rank_models(table: dict[str, dict[str, float]]) -> dict[str, dict[str, int]]:
+    """Rank models per statistic (1 = closest to the real data; NaN distances rank last; ties share
+    the worse rank, so a tie for last is still last).
+
+    Parameters
+    ----------
+    table : dict
+        model name -> statistic -> distance.
+
+    Returns
+    -------
+    dict
+        model name -> statistic -> rank, plus ``mean_rank``.
+    """
+    names = list(table)
+    ranks: dict[str, dict[str, int]] = {n: {} for n in names}
+    stats = sorted({s for v in table.values() for s in v}, key=lambda s: STATISTICS.index(s)
+                   if s in STATISTICS else len(STATISTICS))
+    for s in stats:
+        vals = np.array([table[n].get(s, np.nan) for n in names], dtype=np.float64)
+        key = np.where(np.isfinite(vals), vals, np.inf)
+        for i, n in enumerate(names):
+            ranks[n][s] = int(np.sum(key <= key[i]))
+    for n in names:
+        r = [ranks[n][s] for s in stats]
+        ranks[n]["mean_rank"] = float(np.mean(r)) if r else float("nan")
+    return ranks
