@@ -238,33 +238,57 @@ def _solve(sums: list[np.ndarray], px=None, py=None, pz=None) -> tuple[np.ndarra
     return nx, ny, nz
 
 
+_BAND_MARGIN = 0.03  # |n.y| margin of the normals re-examined between full passes of getYDir
+
+
 def _estimate_down(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray) -> np.ndarray:
-    """getYDir.m: the downward direction from the normals, starting from the camera's +y."""
+    """getYDir.m: the downward direction from the normals, starting from the camera's +y.
+
+    Exactly the MATLAB iteration (every valid normal, 2 stages x 5 iterations), made cheap by a
+    bound: a step of y by d changes every |n.y| by at most |d|. After a full pass the normals whose
+    |n.y| lies within ``_BAND_MARGIN`` of a threshold are kept aside; while the summed steps stay under
+    the margin no other normal can change set, so later iterations re-test only those and update A by
+    the normals that moved. A full pass is made again whenever the bound no longer holds.
+    """
     ok = ~np.isnan(nx)
-    nn = np.stack([nx[ok], ny[ok], nz[ok]], axis=1)
+    if ok.all():
+        nn = np.stack([nx.ravel(), ny.ravel(), nz.ravel()], axis=0)
+    else:
+        nn = np.stack([nx[ok], ny[ok], nz[ok]], axis=0)  # (3, N): rows contiguous
     y = np.array([0.0, 1.0, 0.0])
-    if nn.shape[0] == 0:
+    if nn.shape[1] == 0:
         return y
-    # The six distinct products of each normal, so that every iteration's A is one matrix-vector
-    # product with +1 (perpendicular) / -1 (parallel) / 0 weights.
-    prods = np.stack([nn[:, 0] * nn[:, 0], nn[:, 0] * nn[:, 1], nn[:, 0] * nn[:, 2],
-                      nn[:, 1] * nn[:, 1], nn[:, 1] * nn[:, 2], nn[:, 2] * nn[:, 2]], axis=0)
+    # The six distinct entries of every n n^T: A = prods @ weights, weights +1 (perpendicular set),
+    # -1 (parallel set), 0 (neither).
+    n0, n1, n2 = nn
+    prods = np.stack([n0 * n0, n0 * n1, n0 * n2, n1 * n1, n1 * n2, n2 * n2], axis=0)
     for thresh, iters in _GRAVITY_STAGES:
         cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
-        prev = None
+        drift = np.inf
         for _ in range(iters):
-            sim = np.abs(nn @ y)
-            weights = (sim < sin_t).astype(np.float64) - (sim > cos_t)
-            if prev is not None and np.array_equal(weights, prev):
-                # The same sets give the same A, hence the same y: the rest of this stage is a no-op.
-                break
-            prev = weights
-            a = prods @ weights
+            if drift + 1e-9 >= _BAND_MARGIN:
+                sim = np.abs(y @ nn)
+                weights = (sim < sin_t).astype(np.float64) - (sim > cos_t)
+                a = prods @ weights
+                near = np.flatnonzero((np.abs(sim - cos_t) < _BAND_MARGIN)
+                                      | (np.abs(sim - sin_t) < _BAND_MARGIN))
+                band_n, band_p, band_w = nn[:, near], prods[:, near], weights[near]
+                drift = 0.0
+            else:
+                sim = np.abs(y @ band_n)
+                new_w = (sim < sin_t).astype(np.float64) - (sim > cos_t)
+                delta = new_w - band_w
+                moved = np.flatnonzero(delta)
+                if moved.size:
+                    a = a + band_p[:, moved] @ delta[moved]
+                band_w = new_w
             A = np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
             vals, vecs = np.linalg.eigh(A)
             new = vecs[:, int(np.argmin(vals))]
-            s = np.sign(y @ new)
-            y = new * (s if s != 0 else 1.0)
+            sgn = np.sign(y @ new)
+            new = new * (sgn if sgn != 0 else 1.0)
+            drift += float(np.linalg.norm(new - y))
+            y = new
     return y
 
 

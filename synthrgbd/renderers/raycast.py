@@ -8,27 +8,31 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..camera import Camera
+from ..camera import Camera, Intrinsics
 from ..scene.model import Scene
 from .base import Frame, GeometryCache
 
 
 class _Prepared:
+    """Embree scene plus per-face tables, each with a sentinel row (index F) for missed rays."""
+
     def __init__(self, geometry) -> None:
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
         self.geometry = geometry
         tris = geometry.triangles
+        F = len(tris)
         self.scene = rtcore_scene.EmbreeScene()
-        if len(tris):
+        if F:
             TriangleMesh(self.scene, tris.astype(np.float32))
         v0 = tris[:, 0]
         n = np.cross(tris[:, 1] - v0, tris[:, 2] - v0)
-        norm = np.linalg.norm(n, axis=1, keepdims=True)
-        self.normals = n / np.maximum(norm, 1e-300)
-        self.plane_d = np.einsum("ij,ij->i", self.normals, v0)
-        self.face_instance = geometry.face_instance
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        self.normals = np.vstack([n, np.zeros((1, 3))])
+        self.plane_d = np.append(np.einsum("ij,ij->i", n, v0), 0.0)
+        self.face_instance = np.append(geometry.face_instance, 0).astype(np.int32)
+        self.n_faces = F
         self.class_lut = geometry.class_lut()
 
 
@@ -39,48 +43,51 @@ class RaycastRenderer:
 
     def __init__(self) -> None:
         self._cache = GeometryCache()
-        self._rays_key = None
-        self._rays = None
+        self._rays_key: Intrinsics | None = None
 
-    def _camera_rays(self, K) -> np.ndarray:
+    def _camera_rays(self, K: Intrinsics):
         if self._rays_key != K:
-            self._rays = K.rays().reshape(-1, 3)  # z = 1: the hit distance along a ray is its z-depth
+            rays = K.rays().reshape(-1, 3)  # z = 1: the hit distance along a ray is its z-depth
+            self._rays = rays.astype(np.float32)
+            self._rx, self._ry = np.ascontiguousarray(rays[:, 0]), np.ascontiguousarray(rays[:, 1])
             self._rays_key = K
-        return self._rays
+        return self._rays, self._rx, self._ry
 
     def render(self, scene: Scene, camera: Camera) -> Frame:
         prep: _Prepared = self._cache.get(scene, _Prepared)
         K = camera.intrinsics
         H, W = K.shape
         R, t = camera.pose[:3, :3], camera.pose[:3, 3]
-        rays_cam = self._camera_rays(K)
-        dirs = rays_cam @ R.T
-        depth = np.zeros(H * W, dtype=np.float32)
-        inst = np.zeros(H * W, dtype=np.int32)
-        normals = np.zeros((H * W, 3), dtype=np.float32)
-        if len(prep.face_instance):
-            origins = np.empty(dirs.shape, dtype=np.float32)
-            origins[:] = t
-            res = prep.scene.run(origins, dirs.astype(np.float32), output=1)
-            prim = res["primID"]
-            hit = np.flatnonzero(prim >= 0)
-            f = prim[hit]
-            # per face, for this camera: the normal in the camera frame and the plane offset n.(v0 - eye)
-            n_cam = (prep.normals @ R)[f]
-            offset = (prep.plane_d - prep.normals @ t)[f]
-            # the ray of pixel i is (x_i, y_i, 1) in the camera frame
-            denom = n_cam[:, 0] * rays_cam[hit, 0] + n_cam[:, 1] * rays_cam[hit, 1] + n_cam[:, 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t_exact = offset / denom
-            t_f32 = res["tfar"][hit]
-            # grazing hits make the plane solve ill-conditioned: keep Embree's distance there
-            ok = np.abs(t_exact - t_f32) < 1e-3 * np.maximum(t_f32, 1.0)
-            depth[hit] = np.where(ok, t_exact, t_f32)
-            inst[hit] = prep.face_instance[f]
-            # face normals are unit length; flip those facing away from the camera (n . ray > 0)
-            n_cam *= np.where(denom > 0, -1.0, 1.0)[:, None]
-            normals[hit] = n_cam
-        inst = inst.reshape(H, W)
+        rays_cam, rx, ry = self._camera_rays(K)
+        if prep.n_faces == 0:
+            return Frame(np.zeros((H, W), np.float32), np.zeros((H, W), np.int32), np.zeros((H, W), np.int32),
+                         np.zeros((H, W, 3), np.float32), list(prep.geometry.instances), camera, self.name)
+        dirs = rays_cam @ R.T.astype(np.float32)
+        origins = np.empty(dirs.shape, dtype=np.float32)
+        origins[:] = t
+        res = prep.scene.run(origins, dirs, output=1)
+        face = res["primID"]
+        hit = face >= 0
+        face[~hit] = prep.n_faces  # the sentinel row
+        # per face, for this camera: the normal in the camera frame and the plane offset n.(v0 - eye)
+        n_cam = prep.normals @ R
+        offset = prep.plane_d - prep.normals[:, :3] @ t
+        nx, ny, nz = (np.take(n_cam[:, k], face) for k in range(3))
+        denom = nx * rx
+        denom += ny * ry
+        denom += nz  # n . (x, y, 1): the pixel's ray in the camera frame
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_exact = np.take(offset, face) / denom
+        t_f32 = res["tfar"]
+        # grazing hits make the plane solve ill-conditioned: keep Embree's distance there
+        ok = np.abs(t_exact - t_f32) < 1e-3 * np.maximum(t_f32, 1.0)
+        depth = np.where(hit, np.where(ok, t_exact, t_f32), 0.0).astype(np.float32)
+        # face normals are unit length; flip those facing away from the camera (n . ray > 0)
+        sign = np.where(denom > 0, np.float32(-1), np.float32(1))
+        normals = np.empty((H * W, 3), np.float32)
+        for k, nk in enumerate((nx, ny, nz)):
+            np.multiply(nk, sign, out=normals[:, k], casting="same_kind")
+        inst = np.take(prep.face_instance, face).reshape(H, W)
         return Frame(depth=depth.reshape(H, W), instance=inst, class_id=prep.class_lut[inst].astype(np.int32),
                      normals=normals.reshape(H, W, 3), instances=list(prep.geometry.instances),
                      camera=camera, renderer=self.name)

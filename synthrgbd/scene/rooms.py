@@ -32,41 +32,41 @@ ROOM_KINDS: tuple[str, ...] = ("bedroom", "living_room", "office", "kitchen", "b
 # core: placed first (in order, as many as n_objects allows); extra: weights for the rest.
 _KINDS: dict[str, dict] = {
     "bedroom": {
-        "area": (10.0, 18.0),
+        "area": (10.0, 18.0), "n": (7, 16),
         "core": ["bed", "pillow", "night-stand", "lamp", "pillow", "dresser", "door"],
-        "extra": {"night-stand": 1.0, "lamp": 1.0, "chair": 1.0, "box": 1.5, "garbage-bin": 0.7,
+        "extra": {"night-stand": 1.0, "lamp": 1.0, "chair": 1.0, "box": 0.8, "garbage-bin": 0.7,
                   "bookshelf": 0.7, "desk": 0.5, "television": 0.7, "pillow": 0.7, "monitor": 0.3},
         "styles": {"table": ("pedestal",), "lamp": ("table",)},
     },
     "living_room": {
-        "area": (14.0, 26.0),
+        "area": (14.0, 26.0), "n": (7, 18),
         "core": ["sofa", "pillow", "table", "television", "dresser", "lamp", "chair"],
         "extra": {"chair": 1.5, "bookshelf": 1.0, "table": 0.7, "box": 1.0, "pillow": 1.0,
                   "garbage-bin": 0.4, "door": 0.4, "lamp": 1.0, "sofa": 0.4},
         "styles": {"table": ("coffee", "pedestal"), "chair": ("armchair", "four_leg")},
     },
     "office": {
-        "area": (10.0, 22.0),
+        "area": (10.0, 22.0), "n": (6, 20),
         "core": ["desk", "chair", "monitor", "bookshelf", "garbage-bin", "box"],
-        "extra": {"desk": 1.0, "chair": 1.5, "monitor": 1.0, "box": 1.5, "garbage-bin": 0.5,
+        "extra": {"desk": 1.0, "chair": 1.5, "monitor": 1.0, "box": 0.8, "garbage-bin": 0.5,
                   "lamp": 0.5, "table": 0.5, "door": 0.4, "bookshelf": 0.7},
         "styles": {"chair": ("office", "four_leg"), "desk": ("four_leg", "pedestal", "panel")},
     },
     "kitchen": {
-        "area": (9.0, 18.0),
+        "area": (9.0, 18.0), "n": (6, 16),
         "core": ["counter", "sink", "table", "chair", "chair", "garbage-bin"],
         "extra": {"chair": 1.5, "counter": 0.8, "garbage-bin": 0.4, "box": 1.0, "door": 0.4,
                   "television": 0.3, "lamp": 0.3, "table": 0.3},
         "styles": {"table": ("four_leg", "pedestal"), "sink": ("vanity",), "chair": ("four_leg",)},
     },
     "bathroom": {
-        "area": (5.0, 9.0),
+        "area": (5.0, 9.0), "n": (5, 9),
         "core": ["toilet", "sink", "bathtub", "garbage-bin", "door"],
         "extra": {"box": 1.0, "garbage-bin": 0.3, "counter": 0.5, "sink": 0.5, "lamp": 0.3, "toilet": 0.2},
         "styles": {"counter": ("cabinet",), "lamp": ("table",)},
     },
     "classroom": {
-        "area": (25.0, 45.0),
+        "area": (25.0, 45.0), "n": (10, 25),
         "core": ["desk", "chair", "table", "chair", "chair", "bookshelf", "door"],
         "extra": {"chair": 3.0, "table": 1.5, "desk": 1.2, "bookshelf": 0.5, "monitor": 0.4,
                   "garbage-bin": 0.4, "box": 0.5, "television": 0.2},
@@ -84,6 +84,7 @@ _ALWAYS_SUPPORTED = {"monitor", "pillow"}  # never on the floor
 _ORDER = ["bed", "counter", "bathtub", "sofa", "bookshelf", "dresser", "desk", "toilet", "sink", "door",
           "night-stand", "table", "chair", "garbage-bin", "box", "lamp", "television", "monitor", "pillow"]
 _FILLERS = ("box", "garbage-bin", "chair")
+_CAPS = {"bed": 2, "bathtub": 1, "toilet": 2, "door": 2, "sofa": 3, "counter": 4, "sink": 3, "dresser": 3}
 _CLEARANCE = 0.05  # between floor footprints (m)
 _WALL_GAP = 0.01  # between a wall and the back of what stands against it (m)
 _MIN_VISIBLE_PX = 200  # at 640x480: the shipped scenes' visibility rule
@@ -145,7 +146,7 @@ def random_room(seed: int, n_objects: int | None = None, *, kind: str | None = N
     seed : int
         Seed of the only random generator used; the same seed (and arguments) gives the same scene.
     n_objects : int, optional
-        Number of objects, 1 to 40; drawn from 5..25 when None.
+        Number of objects, 1 to 40; when None, drawn from the kind's range (within 5..25).
     kind : str, optional
         One of :data:`ROOM_KINDS`; drawn when None. It sets the room size and the class mix.
     n_cameras : int
@@ -184,8 +185,8 @@ def random_room(seed: int, n_objects: int | None = None, *, kind: str | None = N
     rng = np.random.default_rng(int(seed))
     if kind is None:
         kind = ROOM_KINDS[int(rng.integers(len(ROOM_KINDS)))]
-    n = int(rng.integers(5, 26)) if n_objects is None else int(n_objects)
     spec = _KINDS[kind]
+    n = int(rng.integers(spec["n"][0], spec["n"][1] + 1)) if n_objects is None else int(n_objects)
     classes = _class_list(spec, n, rng)
     flags = rng.random(n) < cuboid_fraction
     if n >= 2 and (flags.all() or not flags.any()):
@@ -233,7 +234,13 @@ def _class_list(spec: dict, n: int, rng: np.random.Generator) -> list[str]:
     names = list(spec["extra"])
     w = np.array([spec["extra"][c] for c in names])
     while len(classes) < n:
-        classes.append(names[int(rng.choice(len(names), p=w / w.sum()))])
+        c = names[int(rng.choice(len(names), p=w / w.sum()))]
+        if classes.count(c) < _CAPS.get(c, 99):
+            classes.append(c)
+        else:
+            w = np.where(np.array(names) == c, 0.0, w)
+            if w.sum() == 0:  # every extra is capped: boxes have no cap
+                names, w = ["box"], np.ones(1)
     return classes
 
 
@@ -342,6 +349,8 @@ def _floor_pose(cls, size, floor, W, D, rng) -> tuple[float, float, float] | Non
 
 
 def _on_support(oid, cls, cuboid, spec, placed, supports, H, rng) -> _Placed | None:
+    if not supports:
+        return None
     style = _pick_style(cls, spec, rng, floor=False)
     mesh = make_furniture(cls, rng, style=style)
     size = np.array(mesh.metadata["size"])
@@ -382,11 +391,11 @@ def kinect_viewpoints(scene: Scene, rng: np.random.Generator, n_cameras: int = 1
                       n_candidates: int = 48) -> list[tuple[Camera, float]]:
     """Kinect-like cameras for a furnished room, best first.
 
-    Candidates stand 1.0-1.6 m high, at least 0.3 m from walls and floor furniture, and look
+    Candidates stand 1.0-1.6 m high, at least 0.3 m from walls and 0.45 m from floor furniture, and look
     slightly down (pitch -5..-30 degrees) towards the objects. Each is ray cast at a quarter of the
     resolution and scored by the number of detection-class instances it sees with at least 200 pixels
-    (scaled to 640x480), plus the share of the image they cover, less a penalty for views that start
-    closer than the Kinect's 0.5 m range.
+    (scaled to 640x480), plus the share of the image they cover, less a penalty for views of which
+    more than 5 % lies closer than 0.8 m (the Kinect's useful range starts at 0.5-0.8 m).
 
     Parameters
     ----------
@@ -440,7 +449,7 @@ def kinect_viewpoints(scene: Scene, rng: np.random.Generator, n_cameras: int = 1
                                     [-0.7, 0.7]])
         if not polygon.contains_points(ring).all():
             continue
-        if any(_point_near_rect(xy, f, 0.3) for f in footprints):
+        if any(_point_near_rect(xy, f, 0.45) for f in footprints):
             continue
         z = rng.uniform(1.0, 1.6)
         target = centres[int(rng.integers(len(centres)))] * 0.5 + centres.mean(axis=0) * 0.5
@@ -464,7 +473,7 @@ def kinect_viewpoints(scene: Scene, rng: np.random.Generator, n_cameras: int = 1
         counts = np.bincount(inst, minlength=len(det))
         visible = int(np.count_nonzero((counts >= min_px) & det))
         cover = float(counts[is_obj].sum()) / len(rays)
-        near = float(np.count_nonzero((depth > 0) & (depth < 0.5))) / len(rays)
+        near = float(np.count_nonzero((depth > 0) & (depth < 0.8))) / len(rays)
         scored.append((visible + cover - 10.0 * max(near - 0.05, 0.0), cam))
     if not scored:
         raise InputError(f"kinect_viewpoints: scene {scene.id!r}: no free place for a camera in the room")

@@ -560,12 +560,13 @@ class DotWindowFilter(Component):
         mean = s_valid[c_s] / np.maximum(n_valid[c_s], 1.0)
         good = vflat[n_s] & (np.abs(dflat[n_s] - mean) * wt[sel] < self.inlier_px)
         count = np.bincount(c_s, weights=good, minlength=H * W)
-        accepted = cand & (count > thresh)
-        val = np.where(accepted, dflat, 0.0).reshape(H, W)
-        pad = np.pad(val, 3)
-        for dy, dx in _FILL:
-            src = pad[3 - dy:3 - dy + H, 3 - dx:3 - dx + W]  # value of the centre at p - (dy, dx)
-            np.copyto(out, src, where=(out == 0))
+        acc = centres[cand[centres] & (count[centres] > thresh[centres])]
+        val = dflat[acc]
+        flat = out.reshape(-1)
+        # lowest priority first, so that the nearest centre (and among equals the raster-first one)
+        # is written last; within one offset the target indices are distinct
+        for dy, dx in reversed(_FILL):
+            flat[acc + (dy * W + dx)] = val
         return out
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:

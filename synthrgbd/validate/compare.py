@@ -224,11 +224,19 @@ def validate_models(
 # ----------------------------------------------------------------------------------------------- fitting
 
 
-def searchable_params(params: dict) -> dict[str, float]:
-    """The numeric, non-zero, finite parameters of a model (booleans and strings are not searched)."""
+#: Not searched unless asked for by name: the valid range, the disparity lattice's integer layout and
+#: random seeds (a seed is not a physical parameter; fitting it would fit the noise draw).
+FIXED_BY_DEFAULT = ("z_min", "z_max", "subpixel", "raw_offset")
+
+
+def searchable_params(params: dict, include_fixed: bool = False) -> dict[str, float]:
+    """The numeric, non-zero, finite parameters of a model (booleans, lists, strings, seeds and
+    :data:`FIXED_BY_DEFAULT` are not searched unless ``include_fixed``)."""
     out = {}
     for k, v in params.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        if not include_fixed and (k in FIXED_BY_DEFAULT or "seed" in k):
             continue
         if math.isfinite(v) and v != 0:
             out[k] = v
@@ -299,7 +307,7 @@ def fit_model(
     cfg = cfg or StatsConfig()
     model0 = make_model(name, **(start or {}))
     full = dict(model0.params())
-    cand = searchable_params(full)
+    cand = searchable_params(full, include_fixed=bool(params))
     if params:
         unknown = [p for p in params if p not in full]
         if unknown:

@@ -1,0 +1,242 @@
+"""CNN finetuning on R-CNN windows (HHA, disparity or RGB input), with the paper's defaults.
+
+One loop, top to bottom: sample a batch of windows (``fg_per_batch`` foreground, the rest
+background, uniformly over the whole window pool as Caffe's window-data layer does), warp them with
+context, mirror half of them, subtract the training mean, step SGD; log, checkpoint, repeat.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ._io import atomic_torch_save, atomic_write_bytes
+from .windows import ImageStore, WindowPool, build_window_pool, channel_mean, warp_windows
+
+log = logging.getLogger("synthrgbd.training")
+
+
+@dataclass
+class FinetuneConfig:
+    """Finetuning parameters; defaults are the paper's (R-CNN's) unless marked."""
+
+    arch: str = "alexnet"
+    weights: str | None = "auto"  # ImageNet weights when torchvision has them on disk
+    input_size: int | None = None  # None = the network's native size (227 for AlexNet)
+    context: int = 16
+    batch_size: int = 128
+    fg_per_batch: int = 32
+    fg_iou: float = 0.5
+    bg_iou: float = 0.5
+    lr: float = 0.001
+    lr_step: int = 20000
+    lr_gamma: float = 0.1
+    momentum: float = 0.9
+    weight_decay: float = 5e-4
+    max_iter: int = 40000  # ours: the paper gives the step schedule, not the length
+    flip: bool = True
+    input_scale: float = 1 / 57.6  # (x - mean) / (255 * 0.226): the range torchvision's weights expect
+    snapshot_every: int = 5000
+    log_every: int = 20
+    image_cache_mb: float = 2048.0
+    device: str = "cpu"
+    progress: bool = True
+
+    def validate(self) -> None:
+        if not 0 < self.fg_per_batch <= self.batch_size:
+            raise InputError(f"fg_per_batch must lie in 1..batch_size ({self.batch_size}), got {self.fg_per_batch}")
+        for name in ("lr", "momentum", "weight_decay", "lr_gamma"):
+            if getattr(self, name) < 0:
+                raise InputError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("max_iter", "lr_step", "snapshot_every", "log_every", "batch_size"):
+            if int(getattr(self, name)) < 1:
+                raise InputError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass
+class FinetuneResult:
+    net: object
+    mean: np.ndarray
+    mode: str
+    input_size: int
+    context: int
+    input_scale: float
+    iterations: int
+    images_per_s: float
+    curve_csv: Path | None = None
+
+
+def sample_batch(pool: WindowPool, rng: np.random.Generator, batch_size: int, fg_per_batch: int) -> np.ndarray:
+    """Window indices of one batch: ``fg_per_batch`` foreground (fewer if the pool has fewer, with
+    replacement when it is small) and background for the rest."""
+    fg, bg = pool.foreground, pool.background
+    if len(fg) == 0:
+        raise InputError("no foreground window: no ground-truth box of the trained classes in the training frames")
+    n_fg = fg_per_batch if len(bg) else batch_size
+    pick_fg = rng.choice(fg, n_fg, replace=len(fg) < n_fg)
+    n_bg = batch_size - n_fg
+    pick_bg = rng.choice(bg, n_bg, replace=len(bg) < n_bg) if n_bg else np.zeros(0, np.int64)
+    return np.concatenate([pick_fg, pick_bg])
+
+
+def make_batch(pool: WindowPool, idx: np.ndarray, frames: Sequence, store: ImageStore, size: int, context: int,
+               mean: np.ndarray, flip: np.ndarray | None, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """(B, 3, size, size) float32 windows and (B,) labels for window indices ``idx``."""
+    x = np.empty((len(idx), 3, size, size), np.float32)
+    fi = pool.frame_index[idx]
+    for f in np.unique(fi):
+        sel = np.nonzero(fi == f)[0]
+        x[sel] = warp_windows(store.get(frames[f]), pool.boxes[idx[sel]], size, context, mean,
+                              None if flip is None else flip[sel])
+    x *= scale
+    return x, pool.labels[idx]
+
+
+def plot_curves(csv_path: Path, png_path: Path) -> Path:
+    """Training loss and accuracy against iteration, from the CSV log."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(csv_path.open()))
+    it = [int(r["iter"]) for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(8, 3), dpi=110)
+    ax[0].plot(it, [float(r["loss"]) for r in rows])
+    ax[0].set_xlabel("iteration")
+    ax[0].set_ylabel("loss")
+    ax[1].plot(it, [float(r["accuracy"]) for r in rows])
+    ax[1].set_xlabel("iteration")
+    ax[1].set_ylabel("batch accuracy")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return atomic_write_bytes(png_path, buf.getvalue())
+
+
+def finetune(frames: Sequence, proposals: Sequence[np.ndarray], mode: str, label_map: dict, config: FinetuneConfig,
+             out_dir: str | Path | None, seed: int = 0, resume: bool = False) -> FinetuneResult:
+    """Finetune a network on the windows of ``frames``.
+
+    Parameters
+    ----------
+    frames : sequence of FrameRecord
+        Training frames (real and synthetic mixed).
+    proposals : sequence of (N_i, 4) arrays
+        Their proposals.
+    mode : str
+        ``hha``, ``disparity`` or ``rgb``.
+    label_map : dict
+        COCO category id -> training label 1..K (other categories are ignored).
+    config : FinetuneConfig
+    out_dir : path, optional
+        Checkpoints (``ckpt_<iter>.pt``, ``last.pt``), ``curve.csv`` and ``curve.png`` go here.
+    seed : int
+        Seeds the window sampling, the flips and the network initialisation.
+    resume : bool
+        Continue from ``out_dir/last.pt`` when it exists.
+
+    Returns
+    -------
+    FinetuneResult
+    """
+    import torch
+    from tqdm import tqdm
+
+    from .nets import ARCHS, build_network
+
+    config.validate()
+    out = Path(out_dir) if out_dir is not None else None
+    torch.manual_seed(seed)
+    rng = np.random.default_rng([seed, 1])
+    store = ImageStore(mode, config.image_cache_mb)
+    pool = build_window_pool(frames, proposals, label_map, config.fg_iou, config.bg_iou)
+    size = config.input_size or ARCHS.get(config.arch, 227)
+    net = build_network(config.arch, len(label_map), config.weights)
+    dev = torch.device(config.device)
+    net.to(dev)
+    opt = torch.optim.SGD(net.parameters(), lr=config.lr, momentum=config.momentum,
+                          weight_decay=config.weight_decay)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=config.lr_step, gamma=config.lr_gamma)
+    start = 0
+    mean = None
+    last = out / "last.pt" if out else None
+    if resume and last is not None and last.is_file():
+        ck = torch.load(last, map_location=dev, weights_only=False)
+        if ck["arch"] != config.arch or ck["mode"] != mode:
+            raise InputError(f"{last}: checkpoint is {ck['arch']}/{ck['mode']}, asked for {config.arch}/{mode}")
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        rng.bit_generator.state = ck["rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        mean, start = np.asarray(ck["mean"]), int(ck["iter"])
+        log.info("resumed %s from %s at iteration %d", mode, last, start)
+    if mean is None:
+        mean = channel_mean(store, frames, rng=np.random.default_rng([seed, 2]))
+    log.info("finetune %s/%s: %d frames, %d windows (%d foreground), input %dx%d, mean %s", config.arch, mode,
+             len(frames), len(pool.labels), len(pool.foreground), size, size, np.round(mean, 2).tolist())
+
+    curve = out / "curve.csv" if out else None
+    if curve is not None and not (resume and curve.is_file()):
+        out.mkdir(parents=True, exist_ok=True)
+        curve.write_text("iter,loss,accuracy,lr,images_per_s\n")
+
+    def checkpoint(it: int) -> None:
+        if out is None:
+            return
+        state = {"arch": config.arch, "mode": mode, "iter": it, "model": net.state_dict(),
+                 "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "rng": rng.bit_generator.state,
+                 "torch_rng": torch.get_rng_state(), "mean": mean.tolist(), "config": asdict(config),
+                 "label_map": label_map, "input_size": size}
+        atomic_torch_save(out / f"ckpt_{it:06d}.pt", state)
+        atomic_torch_save(last, state)
+
+    net.train()
+    loss_fn = torch.nn.CrossEntropyLoss()
+    seen, t0, run_loss, run_acc, n_run = 0, time.perf_counter(), 0.0, 0.0, 0
+    bar = tqdm(range(start, config.max_iter), initial=start, total=config.max_iter, disable=not config.progress,
+               desc=f"finetune {mode}", unit="it")
+    for it in bar:
+        idx = sample_batch(pool, rng, config.batch_size, config.fg_per_batch)
+        flip = rng.random(len(idx)) < 0.5 if config.flip else None
+        x, y = make_batch(pool, idx, frames, store, size, config.context, mean, flip, config.input_scale)
+        xt, yt = torch.from_numpy(x).to(dev), torch.from_numpy(y).to(dev)
+        logits = net(xt)
+        loss = loss_fn(logits, yt)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        seen += len(idx)
+        run_loss += float(loss)
+        run_acc += float((logits.argmax(1) == yt).float().mean())
+        n_run += 1
+        done = it + 1
+        if done % config.log_every == 0 or done == config.max_iter:
+            ips = seen / max(time.perf_counter() - t0, 1e-9)
+            bar.set_postfix(loss=f"{run_loss / n_run:.3f}", acc=f"{run_acc / n_run:.2f}", ims=f"{ips:.0f}/s")
+            if curve is not None:
+                with curve.open("a") as fh:
+                    fh.write(f"{done},{run_loss / n_run:.5f},{run_acc / n_run:.4f},"
+                             f"{opt.param_groups[0]['lr']:.3g},{ips:.2f}\n")
+            run_loss, run_acc, n_run = 0.0, 0.0, 0
+        if done % config.snapshot_every == 0 or done == config.max_iter:
+            checkpoint(done)
+    bar.close()
+    ips = seen / max(time.perf_counter() - t0, 1e-9)
+    if curve is not None and curve.is_file():
+        plot_curves(curve, out / "curve.png")
+    net.eval()
+    return FinetuneResult(net, mean, mode, size, config.context, config.input_scale, config.max_iter, ips, curve)

@@ -1,0 +1,181 @@
+"""R-CNN windows: the image store, context-padded warps and the labelled window pool (no torch)."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+from .boxes import box_iou
+
+INPUT_MODES = ("hha", "disparity", "rgb")
+
+
+class ImageStore:
+    """Loads a frame's input image (``hha``, ``disparity`` or ``rgb``) with a bounded LRU cache.
+
+    Parameters
+    ----------
+    mode : str
+        One of :data:`INPUT_MODES`.
+    max_mb : float
+        Cache size; frames beyond it are read again from disk.
+    """
+
+    def __init__(self, mode: str, max_mb: float = 2048.0) -> None:
+        if mode not in INPUT_MODES:
+            raise InputError(f"unknown input mode {mode!r}: expected one of {', '.join(INPUT_MODES)}")
+        self.mode = mode
+        self.max_bytes = int(max_mb * 2**20)
+        self._cache: OrderedDict[str, np.ndarray] = OrderedDict()
+        self._bytes = 0
+
+    def get(self, frame) -> np.ndarray:
+        key = frame.key
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        if not frame.has(self.mode):
+            raise InputError(f"{frame.path(self.mode)}: input mode {self.mode!r} needs this file")
+        img = frame.image(self.mode)
+        self._cache[key] = img
+        self._bytes += img.nbytes
+        while self._bytes > self.max_bytes and len(self._cache) > 1:
+            _, old = self._cache.popitem(last=False)
+            self._bytes -= old.nbytes
+        return img
+
+
+def channel_mean(store: ImageStore, frames: Sequence, max_frames: int = 500, rng=None) -> np.ndarray:
+    """Per-channel mean (3,) of the training images (``max_frames`` of them, drawn by ``rng``)."""
+    idx = np.arange(len(frames))
+    if len(frames) > max_frames:
+        if rng is None:
+            raise InputError("channel_mean: pass rng to subsample more than max_frames frames")
+        idx = np.sort(rng.choice(len(frames), max_frames, replace=False))
+    acc = np.zeros(3)
+    for i in idx:
+        acc += store.get(frames[i]).reshape(-1, 3).mean(0)
+    return acc / max(len(idx), 1)
+
+
+def warp_windows(image: np.ndarray, boxes: np.ndarray, size: int, context: int = 16,
+                 mean: np.ndarray | None = None, flip: np.ndarray | None = None) -> np.ndarray:
+    """Warp each box of ``image`` to ``size x size`` with ``context`` pixels of context, R-CNN style.
+
+    The box is enlarged about its centre by ``size / (size - 2 context)`` in each direction so that,
+    after the (anisotropic) warp, the original box spans the central ``size - 2 context`` pixels.
+    Parts of the enlarged box outside the image take the ``mean`` (zero after mean subtraction).
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 or float
+    boxes : (N, 4) array
+        ``(x1, y1, x2, y2)``, end exclusive.
+    size : int
+        Output side (227 for AlexNet).
+    context : int
+        Context padding in output pixels (16 in R-CNN).
+    mean : (3,) array, optional
+        Subtracted from the warped windows (and used as the fill value).
+    flip : (N,) bool array, optional
+        Mirror these windows left-right.
+
+    Returns
+    -------
+    (N, 3, size, size) float32
+        Mean-subtracted windows, channels first.
+    """
+    import cv2
+
+    if not 0 <= 2 * context < size:
+        raise InputError(f"context {context} must satisfy 0 <= 2 * context < size {size}")
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    mean = np.zeros(3) if mean is None else np.asarray(mean, dtype=np.float64)
+    img = np.ascontiguousarray(image, dtype=np.float32)
+    scale = size / (size - 2.0 * context)
+    c = 0.5 * (boxes[:, :2] + boxes[:, 2:])
+    half = 0.5 * np.maximum(boxes[:, 2:] - boxes[:, :2], 1.0) * scale
+    e0 = c - half
+    step = 2 * half / size
+    out = np.empty((len(boxes), size, size, 3), dtype=np.float32)
+    border = tuple(float(m) for m in mean)
+    for k in range(len(boxes)):
+        # output pixel centre u + 0.5 maps to e0 + (u + 0.5) * step in edge coordinates;
+        # cv2 puts pixel centres at integers, hence the - 0.5
+        M = np.array([[step[k, 0], 0.0, e0[k, 0] + 0.5 * step[k, 0] - 0.5],
+                      [0.0, step[k, 1], e0[k, 1] + 0.5 * step[k, 1] - 0.5]])
+        out[k] = cv2.warpAffine(img, M, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=border)
+    out -= mean.astype(np.float32)
+    if flip is not None:
+        f = np.asarray(flip, bool)
+        out[f] = out[f][:, :, ::-1]
+    return np.ascontiguousarray(out.transpose(0, 3, 1, 2))
+
+
+@dataclass
+class WindowPool:
+    """Every training window: frame index, box, label (0 = background) and IoU with its GT box."""
+
+    frame_index: np.ndarray
+    boxes: np.ndarray
+    labels: np.ndarray
+    overlap: np.ndarray
+
+    @property
+    def foreground(self) -> np.ndarray:
+        return np.nonzero(self.labels > 0)[0]
+
+    @property
+    def background(self) -> np.ndarray:
+        return np.nonzero(self.labels == 0)[0]
+
+
+def label_windows(gt_boxes: np.ndarray, gt_labels: np.ndarray, proposals: np.ndarray,
+                  fg_iou: float = 0.5, bg_iou: float = 0.5, label_map: dict | None = None):
+    """Labels of the ground-truth boxes plus proposals of one image.
+
+    A window is foreground with the class of the box it overlaps most when its IoU >= ``fg_iou``,
+    background when its best IoU < ``bg_iou``, and left out in between.
+
+    Returns
+    -------
+    boxes (K, 4), labels (K,) int64, overlap (K,) float64
+    """
+    gt_boxes = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
+    labels = np.asarray(gt_labels, dtype=np.int64).reshape(-1)
+    if label_map is not None:
+        labels = np.array([label_map.get(int(v), 0) for v in labels], dtype=np.int64)
+    boxes = np.concatenate([gt_boxes, np.asarray(proposals, dtype=np.float64).reshape(-1, 4)])
+    if len(gt_boxes):
+        iou = box_iou(boxes, gt_boxes)
+        best = iou.argmax(1)
+        ov = iou[np.arange(len(boxes)), best]
+        lab = np.where(ov >= fg_iou, labels[best], 0)
+    else:
+        ov = np.zeros(len(boxes))
+        lab = np.zeros(len(boxes), np.int64)
+    keep = (ov >= fg_iou) | (ov < bg_iou)
+    # a ground-truth box of a class outside label_map becomes no window at all
+    keep &= ~((ov >= fg_iou) & (lab == 0))
+    return boxes[keep], lab[keep].astype(np.int64), ov[keep]
+
+
+def build_window_pool(frames: Sequence, proposals: Sequence[np.ndarray], label_map: dict,
+                      fg_iou: float = 0.5, bg_iou: float = 0.5) -> WindowPool:
+    """The finetuning windows of all frames (ground truth + proposals)."""
+    fi, bx, lb, ov = [], [], [], []
+    for k, (f, p) in enumerate(zip(frames, proposals, strict=True)):
+        keep = ~f.crowd
+        b, l, o = label_windows(f.boxes[keep], f.labels[keep], p, fg_iou, bg_iou, label_map)
+        fi.append(np.full(len(b), k))
+        bx.append(b)
+        lb.append(l)
+        ov.append(o)
+    if not bx:
+        raise InputError("no training frames")
+    return WindowPool(np.concatenate(fi), np.concatenate(bx), np.concatenate(lb), np.concatenate(ov))

@@ -1,0 +1,255 @@
+"""``report.json``, PNG plots of real against simulated statistics, and a Markdown summary."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .compare import ValidationResult
+from .distances import STATISTICS
+
+REPORT_FORMAT = "synthrgbd.validate/1"
+
+# How each distance is measured, for the summary (see synthrgbd.validate.distances).
+DISTANCE_NOTES = {
+    "level_spacing": "relative error of the overall level spacing dz/z1^2",
+    "noise": "mean |ln(sigma_sim / sigma_real)| over depth bins",
+    "missing": "absolute difference of the missing fractions",
+    "missing_vs_depth": "pixel-weighted mean |difference| of missing fraction per depth bin",
+    "missing_vs_edge": "pixel-weighted mean |difference| of missing fraction per edge-distance bin",
+    "missing_vs_angle": "pixel-weighted mean |difference| of missing fraction per incidence-angle bin",
+    "autocorr": "mean |difference| of residual autocorrelation, lags 1-8, both directions",
+    "gradient": "Wasserstein-1 distance of dz/z^2 distributions (mm/m^2)",
+}
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write a text file through a temporary file in the same folder and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def report_dict(result: ValidationResult) -> dict:
+    """The JSON form of a validation result."""
+    frames = []
+    for fr in result.frames:
+        p = fr.frame
+        k = p.intrinsics
+        frames.append({
+            "path": p.real.path,
+            "format": p.real.format,
+            "format_detected": p.real.detected,
+            "shape": list(p.depth.shape),
+            "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "width": k.width, "height": k.height,
+                           "source": p.real.intrinsics_source},
+            "storage_quantum_m": p.real.quantum,
+            "clean_surface": p.surface.method,
+            "clean_fit_median_abs_error_mm": _clean_fit_error(p),
+            "real": p.stats.to_dict(),
+            "models": {n: {"params": m.params, "distances": m.distances, "stats": m.stats.to_dict()}
+                       for n, m in fr.models.items()},
+        })
+    return _jsonable({
+        "format": REPORT_FORMAT,
+        "seed": result.seed,
+        "statistics": list(STATISTICS),
+        "distance_definitions": DISTANCE_NOTES,
+        "models": list(result.summary),
+        "summary": result.summary,
+        "ranks": result.ranks,
+        "frames": frames,
+        "fits": result.fits,
+    })
+
+
+def _clean_fit_error(p) -> float:
+    v = p.depth > 0
+    return float(np.median(np.abs(p.surface.depth[v] - p.depth[v])) * 1e3) if v.any() else float("nan")
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "n/a"
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+def summary_markdown(result: ValidationResult, plots: list[str]) -> str:
+    """A readable summary: frames, distances and ranks per model, fitted parameters, plots."""
+    lines = ["# Sensor-model validation against real depth", ""]
+    lines.append(f"Seed {result.seed}; {len(result.frames)} real frame(s); models: "
+                 + ", ".join(f"`{m}`" for m in result.summary) + ".")
+    lines += ["", "## Real frames", "", "| frame | format | size | level spacing (mm/m^2) | noise (mm, median) |"
+              " missing | clean-fit error (mm) |", "|---|---|---|---|---|---|---|"]
+    for fr in result.frames:
+        p = fr.frame
+        s = p.stats
+        lines.append(f"| `{p.real.name}` | {p.real.format} | {p.depth.shape[1]}x{p.depth.shape[0]} | "
+                     f"{_fmt(s.level_spacing['overall'])} | {_fmt(s.noise['overall_mm'])} | "
+                     f"{_fmt(s.missing['overall'])} | {_fmt(_clean_fit_error(p))} |")
+    lines += ["", "## Distances to the real frames (mean over frames; 0 = identical; rank in brackets)", ""]
+    lines.append("| model | " + " | ".join(STATISTICS) + " | mean rank |")
+    lines.append("|---" * (len(STATISTICS) + 2) + "|")
+    order = sorted(result.summary, key=lambda n: result.ranks[n]["mean_rank"])
+    for n in order:
+        cells = [f"{_fmt(result.summary[n][s])} ({result.ranks[n].get(s, '-')})" for s in STATISTICS]
+        lines.append(f"| `{n}` | " + " | ".join(cells) + f" | {_fmt(result.ranks[n]['mean_rank'])} |")
+    lines += ["", "How each distance is measured:", ""]
+    lines += [f"- `{k}`: {v}" for k, v in DISTANCE_NOTES.items()]
+    if result.fits:
+        lines += ["", "## Fitted parameters", ""]
+        for f in result.fits:
+            lines.append(f"- `{f['model']}`: objective {_fmt(f['objective_start'])} -> {_fmt(f['objective'])} "
+                         f"(mean distance / clean model's distance) after {f['evaluations']} evaluations; "
+                         f"changed: `{json.dumps(_jsonable(f['changed']))}`")
+            lines.append(f"  - preset: `get_model({f['model']!r}, **{json.dumps(_jsonable(f['params']))})`")
+    if plots:
+        lines += ["", "## Plots", ""]
+        lines += [f"![{Path(p).stem}]({p})" for p in plots]
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _series(st, which: str):
+    """(x, y, x label, y label) of one statistic of one frame's statistics."""
+    def arr(v):
+        return np.array([np.nan if x is None else x for x in v], dtype=np.float64)
+
+    def centres(edges):
+        e = arr(edges)
+        return 0.5 * (e[:-1] + e[1:]) if len(e) > 1 else e
+
+    if which == "level_spacing":
+        return centres(st.level_spacing["bins"]), arr(st.level_spacing["per_bin"]), "depth (m)", "dz/z1^2 (mm/m^2)"
+    if which == "noise":
+        return centres(st.noise["bins"]), arr(st.noise["sigma_mm"]), "depth (m)", "noise sigma (mm)"
+    if which == "missing_vs_depth":
+        d = st.missing["vs_depth"]
+        return centres(d["bins"]), arr(d["fraction"]), "clean depth (m)", "missing fraction"
+    if which == "missing_vs_edge":
+        d = st.missing["vs_edge_distance"]
+        e = arr(d["bins"])
+        return e[:-1], arr(d["fraction"]), "distance to depth edge (px, bin start)", "missing fraction"
+    if which == "missing_vs_angle":
+        d = st.missing["vs_angle"]
+        return centres(d["bins"]), arr(d["fraction"]), "incidence angle (deg)", "missing fraction"
+    if which == "autocorr":
+        a = st.autocorr
+        return np.array(a["lags"], float), 0.5 * (arr(a["horizontal"]) + arr(a["vertical"])), \
+            "lag (px)", "residual autocorrelation (mean of h, v)"
+    if which == "gradient":
+        g = st.gradient
+        return centres(g["edges"]), arr(g["density"]), "dz/z^2 (mm/m^2)", "density"
+    raise KeyError(which)
+
+
+PLOTTED = ("level_spacing", "noise", "missing_vs_depth", "missing_vs_edge", "missing_vs_angle", "autocorr",
+           "gradient")
+
+
+def write_plots(result: ValidationResult, out_dir: Path) -> list[str]:
+    """One PNG per statistic: a panel per real frame, the real curve in black, one line per model.
+
+    Returns
+    -------
+    list of str
+        The PNG paths relative to ``out_dir``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plot_dir = Path(out_dir) / "plots"
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    n = len(result.frames)
+    ncols = min(4, n)
+    nrows = -(-n // ncols)
+    written = []
+    for which in PLOTTED:
+        fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
+        for ax, fr in zip(axes.ravel(), result.frames, strict=False):
+            x, y, xl, yl = _series(fr.frame.stats, which)
+            style = "-" if which == "gradient" else "o-"
+            ax.plot(x, y, style, color="black", lw=2, ms=3, label="real")
+            for name, m in fr.models.items():
+                xs, ys, _, _ = _series(m.stats, which)
+                ax.plot(xs, ys, style, lw=1, ms=2, label=name)
+            if which == "gradient":
+                ax.set_xlim(-15, 15)
+                ax.set_yscale("log")
+            if which == "noise":
+                ax.set_yscale("log")
+            ax.set_title(fr.frame.real.name, fontsize=9)
+            ax.set_xlabel(xl, fontsize=8)
+            ax.set_ylabel(yl, fontsize=8)
+            ax.tick_params(labelsize=7)
+        for ax in axes.ravel()[n:]:
+            ax.axis("off")
+        axes.ravel()[0].legend(fontsize=7)
+        fig.suptitle(which)
+        fig.tight_layout()
+        path = plot_dir / f"{which}.png"
+        fd, tmp = tempfile.mkstemp(prefix=f".{which}.", suffix=".png", dir=plot_dir)
+        os.close(fd)
+        try:
+            fig.savefig(tmp, dpi=80)
+            os.replace(tmp, path)
+        finally:
+            plt.close(fig)
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        written.append(f"plots/{which}.png")
+    return written
+
+
+def write_report(result: ValidationResult, out_dir: str | os.PathLike, *, plots: bool = True) -> dict:
+    """Write ``report.json``, ``summary.md`` and (unless ``plots`` is False) ``plots/*.png``.
+
+    Parameters
+    ----------
+    result : ValidationResult
+    out_dir : path-like
+    plots : bool
+
+    Returns
+    -------
+    dict
+        The report as written to ``report.json``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pngs = write_plots(result, out) if plots else []
+    rep = report_dict(result)
+    rep["plots"] = pngs
+    atomic_write_text(out / "report.json", json.dumps(rep, indent=1, allow_nan=False) + "\n")
+    atomic_write_text(out / "summary.md", summary_markdown(result, pngs))
+    return rep
