@@ -36,8 +36,11 @@ MIN_INSTANCES = 3
 def visible_detection_instances(frame) -> list[str]:
     """Object ids of detection-class instances with at least MIN_PIXELS pixels in a frame."""
     counts = np.bincount(frame.instance.ravel(), minlength=len(frame.instances) + 1)
-    return [info.object_id for info in frame.instances
-            if info.category is not None and counts[info.instance_id] >= MIN_PIXELS]
+    return [
+        info.object_id
+        for info in frame.instances
+        if info.category is not None and counts[info.instance_id] >= MIN_PIXELS
+    ]
 
 
 def build(name: str, kind: str, n: int | None, seed0: int, renderer):
@@ -46,8 +49,10 @@ def build(name: str, kind: str, n: int | None, seed0: int, renderer):
         kinds = {type(o.shape) for o in scene.objects}
         if kinds != {Cuboid, MeshShape}:
             continue
-        if all(len(visible_detection_instances(renderer.render(scene, cam))) >= MIN_INSTANCES
-               for cam in scene.cameras):
+        if all(
+            len(visible_detection_instances(renderer.render(scene, cam))) >= MIN_INSTANCES
+            for cam in scene.cameras
+        ):
             return scene
     raise RuntimeError(f"no seed in {seed0}..{seed0 + 99} gives a {kind} that passes the visibility rule")
 
@@ -62,8 +67,10 @@ def main(argv: list[str]) -> int:
         for old in (out / "meshes").glob(f"{name}__*.obj"):
             old.unlink()
         save_scene(scene, out / f"{name}.json")
-        print(f"{name}: seed {scene.metadata['seed']}, {len(scene.objects)} objects, "
-              f"{sum(isinstance(o.shape, MeshShape) for o in scene.objects)} meshes")
+        print(
+            f"{name}: seed {scene.metadata['seed']}, {len(scene.objects)} objects, "
+            f"{sum(isinstance(o.shape, MeshShape) for o in scene.objects)} meshes"
+        )
     return 0
 
 

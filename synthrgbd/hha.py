@@ -203,17 +203,43 @@ def _box(terms: list[np.ndarray], radius: int) -> list[np.ndarray]:
     return [cv2.boxFilter(t, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT) for t in terms]
 
 
-def _solve(sums: list[np.ndarray], px=None, py=None, pz=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unit plane normals from the box sums (the closed-form 3x3 solve of computeNormalsSquareSupport.m).
+def _axis_sums(coord: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Window sums of 1, c and c^2 along one axis (zero padding), for the separable no-hole path."""
+    k = np.ones(2 * radius + 1)
+    return (np.convolve(np.ones_like(coord), k, "same"), np.convolve(coord, k, "same"),
+            np.convolve(coord * coord, k, "same"))
+
+
+def _finish(x, y, z, pts, out, sl) -> None:
+    """Normalise the unnormalised normals of one band and orient them as MATLAB does.
+
+    Orientation: Nz > 0 first, then N.P >= 0 with P the unmasked point; a zero or NaN sign counts as
+    +1. Without ``pts`` the normals stay unoriented (gravity uses only n n^T and |n.y|).
+    """
+    inv = 1.0 / np.sqrt(x * x + y * y + z * z)
+    if pts is not None:
+        # Flipping to Nz > 0 and then to N.P >= 0 multiplies by sign(N.P) alone, except where N.P is
+        # exactly 0: there only the first flip acts.
+        dot = x * pts[0][sl] + y * pts[1][sl] + z * pts[2][sl]
+        flip = dot < 0
+        tie = dot == 0
+        if tie.any():
+            flip |= tie & (z < 0)
+        inv = np.where(flip, -inv, inv)
+    np.multiply(x, inv, out=out[0][sl])
+    np.multiply(y, inv, out=out[1][sl])
+    np.multiply(z, inv, out=out[2][sl])
+
+
+def _solve(sums: list[np.ndarray], pts=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit plane normals from the nine box sums (the closed-form 3x3 solve of the MATLAB code).
 
     The unnormalised solution adj(AtA) Atb has the direction of inv(AtA) Atb up to the sign of
-    det(AtA), which the orientation step fixes, so no division by the determinant is needed. With the
-    unmasked points ``px, py, pz`` the normals are oriented as MATLAB does (Nz > 0 first, then
-    N.P >= 0, a zero or NaN sign counting as +1); without them they are left unoriented (gravity uses
-    only n n^T and |n.y|). A window without valid pixels gives NaN.
+    det(AtA), which the orientation fixes, so no division by the determinant is needed. A window
+    without valid pixels gives 0 / 0 = NaN, as in MATLAB.
     """
     shape = sums[0].shape
-    nx, ny, nz = np.empty(shape), np.empty(shape), np.empty(shape)
+    out = (np.empty(shape), np.empty(shape), np.empty(shape))
     with np.errstate(invalid="ignore", divide="ignore"):
         for r0 in range(0, shape[0], _BAND_ROWS):
             sl = slice(r0, r0 + _BAND_ROWS)
@@ -224,21 +250,39 @@ def _solve(sums: list[np.ndarray], px=None, py=None, pz=None) -> tuple[np.ndarra
             E = a1 * a6 - a3 * a3
             Hh = a2 * a3 - a1 * a5
             K = a1 * a4 - a2 * a2
-            x = A * b1 + D * b2 + G * b3
-            y = D * b1 + E * b2 + Hh * b3
-            z = G * b1 + Hh * b2 + K * b3
-            inv = 1.0 / np.sqrt(x * x + y * y + z * z)
-            if px is not None:
-                sign = np.where(z < 0, -inv, inv)
-                dot = (x * px[sl] + y * py[sl] + z * pz[sl]) * sign
-                inv = np.where(dot < 0, -sign, sign)
-            np.multiply(x, inv, out=nx[sl])
-            np.multiply(y, inv, out=ny[sl])
-            np.multiply(z, inv, out=nz[sl])
-    return nx, ny, nz
+            _finish(A * b1 + D * b2 + G * b3, D * b1 + E * b2 + Hh * b3, G * b1 + Hh * b2 + K * b3,
+                    pts, out, sl)
+    return out
 
 
-_BAND_MARGIN = 0.03  # |n.y| margin of the normals re-examined between full passes of getYDir
+def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums: list[np.ndarray], radius: int,
+                     pts=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_solve` for a frame without holes: AtA's six sums factor into row and column sums.
+
+    With every pixel valid, the window sum of f(u) g(v) is (sum of f over the columns) x (sum of g
+    over the rows), so AtA needs no 2-D filtering and its adjugate simplifies (its (1, 2) entry is
+    exactly 0). Only the three Atb terms, which carry 1/Z, are box-filtered.
+    """
+    su0, su1, su2 = (t[None, :] for t in _axis_sums(xr.ravel(), radius))
+    sv0, sv1, sv2 = (t[:, None] for t in _axis_sums(yr.ravel(), radius))
+    vu = su0 * su2 - su1 * su1
+    vv = sv0 * sv2 - sv1 * sv1
+    u02, u11, u01 = su0 * su2, su1 * su1, su0 * su1
+    shape = bsums[0].shape
+    out = (np.empty(shape), np.empty(shape), np.empty(shape))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for r0 in range(0, shape[0], _BAND_ROWS):
+            sl = slice(r0, r0 + _BAND_ROWS)
+            b1, b2, b3 = (t[sl] for t in bsums)
+            v0, v1, v2, w = sv0[sl], sv1[sl], sv2[sl], vv[sl]
+            x = (su0 * w) * (su0 * b1 - su1 * b3)
+            y = (v0 * vu) * (v0 * b2 - v1 * b3)
+            z = ((u02 * (v0 * v2) - u11 * (v1 * v1)) * b3 - (u01 * w) * b1 - ((v0 * v1) * vu) * b2)
+            _finish(x, y, z, pts, out, sl)
+    return out
+
+
+_BAND_MARGIN = 0.06  # |n.y| margin of the normals re-examined between full passes of getYDir
 
 
 def _estimate_down(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray) -> np.ndarray:
@@ -261,7 +305,9 @@ def _estimate_down(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray) -> np.ndarray
     # The six distinct entries of every n n^T: A = prods @ weights, weights +1 (perpendicular set),
     # -1 (parallel set), 0 (neither).
     n0, n1, n2 = nn
-    prods = np.stack([n0 * n0, n0 * n1, n0 * n2, n1 * n1, n1 * n2, n2 * n2], axis=0)
+    prods = np.empty((6, nn.shape[1]))
+    for row, (p, q) in enumerate(((n0, n0), (n0, n1), (n0, n2), (n1, n1), (n1, n2), (n2, n2))):
+        np.multiply(p, q, out=prods[row])
     for thresh, iters in _GRAVITY_STAGES:
         cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
         drift = np.inf
@@ -307,7 +353,8 @@ def _rotation_to(y_dir: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(phi) * S + (1 - np.cos(phi)) * (S @ S)
 
 
-def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, gravity_stride: int = 1) -> dict:
+def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
+             _force_general: bool = False) -> dict:
     """processDepthImage.m in centimetres; returns the arrays the encoder and :func:`geocentric` use."""
     d = _check_depth(depth, intrinsics)
     mask = _check_mask(missing, d.shape)
@@ -322,17 +369,21 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, gra
     xr = ((np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx)[None, :]
     yr = ((np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None]
     px, py = xr * z, yr * z
-    with np.errstate(divide="ignore"):
-        inv_z = np.where(valid, 1.0 / np.where(valid, z, 1.0), 0.0)
+    inv_z = np.divide(1.0, z, out=np.zeros_like(z), where=valid)
 
-    terms = _moments(xr, yr, inv_z, valid)
-    nx, ny, nz = _solve(_box(terms, _ANGLE_WINDOW_RADIUS), px, py, z)
-    if up is None:
-        sums = _box(terms, _GRAVITY_WINDOW_RADIUS)
-        if gravity_stride > 1:
-            sums = [np.ascontiguousarray(t[::gravity_stride, ::gravity_stride]) for t in sums]
-        down = _estimate_down(*_solve(sums))
+    pts = (px, py, z)
+    if valid.all() and not _force_general:
+        bterms = [xr * inv_z, yr * inv_z, inv_z]
+        nx, ny, nz = _solve_separable(xr, yr, _box(bterms, _ANGLE_WINDOW_RADIUS), _ANGLE_WINDOW_RADIUS, pts)
+        if up is None:
+            down = _estimate_down(*_solve_separable(xr, yr, _box(bterms, _GRAVITY_WINDOW_RADIUS),
+                                                    _GRAVITY_WINDOW_RADIUS))
     else:
+        terms = _moments(xr, yr, inv_z, valid)
+        nx, ny, nz = _solve(_box(terms, _ANGLE_WINDOW_RADIUS), pts)
+        if up is None:
+            down = _estimate_down(*_solve(_box(terms, _GRAVITY_WINDOW_RADIUS)))
+    if up is not None:
         down = -up
 
     R = _rotation_to(down)
@@ -347,24 +398,30 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, gra
         y_min = -100.0 * cam_h
     h -= y_min
 
-    with np.errstate(invalid="ignore"):
-        cos_a = nx * down[0] + ny * down[1] + nz * down[2]
-        # MATLAB's max(-1, NaN) is -1, so an undefined normal ends up at 180 degrees.
-        cos_a = np.where(np.isnan(cos_a), -1.0, np.clip(cos_a, -1.0, 1.0))
-    angle = np.degrees(np.arccos(cos_a))
+    cos_a = nx * down[0] + ny * down[1] + nz * down[2]
+    # MATLAB's max(-1, NaN) is -1 (max ignores NaN), and so is np.fmax: an undefined normal ends up
+    # at 180 degrees.
+    np.fmax(cos_a, -1.0, out=cos_a)
+    np.minimum(cos_a, 1.0, out=cos_a)
+    angle = np.arccos(cos_a, out=cos_a)
+    angle *= 180.0 / np.pi
     disparity = DISPARITY_CONSTANT / np.maximum(z, MIN_DEPTH_CM)
     return {
-        "px": px, "py": py, "z": z, "normals": (nx, ny, nz), "down": down, "h": h, "angle": angle, "disparity": disparity,
-        "has_depth": has_depth, "y_min": y_min, "estimated": up is None,
+        "px": px, "py": py, "z": z, "normals": (nx, ny, nz), "down": down, "h": h, "angle": angle,
+        "disparity": disparity, "has_depth": has_depth, "y_min": y_min, "estimated": up is None,
     }
 
 
 def _to_uint8(x: np.ndarray) -> np.ndarray:
-    """MATLAB ``uint8``: round half away from zero, saturate to 0..255, NaN -> 0."""
-    with np.errstate(invalid="ignore"):
-        r = np.floor(np.abs(x) + 0.5) * np.sign(x)
-    r = np.nan_to_num(r, nan=0.0)
-    return np.clip(r, 0, 255).astype(np.uint8)
+    """MATLAB ``uint8`` of a NaN-free array: saturate to 0..255, round half away from zero.
+
+    ``floor(x + 0.5)`` would round 0.49999999999999994 up (the sum rounds to 1.0); truncating and
+    comparing the exact fractional part does not.
+    """
+    c = np.clip(x, 0.0, 255.0)
+    t = c.astype(np.uint8)
+    t += (c - t) >= 0.5
+    return t
 
 
 def _check_holes(holes: str) -> str:

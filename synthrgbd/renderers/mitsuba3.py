@@ -2,27 +2,27 @@
 physically based RGB.
 
 * Variant: ``llvm_ad_rgb`` (vectorised, multi-threaded) when Dr.Jit finds LLVM >= 16, else
-  ``scalar_rgb``; the choice is in :attr:`MitsubaRenderer.variant` and ``Frame.extra``. With the
-  LLVM 15 of a stock Debian 12 the llvm variant loads and even renders depth, but its ``direct`` /
-  ``path`` integrators abort the whole process (``LLVM ERROR: Cannot select ... fmaximum``), which
-  no ``try`` can catch: the version is therefore checked before the variant is used.
-* Depth and labels: one ray through each pixel centre, ``scene.ray_intersect``; z-depth = hit
-  distance times the ray's z component (unit rays), instance = the per-face id of the hit
-  primitive (the whole scene is one Mitsuba mesh, so the primitive index is the face index of
-  :func:`~synthrgbd.scene.geometry.scene_geometry`). Normals are the face normals, as in ``raycast``.
-* ``depth="aov"`` instead takes depth from Mitsuba's ``aov`` integrator (``dd.y:depth``), which is
-  *not* z-depth: it is the distance along the ray from the near-clip plane, ``(z - near) * |d|``
-  with ``d = (x', y', 1)``; :func:`aov_to_zdepth` converts it. Its samples fall anywhere in the
-  pixel, so it is a pixel average, not the value at the centre.
-* RGB: the ``direct`` integrator, one diffuse BSDF whose reflectance is a per-face colour
-  (:mod:`~synthrgbd.renderers.materials`), lit by a point light at the camera; ``spp`` samples per
-  pixel with a box filter; the same ``seed`` gives the same image.
+  ``scalar_rgb`` (about 10x slower); the choice is in :attr:`MitsubaRenderer.variant` and
+  ``Frame.extra["variant"]``. With the LLVM 15 of a stock Debian 12 the llvm variant loads and even
+  renders depth, but its ``direct`` / ``path`` integrators abort the whole process (``LLVM ERROR:
+  Cannot select ... fmaximum``), which no ``try`` can catch: the version is checked first.
 * Camera: Mitsuba's perspective sensor has square pixels, a field of view and a principal-point
   offset in units of the image size, with signs opposite to intuition (measured):
-  ``offset_x = -(cx + 0.5 - W/2) / W``. Its camera frame has x to the left and y up, so the
-  sensor pose is the OpenCV pose turned 180 degrees about the optical axis. ``fx != fy`` cannot be
-  expressed (it refuses scale in the pose): the image is rendered with ``fx`` for both axes and its
-  rows are resampled to ``fy`` (a sub-pixel shift: 0.3 px at the border for the NYUD2 camera).
+  ``offset_x = -(cx + 0.5 - W/2) / W``, ``offset_y = -(cy + 0.5 - H/2) / H``; its camera frame has
+  x to the left and y up (the OpenCV frame turned 180 degrees about the optical axis). It refuses
+  scale in its pose, so ``fx != fy`` (the NYUD2 camera: 0.12 %, 0.3 px at the border) is expressed by
+  placing the scene in the camera frame with its y axis scaled by ``fy / fx`` (z-depth, the image
+  and the hit primitive are unchanged by that scale; only shading sees a 0.1 % distortion).
+* Depth and labels: Mitsuba's ``aov`` integrator (``dd.y:depth`` and ``pi:prim_index``) with one
+  sample per pixel from a non-jittered ``stratified`` sampler, which puts the sample at the pixel
+  centre (the default sampler puts it anywhere in the pixel). ``dd.y:depth`` is *not* z-depth: it
+  is the distance along the ray from the near-clip plane, ``(z - near) * |d|`` with
+  ``d = (x', y', 1)``; :func:`aov_to_zdepth` converts it. The whole scene is one Mitsuba mesh, so
+  the primitive index is the face index of :func:`~synthrgbd.scene.geometry.scene_geometry` and maps
+  to the instance id exactly as in ``raycast``; normals are that face's normal.
+* RGB: the ``direct`` integrator, one diffuse BSDF whose reflectance is a per-face colour attribute
+  (:mod:`~synthrgbd.renderers.materials`), lit by a point light at the camera centre; ``spp``
+  jittered samples per pixel, box filter, sRGB-encoded; the same ``seed`` gives the same image.
 """
 
 from __future__ import annotations
@@ -96,15 +96,19 @@ def choose_variant(requested: str | None = None) -> str:
     return variant
 
 
+# prim_index comes back through a float32 image channel: exact up to 2**24
+MAX_FACES = 2**24
+
+
 def aov_to_zdepth(aov_depth: np.ndarray, intrinsics: Intrinsics, near_clip: float) -> np.ndarray:
     """Convert Mitsuba ``aov`` depth (distance along the ray from the near plane) to z-depth.
 
     Parameters
     ----------
     aov_depth : (H, W) array
-        The ``dd.y:depth`` channel; 0 where nothing was hit.
+        The ``dd.y:depth`` channel sampled at pixel centres; 0 where nothing was hit.
     intrinsics : Intrinsics
-        The camera (rays at pixel centres).
+        The camera *as Mitsuba saw it* (square pixels: ``fy = fx``; see :func:`square_intrinsics`).
     near_clip : float
         The sensor's ``near_clip`` in metres.
 
@@ -115,22 +119,48 @@ def aov_to_zdepth(aov_depth: np.ndarray, intrinsics: Intrinsics, near_clip: floa
     """
     d = np.asarray(aov_depth, dtype=np.float64)
     norm = np.linalg.norm(intrinsics.rays(), axis=-1)
-    z = d / norm + near_clip
-    return np.where(d > 0, z, 0.0).astype(np.float32)
+    return np.where(d > 0, d / norm + near_clip, 0.0).astype(np.float32)
 
 
-def sensor_dict(camera: Camera, *, near_clip: float = 0.01, far_clip: float = 1000.0,
-                rfilter: str = "box") -> dict:
-    """A Mitsuba ``perspective`` sensor matching an OpenCV camera (x intrinsics; see the module notes).
+def square_intrinsics(intrinsics: Intrinsics) -> Intrinsics:
+    """The square-pixel camera Mitsuba renders with (``fy`` replaced by ``fx``)."""
+    K = intrinsics
+    return Intrinsics(K.fx, K.fx, K.cx, K.cy, K.width, K.height)
+
+
+def camera_frame_vertices(vertices: np.ndarray, camera: Camera) -> np.ndarray:
+    """World vertices in the OpenCV camera frame with y scaled by ``fy / fx`` (see the module notes).
 
     Parameters
     ----------
+    vertices : (V, 3) array
     camera : Camera
-        Intrinsics and camera-to-world pose.
+
+    Returns
+    -------
+    numpy.ndarray
+        (V, 3) float64.
+    """
+    K = camera.intrinsics
+    R, t = camera.pose[:3, :3], camera.pose[:3, 3]
+    v = (np.asarray(vertices, dtype=np.float64) - t) @ R
+    v[:, 1] *= K.fy / K.fx
+    return v
+
+
+def sensor_dict(intrinsics: Intrinsics, *, near_clip: float = 0.01, far_clip: float = 1000.0,
+                centre_samples: bool = False) -> dict:
+    """A Mitsuba ``perspective`` sensor at the origin looking along +z, matching OpenCV intrinsics
+    with ``fy = fx`` (scene vertices must be in the frame of :func:`camera_frame_vertices`).
+
+    Parameters
+    ----------
+    intrinsics : Intrinsics
     near_clip, far_clip : float
         Clip distances in metres.
-    rfilter : str
-        Reconstruction filter of the film (``box`` keeps each sample in its own pixel).
+    centre_samples : bool
+        One sample exactly at each pixel centre (a non-jittered stratified sampler) instead of
+        jittered samples.
 
     Returns
     -------
@@ -138,10 +168,9 @@ def sensor_dict(camera: Camera, *, near_clip: float = 0.01, far_clip: float = 10
         For ``mitsuba.load_dict``.
     """
     mi, _ = _import_mitsuba()
-    K = camera.intrinsics
+    K = intrinsics
     W, H = K.width, K.height
-    to_world = camera.pose @ np.diag([-1.0, -1.0, 1.0, 1.0])
-    return {
+    out = {
         "type": "perspective",
         "fov": float(np.degrees(2.0 * np.arctan(W / 2.0 / K.fx))),
         "fov_axis": "x",
@@ -149,40 +178,54 @@ def sensor_dict(camera: Camera, *, near_clip: float = 0.01, far_clip: float = 10
         "principal_point_offset_y": float(-(K.cy + 0.5 - H / 2.0) / H),
         "near_clip": float(near_clip),
         "far_clip": float(far_clip),
-        "to_world": mi.ScalarTransform4f(to_world.tolist()),
-        "film": {"type": "hdrfilm", "width": int(W), "height": int(H), "rfilter": {"type": rfilter},
+        # Mitsuba's camera frame is OpenCV's turned 180 degrees about z (x left, y up)
+        "to_world": mi.ScalarTransform4f(np.diag([-1.0, -1.0, 1.0, 1.0]).tolist()),
+        "film": {"type": "hdrfilm", "width": int(W), "height": int(H), "rfilter": {"type": "box"},
                  "pixel_format": "rgb"},
     }
+    if centre_samples:
+        out["sampler"] = {"type": "stratified", "sample_count": 1, "jitter": False}
+    return out
 
 
 class _Prepared:
-    """The scene as one Mitsuba mesh with a per-face colour attribute."""
+    """The scene as one Mitsuba mesh with a per-face colour attribute; vertices move per view."""
 
-    def __init__(self, geometry, mi, lighting: Lighting) -> None:
+    def __init__(self, geometry, mi) -> None:
+        if len(geometry.faces) > MAX_FACES:
+            raise InputError(f"scene has {len(geometry.faces)} triangles: the mitsuba renderer takes at most "
+                             f"{MAX_FACES} (its primitive ids pass through float32)")
         self.geometry = geometry
         tris = geometry.triangles
         v0 = tris[:, 0] if len(tris) else np.zeros((0, 3))
         n = np.cross(tris[:, 1] - v0, tris[:, 2] - v0) if len(tris) else np.zeros((0, 3))
         self.normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
         self.plane_d = np.einsum("ij,ij->i", self.normals, v0)
-        self.face_instance = geometry.face_instance
         self.face_table = np.concatenate([[0], geometry.face_instance]).astype(np.int32)
         self.class_lut = geometry.class_lut()
-        self.albedo = instance_albedo(geometry.instances)
-        self.objects: dict = {}
+        self.mesh = None
+        self.placed_for = None
         if len(geometry.faces):
             props = mi.Properties()
             props["bsdf"] = mi.load_dict({"type": "diffuse",
                                           "reflectance": {"type": "mesh_attribute", "name": "face_color"}})
             mesh = mi.Mesh("scene", len(geometry.vertices), len(geometry.faces), props=props)
-            params = mi.traverse(mesh)
-            params["vertex_positions"] = mi.Float(geometry.vertices.astype(np.float32).ravel())
-            params["faces"] = mi.UInt32(geometry.faces.astype(np.uint32).ravel())
-            colors = self.albedo[geometry.face_instance].astype(np.float32)
-            mesh.add_attribute("face_color", 3, mi.Float(colors.ravel()))
-            params.update()
-            self.objects["mesh"] = mesh
-        self.scene = mi.load_dict({"type": "scene", **self.objects})
+            self.params = mi.traverse(mesh)
+            self.float_t = type(self.params["vertex_positions"])
+            self.params["faces"] = type(self.params["faces"])(geometry.faces.astype(np.uint32).ravel())
+            colors = instance_albedo(geometry.instances)[geometry.face_instance].astype(np.float32)
+            mesh.add_attribute("face_color", 3, self.float_t(colors.ravel()))
+            self.mesh = mesh
+
+    def place(self, camera: Camera) -> None:
+        """Move the vertices into ``camera``'s (scaled) frame; Mitsuba rebuilds its BVH."""
+        key = (camera.intrinsics.fy / camera.intrinsics.fx, camera.pose.tobytes())
+        if self.mesh is None or self.placed_for == key:
+            return
+        v = camera_frame_vertices(self.geometry.vertices, camera).astype(np.float32)
+        self.params["vertex_positions"] = self.float_t(v.ravel())
+        self.params.update()
+        self.placed_for = key
 
 
 class MitsubaRenderer:
@@ -198,11 +241,9 @@ class MitsubaRenderer:
         Seed of the RGB sampler: the same seed gives the same image.
     rgb : bool
         Render the RGB image (False: depth, labels and normals only).
-    depth : str
-        ``"rays"`` (exact z-depth at pixel centres, the default) or ``"aov"`` (Mitsuba's aov
-        integrator converted to z-depth; a pixel average).
     lighting : Lighting or None
-        Headlight intensity (the ambient term is not used by this backend).
+        Headlight intensity (the ambient term is not used by this backend: in a closed room an
+        environment light would never reach the surfaces).
     near_clip : float
         Near clip of the sensor in metres.
     """
@@ -210,11 +251,11 @@ class MitsubaRenderer:
     name = "mitsuba"
 
     def __init__(self, variant: str | None = None, spp: int = 16, seed: int = 0, rgb: bool = True,
-                 depth: str = "rays", lighting: Lighting | None = None, near_clip: float = 0.01) -> None:
-        if int(spp) != spp or spp < 1:
+                 lighting: Lighting | None = None, near_clip: float = 0.01) -> None:
+        if isinstance(spp, bool) or int(spp) != spp or spp < 1:
             raise InputError(f"MitsubaRenderer spp must be a positive integer, got {spp!r}")
-        if depth not in ("rays", "aov"):
-            raise InputError(f"MitsubaRenderer depth must be 'rays' or 'aov', got {depth!r}")
+        if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+            raise InputError(f"MitsubaRenderer seed must be an integer >= 0, got {seed!r}")
         if not near_clip > 0:
             raise InputError(f"MitsubaRenderer near_clip must be > 0, got {near_clip!r}")
         self.mi, self.dr = _import_mitsuba()
@@ -222,7 +263,6 @@ class MitsubaRenderer:
         self.spp = int(spp)
         self.seed = int(seed)
         self.rgb = bool(rgb)
-        self.depth_mode = depth
         self.lighting = lighting or Lighting()
         self.near_clip = float(near_clip)
         self._scene_key = None
@@ -234,9 +274,14 @@ class MitsubaRenderer:
         if self._scene_key is not scene or self._prep is None:
             from ..scene.geometry import scene_geometry
 
-            self._prep = _Prepared(scene_geometry(scene), self.mi, self.lighting)
+            self._prep = _Prepared(scene_geometry(scene), self.mi)
             self._scene_key = scene
         return self._prep
+
+    def _load(self, prep: _Prepared, K: Intrinsics, integrator: dict, *, centre: bool, emitters=None):
+        return self.mi.load_dict({"type": "scene", "mesh": prep.mesh, **(emitters or {}),
+                                  "integrator": integrator,
+                                  "sensor": sensor_dict(K, near_clip=self.near_clip, centre_samples=centre)})
 
     def render(self, scene: Scene, camera: Camera) -> Frame:
         """Render one view.
@@ -249,77 +294,41 @@ class MitsubaRenderer:
         Returns
         -------
         Frame
-            z-depth, instance and class ids, normals, and ``rgb`` (uint8) unless ``rgb=False``.
+            z-depth, instance and class ids, normals, and ``rgb`` (uint8) unless ``rgb=False``;
+            ``extra["variant"]`` names the Mitsuba variant.
         """
-        mi = self.mi
         prep = self._prepare(scene)
         K = camera.intrinsics
         H, W = K.shape
-        R, t = camera.pose[:3, :3], camera.pose[:3, 3]
-        rays_cam = K.rays().reshape(-1, 3)
-        norm = np.linalg.norm(rays_cam, axis=1)
-        dirs = (rays_cam / norm[:, None]) @ R.T
-        prim = np.zeros(H * W, dtype=np.int64)  # face index + 1, 0 = nothing hit
-        z = np.zeros(H * W, dtype=np.float64)
-        if len(prep.face_instance):
-            o = np.broadcast_to(t, dirs.shape).astype(np.float32)
-            d = dirs.astype(np.float32)
-            ray = mi.Ray3f(mi.Point3f(o[:, 0], o[:, 1], o[:, 2]), mi.Vector3f(d[:, 0], d[:, 1], d[:, 2]))
-            si = prep.scene.ray_intersect(ray)
-            hit = np.array(si.is_valid(), dtype=bool).reshape(-1)
-            dist = np.array(si.t, dtype=np.float64).reshape(-1)
-            index = np.array(si.prim_index, dtype=np.int64).reshape(-1)
-            prim = np.where(hit, index + 1, 0)
-            z = np.where(hit, dist / norm, 0.0)  # unit ray: z = t * d_z, d_z = 1 / |(x', y', 1)|
-        prim = prim.reshape(H, W)
-        depth = z.reshape(H, W).astype(np.float32)
+        extra = {"variant": self.variant}
+        if prep.mesh is None:
+            z = np.zeros((H, W), np.float32)
+            return Frame(depth=z, instance=np.zeros((H, W), np.int32), class_id=np.zeros((H, W), np.int32),
+                         normals=np.zeros((H, W, 3), np.float32), instances=list(prep.geometry.instances),
+                         camera=camera, renderer=self.name,
+                         rgb=np.zeros((H, W, 3), np.uint8) if self.rgb else None, extra=extra)
+        prep.place(camera)
+        Ks = square_intrinsics(K)
+        sc = self._load(prep, Ks, {"type": "aov", "aovs": "dd.y:depth,pi:prim_index"}, centre=True)
+        img = np.array(self.mi.render(sc, spp=1))
+        depth = aov_to_zdepth(img[..., 0], Ks, self.near_clip)
+        prim = np.where(depth > 0, np.rint(img[..., 1]).astype(np.int64) + 1, 0)  # face + 1, 0 = none
         inst = prep.face_table[prim]
         normals = camera_face_normals(prep.normals, prep.plane_d, camera)[prim]
-        extra = {"variant": self.variant}
-        if self.depth_mode == "aov":
-            depth = self._aov_depth(prep, camera)
-        rgb = self._rgb(prep, camera) if self.rgb else None
-        if rgb is not None:
-            extra["spp"] = self.spp
-            extra["seed"] = self.seed
+        rgb = None
+        if self.rgb:
+            rgb = self._rgb(prep, Ks)
+            extra.update(spp=self.spp, seed=self.seed)
         return Frame(depth=depth, instance=inst, class_id=prep.class_lut[inst].astype(np.int32),
-                     normals=normals, instances=list(prep.geometry.instances),
-                     camera=camera, renderer=self.name, rgb=rgb, extra=extra)
+                     normals=normals, instances=list(prep.geometry.instances), camera=camera,
+                     renderer=self.name, rgb=rgb, extra=extra)
 
-    def _scene_with(self, prep: _Prepared, camera: Camera, integrator: dict, emitters: dict):
-        return self.mi.load_dict({"type": "scene", **prep.objects, **emitters, "integrator": integrator,
-                                  "sensor": sensor_dict(camera, near_clip=self.near_clip)})
-
-    def _aov_depth(self, prep: _Prepared, camera: Camera) -> np.ndarray:
-        K = camera.intrinsics
-        if not prep.objects:
-            return np.zeros(K.shape, np.float32)
-        sc = self._scene_with(prep, camera, {"type": "aov", "aovs": "dd.y:depth"}, {})
-        img = np.array(self.mi.render(sc, spp=max(self.spp, 4), seed=self.seed))
-        return aov_to_zdepth(img[..., 0], K, self.near_clip)
-
-    def _rgb(self, prep: _Prepared, camera: Camera) -> np.ndarray:
-        K = camera.intrinsics
-        H, W = K.shape
-        if not prep.objects or self.lighting.headlight <= 0:
+    def _rgb(self, prep: _Prepared, Ks: Intrinsics) -> np.ndarray:
+        H, W = Ks.shape
+        if self.lighting.headlight <= 0:
             return np.zeros((H, W, 3), np.uint8)
-        light = {"light": {"type": "point", "position": [float(x) for x in camera.pose[:3, 3]],
+        light = {"light": {"type": "point", "position": [0.0, 0.0, 0.0],
                            "intensity": {"type": "rgb", "value": float(self.lighting.headlight)}}}
-        sc = self._scene_with(prep, camera, {"type": "direct"}, light)
+        sc = self._load(prep, Ks, {"type": "direct"}, centre=False, emitters=light)
         img = np.array(self.mi.render(sc, spp=self.spp, seed=self.seed), dtype=np.float64)[..., :3]
-        if abs(K.fx - K.fy) > 1e-9 * K.fx:
-            img = _resample_rows(img, K)
         return linear_to_srgb8(img)
-
-
-def _resample_rows(img: np.ndarray, K: Intrinsics) -> np.ndarray:
-    """Resample an image rendered with focal ``fx`` on both axes to the vertical focal ``fy``."""
-    import cv2
-
-    H, W = img.shape[:2]
-    v = np.arange(H, dtype=np.float64)
-    src_v = K.cy + (v - K.cy) * (K.fx / K.fy)  # the row of the fx image that looks where row v must
-    map_y = np.broadcast_to(src_v[:, None], (H, W)).astype(np.float32)
-    map_x = np.broadcast_to(np.arange(W, dtype=np.float32)[None, :], (H, W))
-    return cv2.remap(img.astype(np.float32), np.ascontiguousarray(map_x), np.ascontiguousarray(map_y),
-                     interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)

@@ -32,57 +32,142 @@ ROOM_KINDS: tuple[str, ...] = ("bedroom", "living_room", "office", "kitchen", "b
 # core: placed first (in order, as many as n_objects allows); extra: weights for the rest.
 _KINDS: dict[str, dict] = {
     "bedroom": {
-        "area": (10.0, 18.0), "n": (7, 16),
+        "area": (10.0, 18.0),
+        "n": (7, 16),
         "core": ["bed", "pillow", "night-stand", "lamp", "pillow", "dresser", "door"],
-        "extra": {"night-stand": 1.0, "lamp": 1.0, "chair": 1.0, "box": 0.8, "garbage-bin": 0.7,
-                  "bookshelf": 0.7, "desk": 0.5, "television": 0.7, "pillow": 0.7, "monitor": 0.3},
+        "extra": {
+            "night-stand": 1.0,
+            "lamp": 1.0,
+            "chair": 1.0,
+            "box": 0.8,
+            "garbage-bin": 0.7,
+            "bookshelf": 0.7,
+            "desk": 0.5,
+            "television": 0.7,
+            "pillow": 0.7,
+            "monitor": 0.3,
+        },
         "styles": {"table": ("pedestal",), "lamp": ("table",)},
     },
     "living_room": {
-        "area": (14.0, 26.0), "n": (7, 18),
+        "area": (14.0, 26.0),
+        "n": (7, 18),
         "core": ["sofa", "pillow", "table", "television", "dresser", "lamp", "chair"],
-        "extra": {"chair": 1.5, "bookshelf": 1.0, "table": 0.7, "box": 1.0, "pillow": 1.0,
-                  "garbage-bin": 0.4, "door": 0.4, "lamp": 1.0, "sofa": 0.4},
+        "extra": {
+            "chair": 1.5,
+            "bookshelf": 1.0,
+            "table": 0.7,
+            "box": 1.0,
+            "pillow": 1.0,
+            "garbage-bin": 0.4,
+            "door": 0.4,
+            "lamp": 1.0,
+            "sofa": 0.4,
+        },
         "styles": {"table": ("coffee", "pedestal"), "chair": ("armchair", "four_leg")},
     },
     "office": {
-        "area": (10.0, 22.0), "n": (6, 20),
+        "area": (10.0, 22.0),
+        "n": (6, 20),
         "core": ["desk", "chair", "monitor", "bookshelf", "garbage-bin", "box"],
-        "extra": {"desk": 1.0, "chair": 1.5, "monitor": 1.0, "box": 0.8, "garbage-bin": 0.5,
-                  "lamp": 0.5, "table": 0.5, "door": 0.4, "bookshelf": 0.7},
+        "extra": {
+            "desk": 1.0,
+            "chair": 1.5,
+            "monitor": 1.0,
+            "box": 0.8,
+            "garbage-bin": 0.5,
+            "lamp": 0.5,
+            "table": 0.5,
+            "door": 0.4,
+            "bookshelf": 0.7,
+        },
         "styles": {"chair": ("office", "four_leg"), "desk": ("four_leg", "pedestal", "panel")},
     },
     "kitchen": {
-        "area": (9.0, 18.0), "n": (6, 16),
+        "area": (9.0, 18.0),
+        "n": (6, 16),
         "core": ["counter", "sink", "table", "chair", "chair", "garbage-bin"],
-        "extra": {"chair": 1.5, "counter": 0.8, "garbage-bin": 0.4, "box": 1.0, "door": 0.4,
-                  "television": 0.3, "lamp": 0.3, "table": 0.3},
+        "extra": {
+            "chair": 1.5,
+            "counter": 0.8,
+            "garbage-bin": 0.4,
+            "box": 1.0,
+            "door": 0.4,
+            "television": 0.3,
+            "lamp": 0.3,
+            "table": 0.3,
+        },
         "styles": {"table": ("four_leg", "pedestal"), "sink": ("vanity",), "chair": ("four_leg",)},
     },
     "bathroom": {
-        "area": (5.0, 9.0), "n": (5, 9),
+        "area": (5.0, 9.0),
+        "n": (5, 9),
         "core": ["toilet", "sink", "bathtub", "garbage-bin", "door"],
         "extra": {"box": 1.0, "garbage-bin": 0.3, "counter": 0.5, "sink": 0.5, "lamp": 0.3, "toilet": 0.2},
         "styles": {"counter": ("cabinet",), "lamp": ("table",)},
     },
     "classroom": {
-        "area": (25.0, 45.0), "n": (10, 25),
+        "area": (25.0, 45.0),
+        "n": (10, 25),
         "core": ["desk", "chair", "table", "chair", "chair", "bookshelf", "door"],
-        "extra": {"chair": 3.0, "table": 1.5, "desk": 1.2, "bookshelf": 0.5, "monitor": 0.4,
-                  "garbage-bin": 0.4, "box": 0.5, "television": 0.2},
+        "extra": {
+            "chair": 3.0,
+            "table": 1.5,
+            "desk": 1.2,
+            "bookshelf": 0.5,
+            "monitor": 0.4,
+            "garbage-bin": 0.4,
+            "box": 0.5,
+            "television": 0.2,
+        },
         "styles": {"chair": ("four_leg",), "table": ("four_leg",), "desk": ("four_leg", "panel")},
     },
 }
 
-_WALL_CLASSES = {"bed", "bookshelf", "dresser", "counter", "toilet", "bathtub", "sink", "door", "desk",
-                 "sofa", "night-stand", "television"}
-_SUPPORTS = {"lamp": ("night-stand", "table", "desk", "dresser"), "monitor": ("desk", "table"),
-             "television": ("dresser", "table", "counter"), "pillow": ("bed", "sofa"),
-             "box": ("table", "desk", "dresser")}
+_WALL_CLASSES = {
+    "bed",
+    "bookshelf",
+    "dresser",
+    "counter",
+    "toilet",
+    "bathtub",
+    "sink",
+    "door",
+    "desk",
+    "sofa",
+    "night-stand",
+    "television",
+}
+_SUPPORTS = {
+    "lamp": ("night-stand", "table", "desk", "dresser"),
+    "monitor": ("desk", "table"),
+    "television": ("dresser", "table", "counter"),
+    "pillow": ("bed", "sofa"),
+    "box": ("table", "desk", "dresser"),
+}
 _ALWAYS_SUPPORTED = {"monitor", "pillow"}  # never on the floor
 # placement order: wall furniture, then the rest of the floor, then what stands on supports
-_ORDER = ["bed", "counter", "bathtub", "sofa", "bookshelf", "dresser", "desk", "toilet", "sink", "door",
-          "night-stand", "table", "chair", "garbage-bin", "box", "lamp", "television", "monitor", "pillow"]
+_ORDER = [
+    "bed",
+    "counter",
+    "bathtub",
+    "sofa",
+    "bookshelf",
+    "dresser",
+    "desk",
+    "toilet",
+    "sink",
+    "door",
+    "night-stand",
+    "table",
+    "chair",
+    "garbage-bin",
+    "box",
+    "lamp",
+    "television",
+    "monitor",
+    "pillow",
+]
 _FILLERS = ("box", "garbage-bin", "chair")
 _CAPS = {"bed": 2, "bathtub": 1, "toilet": 2, "door": 2, "sofa": 3, "counter": 4, "sink": 3, "dresser": 3}
 _CLEARANCE = 0.05  # between floor footprints (m)
@@ -111,7 +196,11 @@ class _Placed:
         """The free top surface in the local frame, or None."""
         if self.cuboid:
             w, d, h = self.size
-            return {"rect": [-w / 2, w / 2, -d / 2, d / 2], "z": float(h)} if self.cls in _SUPPORT_CLASSES else None
+            return (
+                {"rect": [-w / 2, w / 2, -d / 2, d / 2], "z": float(h)}
+                if self.cls in _SUPPORT_CLASSES
+                else None
+            )
         return support_surface(self.mesh)
 
 
@@ -136,9 +225,16 @@ def _rects_overlap(c1: np.ndarray, c2: np.ndarray) -> bool:
     return True
 
 
-def random_room(seed: int, n_objects: int | None = None, *, kind: str | None = None, n_cameras: int = 1,
-                cuboid_fraction: float = 0.25, intrinsics: Intrinsics | None = None,
-                scene_id: str | None = None) -> Scene:
+def random_room(
+    seed: int,
+    n_objects: int | None = None,
+    *,
+    kind: str | None = None,
+    n_cameras: int = 1,
+    cuboid_fraction: float = 0.25,
+    intrinsics: Intrinsics | None = None,
+    scene_id: str | None = None,
+) -> Scene:
     """A furnished rectangular room with Kinect-like cameras.
 
     Parameters
@@ -173,15 +269,24 @@ def random_room(seed: int, n_objects: int | None = None, *, kind: str | None = N
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"random_room: seed: expected a non-negative integer, got {seed!r}")
-    if n_objects is not None and (isinstance(n_objects, bool) or not isinstance(n_objects, (int, np.integer))
-                                  or not 1 <= n_objects <= 40):
-        raise InputError(f"random_room: n_objects: expected an integer from 1 to 40 or None, got {n_objects!r}")
+    if n_objects is not None and (
+        isinstance(n_objects, bool)
+        or not isinstance(n_objects, (int, np.integer))
+        or not 1 <= n_objects <= 40
+    ):
+        raise InputError(
+            f"random_room: n_objects: expected an integer from 1 to 40 or None, got {n_objects!r}"
+        )
     if kind is not None and kind not in _KINDS:
-        raise InputError(f"random_room: kind: unknown room kind {kind!r}; expected one of {', '.join(ROOM_KINDS)}")
+        raise InputError(
+            f"random_room: kind: unknown room kind {kind!r}; expected one of {', '.join(ROOM_KINDS)}"
+        )
     if isinstance(n_cameras, bool) or not isinstance(n_cameras, (int, np.integer)) or not 1 <= n_cameras <= 8:
         raise InputError(f"random_room: n_cameras: expected an integer from 1 to 8, got {n_cameras!r}")
     if not (isinstance(cuboid_fraction, (int, float)) and 0.0 <= cuboid_fraction <= 1.0):
-        raise InputError(f"random_room: cuboid_fraction: expected a number in [0, 1], got {cuboid_fraction!r}")
+        raise InputError(
+            f"random_room: cuboid_fraction: expected a number in [0, 1], got {cuboid_fraction!r}"
+        )
     rng = np.random.default_rng(int(seed))
     if kind is None:
         kind = ROOM_KINDS[int(rng.integers(len(ROOM_KINDS)))]
@@ -192,8 +297,9 @@ def random_room(seed: int, n_objects: int | None = None, *, kind: str | None = N
     if n >= 2 and (flags.all() or not flags.any()):
         flags[int(rng.integers(n))] ^= True
 
-    floor_area = sum(float(np.prod(size_range(c)[:2].mean(axis=1))) for c in classes
-                     if c not in _ALWAYS_SUPPORTED)
+    floor_area = sum(
+        float(np.prod(size_range(c)[:2].mean(axis=1))) for c in classes if c not in _ALWAYS_SUPPORTED
+    )
     area = max(rng.uniform(*spec["area"]), 2.8 * floor_area + 4.0)
     height = float(rng.uniform(2.5, 3.0))
     for _attempt in range(8):
@@ -210,7 +316,9 @@ def random_room(seed: int, n_objects: int | None = None, *, kind: str | None = N
     objects = []
     for p in placed:
         if p.cuboid:
-            shape = Cuboid(np.array([p.x, p.y, p.z + p.size[2] / 2]), p.size.copy(), yaw_matrix(p.yaw), float(p.yaw))
+            shape = Cuboid(
+                np.array([p.x, p.y, p.z + p.size[2] / 2]), p.size.copy(), yaw_matrix(p.yaw), float(p.yaw)
+            )
         else:
             T = np.eye(4)
             T[:3, :3] = yaw_matrix(p.yaw)
@@ -218,11 +326,20 @@ def random_room(seed: int, n_objects: int | None = None, *, kind: str | None = N
             shape = MeshShape(p.mesh, None, T, 1.0)
         objects.append(SceneObject(p.id, p.cls, shape))
     room = Room(np.array([[0.0, 0.0], [W, 0.0], [W, D], [0.0, D]]), round(height, 4))
-    meta = {"generator": "synthrgbd.scene.rooms.random_room", "seed": int(seed), "kind": kind,
-            "objects": {p.id: {"style": p.style, "support": p.support} for p in placed}}
+    meta = {
+        "generator": "synthrgbd.scene.rooms.random_room",
+        "seed": int(seed),
+        "kind": kind,
+        "objects": {p.id: {"style": p.style, "support": p.support} for p in placed},
+    }
     scene = Scene(scene_id or f"{kind}_{int(seed)}", room, objects, metadata=meta)
-    cams = kinect_viewpoints(scene, rng, n_cameras, intrinsics or Intrinsics(),
-                             footprints=[p.corners() for p in placed if p.support is None])
+    cams = kinect_viewpoints(
+        scene,
+        rng,
+        n_cameras,
+        intrinsics or Intrinsics(),
+        footprints=[p.corners() for p in placed if p.support is None],
+    )
     scene.cameras = [c for c, _ in cams]
     scene.camera_names = [f"kinect{i}" for i in range(len(cams))]
     scene.metadata["camera_scores"] = [round(float(s), 4) for _, s in cams]
@@ -274,9 +391,11 @@ def _furnish(classes, flags, spec, W, D, H, rng) -> list[_Placed] | None:
 
 def _place_one(oid, cls, cuboid, spec, placed, W, D, H, rng) -> _Placed | None:
     supports = [q for q in placed if q.cls in _SUPPORTS.get(cls, ()) and q.top() is not None]
-    on_support = cls in _ALWAYS_SUPPORTED or (
-        bool(supports) and cls in ("lamp", "television") and rng.random() < 0.85) or (
-        bool(supports) and cls == "box" and rng.random() < 0.3)
+    on_support = (
+        cls in _ALWAYS_SUPPORTED
+        or (bool(supports) and cls in ("lamp", "television") and rng.random() < 0.85)
+        or (bool(supports) and cls == "box" and rng.random() < 0.3)
+    )
     if on_support:
         p = _on_support(oid, cls, cuboid, spec, placed, supports, H, rng)
         if p is not None or cls in _ALWAYS_SUPPORTED:
@@ -291,7 +410,12 @@ def _place_one(oid, cls, cuboid, spec, placed, W, D, H, rng) -> _Placed | None:
             continue
         p = _Placed(oid, cls, style, mesh, size, *pose, cuboid=cuboid)
         c = p.corners()
-        if c[:, 0].min() < 0.005 or c[:, 1].min() < 0.005 or c[:, 0].max() > W - 0.005 or c[:, 1].max() > D - 0.005:
+        if (
+            c[:, 0].min() < 0.005
+            or c[:, 1].min() < 0.005
+            or c[:, 0].max() > W - 0.005
+            or c[:, 1].max() > D - 0.005
+        ):
             continue
         cm = p.corners(_CLEARANCE / 2)
         if any(_rects_overlap(cm, q.corners(_CLEARANCE / 2)) for q in floor):
@@ -312,8 +436,12 @@ def _floor_pose(cls, size, floor, W, D, rng) -> tuple[float, float, float] | Non
         R = yaw_matrix(q.yaw)[:2, :2]
         if cls == "night-stand":  # beside the bed, against the same wall
             side = 1 if rng.random() < 0.5 else -1
-            local = np.array([side * (q.size[0] / 2 + w / 2 + rng.uniform(0.03, 0.12)),
-                              -q.size[1] / 2 + d / 2 + rng.uniform(0.0, 0.02)])
+            local = np.array(
+                [
+                    side * (q.size[0] / 2 + w / 2 + rng.uniform(0.03, 0.12)),
+                    -q.size[1] / 2 + d / 2 + rng.uniform(0.0, 0.02),
+                ]
+            )
             yaw = q.yaw
         else:  # at a side of the desk or table, facing it
             side = 0 if q.cls == "desk" else int(rng.integers(4))
@@ -371,14 +499,29 @@ def _on_support(oid, cls, cuboid, spec, placed, supports, H, rng) -> _Placed | N
         lx = rng.uniform(x0, x1)
         R = yaw_matrix(q.yaw)[:2, :2]
         xy = R @ [lx, ly] + [q.x, q.y]
-        p = _Placed(oid, cls, style, mesh, size, float(xy[0]), float(xy[1]), float((q.yaw + dyaw) % 360.0),
-                    z=q.z + top["z"], support=q.id, cuboid=cuboid)
+        p = _Placed(
+            oid,
+            cls,
+            style,
+            mesh,
+            size,
+            float(xy[0]),
+            float(xy[1]),
+            float((q.yaw + dyaw) % 360.0),
+            z=q.z + top["z"],
+            support=q.id,
+            cuboid=cuboid,
+        )
         if p.z + size[2] > H - 0.05:
             continue
         local = (p.corners() - [q.x, q.y]) @ R  # into the support's frame
         m = 0.005
-        if local[:, 0].min() < x0 + m or local[:, 0].max() > x1 - m or local[:, 1].min() < y0 + m \
-                or local[:, 1].max() > y1 - m:
+        if (
+            local[:, 0].min() < x0 + m
+            or local[:, 0].max() > x1 - m
+            or local[:, 1].min() < y0 + m
+            or local[:, 1].max() > y1 - m
+        ):
             continue
         if any(o.support == q.id and _rects_overlap(p.corners(0.01), o.corners(0.01)) for o in placed):
             continue
@@ -386,9 +529,15 @@ def _on_support(oid, cls, cuboid, spec, placed, supports, H, rng) -> _Placed | N
     return None
 
 
-def kinect_viewpoints(scene: Scene, rng: np.random.Generator, n_cameras: int = 1,
-                      intrinsics: Intrinsics | None = None, *, footprints: list[np.ndarray] | None = None,
-                      n_candidates: int = 48) -> list[tuple[Camera, float]]:
+def kinect_viewpoints(
+    scene: Scene,
+    rng: np.random.Generator,
+    n_cameras: int = 1,
+    intrinsics: Intrinsics | None = None,
+    *,
+    footprints: list[np.ndarray] | None = None,
+    n_candidates: int = 48,
+) -> list[tuple[Camera, float]]:
     """Kinect-like cameras for a furnished room, best first.
 
     Candidates stand 1.0-1.6 m high, at least 0.3 m from walls and 0.45 m from floor furniture, and look
@@ -434,8 +583,11 @@ def kinect_viewpoints(scene: Scene, rng: np.random.Generator, n_cameras: int = 1
     small = K.scaled(max(K.width // 4, 1), max(K.height // 4, 1))
     min_px = _MIN_VISIBLE_PX * small.width * small.height / (K.width * K.height)
     rays = small.rays().reshape(-1, 3)
-    centres = np.array([obj.world_mesh().bounds.mean(axis=0) for obj in scene.objects]) \
-        if scene.objects else floor.mean(axis=0)[None].repeat(1, 0)
+    centres = (
+        np.array([obj.world_mesh().bounds.mean(axis=0) for obj in scene.objects])
+        if scene.objects
+        else floor.mean(axis=0)[None].repeat(1, 0)
+    )
     if centres.shape[1] == 2:
         centres = np.column_stack([centres, np.full(len(centres), 0.5)])
     lo, hi = floor.min(axis=0), floor.max(axis=0)
@@ -445,8 +597,9 @@ def kinect_viewpoints(scene: Scene, rng: np.random.Generator, n_cameras: int = 1
             break
         xy = rng.uniform(lo, hi)
         # 0.3 m from the walls: the points of a small ring round the candidate must all be inside
-        ring = xy + 0.3 * np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [0.7, 0.7], [-0.7, -0.7], [0.7, -0.7],
-                                    [-0.7, 0.7]])
+        ring = xy + 0.3 * np.array(
+            [[1, 0], [-1, 0], [0, 1], [0, -1], [0.7, 0.7], [-0.7, -0.7], [0.7, -0.7], [-0.7, 0.7]]
+        )
         if not polygon.contains_points(ring).all():
             continue
         if any(_point_near_rect(xy, f, 0.45) for f in footprints):
@@ -464,8 +617,9 @@ def kinect_viewpoints(scene: Scene, rng: np.random.Generator, n_cameras: int = 1
     for cam in cands:
         R, t = cam.pose[:3, :3], cam.pose[:3, 3]
         dirs = rays @ R.T
-        tri, ray_idx, loc = mesh.ray.intersects_id(np.broadcast_to(t, dirs.shape), dirs, multiple_hits=False,
-                                                   return_locations=True)
+        tri, ray_idx, loc = mesh.ray.intersects_id(
+            np.broadcast_to(t, dirs.shape), dirs, multiple_hits=False, return_locations=True
+        )
         inst = np.zeros(len(rays), dtype=np.int64)
         inst[ray_idx] = geo.face_instance[tri]
         depth = np.zeros(len(rays))
@@ -507,8 +661,11 @@ def _point_near_rect(p: np.ndarray, rect: np.ndarray, dist: float) -> bool:
 
 
 def _inside_cw(p, rect) -> bool:
-    c = [(rect[(k + 1) % 4][0] - rect[k][0]) * (p[1] - rect[k][1]) - (rect[(k + 1) % 4][1] - rect[k][1])
-         * (p[0] - rect[k][0]) for k in range(4)]
+    c = [
+        (rect[(k + 1) % 4][0] - rect[k][0]) * (p[1] - rect[k][1])
+        - (rect[(k + 1) % 4][1] - rect[k][1]) * (p[0] - rect[k][0])
+        for k in range(4)
+    ]
     return all(v <= 0 for v in c)
 
 

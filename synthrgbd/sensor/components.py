@@ -1,4 +1,4 @@
-"""Sensor-model components: each one maps a float64 depth map (metres, 0 = missing) to a new one.
+"""Sensor-model components: each one maps a float32 depth map (metres, 0 = missing) to a new one.
 
 Every component is a frozen dataclass with a ``kind`` and a ``__call__(z, ctx)``; presets
 (:mod:`synthrgbd.sensor.presets`) chain them. Components never write into the array they are given,
@@ -106,7 +106,7 @@ def _check(cond: bool, kind: str, field: str, expected: str, value) -> None:
 
 
 class Component:
-    """Base class: ``__call__(z, ctx) -> z`` with float64 depth, 0 = missing."""
+    """Base class: ``__call__(z, ctx) -> z`` with float32 depth in metres, 0 = missing."""
 
     kind: ClassVar[str] = "component"
 
@@ -128,7 +128,7 @@ class RangeClip(Component):
                (self.z_min, self.z_max))
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        return np.where((z >= self.z_min) & (z <= self.z_max), z, 0.0)
+        return np.where((z >= self.z_min) & (z <= self.z_max), z, np.float32(0))
 
 
 @dataclass(frozen=True)
@@ -151,11 +151,15 @@ class DisparityLattice:
         _check(self.raw_max >= 1, kind, "raw_max", ">= 1", self.raw_max)
 
     def quantize_disparity(self, d: np.ndarray) -> np.ndarray:
-        """Disparity (px, 0 = missing) -> depth on the lattice (m, 0 = missing)."""
-        raw = np.rint(self.raw_offset - self.subpixel * d)
-        ok = (d > 0) & (raw >= 0) & (raw <= self.raw_max) & (raw < self.raw_offset)
-        den = np.where(ok, self.raw_offset - raw, 1.0)
-        return np.where(ok, self.focal_baseline * self.subpixel / den, 0.0)
+        """Disparity (px, 0 / inf = missing) -> depth on the lattice (m, 0 = missing), float32."""
+        d = np.asarray(d, dtype=np.float32)
+        with np.errstate(invalid="ignore", over="ignore"):
+            raw = np.rint(np.float32(self.raw_offset) - np.float32(self.subpixel) * d)
+            ok = (d > 0) & (raw >= 0) & (raw <= self.raw_max) & (raw < self.raw_offset)
+            den = np.float32(self.raw_offset) - raw
+            den[~ok] = np.inf
+            # exact level values come from float64; the division is done there and rounded once
+            return (self.focal_baseline * self.subpixel / den.astype(np.float64)).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -169,8 +173,7 @@ class Quantize(Component):
         self.lattice.check(self.kind)
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        d = kinect.depth_to_disparity(z, self.lattice.focal_baseline)
-        return self.lattice.quantize_disparity(d)
+        return self.lattice.quantize_disparity(_disparity(z, self.lattice.focal_baseline))
 
 
 # -------------------------------------------------------------------------------------------- noise
@@ -197,13 +200,12 @@ class LowResDisparityNoise(Component):
         h, w = max(1, round(H * self.factor)), max(1, round(W * self.factor))
         low = rng.standard_normal((h, w), dtype=np.float32) * np.float32(self.sigma_px)
         if (h, w) == (H, W):
-            return low.astype(np.float64)
-        return cv2.resize(low, (W, H), interpolation=cv2.INTER_LINEAR).astype(np.float64)
+            return low
+        return cv2.resize(low, (W, H), interpolation=cv2.INTER_LINEAR)
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        noise = self.field(z.shape, ctx.rng)
-        d = kinect.depth_to_disparity(z, self.focal_baseline) + noise
-        return _disp_to_depth_keep_missing(d, z, self.focal_baseline)
+        d = _disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng)
+        return _depth(d, self.focal_baseline)
 
 
 @dataclass(frozen=True)
@@ -220,9 +222,8 @@ class DisparityNoise(Component):
         _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        noise = ctx.rng.standard_normal(z.shape, dtype=np.float32).astype(np.float64) * self.sigma_px
-        d = kinect.depth_to_disparity(z, self.focal_baseline) + noise
-        return _disp_to_depth_keep_missing(d, z, self.focal_baseline)
+        noise = ctx.rng.standard_normal(z.shape, dtype=np.float32) * np.float32(self.sigma_px)
+        return _depth(_disparity(z, self.focal_baseline) + noise, self.focal_baseline)
 
 
 @dataclass(frozen=True)
@@ -255,14 +256,14 @@ class CorrelatedNoise(Component):
         # a unit white field blurred by a 2-D Gaussian of std s has std 1 / (2 sqrt(pi) s)
         smooth = smooth * np.float32(self.sigma_px * 2.0 * np.sqrt(np.pi) * s)
         if (h, w) == (H, W):
-            return smooth.astype(np.float64)
+            return smooth
         # align the coarse grid's cells with blocks of `step` pixels
         up = cv2.resize(smooth, (int(round(w * step)), int(round(h * step))), interpolation=cv2.INTER_LINEAR)
-        return up[:H, :W].astype(np.float64)
+        return np.ascontiguousarray(up[:H, :W])
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        d = kinect.depth_to_disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng)
-        return _disp_to_depth_keep_missing(d, z, self.focal_baseline)
+        d = _disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng)
+        return _depth(d, self.focal_baseline)
 
 
 @dataclass(frozen=True)
@@ -296,9 +297,9 @@ class AxialNoise(Component):
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         theta = np.arccos(ctx.cos_incidence()) if self.c > 0 else None
-        noise = ctx.rng.standard_normal(z.shape, dtype=np.float32).astype(np.float64)
-        out = z + noise * self.sigma(z, theta)
-        return np.where((z > 0) & (out > 0), out, 0.0)
+        noise = ctx.rng.standard_normal(z.shape, dtype=np.float32)
+        out = z + noise * self.sigma(z, theta).astype(np.float32)
+        return np.where((z > 0) & (out > 0), out, np.float32(0))
 
 
 @dataclass(frozen=True)
@@ -333,7 +334,7 @@ class LateralNoise(Component):
         lin = cv2.remap(z32, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         wgt = cv2.remap((z32 > 0).astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         near = cv2.remap(z32, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
-        return np.where(wgt > 0.9999, lin, near).astype(np.float64)
+        return np.where(wgt > 0.9999, lin, near)
 
 
 # ------------------------------------------------------------------------------------------ dropout
@@ -391,7 +392,7 @@ class ProjectorShadow(Component):
         return lit.reshape(z.shape)
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        return np.where(self.lit(z, ctx.camera, ctx.rays), z, 0.0)
+        return np.where(self.lit(z, ctx.camera, ctx.rays), z, np.float32(0))
 
 
 @dataclass(frozen=True)
@@ -413,7 +414,7 @@ class GrazingDropout(Component):
         span = max(self.end_deg - self.start_deg, 1e-9)
         p = np.clip((theta - self.start_deg) / span, 0.0, 1.0)
         drop = ctx.rng.random(z.shape, dtype=np.float32) < p
-        return np.where(drop, 0.0, z)
+        return np.where(drop, np.float32(0), z)
 
 
 @dataclass(frozen=True)
@@ -447,7 +448,7 @@ class EdgeDropout(Component):
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         drop = self.edges(z) & (ctx.rng.random(z.shape, dtype=np.float32) < self.probability)
-        return np.where(drop, 0.0, z)
+        return np.where(drop, np.float32(0), z)
 
 
 # ------------------------------------------------------------------------------ Handa dot windows
@@ -469,9 +470,10 @@ _HALF = _WIN // 2
 
 
 @lru_cache(maxsize=4)
-def _dot_pairs(shape: tuple[int, int], density: float, seed: int):
-    """For every dot that can be a window centre, its dot neighbours in the 9x9 window and the
-    simkinect distance weight ``1 / (1.44 r^2)`` (1 at the centre)."""
+def _dot_pairs(shape: tuple[int, int], density: float, seed: int, valid_ratio: float):
+    """For every dot that can be a window centre: its dot neighbours in the 9x9 window with the
+    simkinect distance weight ``1 / (1.44 r^2)`` (1 at the centre), and the dot-count threshold
+    ``n_dots / valid_ratio`` of its window."""
     H, W = shape
     pat = dot_pattern(shape, density, seed)
     centre_ok = np.zeros(shape, dtype=bool)
@@ -481,7 +483,7 @@ def _dot_pairs(shape: tuple[int, int], density: float, seed: int):
     ci, ni, wt = [], [], []
     for dy in range(-_HALF, _HALF + 1):
         for dx in range(-_HALF, _HALF + 1):
-            # centre c, neighbour c + (dy, dx) must be a dot (inside the image, guaranteed by centre_ok)
+            # neighbour c + (dy, dx) of centre c must be a dot (always inside the image: centre_ok)
             nb = np.zeros(shape, dtype=bool)
             ys = slice(max(0, -dy), H - max(0, dy))
             xs = slice(max(0, -dx), W - max(0, dx))
@@ -492,8 +494,14 @@ def _dot_pairs(shape: tuple[int, int], density: float, seed: int):
             r2 = dy * dy + dx * dx
             ci.append(c)
             ni.append(c + dy * W + dx)
-            wt.append(np.full(c.size, 1.0 if r2 == 0 else 1.0 / (r2 * 1.2 ** 2)))
-    out = (np.concatenate(ci), np.concatenate(ni), np.concatenate(wt), np.flatnonzero(centres))
+            wt.append(np.full(c.size, 1.0 if r2 == 0 else 1.0 / (r2 * 1.2 ** 2), dtype=np.float32))
+    centre_idx = np.flatnonzero(centres)
+    n_dots = cv2.boxFilter(pat.astype(np.float32), -1, ksize=(_WIN, _WIN), normalize=False,
+                           borderType=cv2.BORDER_CONSTANT).reshape(-1)[centre_idx]
+    order = np.argsort(np.concatenate(ci), kind="stable")  # group pairs by centre: friendlier gathers
+    idx_t = np.int32 if H * W < 2 ** 31 else np.int64
+    out = (np.concatenate(ci)[order].astype(idx_t), np.concatenate(ni)[order].astype(idx_t),
+           np.concatenate(wt)[order], centre_idx.astype(idx_t), (n_dots / valid_ratio).astype(np.float32))
     for a in out:
         a.setflags(write=False)
     return out
@@ -535,32 +543,33 @@ class DotWindowFilter(Component):
         _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
 
     def filter_disparity(self, d: np.ndarray) -> np.ndarray:
-        """Disparity (px, 0 = missing) -> filtered disparity (0 = missing)."""
+        """Disparity (px; 0, inf or NaN = missing) -> filtered float32 disparity (0 = missing)."""
+        d = np.asarray(d, dtype=np.float32)
         H, W = d.shape
-        out = np.zeros((H, W), dtype=np.float64)
+        out = np.zeros((H, W), dtype=np.float32)
         if H < _WIN + 1 or W < _WIN + 1:
             return out
-        key = ((H, W), float(self.dot_density), int(self.dot_seed))
-        pat = dot_pattern(*key)
-        ci, ni, wt, centres = _dot_pairs(*key)
-        valid = d > 0
+        ci, ni, wt, centres, thresh_c = _dot_pairs((H, W), float(self.dot_density), int(self.dot_seed),
+                                                   float(self.valid_ratio))
+        pat = dot_pattern((H, W), float(self.dot_density), int(self.dot_seed))
+        valid = (d > 0) & np.isfinite(d)
         vf = valid.astype(np.float32)
+        dz = np.where(valid, d, np.float32(0))
         box = dict(ksize=(_WIN, _WIN), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        n_dots = cv2.boxFilter(pat.astype(np.float32), -1, **box).reshape(-1)
         n_valid_dots = cv2.boxFilter(vf * pat, -1, **box).reshape(-1)
         n_valid = cv2.boxFilter(vf, -1, **box).reshape(-1)
-        s_valid = cv2.boxFilter(np.where(valid, d, 0.0), -1, **box).reshape(-1)
-        dflat = d.reshape(-1)
+        s_valid = cv2.boxFilter(dz, -1, **box).reshape(-1)
+        dflat = dz.reshape(-1)
         vflat = valid.reshape(-1)
-        thresh = n_dots / self.valid_ratio
         cand = np.zeros(H * W, dtype=bool)
-        cand[centres] = vflat[centres] & (n_valid_dots[centres] > thresh[centres])
+        cand[centres] = vflat[centres] & (n_valid_dots[centres] > thresh_c)
         sel = cand[ci]
         c_s, n_s = ci[sel], ni[sel]
-        mean = s_valid[c_s] / np.maximum(n_valid[c_s], 1.0)
-        good = vflat[n_s] & (np.abs(dflat[n_s] - mean) * wt[sel] < self.inlier_px)
+        mean = s_valid[c_s] / np.maximum(n_valid[c_s], np.float32(1))
+        good = vflat[n_s] & (np.abs(dflat[n_s] - mean) * wt[sel] < np.float32(self.inlier_px))
         count = np.bincount(c_s, weights=good, minlength=H * W)
-        acc = centres[cand[centres] & (count[centres] > thresh[centres])]
+        acc_mask = cand[centres] & (count[centres] > thresh_c)
+        acc = centres[acc_mask]
         val = dflat[acc]
         flat = out.reshape(-1)
         # lowest priority first, so that the nearest centre (and among equals the raster-first one)
@@ -570,15 +579,22 @@ class DotWindowFilter(Component):
         return out
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        d = self.filter_disparity(kinect.depth_to_disparity(z, self.focal_baseline))
-        return kinect.disparity_to_depth(d, self.focal_baseline)
+        return _depth(self.filter_disparity(_disparity(z, self.focal_baseline)), self.focal_baseline)
 
 
 # -------------------------------------------------------------------------------------------- utils
-def _disp_to_depth_keep_missing(d: np.ndarray, z_in: np.ndarray, fb: float) -> np.ndarray:
-    """Back to depth; pixels missing on input stay missing, non-positive disparities become missing."""
-    ok = (z_in > 0) & (d > 0)
-    return np.where(ok, fb / np.where(ok, d, 1.0), 0.0)
+def _disparity(z: np.ndarray, fb: float) -> np.ndarray:
+    """float32 disparity (px) of float32 depth; missing (0) depth gives +inf (never a finite value)."""
+    with np.errstate(divide="ignore"):
+        return np.float32(fb) / z
+
+
+def _depth(d: np.ndarray, fb: float) -> np.ndarray:
+    """float32 depth of a disparity map: inf / non-positive / NaN disparities become missing (0)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.float32(fb) / d
+    z[~(z > 0) | ~np.isfinite(z)] = 0.0
+    return z
 
 
 __all__ = [

@@ -205,8 +205,9 @@ class SensorModel:
         if arr.shape != camera.shape:
             raise InputError(f"sensor model {self.name!r}: depth has shape {arr.shape} but the camera is "
                              f"{camera.width}x{camera.height} (expected shape {camera.shape})")
-        z = arr.astype(np.float64)  # always a copy: the input is never written
-        z[~(np.isfinite(z) & (z > 0))] = 0.0
+        z = arr.astype(np.float32)  # always a copy: the input is never written
+        with np.errstate(invalid="ignore"):
+            z[~(z > 0) | ~np.isfinite(z)] = 0.0
         n = None
         if normals is not None:
             n = np.asarray(normals, dtype=np.float64)
@@ -217,8 +218,8 @@ class SensorModel:
         ctx = C.Context(rng, camera, n, z)
         for step in self.steps:
             z = step(z, ctx)
-        out = z.astype(np.float32)
-        out[~(np.isfinite(out) & (out > 0))] = 0.0
+        out = np.array(z, dtype=np.float32, copy=z is arr)
+        out[~(out > 0) | ~np.isfinite(out)] = 0.0
         return out
 
 

@@ -76,7 +76,8 @@ def crop_center(real: RealDepth, width: int, height: int) -> RealDepth:
     """The central ``width x height`` crop of a frame, with matching intrinsics."""
     h, w = real.depth.shape
     if width > w or height > h or width < 32 or height < 32:
-        raise InputError(f"--crop {width}x{height}: expected 32x32 up to the frame size {w}x{h} of {real.path}")
+        raise InputError(f"--crop {width}x{height}: expected 32x32 up to the frame size {w}x{h} "
+                         f"of {real.path}")
     x0, y0 = (w - width) // 2, (h - height) // 2
     return RealDepth(real.depth[y0 : y0 + height, x0 : x0 + width].copy(),
                      real.intrinsics.crop(x0, y0, width, height), real.format, real.path, real.quantum,

@@ -6,10 +6,11 @@ statistic              distance (and why)
 ``level_spacing``      relative error ``|s - r| / r`` of the overall spacing: one physical
                        constant (1/(8fb)), so "x % off" is the readable measure; 1.0 when the
                        simulation has no repeated depth levels at all.
-``noise``              mean over common depth bins of ``|ln(sigma_sim / sigma_real)|`` (a
-                       symmetric relative error): sigma spans an order of magnitude over depth,
-                       the log ratio weighs every bin alike and penalises 2x too much as much
-                       as 2x too little. Sigmas are floored at 1 micrometre.
+``noise``              mean of ``|ln(sigma_sim / sigma_real)|`` over the depth bins both frames
+                       measure, weighted by the real frame's tiles per bin (a symmetric relative
+                       error): sigma spans an order of magnitude over depth, the log ratio
+                       treats near and far alike and penalises 2x too much as much as 2x too
+                       little. Sigmas are floored at 1 micrometre.
 ``missing``            absolute difference of the overall missing fractions.
 ``missing_vs_depth``,  mean absolute difference of the per-bin missing fractions, weighted by
 ``missing_vs_edge``,   the pixels per bin (the bins come from one clean surface, so they are the
@@ -72,14 +73,15 @@ def statistic_distances(real: FrameStatistics, sim: FrameStatistics) -> dict[str
         out["level_spacing"] = float(abs(s_ls - r_ls) / r_ls)
 
     rn, sn = _arr(real.noise["sigma_mm"]), _arr(sim.noise["sigma_mm"])
-    ok = np.isfinite(rn)
+    w = np.asarray(real.noise["tiles"], dtype=np.float64)
+    # Only depth bins both frames measure: depth the model drops entirely is the missing
+    # statistics' business, not a noise of zero.
+    ok = np.isfinite(rn) & np.isfinite(sn) & (w > 0)
     if not ok.any():
         out["noise"] = float("nan")
     else:
-        # A bin the simulation cannot fit at all (too few valid tiles) counts as noise-free.
-        sn = np.where(np.isfinite(sn), sn, 0.0)
-        out["noise"] = float(np.mean(np.abs(np.log(np.maximum(sn[ok], NOISE_FLOOR_MM)
-                                                    / np.maximum(rn[ok], NOISE_FLOOR_MM)))))
+        lr = np.abs(np.log(np.maximum(sn[ok], NOISE_FLOOR_MM) / np.maximum(rn[ok], NOISE_FLOOR_MM)))
+        out["noise"] = float(np.sum(w[ok] * lr) / np.sum(w[ok]))
 
     out["missing"] = float(abs(sim.missing["overall"] - real.missing["overall"]))
     out["missing_vs_depth"] = _weighted_curve_diff(real.missing["vs_depth"], sim.missing["vs_depth"])

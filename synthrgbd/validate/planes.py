@@ -20,8 +20,13 @@ import numpy as np
 
 from ..camera import Intrinsics
 
-_MAD_TO_SIGMA = 1.4826
 _TUKEY_C = 4.685
+# The IRLS scale is the 75th percentile of |r| (1.1503 sigma for a Gaussian) rather than the MAD: on
+# quantized depth more than half of a tile's residuals can be exactly 0, which collapses the MAD.
+_SCALE_QUANTILE = 0.75
+_QUANTILE_TO_SIGMA = 1.0 / 1.1503
+#: Fraction of smallest residuals kept by :func:`trimmed_sigma`.
+TRIM_KEEP = 0.9
 
 
 @dataclass
@@ -38,7 +43,8 @@ class TilePlanes:
     support : (Ty, Tx, 2) int
         Inlier count of each plane.
     sigma_z : (Ty, Tx) float64
-        Robust (MAD) standard deviation of the dominant plane's z residuals in metres (NaN if unfit).
+        Robust standard deviation (:func:`trimmed_sigma`) of the dominant plane's z residuals in
+        metres (NaN if unfit).
     depth_tile : (Ty, Tx) float64
         Median depth of the dominant plane's inliers (NaN if unfit).
     residual_z : (H, W) float64
@@ -87,17 +93,48 @@ def _from_tiles(tiles: np.ndarray, t: int, shape: tuple[int, int]) -> np.ndarray
     return tiles.reshape(ty, tx, t, t).transpose(0, 2, 1, 3).reshape(ty * t, tx * t)[: shape[0], : shape[1]]
 
 
-def _nanmedian_masked(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Median over the last axis of ``x`` where ``mask`` (NaN where the mask is empty).
+def _masked_quantile(x: np.ndarray, mask: np.ndarray, qtl: float = 0.5) -> np.ndarray:
+    """Quantile (lower order statistic; the median averages the middle two) over the last axis of
+    ``x`` where ``mask``; NaN where the mask is empty.
 
-    Sorting with masked entries set to +inf is several times faster than ``np.nanmedian``.
+    Sorting with masked entries set to +inf is several times faster than ``np.nanquantile``.
     """
     y = np.sort(np.where(mask, x, np.inf), axis=-1)
     cnt = mask.sum(-1)
-    lo = np.clip((cnt - 1) // 2, 0, x.shape[-1] - 1)
-    hi = np.clip(cnt // 2, 0, x.shape[-1] - 1)
-    med = 0.5 * (np.take_along_axis(y, lo[..., None], -1)[..., 0] + np.take_along_axis(y, hi[..., None], -1)[..., 0])
-    return np.where(cnt > 0, med, np.nan)
+    top = x.shape[-1] - 1
+    lo = np.clip(np.floor(qtl * (cnt - 1)).astype(np.int64), 0, top)
+    hi = np.clip(np.ceil(qtl * (cnt - 1)).astype(np.int64), 0, top)
+    val = 0.5 * (np.take_along_axis(y, lo[..., None], -1)[..., 0]
+                 + np.take_along_axis(y, hi[..., None], -1)[..., 0])
+    return np.where(cnt > 0, val, np.nan)
+
+
+def _nanmedian_masked(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return _masked_quantile(x, mask, 0.5)
+
+
+def trimmed_sigma(r: np.ndarray, mask: np.ndarray, keep: float = TRIM_KEEP) -> np.ndarray:
+    """Gaussian-consistent standard deviation from the RMS of the ``keep`` fraction of smallest
+    ``|r|`` over the last axis (NaN where fewer than 4 values).
+
+    Unlike the MAD it does not collapse to 0 on quantized data, where more than half of a tile's
+    residuals can sit exactly on one depth level; trimming the largest 10% keeps it robust.
+    """
+    a = np.sort(np.where(mask, np.abs(r), np.inf), axis=-1)
+    cnt = mask.sum(-1)
+    k = np.maximum(np.floor(keep * cnt).astype(np.int64), 1)
+    cs = np.cumsum(np.where(np.isfinite(a), a * a, 0.0), axis=-1)
+    ms = np.take_along_axis(cs, np.clip(k - 1, 0, a.shape[-1] - 1)[..., None], -1)[..., 0] / k
+    return np.where(cnt >= 4, np.sqrt(ms) * _trim_consistency(keep), np.nan)
+
+
+def _trim_consistency(keep: float) -> float:
+    """1 / sqrt(E[r^2 | |r| < a] / sigma^2) for a Gaussian, with P(|r| < a) = keep."""
+    from statistics import NormalDist
+
+    nd = NormalDist()
+    a = nd.inv_cdf(0.5 + keep / 2.0)
+    return float(1.0 / np.sqrt(1.0 - 2.0 * a * nd.pdf(a) / keep))
 
 
 def _irls(q: np.ndarray, valid: np.ndarray, X: np.ndarray, iters: int, min_points: int):
@@ -114,7 +151,7 @@ def _irls(q: np.ndarray, valid: np.ndarray, X: np.ndarray, iters: int, min_point
     for _ in range(iters):
         r = q - np.nan_to_num(coef) @ X.T
         absr = np.abs(r)
-        scale = _MAD_TO_SIGMA * _nanmedian_masked(absr, w > 0)
+        scale = _QUANTILE_TO_SIGMA * _masked_quantile(absr, w > 0, _SCALE_QUANTILE)
         # A floor keeps exactly planar (noise-free) tiles from dividing by zero.
         scale = np.maximum(np.nan_to_num(scale, nan=0.0), 1e-9 * np.abs(np.nan_to_num(coef[:, 0])) + 1e-12)
         x = absr / (_TUKEY_C * scale[:, None])
@@ -197,8 +234,7 @@ def fit_tile_planes(
         rz = np.where(inl0 & (pred0 > 0), zt - 1.0 / pred0, np.nan)
     fit0 = np.isfinite(coef0[:, 0])
     rz[~fit0] = np.nan
-    mad = _nanmedian_masked(np.abs(rz), np.isfinite(rz))
-    sigma = np.where(fit0, _MAD_TO_SIGMA * mad, np.nan)
+    sigma = np.where(fit0, trimmed_sigma(rz, np.isfinite(rz)), np.nan)
     dmed = np.where(fit0, _nanmedian_masked(zt, inl0), np.nan)
     assign = np.full(qf.shape, -1, np.int8)
     assign[inl0 & fit0[:, None]] = 0

@@ -46,7 +46,8 @@ DEFAULT_INTRINSICS: dict[str, tuple[tuple[float, float, float, float], str]] = {
     # 7-Scenes nominal depth camera.
     "mm": ((585.0, 585.0, 320.0, 240.0), "7-Scenes nominal depth camera (assumed)"),
     # SUN RGB-D frames carry no calibration here: the SUN3D / Xtion default is an assumption.
-    "sun": ((570.3422, 570.3422, 320.0, 240.0), "SUN3D/Xtion default 570.3422/320/240 (assumed, not verified)"),
+    "sun": ((570.3422, 570.3422, 320.0, 240.0),
+            "SUN3D/Xtion default 570.3422/320/240 (assumed, not verified)"),
 }
 
 
@@ -270,7 +271,8 @@ def read_real_depth(
     finite = depth[depth > 0]
     if float(np.median(finite)) > 50.0:
         raise InputError(f"{path}: median depth {float(np.median(finite)):.1f} m after decoding as "
-                         f"{format!r}{scale_note}: expected indoor depth (< 50 m); check --format / --depth-scale")
+                         f"{format!r}{scale_note}: expected indoor depth (< 50 m); "
+                         "check --format / --depth-scale")
 
     h, w = depth.shape
     notes: list[str] = []

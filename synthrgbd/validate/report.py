@@ -17,7 +17,7 @@ REPORT_FORMAT = "synthrgbd.validate/1"
 # How each distance is measured, for the summary (see synthrgbd.validate.distances).
 DISTANCE_NOTES = {
     "level_spacing": "relative error of the overall level spacing dz/z1^2",
-    "noise": "mean |ln(sigma_sim / sigma_real)| over depth bins",
+    "noise": "tile-weighted mean |ln(sigma_sim / sigma_real)| over common depth bins",
     "missing": "absolute difference of the missing fractions",
     "missing_vs_depth": "pixel-weighted mean |difference| of missing fraction per depth bin",
     "missing_vs_edge": "pixel-weighted mean |difference| of missing fraction per edge-distance bin",
@@ -69,8 +69,8 @@ def report_dict(result: ValidationResult) -> dict:
             "format": p.real.format,
             "format_detected": p.real.detected,
             "shape": list(p.depth.shape),
-            "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "width": k.width, "height": k.height,
-                           "source": p.real.intrinsics_source},
+            "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "width": k.width,
+                           "height": k.height, "source": p.real.intrinsics_source},
             "storage_quantum_m": p.real.quantum,
             "clean_surface": p.surface.method,
             "clean_fit_median_abs_error_mm": _clean_fit_error(p),
@@ -107,8 +107,9 @@ def summary_markdown(result: ValidationResult, plots: list[str]) -> str:
     lines = ["# Sensor-model validation against real depth", ""]
     lines.append(f"Seed {result.seed}; {len(result.frames)} real frame(s); models: "
                  + ", ".join(f"`{m}`" for m in result.summary) + ".")
-    lines += ["", "## Real frames", "", "| frame | format | size | level spacing (mm/m^2) | noise (mm, median) |"
-              " missing | clean-fit error (mm) |", "|---|---|---|---|---|---|---|"]
+    lines += ["", "## Real frames", "",
+              "| frame | format | size | level spacing (mm/m^2) | noise (mm, median) | missing "
+              "| clean-fit error (mm) |", "|---|---|---|---|---|---|---|"]
     for fr in result.frames:
         p = fr.frame
         s = p.stats
@@ -127,7 +128,8 @@ def summary_markdown(result: ValidationResult, plots: list[str]) -> str:
     if result.fits:
         lines += ["", "## Fitted parameters", ""]
         for f in result.fits:
-            lines.append(f"- `{f['model']}`: objective {_fmt(f['objective_start'])} -> {_fmt(f['objective'])} "
+            lines.append(f"- `{f['model']}`: objective {_fmt(f['objective_start'])} -> "
+                         f"{_fmt(f['objective'])} "
                          f"(mean distance / clean model's distance) after {f['evaluations']} evaluations; "
                          f"changed: `{json.dumps(_jsonable(f['changed']))}`")
             lines.append(f"  - preset: `get_model({f['model']!r}, **{json.dumps(_jsonable(f['params']))})`")
@@ -148,7 +150,8 @@ def _series(st, which: str):
         return 0.5 * (e[:-1] + e[1:]) if len(e) > 1 else e
 
     if which == "level_spacing":
-        return centres(st.level_spacing["bins"]), arr(st.level_spacing["per_bin"]), "depth (m)", "dz/z1^2 (mm/m^2)"
+        ls = st.level_spacing
+        return centres(ls["bins"]), arr(ls["per_bin"]), "depth (m)", "dz/z1^2 (mm/m^2)"
     if which == "noise":
         return centres(st.noise["bins"]), arr(st.noise["sigma_mm"]), "depth (m)", "noise sigma (mm)"
     if which == "missing_vs_depth":

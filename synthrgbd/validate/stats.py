@@ -9,8 +9,9 @@ frames can be compared bin by bin, plotted and stored in ``report.json``:
     and overall. A Kinect v1 has one level per 1/8 pixel of disparity, i.e. ``1/(8 f b)`` = 2.85 mm/m^2
     times ``z2/z1`` (2.85-2.90 over 1-6 m).
 ``noise``
-    The standard deviation of z against depth: robust (MAD) sigma of the residuals of robust local
-    plane fits in 16x16 tiles (:mod:`synthrgbd.validate.planes`), median over the tiles of each depth bin.
+    The standard deviation of z against depth: robust sigma (trimmed RMS, Gaussian-consistent) of the
+    residuals of robust local plane fits in 16x16 tiles (:mod:`synthrgbd.validate.planes`), median
+    over the tiles of each depth bin.
 ``missing``
     The missing fraction overall and binned by clean depth, by distance to the nearest depth edge
     and by surface incidence angle. The bins come from a :class:`~synthrgbd.validate.surface.CleanSurface`
@@ -64,7 +65,7 @@ class StatsConfig:
     tile: int = 16
     min_level_count: int = 3
     min_gaps_per_bin: int = 3
-    min_tiles_per_bin: int = 3
+    min_tiles_per_bin: int = 5
     edge_rel_jump: float = 0.04
     max_gradient_samples: int = 200_000
 

@@ -1,0 +1,149 @@
+"""``synthrgbd validate-noise``: compare sensor models with real Kinect v1 depth."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "validate-noise"
+HELP = "compare sensor models with real depth frames: statistics, distances, plots, parameter fitting"
+DESCRIPTION = (
+    "Read real depth frames, fit a clean piecewise-planar surface to each, apply each sensor model to it "
+    "and compare the same statistics (depth-level spacing, noise against depth, missing fractions, "
+    "residual autocorrelation, gradient distribution) on real and simulated depth. Writes report.json, "
+    "summary.md and plots/*.png to --out; --fit searches each model's parameters to match the real frames."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--real", nargs="+", required=True, metavar="PATH",
+                        help="real depth frames (.pgm NYU raw, 16-bit .png) or folders of them")
+    parser.add_argument("--format", default=None, choices=None,
+                        help="depth encoding: nyu-pgm, tum, mm or sun (default: detect per file)")
+    parser.add_argument("--depth-scale", type=float, default=None,
+                        help="metres per stored unit for --format mm (e.g. 0.0001 for the NYUD2 labeled set)")
+    parser.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
+                        help="camera intrinsics for every frame (default: per format, see docs/validate.md)")
+    parser.add_argument("--model", required=True, metavar="NAME[,NAME...]",
+                        help="sensor models to compare (comma-separated), or 'all' for every preset")
+    parser.add_argument("--fit", action="store_true",
+                        help="search each named model's parameters (clean excepted) to minimise the "
+                             "distances")
+    parser.add_argument("--fit-params", default=None, metavar="P[,P...]",
+                        help="parameters to search with --fit (default: every numeric one but range, "
+                             "lattice layout and seeds)")
+    parser.add_argument("--fit-evals", type=int, default=60, help="model evaluations per --fit search")
+    parser.add_argument("--crop", default=None, metavar="WxH",
+                        help="use the central WxH crop of every frame (faster)")
+    parser.add_argument("--fuse", action="store_true",
+                        help="fit the clean surface to posed frames averaged with their neighbours "
+                             "(7-Scenes)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sensor models' random streams")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--out", required=True, help="output folder for report.json, summary.md, plots/")
+
+
+def _expand(paths: list[str]) -> list[str]:
+    from pathlib import Path
+
+    from ..errors import InputError
+
+    out: list[str] = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir():
+            found = sorted(q for q in path.iterdir() if q.is_file() and (
+                q.suffix.lower() == ".pgm" or (q.suffix.lower() == ".png" and "depth" in q.name.lower())))
+            if not found:
+                raise InputError(f"--real {p}: folder holds no depth frame (*.pgm or *depth*.png)")
+            out += [str(q) for q in found]
+        else:
+            out.append(str(path))
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from ..errors import InputError
+    from ..sensor import get_model, list_presets
+    from ..validate import (
+        FORMATS,
+        crop_center,
+        fit_model,
+        parse_intrinsics,
+        prepare_frames,
+        read_real_depth,
+        validate_models,
+        write_report,
+    )
+    from ..validate.distances import STATISTICS
+    from ..validate.report import _jsonable, atomic_write_text
+
+    if args.format is not None and args.format not in FORMATS:
+        raise InputError(f"--format {args.format!r}: expected one of {', '.join(FORMATS)}")
+    names = [n.strip() for n in args.model.split(",") if n.strip()]
+    if names == ["all"]:
+        names = list(list_presets())
+    if not names:
+        raise InputError("--model: expected one or more model names (comma-separated) or 'all'")
+    models = [get_model(n) for n in names]
+    if args.fit_evals < 1:
+        raise InputError(f"--fit-evals {args.fit_evals}: expected a positive number of evaluations")
+    crop = None
+    if args.crop:
+        try:
+            cw, ch = (int(t) for t in args.crop.lower().split("x"))
+        except ValueError:
+            raise InputError(f"--crop {args.crop!r}: expected WxH, e.g. 320x240") from None
+        crop = (cw, ch)
+
+    frames = []
+    for p in _expand(args.real):
+        fr = read_real_depth(p, args.format, depth_scale=args.depth_scale)
+        if args.intrinsics:
+            h, w = fr.depth.shape
+            fr.intrinsics = parse_intrinsics(args.intrinsics, w, h)
+            fr.intrinsics_source = "--intrinsics"
+        if fr.detected:
+            print(f"{p}: format {fr.format} ({fr.detected})")
+        if crop:
+            fr = crop_center(fr, *crop)
+        frames.append(fr)
+
+    prepared = prepare_frames(frames, fuse=args.fuse)
+    result = validate_models(prepared, models, seed=args.seed)
+
+    if args.fit:
+        to_fit = [n for n in names if n != "clean"]
+        if not to_fit:
+            raise InputError("--fit: name a model other than 'clean' in --model")
+        clean = result.summary.get("clean")
+        if clean is None:
+            clean = validate_models(prepared, [get_model("clean")], seed=args.seed).summary["clean"]
+        fit_params = [p.strip() for p in args.fit_params.split(",")] if args.fit_params else None
+        fitted = {}
+        for n in to_fit:
+            fit = fit_model(n, prepared, make_model=get_model, baseline=clean, seed=args.seed,
+                            params=fit_params, max_evals=args.fit_evals, log=print)
+            result.fits.append(fit)
+            fitted[n] = fit["params"]
+            print(f"fitted {n}: objective {fit['objective_start']:.4f} -> {fit['objective']:.4f} "
+                  f"({fit['evaluations']} evaluations); changed {json.dumps(_jsonable(fit['changed']))}")
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "fitted_presets.json", json.dumps(_jsonable(fitted), indent=1) + "\n")
+        print(json.dumps({"fitted_presets": _jsonable(fitted)}, indent=1))
+
+    write_report(result, args.out, plots=not args.no_plots)
+    width = max(len(n) for n in names) + 2
+    print("distance to real (mean over frames, rank):")
+    print(" " * width + " ".join(f"{s[:16]:>17}" for s in STATISTICS))
+    for n in names:
+        cells = []
+        for s in STATISTICS:
+            v = result.summary[n][s]
+            cells.append(f"{v:>11.4g} ({result.ranks[n][s]})" if v == v else f"{'n/a':>17}")
+        print(f"{n:<{width}}" + " ".join(f"{c:>17}" for c in cells))
+    print(f"wrote {Path(args.out) / 'report.json'}, {Path(args.out) / 'summary.md'}")
+    return 0

@@ -1,0 +1,101 @@
+"""Cuboid-ification: every object replaced by its oriented bounding cuboid, the class kept.
+
+This is the kind of annotation the paper rendered (3D boxes of NYUD2 objects). The box axes of a
+mesh object are the rotation of its ``transform`` (a yawed chair gives a box yawed the same way),
+not the minimum-volume box, so that the yaw convention of the scene survives.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from ..errors import InputError
+from .model import Cuboid, MeshShape, Scene, SceneObject
+
+MIN_SIZE = 1e-3  # a flat mesh still gives a box with positive size (the format requires it), metres
+
+
+def bounding_cuboid(obj: SceneObject) -> Cuboid:
+    """The oriented bounding cuboid of one object.
+
+    Parameters
+    ----------
+    obj : SceneObject
+        A cuboid object (returned as a copy) or a mesh object.
+
+    Returns
+    -------
+    Cuboid
+        Axes = the rotation part of the mesh's ``transform``; the tight box of the world vertices
+        in those axes; sides shorter than :data:`MIN_SIZE` are widened to it. ``yaw_deg`` is set when
+        the rotation is a pure yaw about +z (then saving writes ``yaw_deg``), else None.
+
+    Raises
+    ------
+    InputError
+        For a shape that is neither a Cuboid nor a MeshShape, or a mesh without vertices.
+    """
+    s = obj.shape
+    if isinstance(s, Cuboid):
+        return Cuboid(
+            np.array(s.center, dtype=np.float64),
+            np.array(s.size, dtype=np.float64),
+            np.array(s.rotation, dtype=np.float64),
+            s.yaw_deg,
+        )
+    if not isinstance(s, MeshShape):
+        raise InputError(
+            f"cuboidify: object {obj.id!r}: shape: expected a Cuboid or a MeshShape, got {type(s).__name__}"
+        )
+    verts = obj.world_mesh().vertices
+    if len(verts) == 0:
+        raise InputError(f"cuboidify: object {obj.id!r}: shape.mesh: expected vertices, got an empty mesh")
+    R = _orthonormal(np.asarray(s.transform, dtype=np.float64)[:3, :3])
+    local = verts @ R  # world -> box axes (R is orthonormal: R^T v for each row v)
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    size = np.maximum(hi - lo, MIN_SIZE)
+    center = R @ ((lo + hi) / 2.0)
+    yaw = None
+    if abs(R[2, 2] - 1.0) < 1e-9 and np.abs(R[2, :2]).max() < 1e-9 and np.abs(R[:2, 2]).max() < 1e-9:
+        yaw = math.degrees(math.atan2(R[1, 0], R[0, 0]))
+    return Cuboid(center, size, R, yaw)
+
+
+def _orthonormal(R: np.ndarray) -> np.ndarray:
+    """The nearest rotation (polar decomposition); a scene's transforms are rigid up to rounding."""
+    U, _, Vt = np.linalg.svd(R)
+    Q = U @ Vt
+    if np.linalg.det(Q) < 0:
+        U[:, -1] *= -1
+        Q = U @ Vt
+    return Q
+
+
+def cuboidify(scene: Scene) -> Scene:
+    """The scene with every object replaced by its oriented bounding cuboid.
+
+    Parameters
+    ----------
+    scene : Scene
+
+    Returns
+    -------
+    Scene
+        A new scene: same id, room, cameras, camera names, source and metadata (plus
+        ``metadata["cuboidified"] = True``); objects keep their ids, classes and order, so instance
+        ids are unchanged. The input scene is not modified.
+    """
+    objects = [SceneObject(o.id, o.class_name, bounding_cuboid(o)) for o in scene.objects]
+    return replace(
+        scene,
+        objects=objects,
+        cameras=list(scene.cameras),
+        camera_names=list(scene.camera_names),
+        metadata={**scene.metadata, "cuboidified": True},
+    )
+
+
+__all__ = ["MIN_SIZE", "bounding_cuboid", "cuboidify"]

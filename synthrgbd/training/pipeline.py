@@ -1,0 +1,270 @@
+"""The paper's experiment end to end: real + N x synthetic frames -> proposals -> CNN finetuning
+per input mode -> fc6 features -> per-class SVMs with hard negatives -> detection (NMS 0.3) -> AP.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from ..classes import DETECTION_CLASSES, coco_category_id
+from ..datasets import RGBDSet, mix_frames
+from ..errors import InputError
+from ._io import atomic_torch_save, atomic_write_json
+from .boxes import nms, xyxy_to_xywh
+from .finetune import FinetuneConfig, finetune
+from .proposals import ProposalCache, ProposalConfig
+from .svm import SVMConfig, train_svms
+from .windows import INPUT_MODES
+
+log = logging.getLogger("synthrgbd.training")
+
+
+@dataclass
+class TrainConfig:
+    """Everything ``synthrgbd train`` needs; JSON config files hold these fields (nested for
+    ``finetune``, ``svm`` and ``proposals``)."""
+
+    real: str = ""
+    out: str = "train_out"
+    synthetic: str | None = None
+    ratio: float = 0.0
+    seed: int = 0
+    split_file: str | None = None
+    modes: tuple[str, ...] = ("hha",)
+    classes: tuple[str, ...] = ()  # () = every category with a training box
+    layer: str = "fc6"
+    svm_on_synthetic: bool = True
+    proposal_cache: str | None = None  # default: <out>/proposals
+    nms_iou: float = 0.3
+    max_per_class: int = 100
+    resume: bool = False
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    svm: SVMConfig = field(default_factory=SVMConfig)
+    proposals: ProposalConfig = field(default_factory=ProposalConfig)
+
+    def validate(self) -> None:
+        if not self.real:
+            raise InputError("train: field 'real' (the real set folder, --real) is required")
+        bad = [m for m in self.modes if m not in INPUT_MODES]
+        if bad or not self.modes:
+            raise InputError(f"field 'modes' must list input modes among {', '.join(INPUT_MODES)}, got {list(self.modes)}")
+        for c in self.classes:
+            if coco_category_id(c) is None:
+                raise InputError(f"field 'classes': {c!r} is not one of the 19 categories {', '.join(DETECTION_CLASSES)}")
+        self.finetune.validate()
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "<config>") -> TrainConfig:
+        subs = {"finetune": FinetuneConfig, "svm": SVMConfig, "proposals": ProposalConfig}
+        known = {f.name for f in fields(cls)}
+        kwargs = {}
+        for k, v in data.items():
+            if k not in known:
+                raise InputError(f"{where}: unknown field {k!r}; expected among {', '.join(sorted(known))}")
+            if k in subs:
+                sub_known = {f.name for f in fields(subs[k])}
+                if not isinstance(v, dict) or not set(v) <= sub_known:
+                    extra = set(v) - sub_known if isinstance(v, dict) else v
+                    raise InputError(f"{where}: field {k!r} has unknown entries {extra}; expected among "
+                                     f"{', '.join(sorted(sub_known))}")
+                v = dict(v)
+                for tk in ("marker_quantiles", "component_jumps"):
+                    if tk in v:
+                        v[tk] = tuple(v[tk])
+                v = subs[k](**v)
+            elif k in ("modes", "classes"):
+                v = tuple(v)
+            kwargs[k] = v
+        return cls(**kwargs)
+
+    @classmethod
+    def load(cls, path: str | Path) -> TrainConfig:
+        p = Path(path)
+        try:
+            data = json.loads(p.read_text())
+        except FileNotFoundError as exc:
+            raise InputError(f"config file {p} does not exist") from exc
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{p}: not valid JSON ({exc})") from exc
+        return cls.from_dict(data, str(p))
+
+
+@dataclass
+class RCNNModel:
+    """A trained detector: one network stream per input mode, the feature scale and the SVMs."""
+
+    streams: list  # of features.Stream
+    layer: str
+    feat_scale: float
+    category_ids: list[int]
+    W: np.ndarray  # (K, D)
+    b: np.ndarray  # (K,)
+    proposals: ProposalConfig
+    seed: int
+    nms_iou: float = 0.3
+    max_per_class: int = 100
+    meta: dict = field(default_factory=dict)
+
+    def save(self, path: str | Path) -> Path:
+        state = {
+            "format": "synthrgbd.rcnn/1", "layer": self.layer, "feat_scale": self.feat_scale,
+            "category_ids": self.category_ids, "W": self.W, "b": self.b, "proposals": asdict(self.proposals),
+            "seed": self.seed, "nms_iou": self.nms_iou, "max_per_class": self.max_per_class, "meta": self.meta,
+            "streams": [{"mode": s.mode, "arch": s.net.arch, "num_classes": s.net.num_classes,
+                         "state": s.net.state_dict(), "mean": np.asarray(s.mean).tolist(), "input_size": s.input_size,
+                         "context": s.context, "input_scale": s.input_scale} for s in self.streams],
+        }
+        return atomic_torch_save(path, state)
+
+    @classmethod
+    def load(cls, path: str | Path) -> RCNNModel:
+        import torch
+
+        from .features import Stream
+        from .nets import build_network
+
+        p = Path(path)
+        if not p.is_file():
+            raise InputError(f"model file {p} does not exist (written by `synthrgbd train` as <out>/model.pt)")
+        st = torch.load(p, map_location="cpu", weights_only=False)
+        if not isinstance(st, dict) or st.get("format") != "synthrgbd.rcnn/1":
+            raise InputError(f"{p}: field 'format' is not 'synthrgbd.rcnn/1': not a synthrgbd detector")
+        streams = []
+        for s in st["streams"]:
+            net = build_network(s["arch"], s["num_classes"], weights="none")
+            net.load_state_dict(s["state"])
+            net.eval()
+            streams.append(Stream(s["mode"], net, np.asarray(s["mean"]), s["input_size"], s["context"],
+                                  s["input_scale"]))
+        pc = dict(st["proposals"])
+        for k in ("marker_quantiles", "component_jumps"):
+            pc[k] = tuple(pc[k])
+        return cls(streams, st["layer"], st["feat_scale"], list(st["category_ids"]), np.asarray(st["W"]),
+                   np.asarray(st["b"]), ProposalConfig(**pc), st["seed"], st["nms_iou"], st["max_per_class"],
+                   st.get("meta", {}))
+
+    def score(self, frame, boxes: np.ndarray) -> np.ndarray:
+        """(N, K) SVM scores of ``boxes`` in ``frame``."""
+        from .features import frame_features
+
+        feats = frame_features(self.streams, frame, boxes, self.layer, self.feat_scale)
+        return feats @ self.W.T + self.b
+
+
+def detections_from_scores(image_id: int, boxes: np.ndarray, scores: np.ndarray, category_ids: list[int],
+                           nms_iou: float = 0.3, max_per_class: int = 100) -> list[dict]:
+    """Per-class NMS of scored boxes, as COCO results (``bbox`` = ``[x, y, w, h]``)."""
+    out = []
+    xywh = xyxy_to_xywh(boxes)
+    for k, cid in enumerate(category_ids):
+        keep = nms(boxes, scores[:, k], nms_iou)[:max_per_class]
+        for j in keep:
+            out.append({"image_id": int(image_id), "category_id": int(cid),
+                        "bbox": [round(float(v), 2) for v in xywh[j]], "score": float(scores[j, k])})
+    return out
+
+
+def detect_frames(model: RCNNModel, frames, cache: ProposalCache, progress: bool = True) -> list[dict]:
+    """Score every proposal of every frame, per-class NMS, COCO results."""
+    from tqdm import tqdm
+
+    dets = []
+    for f in tqdm(frames, desc="detect", unit="img", disable=not progress):
+        boxes = cache.get(f).astype(np.float64)
+        dets += detections_from_scores(f.image_id, boxes, model.score(f, boxes), model.category_ids,
+                                       model.nms_iou, model.max_per_class)
+    return dets
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run the whole training; returns the path of ``<out>/model.pt``.
+
+    Writes under ``cfg.out``: ``config.json``, ``train_frames.json`` (the frames used, real and
+    synthetic), ``proposals/`` (cache), ``<mode>/`` (checkpoints, ``curve.csv``, ``curve.png``),
+    ``svm.json`` (per-class statistics) and ``model.pt``.
+    """
+    import torch
+    from tqdm import tqdm
+
+    from .features import Stream, frame_features, norm_scale
+
+    cfg.validate()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "config.json", asdict(cfg))
+    real = RGBDSet(cfg.real, cfg.split_file)
+    synth = RGBDSet(cfg.synthetic) if cfg.synthetic else None
+    frames = mix_frames(real, synth, cfg.ratio, cfg.seed)
+    n_real = len(real.split("train"))
+    atomic_write_json(out / "train_frames.json", {"n_real": n_real, "n_synthetic": len(frames) - n_real,
+                                                  "ratio": cfg.ratio, "seed": cfg.seed,
+                                                  "frames": [f.key for f in frames]})
+    log.info("training on %d real + %d synthetic frames", n_real, len(frames) - n_real)
+
+    if cfg.classes:
+        cats = [coco_category_id(c) for c in cfg.classes]
+    else:
+        cats = sorted({int(v) for f in frames for v, crowd in zip(f.labels, f.crowd, strict=True) if not crowd})
+    if not cats:
+        raise InputError(f"{cfg.real}: the training frames hold no ground-truth box")
+    label_map = {c: k + 1 for k, c in enumerate(cats)}
+
+    cache = ProposalCache(Path(cfg.proposal_cache) if cfg.proposal_cache else out / "proposals", cfg.proposals,
+                          cfg.seed)
+    show = cfg.finetune.progress
+    proposals = [cache.get(f) for f in tqdm(frames, desc="proposals", unit="img", disable=not show)]
+
+    streams = []
+    timings = {}
+    for mode in cfg.modes:
+        res = finetune(frames, proposals, mode, label_map, cfg.finetune, out / mode, seed=cfg.seed,
+                       resume=cfg.resume)
+        res.net.to("cpu")
+        streams.append(Stream(mode, res.net, res.mean, res.input_size, res.context, res.input_scale))
+        timings[f"finetune_{mode}_images_per_s"] = res.images_per_s
+
+    torch.set_grad_enabled(False)
+    try:
+        svm_frames = frames if cfg.svm_on_synthetic else frames[:n_real]
+        rng = np.random.default_rng([cfg.seed, 3])
+        # feature scale from a sample of training images' proposals (R-CNN: feat_norm_mean)
+        sample = rng.choice(len(svm_frames), min(20, len(svm_frames)), replace=False)
+        t0 = time.perf_counter()
+        sample_feats = [frame_features(streams, svm_frames[i], proposals[i], cfg.layer) for i in sample]
+        scale = norm_scale(np.concatenate(sample_feats))
+        positives = {c: [] for c in cats}
+        for f in svm_frames:
+            keep = ~f.crowd & np.isin(f.labels, cats)
+            if keep.any():
+                feats = frame_features(streams, f, f.boxes[keep], cfg.layer, scale)
+                for c in cats:
+                    positives[c].append(feats[f.labels[keep] == c])
+        positives = {c: np.concatenate(v) if v else np.zeros((0, 1), np.float32) for c, v in positives.items()}
+
+        def images():
+            for f, p in zip(svm_frames, proposals[: len(svm_frames)], strict=True):
+                p = p.astype(np.float64)
+                yield f.key, frame_features(streams, f, p, cfg.layer, scale), p, f.boxes[~f.crowd], f.labels[~f.crowd]
+
+        bar = tqdm(total=len(svm_frames), desc="svm", unit="img", disable=not show)
+        svms = train_svms(cats, positives, images(), cfg.svm, progress=lambda: bar.update())
+        bar.close()
+        timings["svm_and_features_s"] = time.perf_counter() - t0
+    finally:
+        torch.set_grad_enabled(True)
+    cats = [c for c in cats if c in svms]
+    W = np.stack([svms[c].w for c in cats])
+    b = np.array([svms[c].b for c in cats])
+    atomic_write_json(out / "svm.json", {str(c): {"name": DETECTION_CLASSES[c - 1], "n_pos": svms[c].n_pos,
+                                                  "n_neg": svms[c].n_neg, "retrains": svms[c].retrains,
+                                                  "seconds": svms[c].seconds} for c in cats})
+    model = RCNNModel(streams, cfg.layer, scale, cats, W, b, cfg.proposals, cfg.seed, cfg.nms_iou, cfg.max_per_class,
+                      meta={"timings": timings, "n_real": n_real, "n_synthetic": len(frames) - n_real,
+                            "modes": list(cfg.modes)})
+    return model.save(out / "model.pt")
