@@ -267,15 +267,28 @@ def _write_frame(frames_dir: Path, result: dict) -> None:
         shutil.rmtree(tmp)
     tmp.mkdir()
     for fname, data in result["files"].items():
-        with open(tmp / fname, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
+        (tmp / fname).write_bytes(data)
     final = frames_dir / name
     if final.exists():
         shutil.rmtree(tmp)
     else:
         os.rename(tmp, final)
+
+
+def _frame_complete(fdir: Path) -> bool:
+    """A frame folder from an earlier run counts when its frame.json parses and every file it lists
+    is there and non-empty; otherwise it is removed and made again (a
+    rename survives a killed process, but a power loss may leave files unflushed)."""
+    if not fdir.is_dir():
+        return False
+    try:
+        meta = json.loads((fdir / "frame.json").read_text())
+        if all((fdir / name).stat().st_size > 0 for name in meta["hashes"]):
+            return True
+    except (OSError, ValueError, KeyError):
+        pass
+    shutil.rmtree(fdir, ignore_errors=True)
+    return False
 
 
 def _identity(config: GenerateConfig, scenes: list[tuple[Path, Scene]]) -> dict:
@@ -371,7 +384,7 @@ def generate(scene_paths: list[str | os.PathLike], out: str | os.PathLike, confi
     n_todo = 0
     for _, scene in scenes:
         views = [v for v in range(config.ratio)
-                 if not (frames_dir / frame_name(scene.id, v)).is_dir()
+                 if not _frame_complete(frames_dir / frame_name(scene.id, v))
                  and not (frames_dir / f"{frame_name(scene.id, v)}.failed.json").exists()]
         summary.resumed += config.ratio - len(views)
         n_todo += len(views)

@@ -132,10 +132,13 @@ def _check_depth(depth, intrinsics: Intrinsics | None) -> np.ndarray:
         raise InputError(f"depth: expected a numeric array, got dtype {arr.dtype}")
     if intrinsics is not None:
         if not isinstance(intrinsics, Intrinsics):
-            raise InputError(f"intrinsics: expected synthrgbd.camera.Intrinsics, got {type(intrinsics).__name__}")
+            raise InputError(
+                f"intrinsics: expected synthrgbd.camera.Intrinsics, got {type(intrinsics).__name__}"
+            )
         if arr.shape != intrinsics.shape:
             raise InputError(
-                f"depth: shape {arr.shape} does not match the intrinsics' (height, width) = {intrinsics.shape}"
+                f"depth: shape {arr.shape} does not match the intrinsics' (height, width) "
+                f"{intrinsics.shape}"
             )
     return arr.astype(np.float64, copy=False)
 

@@ -33,7 +33,8 @@ def encode_png(image: np.ndarray) -> bytes:
         raise ValueError(f"PNG images must be uint8 or uint16, got {img.dtype}")
     if img.ndim == 3 and img.shape[2] == 3:
         img = img[..., ::-1]
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    # level 1: about half the time of level 3 for ~10-20% larger files (bench/bench_generate.py)
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()

@@ -143,3 +143,16 @@ def test_bad_options_are_clear(tmp_path):
         GenerateConfig.from_dict({"ratoi": 2})
     assert main(["generate", str(SCENES[0]), "--out", str(tmp_path / "o"), "--size", "big"]) == 2
     assert main(["generate", str(SCENES[0]), "--out", str(tmp_path / "o"), "--sensor", "nope"]) == 2
+
+
+def test_resume_redoes_a_damaged_frame(reference, tmp_path):
+    import shutil
+
+    out = tmp_path / "set"
+    shutil.copytree(reference, out)
+    victim = sorted((out / "frames").iterdir())[1]
+    (victim / "hha.png").write_bytes(b"")  # as a power loss could leave it
+    (out / "annotations.json").unlink()
+    summary = generate(SCENES, out, CONFIG, progress=False)
+    assert summary.written == 1 and summary.resumed == 5
+    assert tree_hashes(out) == tree_hashes(reference)

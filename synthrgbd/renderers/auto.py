@@ -42,7 +42,8 @@ class AutoReport:
     skipped: dict[str, str] = field(default_factory=dict)
 
     def summary(self) -> str:
-        timed = ", ".join(f"{k} {v:.1f} ms" for k, v in sorted(self.ms_per_frame.items(), key=lambda kv: kv[1]))
+        ranked = sorted(self.ms_per_frame.items(), key=lambda kv: kv[1])
+        timed = ", ".join(f"{k} {v:.1f} ms" for k, v in ranked)
         text = f"renderer auto: picked {self.picked} ({'rgb + ' if self.rgb else ''}depth+labels: {timed})"
         if self.unavailable:
             text += "; unavailable: " + "; ".join(f"{k}: {v}" for k, v in self.unavailable.items())
@@ -110,7 +111,8 @@ def pick_auto(*, rgb: bool = False, intrinsics: Intrinsics | None = None, candid
     wanted = list(candidates) if candidates is not None else labels
     for label in wanted:
         if label not in labels:
-            raise InputError(f"renderer auto: unknown candidate {label!r}: expected some of {', '.join(labels)}")
+            raise InputError(f"renderer auto: unknown candidate {label!r}: expected some of "
+                             f"{', '.join(labels)}")
     pool = [c for c in CANDIDATES if c[0] in wanted and (not rgb or c[1] in RGB_CAPABLE)]
     if not pool:
         raise InputError("renderer auto: no candidate can render RGB among " + ", ".join(wanted))

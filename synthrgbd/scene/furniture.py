@@ -119,7 +119,13 @@ _SECTIONS = 12  # cylinder facets: a multiple of 4, so a cylinder's extents are 
 
 
 def _resolve_class(class_name: str) -> str:
-    canon = canonical_name(class_name) if isinstance(class_name, str) else None
+    canon = None
+    if isinstance(class_name, str):
+        # "night stand" is also an NYU-40 name, so canonical_name keeps the space: try the hyphen too
+        for cand in (canonical_name(class_name), canonical_name(class_name.strip().replace(" ", "-"))):
+            if cand in _SPECS:
+                canon = cand
+                break
     if canon not in _SPECS:
         raise InputError(
             f"make_furniture: class_name: unknown furniture class {class_name!r}; "
@@ -261,6 +267,7 @@ def make_furniture(
             ],
             "z": float(z * scale[2] + shift[2]),
         }
+    mesh.metadata.clear()  # concatenate copies the first primitive's ("shape": "box", ...)
     mesh.metadata.update(meta)
     return mesh
 

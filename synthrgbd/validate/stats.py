@@ -40,6 +40,7 @@ EDGE_BINS = np.array([0.0, 1.0, 2.0, 3.0, 5.0, 8.0, 13.0, 21.0, 34.0, 1e9])
 ANGLE_BINS = np.arange(0.0, 90.01, 10.0)
 GRADIENT_EDGES = np.linspace(-30.0, 30.0, 241)
 MAX_LAG = 8
+MIN_SIGMA_M = 1e-5
 
 
 @dataclass
@@ -230,8 +231,9 @@ def residual_autocorrelation(planes: TilePlanes, max_lag: int = MAX_LAG) -> dict
     t = planes.tile
     h, w = planes.shape
     sig = np.repeat(np.repeat(planes.sigma_z, t, 0), t, 1)[:h, :w]
+    # Tiles flatter than 10 micrometres hold rounding error, not sensor noise: leave them out.
     with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.where(sig > 0, planes.residual_z / sig, np.nan)
+        s = np.where(sig > MIN_SIGMA_M, planes.residual_z / sig, np.nan)
     out = {"lags": list(range(1, max_lag + 1))}
     for name, axis in (("horizontal", 1), ("vertical", 0)):
         vals = []

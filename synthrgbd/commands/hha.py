@@ -1,0 +1,269 @@
+"""``synthrgbd hha``: encode depth PNGs as HHA (or disparity) images, one file or a batch."""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import sys
+from pathlib import Path
+
+NAME = "hha"
+HELP = "encode depth images as HHA (disparity, height, angle) PNGs, one file or a batch"
+DESCRIPTION = (
+    "Encode depth maps with the authors' HHA (Gupta et al. 2014). One file: DEPTH.png --out HHA.png. "
+    "Batch: folders and/or globs (quote them) --out OUTDIR, one output per input with the same name. "
+    "Depth PNGs hold integer units (--depth-scale per metre, 0 = missing); .npy files hold float metres. "
+    "With --raw the input is the filled depth and the raw file's zeros mark the missing measurements "
+    "(the NYUD2 recipe). Use --camera nyu-matlab for real NYUD2 frames: it is the NYU toolbox calibration "
+    "with MATLAB's 1-based pixels, which reproduces the authors' images exactly."
+)
+
+_DEPTH_EXTS = (".png", ".npy")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("inputs", nargs="+", metavar="DEPTH",
+                   help="depth file(s) (.png integer units or .npy metres), folders or quoted globs")
+    p.add_argument("--out", required=True,
+                   help="output PNG for one input file; output folder (created) for a batch")
+    p.add_argument("--raw", default=None,
+                   help="raw depth whose zeros mark missing pixels: a file (one input) or a folder holding "
+                        "files named as the inputs (batch)")
+    p.add_argument("--depth-scale", type=float, default=1000.0,
+                   help="PNG depth units per metre (1000 = mm, 10000 = NYUD2 0.1 mm, 5000 = TUM)")
+    p.add_argument("--camera", default="nyu",
+                   help="intrinsics: 'nyu' (the toolkit's NYUD2 colour camera, 0-based), 'nyu-matlab' (the NYU "
+                        "toolbox numbers as the authors' 1-based MATLAB code reads them) or 'fx,fy,cx,cy'")
+    p.add_argument("--matlab-pixels", action="store_true",
+                   help="the cx,cy given with --camera fx,fy,cx,cy are 1-based (MATLAB); subtract 1")
+    p.add_argument("--crop-origin", default=None, metavar="X0,Y0",
+                   help="the inputs are crops whose top-left pixel is (X0, Y0) of the camera's full image: "
+                        "the principal point shifts by it")
+    p.add_argument("--gravity", default=None, metavar="GX,GY,GZ",
+                   help="known world-up direction in the OpenCV camera frame (default: estimated)")
+    p.add_argument("--camera-height", type=float, default=None,
+                   help="known camera height above the floor in metres (default: estimated)")
+    p.add_argument("--holes", choices=("zero", "matlab"), default="zero",
+                   help="pixels without depth: 0 in all channels, or what the MATLAB code gives a zero depth")
+    p.add_argument("--disparity", action="store_true",
+                   help="write the disparity-only encoding (31000/Z in all three channels) instead of HHA")
+    p.add_argument("--workers", type=int, default=1, help="worker processes for a batch")
+    p.add_argument("--overwrite", action="store_true", help="replace outputs that exist (default: skip them)")
+
+
+def _floats(text: str, n: int, option: str) -> list[float]:
+    from ..errors import InputError
+
+    parts = [t.strip() for t in str(text).split(",")]
+    try:
+        vals = [float(t) for t in parts]
+    except ValueError:
+        vals = []
+    if len(vals) != n or not all(v == v and abs(v) != float("inf") for v in vals):
+        raise InputError(f"{option} {text!r}: expected {n} comma-separated numbers")
+    return vals
+
+
+def _camera_spec(args: argparse.Namespace) -> dict:
+    """Validated camera options, as plain data that pickles to worker processes."""
+    from ..errors import InputError
+
+    spec: dict = {"kind": args.camera, "matlab": bool(args.matlab_pixels), "origin": (0, 0)}
+    if args.camera not in ("nyu", "nyu-matlab"):
+        spec["kind"] = "custom"
+        fx, fy, cx, cy = _floats(args.camera, 4, "--camera")
+        if fx <= 0 or fy <= 0:
+            raise InputError(f"--camera {args.camera!r}: focal lengths must be > 0")
+        spec["values"] = (fx, fy, cx, cy)
+    elif args.matlab_pixels:
+        raise InputError("--matlab-pixels applies to --camera fx,fy,cx,cy only ('nyu-matlab' already is 1-based)")
+    if args.crop_origin is not None:
+        x0, y0 = _floats(args.crop_origin, 2, "--crop-origin")
+        if x0 != int(x0) or y0 != int(y0) or x0 < 0 or y0 < 0:
+            raise InputError(f"--crop-origin {args.crop_origin!r}: expected two non-negative integers")
+        spec["origin"] = (int(x0), int(y0))
+    return spec
+
+
+def _intrinsics(spec: dict, shape: tuple[int, int], path: str):
+    from ..camera import NYU_CX, NYU_CY, NYU_FX, NYU_FY, Intrinsics
+    from ..errors import InputError
+    from ..hha import matlab_intrinsics
+
+    H, W = shape
+    x0, y0 = spec["origin"]
+    if spec["kind"] in ("nyu", "nyu-matlab"):
+        full = (matlab_intrinsics(NYU_FX, NYU_FY, NYU_CX, NYU_CY) if spec["kind"] == "nyu-matlab"
+                else Intrinsics())
+        if x0 + W > full.width or y0 + H > full.height:
+            raise InputError(f"{path}: a {W}x{H} image at crop origin ({x0}, {y0}) does not fit the 640x480 "
+                             f"NYUD2 camera; give --crop-origin or --camera fx,fy,cx,cy")
+        return full.crop(x0, y0, W, H)
+    fx, fy, cx, cy = spec["values"]
+    if spec["matlab"]:
+        cx, cy = cx - 1.0, cy - 1.0
+    return Intrinsics(fx, fy, cx - x0, cy - y0, W, H)
+
+
+def read_depth(path: str | os.PathLike, depth_scale: float):
+    """Depth in float64 metres from a 16-bit (or 8-bit) PNG in ``depth_scale`` units per metre or a .npy
+    of metres. Raises InputError naming the file and what was expected."""
+    import numpy as np
+
+    from ..errors import InputError
+    from ..imageio import read_png
+
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{path}: not a readable .npy array ({exc})") from None
+        if arr.ndim != 2 or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            raise InputError(f"{path}: expected a 2-D numeric array of metres, got {arr.dtype} {arr.shape}")
+        return arr.astype(np.float64)
+    img = read_png(path)
+    if img.ndim != 2 or img.dtype not in (np.uint16, np.uint8):
+        raise InputError(f"{path}: expected a single-channel 16-bit depth PNG, got {img.dtype} with shape "
+                         f"{img.shape}")
+    # float64 division: the authors' oracle was made from the PNG in double precision.
+    return img.astype(np.float64) / float(depth_scale)
+
+
+def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
+    """Encode one depth file to ``dst`` (atomic write); returns ``dst``. Module level so it pickles."""
+    import numpy as np
+
+    from ..errors import InputError
+    from ..hha import encode_disparity, encode_hha
+    from ..imageio import atomic_write_bytes, encode_png
+
+    depth = read_depth(src, options["depth_scale"])
+    missing = None
+    if raw is not None:
+        raw_depth = read_depth(raw, options["depth_scale"])
+        if raw_depth.shape != depth.shape:
+            raise InputError(f"{raw}: raw depth shape {raw_depth.shape} differs from {src}'s {depth.shape}")
+        missing = ~(np.nan_to_num(raw_depth) > 0)
+    K = _intrinsics(options["camera"], depth.shape, src)
+    try:
+        if options["disparity"]:
+            img = encode_disparity(depth, K, missing, holes=options["holes"])
+        else:
+            img = encode_hha(depth, K, missing, gravity=options["gravity"],
+                             camera_height=options["camera_height"], holes=options["holes"])
+    except InputError as exc:
+        raise InputError(f"{src}: {exc}") from None
+    atomic_write_bytes(dst, encode_png(img))
+    return dst
+
+
+def _expand(inputs: list[str]) -> list[Path]:
+    from ..errors import InputError
+
+    files: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in _DEPTH_EXTS)
+        elif p.is_file():
+            found = [p]
+        elif glob.has_magic(item):
+            found = sorted(Path(q) for q in glob.glob(item, recursive=True) if Path(q).is_file())
+        else:
+            raise InputError(f"{item}: no such file, folder or glob match")
+        if not found:
+            raise InputError(f"{item}: matched no depth files ({', '.join(_DEPTH_EXTS)})")
+        files.extend(found)
+    seen: dict[str, Path] = {}
+    unique = []
+    for f in files:
+        key = str(f.resolve())
+        if key not in seen:
+            seen[key] = f
+            unique.append(f)
+    return unique
+
+
+def run(args: argparse.Namespace) -> int:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm import tqdm
+
+    from ..errors import InputError
+    from ..hha import _check_gravity, _check_height
+
+    if not args.depth_scale > 0:
+        raise InputError(f"--depth-scale {args.depth_scale}: expected a positive number of units per metre")
+    if args.workers < 1:
+        raise InputError(f"--workers {args.workers}: expected >= 1")
+    options = {
+        "depth_scale": float(args.depth_scale), "camera": _camera_spec(args), "holes": args.holes,
+        "disparity": bool(args.disparity),
+        "gravity": None if args.gravity is None else _check_gravity(_floats(args.gravity, 3, "--gravity")),
+        "camera_height": _check_height(args.camera_height),
+    }
+    single = (len(args.inputs) == 1 and Path(args.inputs[0]).is_file() and not Path(args.out).is_dir()
+              and Path(args.out).suffix.lower() == ".png")
+    if single:
+        if args.raw is not None and not Path(args.raw).is_file():
+            raise InputError(f"--raw {args.raw}: not a file")
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        encode_file(args.inputs[0], args.out, args.raw, options)
+        print(f"wrote {args.out}")
+        return 0
+
+    files = _expand(args.inputs)
+    out_dir = Path(args.out)
+    if out_dir.suffix.lower() == ".png" and not out_dir.is_dir():
+        raise InputError(f"--out {args.out}: a batch of {len(files)} inputs needs an output folder, not a .png")
+    if args.raw is not None and not Path(args.raw).is_dir():
+        raise InputError(f"--raw {args.raw}: a batch needs a folder of raw depth files named as the inputs")
+    names: dict[str, Path] = {}
+    for f in files:
+        name = f.stem + ".png"
+        if name in names:
+            raise InputError(f"{f}: its output name {name} clashes with {names[name]}'s; encode them separately")
+        names[name] = f
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    skipped = 0
+    for name, f in names.items():
+        dst = out_dir / name
+        if dst.exists() and not args.overwrite:
+            skipped += 1
+            continue
+        # A raw file that does not exist fails that input alone (reported, skipped).
+        raw = None if args.raw is None else str(Path(args.raw) / f.name)
+        jobs.append((str(f), str(dst), raw))
+
+    failures: list[tuple[str, str]] = []
+    bar = tqdm(total=len(jobs), desc="hha", unit="frame", file=sys.stderr, disable=not jobs)
+
+    def record(src: str, exc: BaseException) -> None:
+        msg = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
+        failures.append((src, msg))
+        tqdm.write(f"synthrgbd hha: skipped {src}: {msg}", file=sys.stderr)
+
+    if args.workers == 1 or len(jobs) <= 1:
+        for src, dst, raw in jobs:
+            try:
+                encode_file(src, dst, raw, options)
+            except Exception as exc:  # one bad file must not stop the batch
+                record(src, exc)
+            bar.update(1)
+    else:
+        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+            futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
+            for fut in as_completed(futures):
+                try:
+                    fut.result()
+                except Exception as exc:
+                    record(futures[fut], exc)
+                bar.update(1)
+    bar.close()
+    done = len(jobs) - len(failures)
+    print(f"synthrgbd hha: {done} written, {skipped} skipped (exist), {len(failures)} failed, to {out_dir}",
+          file=sys.stderr)
+    return 1 if failures else 0
