@@ -30,7 +30,7 @@ def room_scene() -> Scene:
     cyl = trimesh.creation.cylinder(radius=0.3, height=0.8, sections=24)
     cyl.apply_translation([1.2, 3.0, 0.4])
     return Scene("gl", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), [
-        SceneObject("b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20), 20.0)),
+        SceneObject("b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20), 20)),
         SceneObject("c1", "chair", MeshShape(cyl)),
     ])
 
@@ -159,7 +159,8 @@ def test_rgb_headlight_keeps_each_surface_its_material_hue(egl, scene, reference
         c = np.median(lin[mask], axis=0)
         cos = c @ albedo / np.linalg.norm(c) / np.linalg.norm(albedo)
         assert np.degrees(np.arccos(min(cos, 1.0))) < 6.0, info
-        assert np.median(frame.rgb[mask].astype(float)) > 255 * (albedo.mean() * Lighting().ambient) ** (1 / 2.2)
+        ambient_only = 255 * (albedo.mean() * Lighting().ambient) ** (1 / 2.2)
+        assert np.median(frame.rgb[mask].astype(float)) > ambient_only
 
 
 def test_rgb_false_skips_the_colour_pass(scene):

@@ -33,8 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth-scale", type=float, default=1000.0,
                    help="PNG depth units per metre (1000 = mm, 10000 = NYUD2 0.1 mm, 5000 = TUM)")
     p.add_argument("--camera", default="nyu",
-                   help="intrinsics: 'nyu' (the toolkit's NYUD2 colour camera, 0-based), 'nyu-matlab' (the NYU "
-                        "toolbox numbers as the authors' 1-based MATLAB code reads them) or 'fx,fy,cx,cy'")
+                   help="intrinsics: 'nyu' (the toolkit's NYUD2 colour camera, 0-based), 'nyu-matlab' "
+                        "(the NYU toolbox numbers as the authors' 1-based MATLAB code reads them) or "
+                        "'fx,fy,cx,cy'")
     p.add_argument("--matlab-pixels", action="store_true",
                    help="the cx,cy given with --camera fx,fy,cx,cy are 1-based (MATLAB); subtract 1")
     p.add_argument("--crop-origin", default=None, metavar="X0,Y0",
@@ -77,7 +78,8 @@ def _camera_spec(args: argparse.Namespace) -> dict:
             raise InputError(f"--camera {args.camera!r}: focal lengths must be > 0")
         spec["values"] = (fx, fy, cx, cy)
     elif args.matlab_pixels:
-        raise InputError("--matlab-pixels applies to --camera fx,fy,cx,cy only ('nyu-matlab' already is 1-based)")
+        raise InputError("--matlab-pixels applies to --camera fx,fy,cx,cy only "
+                         "('nyu-matlab' already is 1-based)")
     if args.crop_origin is not None:
         x0, y0 = _floats(args.crop_origin, 2, "--crop-origin")
         if x0 != int(x0) or y0 != int(y0) or x0 < 0 or y0 < 0:
@@ -120,7 +122,8 @@ def read_depth(path: str | os.PathLike, depth_scale: float):
             arr = np.load(path, allow_pickle=False)
         except (OSError, ValueError) as exc:
             raise InputError(f"{path}: not a readable .npy array ({exc})") from None
-        if arr.ndim != 2 or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        numeric = np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+        if arr.ndim != 2 or not numeric:
             raise InputError(f"{path}: expected a 2-D numeric array of metres, got {arr.dtype} {arr.shape}")
         return arr.astype(np.float64)
     img = read_png(path)
@@ -217,14 +220,16 @@ def run(args: argparse.Namespace) -> int:
     files = _expand(args.inputs)
     out_dir = Path(args.out)
     if out_dir.suffix.lower() == ".png" and not out_dir.is_dir():
-        raise InputError(f"--out {args.out}: a batch of {len(files)} inputs needs an output folder, not a .png")
+        raise InputError(f"--out {args.out}: a batch of {len(files)} inputs needs an output folder, "
+                         "not a .png")
     if args.raw is not None and not Path(args.raw).is_dir():
         raise InputError(f"--raw {args.raw}: a batch needs a folder of raw depth files named as the inputs")
     names: dict[str, Path] = {}
     for f in files:
         name = f.stem + ".png"
         if name in names:
-            raise InputError(f"{f}: its output name {name} clashes with {names[name]}'s; encode them separately")
+            raise InputError(f"{f}: its output name {name} clashes with {names[name]}'s; "
+                             "encode them separately")
         names[name] = f
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = []

@@ -432,14 +432,28 @@ class PyrenderRenderer:
         return np.asarray(self._renderer.render(self._prep.pscene, flags=flags), dtype=np.float32)
 
     def close(self) -> None:
-        """Release the GL context."""
-        if self._renderer is not None:
-            self._renderer.delete()
-            self._renderer = None
-            self._labels = None
-            self._size = None
-            if self._prep is not None:
-                self._prep.uploaded = False
+        """Release the GL context (other renderers in the process keep theirs)."""
+        r = self._renderer
+        if r is None:
+            return
+        self._renderer = None
+        self._labels = None
+        self._size = None
+        if self._prep is not None:
+            self._prep.uploaded = False
+        plat = r._platform
+        plat.make_current()
+        r._renderer.delete()
+        if self.platform == "egl":
+            # pyrender's delete_context also calls eglTerminate on the display, which every EGL
+            # context of the process shares: that would break the other renderers' contexts.
+            from OpenGL import EGL
+
+            EGL.eglMakeCurrent(plat._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
+            EGL.eglDestroyContext(plat._egl_display, plat._egl_context)
+            plat._egl_context = None
+        else:
+            plat.delete_context()
 
     def __del__(self) -> None:  # pragma: no cover - interpreter shutdown order varies
         try:

@@ -20,8 +20,8 @@ from . import components as C
 from . import kinect
 
 #: gupta2014 defaults, tuned against ../shared/data/real_depth (docs/sensor.md, "Tuning gupta2014").
-GUPTA_SIGMA_PX = 0.05
-GUPTA_FACTOR = 0.125
+GUPTA_SIGMA_PX = 0.12
+GUPTA_FACTOR = 0.2
 
 _GEOMETRY = {
     "z_min": kinect.Z_MIN,
@@ -65,7 +65,7 @@ def _kinect_v1(p: dict) -> list[C.Component]:
             C.EdgeDropout(p["edge_threshold"], p["edge_width_px"], p["edge_probability"]),
             C.LateralNoise(p["lateral_sigma_px"]),
             C.LowResDisparityNoise(p["noise_sigma_px"], p["noise_factor"], fb),
-            C.CorrelatedNoise(p["correlated_sigma_px"], p["correlated_length_px"], fb),
+            C.DisparityNoise(p["disparity_sigma_px"], fb),
             C.Quantize(_lattice(p)), _clip(p)]
 
 
@@ -96,10 +96,10 @@ _PRESETS: dict[str, _Spec] = {
         {**_GEOMETRY, "baseline": [kinect.BASELINE_M, 0.0, 0.0], "shadow_tolerance": 0.02,
          "grazing_start_deg": 75.0, "grazing_end_deg": 85.0, "edge_threshold": 0.05, "edge_width_px": 1,
          "edge_probability": 0.5, "lateral_sigma_px": 0.5, "noise_sigma_px": GUPTA_SIGMA_PX,
-         "noise_factor": GUPTA_FACTOR, "correlated_sigma_px": 0.02, "correlated_length_px": 40.0},
+         "noise_factor": GUPTA_FACTOR, "disparity_sigma_px": 1.0 / 48.0},
         _kinect_v1,
-        "everything together: projector shadow, grazing and edge dropout, lateral shifts, gupta2014 noise, "
-        "low-frequency noise, 1/8-px quantization"),
+        "everything together: projector shadow, grazing and edge dropout, lateral shifts, gupta2014 "
+        "low-resolution noise plus per-pixel disparity noise, 1/8-px quantization"),
 }
 
 
@@ -207,7 +207,8 @@ class SensorModel:
                              f"{camera.width}x{camera.height} (expected shape {camera.shape})")
         z = arr.astype(np.float32)  # always a copy: the input is never written
         with np.errstate(invalid="ignore"):
-            z[~(z > 0) | ~np.isfinite(z)] = 0.0
+            missing = ~(z > 0) | ~np.isfinite(z)
+        z[missing] = 0.0
         n = None
         if normals is not None:
             n = np.asarray(normals, dtype=np.float64)
@@ -219,7 +220,9 @@ class SensorModel:
         for step in self.steps:
             z = step(z, ctx)
         out = np.array(z, dtype=np.float32, copy=z is arr)
-        out[~(out > 0) | ~np.isfinite(out)] = 0.0
+        # a component may spread values (lateral resampling, dot-window fill) into pixels where the
+        # renderer hit nothing; the sensor cannot see a surface that is not there
+        out[~(out > 0) | ~np.isfinite(out) | missing] = 0.0
         return out
 
 

@@ -1,0 +1,83 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from synthrgbd.camera import Intrinsics
+from synthrgbd.errors import InputError
+from synthrgbd.renderers import make_renderer
+from synthrgbd.scene import load_scene
+from synthrgbd.seeding import rng_for
+from synthrgbd.viewpoints import ViewpointConfig, ViewpointSampler, _footprint_distance, _distance_to_edges
+
+SCENE = Path(__file__).resolve().parents[1] / "scenes" / "living_room.json"
+K = Intrinsics().scaled(160, 120)
+
+
+@pytest.fixture(scope="module")
+def sampled():
+    scene = load_scene(SCENE)
+    cfg = ViewpointConfig()
+    sampler = ViewpointSampler(scene, K, cfg, make_renderer("raycast"))
+    views = [sampler.sample(rng_for(3, scene.id, v)) for v in range(8)]
+    assert all(v is not None for v in views)
+    return scene, cfg, sampler, views
+
+
+def test_poses_follow_the_handheld_kinect_ranges(sampled):
+    scene, cfg, sampler, views = sampled
+    for cam, frame, tries in views:
+        p = cam.position
+        assert cfg.height[0] <= p[2] <= cfg.height[1]
+        fwd = cam.pose[:3, 2]
+        pitch = np.degrees(np.arcsin(fwd[2]))
+        assert cfg.pitch_deg[0] - 1e-9 <= pitch <= cfg.pitch_deg[1] + 1e-9
+        g = cam.gravity_in_camera()  # world up in the camera frame: roll is its tilt in the image
+        roll = np.degrees(np.arctan2(-g[0], -g[1]))
+        assert abs(roll) <= 5 + 1e-6
+        assert _distance_to_edges(p[:2], np.asarray(scene.room.floor)) >= cfg.clearance
+        assert _footprint_distance(p, *sampler.boxes).min() >= cfg.clearance
+        assert 1 <= tries <= cfg.max_tries
+
+
+def test_views_show_enough_instances(sampled):
+    scene, cfg, sampler, views = sampled
+    min_px = sampler.min_pixels
+    for cam, frame, _ in views:
+        counts = np.bincount(frame.instance.ravel(), minlength=len(frame.instances) + 1)
+        visible = [i for i in frame.instances if i.category and counts[i.instance_id] >= min_px]
+        assert len(visible) >= cfg.min_instances
+
+
+def test_same_seed_same_pose_other_view_other_pose(sampled):
+    scene, cfg, sampler, views = sampled
+    again = sampler.sample(rng_for(3, scene.id, 0))
+    np.testing.assert_array_equal(again[0].pose, views[0][0].pose)
+    assert not np.allclose(views[0][0].pose, views[1][0].pose)
+
+
+def test_near_original_stays_close():
+    scene = load_scene(SCENE)
+    cfg = ViewpointConfig(near_original=(0.3, 10.0), min_instances=1)
+    sampler = ViewpointSampler(scene, K, cfg, make_renderer("raycast"))
+    orig = scene.cameras[0].pose
+    for v in range(4):
+        got = sampler.sample(rng_for(0, scene.id, v))
+        assert got is not None
+        pose = got[0].pose
+        assert np.linalg.norm(pose[:3, 3] - orig[:3, 3]) <= 0.3 + 1e-9
+        cos = (np.trace(orig[:3, :3].T @ pose[:3, :3]) - 1) / 2
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))) <= 10 + 1e-6
+
+
+def test_impossible_rule_fails_cleanly():
+    scene = load_scene(SCENE)
+    sampler = ViewpointSampler(scene, K, ViewpointConfig(min_instances=99, max_tries=5), make_renderer("raycast"))
+    assert sampler.sample(rng_for(0, scene.id, 0)) is None
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(InputError, match="height"):
+        ViewpointConfig(height=(1.7, 1.0))
+    with pytest.raises(InputError, match="max_tries"):
+        ViewpointConfig(max_tries=0)
