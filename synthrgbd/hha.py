@@ -253,8 +253,12 @@ def _solve(sums: list[np.ndarray], pts=None) -> tuple[np.ndarray, np.ndarray, np
             E = a1 * a6 - a3 * a3
             Hh = a2 * a3 - a1 * a5
             K = a1 * a4 - a2 * a2
-            _finish(A * b1 + D * b2 + G * b3, D * b1 + E * b2 + Hh * b3, G * b1 + Hh * b2 + K * b3,
-                    pts, out, sl)
+            x = A * b1 + D * b2 + G * b3
+            # a6 counts the window's valid pixels (exact: sums of 0/1). With 0 or 1 of them MATLAB's
+            # direct sums make adj(AtA) exactly 0 and N = 0/0 = NaN; cv2's running sums can leave a
+            # 1e-17 residue there instead, so the NaN is set explicitly.
+            x[a6 < 1.5] = np.nan
+            _finish(x, D * b1 + E * b2 + Hh * b3, G * b1 + Hh * b2 + K * b3, pts, out, sl)
     return out
 
 

@@ -15,15 +15,24 @@ from synthrgbd.scene.furniture import FURNITURE_CLASSES, make_furniture, size_ra
 # Independent real-world bounds (w, d, h) in metres, wider than any catalogue: the oracle that the
 # generator's ranges are plausible (a bed 5 cm high or a door 4 m tall would fail).
 REAL_WORLD = {
-    "bathtub": ((1.2, 2.0), (0.6, 1.0), (0.35, 0.8)), "bed": ((0.8, 2.2), (1.8, 2.4), (0.3, 1.4)),
-    "bookshelf": ((0.4, 2.0), (0.2, 0.6), (0.5, 2.5)), "box": ((0.1, 1.0), (0.1, 1.0), (0.05, 1.0)),
-    "chair": ((0.35, 0.9), (0.35, 0.9), (0.65, 1.3)), "counter": ((0.8, 4.0), (0.4, 0.9), (0.8, 1.15)),
-    "desk": ((0.8, 2.0), (0.5, 1.0), (0.65, 0.85)), "door": ((0.6, 1.2), (0.02, 0.15), (1.9, 2.3)),
-    "dresser": ((0.5, 2.0), (0.35, 0.7), (0.6, 1.5)), "garbage-bin": ((0.15, 0.6), (0.15, 0.6), (0.2, 1.0)),
-    "lamp": ((0.1, 0.6), (0.1, 0.6), (0.25, 2.0)), "monitor": ((0.3, 0.9), (0.1, 0.5), (0.25, 0.7)),
-    "night-stand": ((0.3, 0.8), (0.3, 0.6), (0.35, 0.8)), "pillow": ((0.3, 0.9), (0.2, 0.7), (0.05, 0.3)),
-    "sink": ((0.35, 1.5), (0.3, 0.7), (0.7, 1.0)), "sofa": ((1.0, 3.0), (0.6, 1.2), (0.6, 1.1)),
-    "table": ((0.5, 2.5), (0.4, 1.3), (0.3, 0.85)), "television": ((0.4, 2.0), (0.1, 0.7), (0.3, 1.2)),
+    "bathtub": ((1.2, 2.0), (0.6, 1.0), (0.35, 0.8)),
+    "bed": ((0.8, 2.2), (1.8, 2.4), (0.3, 1.4)),
+    "bookshelf": ((0.4, 2.0), (0.2, 0.6), (0.5, 2.5)),
+    "box": ((0.1, 1.0), (0.1, 1.0), (0.05, 1.0)),
+    "chair": ((0.35, 0.9), (0.35, 0.9), (0.65, 1.3)),
+    "counter": ((0.8, 4.0), (0.4, 0.9), (0.8, 1.15)),
+    "desk": ((0.8, 2.0), (0.5, 1.0), (0.65, 0.85)),
+    "door": ((0.6, 1.2), (0.02, 0.15), (1.9, 2.3)),
+    "dresser": ((0.5, 2.0), (0.35, 0.7), (0.6, 1.5)),
+    "garbage-bin": ((0.15, 0.6), (0.15, 0.6), (0.2, 1.0)),
+    "lamp": ((0.1, 0.6), (0.1, 0.6), (0.25, 2.0)),
+    "monitor": ((0.3, 0.9), (0.1, 0.5), (0.25, 0.7)),
+    "night-stand": ((0.3, 0.8), (0.3, 0.6), (0.35, 0.8)),
+    "pillow": ((0.3, 0.9), (0.2, 0.7), (0.05, 0.3)),
+    "sink": ((0.35, 1.5), (0.3, 0.7), (0.7, 1.0)),
+    "sofa": ((1.0, 3.0), (0.6, 1.2), (0.6, 1.1)),
+    "table": ((0.5, 2.5), (0.4, 1.3), (0.3, 0.85)),
+    "television": ((0.4, 2.0), (0.1, 0.7), (0.3, 1.2)),
     "toilet": ((0.3, 0.55), (0.5, 0.85), (0.55, 0.95)),
 }
 CASES = [(c, s) for c in FURNITURE_CLASSES for s in styles(c)]
@@ -87,8 +96,10 @@ def _top_hits(mesh, pts_xy, z_from=5.0):
     return z
 
 
-@pytest.mark.parametrize("cls,style", [c for c in CASES if c[0] in
-                                       ("bed", "sofa", "table", "desk", "dresser", "night-stand", "counter")])
+@pytest.mark.parametrize(
+    "cls,style",
+    [c for c in CASES if c[0] in ("bed", "sofa", "table", "desk", "dresser", "night-stand", "counter")],
+)
 def test_support_surface_is_the_free_top(cls, style):
     # Oracle: rays cast down onto the recorded rectangle meet the model first exactly at the
     # recorded height, so nothing of the model stands above it (headboard, arms, sofa back).
@@ -147,11 +158,14 @@ def _mesh_obj(oid, cls, yaw, xyz, seed, scale=1.0, R=None):
 
 def _scene():
     tilt = trimesh.transformations.rotation_matrix(0.3, [1, 0, 0])[:3, :3] @ yaw_matrix(40)
-    objs = [_mesh_obj("c1", "chair", 30.0, [1.0, 1.0, 0.0], 1),
-            _mesh_obj("b1", "bed", -75.0, [3.0, 2.0, 0.0], 2, scale=1.1),
-            _mesh_obj("t1", "table", 0.0, [2.0, 3.0, 0.0], 3, R=tilt),
-            SceneObject("x1", "box", Cuboid(np.array([4.0, 1.0, 0.2]), np.array([0.4, 0.3, 0.4]),
-                                            yaw_matrix(12.0), 12.0))]
+    objs = [
+        _mesh_obj("c1", "chair", 30.0, [1.0, 1.0, 0.0], 1),
+        _mesh_obj("b1", "bed", -75.0, [3.0, 2.0, 0.0], 2, scale=1.1),
+        _mesh_obj("t1", "table", 0.0, [2.0, 3.0, 0.0], 3, R=tilt),
+        SceneObject(
+            "x1", "box", Cuboid(np.array([4.0, 1.0, 0.2]), np.array([0.4, 0.3, 0.4]), yaw_matrix(12.0), 12.0)
+        ),
+    ]
     return Scene("cub", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), objs)
 
 
@@ -171,8 +185,9 @@ def test_cuboidify_keeps_class_order_and_is_the_tight_box_in_the_transform_axes(
         m = src.shape.mesh
         np.testing.assert_allclose(box.size, m.extents * src.shape.scale, atol=1e-9)
         c_local = m.bounds.mean(axis=0) * src.shape.scale
-        np.testing.assert_allclose(box.center, src.shape.transform[:3, :3] @ c_local + src.shape.transform[:3, 3],
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            box.center, src.shape.transform[:3, :3] @ c_local + src.shape.transform[:3, 3], atol=1e-9
+        )
         # every vertex inside the box, and the box touches the mesh on all six sides
         v = (src.world_mesh().vertices - box.center) @ box.rotation
         assert (np.abs(v) <= box.size / 2 + 1e-9).all()

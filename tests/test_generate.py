@@ -156,3 +156,33 @@ def test_resume_redoes_a_damaged_frame(reference, tmp_path):
     summary = generate(SCENES, out, CONFIG, progress=False)
     assert summary.written == 1 and summary.resumed == 5
     assert tree_hashes(out) == tree_hashes(reference)
+
+
+def test_ray_address_of_a_running_cluster(reference, tmp_path):
+    pytest.importorskip("ray")
+    import socket
+
+    ray_bin = Path(sys.executable).parent / "ray"
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env["RAY_USAGE_STATS_ENABLED"] = "0"
+    start = subprocess.run([str(ray_bin), "start", "--head", f"--port={port}", "--num-cpus=2",
+                            "--node-ip-address=127.0.0.1", "--include-dashboard=false", "--disable-usage-stats"],
+                           env=env, capture_output=True, text=True, timeout=120)
+    assert start.returncode == 0, start.stderr[-2000:]
+    try:
+        out = tmp_path / "set"
+        code = main(["generate", *map(str, SCENES), "--config", str(_write_config(tmp_path)), "--out", str(out),
+                     "--executor", "ray", "--ray-address", f"127.0.0.1:{port}", "--no-progress"])
+        assert code == 0
+        assert tree_hashes(out) == tree_hashes(reference)
+    finally:
+        subprocess.run([str(ray_bin), "stop", "--force"], env=env, capture_output=True, timeout=120)
+
+
+def _write_config(tmp_path):
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"ratio": CONFIG.ratio, "seed": CONFIG.seed, "size": list(CONFIG.size)}))
+    return path

@@ -29,8 +29,10 @@ def _pts(xyz) -> np.ndarray:
 
 
 def _layout(label: str, xyz) -> dict:
-    return {"model": {"label": label, "type": "layout", "surfaces": {"polygon": {"pts": _pts(xyz)}}},
-            "mesh": {"comp": {"vertices": np.zeros((0, 3)), "faces": np.zeros((0, 3))}}}
+    return {
+        "model": {"label": label, "type": "layout", "surfaces": {"polygon": {"pts": _pts(xyz)}}},
+        "mesh": {"comp": {"vertices": np.zeros((0, 3)), "faces": np.zeros((0, 3))}},
+    }
 
 
 def _box_obj(label: str, center, extents, split_comps: bool = False) -> dict:
@@ -44,8 +46,10 @@ def _box_obj(label: str, center, extents, split_comps: bool = False) -> dict:
         comps[0, 1] = {"vertices": v, "faces": f[6:].astype(float)}
     else:
         comps = {"vertices": v, "faces": f.astype(float)}
-    return {"model": {"label": label, "type": "cuboid", "surfaces": {"polygon": {"pts": _pts(v[:4])}}},
-            "mesh": {"comp": comps}}
+    return {
+        "model": {"label": label, "type": "cuboid", "surfaces": {"polygon": {"pts": _pts(v[:4])}}},
+        "mesh": {"comp": comps},
+    }
 
 
 def rot_x(deg: float) -> np.ndarray:
@@ -53,22 +57,26 @@ def rot_x(deg: float) -> np.ndarray:
     return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
 
 
-def write_model(path: Path, R=np.eye(3), objects=None, drop: tuple[str, ...] = ()) -> None:
+def write_model(path: Path, R=None, objects=None, drop: tuple[str, ...] = ()) -> None:
     """A Guo-Hoiem model file: a 4 x 5.5 m room (Y up, camera at the origin looking along -z)."""
     fl = [[-2, FLOOR_Y, 0.5], [2, FLOOR_Y, 0.5], [2, FLOOR_Y, -5], [-2, FLOOR_Y, -5]]
-    objs = [
-        _layout("floor", fl),
-        _layout("wall", [[-2, FLOOR_Y, -5], [2, FLOOR_Y, -5], [2, CEIL_Y, -5], [-2, CEIL_Y, -5]]),
-        _layout("wall", [[2, FLOOR_Y, 0.5], [2, FLOOR_Y, -5], [2, CEIL_Y, -5], [2, CEIL_Y, 0.5]]),
-        _layout("ceiling", [[x, CEIL_Y, z] for x, _, z in fl]),
-        _box_obj("bed", [0.5, FLOOR_Y + 0.5, -3.0], [0.6, 1.0, 0.8]),
-        _box_obj("night stand", [-1.0, FLOOR_Y + 0.3, -4.0], [0.5, 0.6, 0.4], split_comps=True),
-        _box_obj("weird gadget", [1.5, FLOOR_Y + 0.1, -2.0], [0.2, 0.2, 0.2]),
-    ] if objects is None else objects
+    objs = (
+        [
+            _layout("floor", fl),
+            _layout("wall", [[-2, FLOOR_Y, -5], [2, FLOOR_Y, -5], [2, CEIL_Y, -5], [-2, CEIL_Y, -5]]),
+            _layout("wall", [[2, FLOOR_Y, 0.5], [2, FLOOR_Y, -5], [2, CEIL_Y, -5], [2, CEIL_Y, 0.5]]),
+            _layout("ceiling", [[x, CEIL_Y, z] for x, _, z in fl]),
+            _box_obj("bed", [0.5, FLOOR_Y + 0.5, -3.0], [0.6, 1.0, 0.8]),
+            _box_obj("night stand", [-1.0, FLOOR_Y + 0.3, -4.0], [0.5, 0.6, 0.4], split_comps=True),
+            _box_obj("weird gadget", [1.5, FLOOR_Y + 0.1, -2.0], [0.2, 0.2, 0.2]),
+        ]
+        if objects is None
+        else objects
+    )
     cell = np.empty((1, len(objs)), dtype=object)
     for i, o in enumerate(objs):
         cell[0, i] = o
-    model = {"objects": cell, "camera": {"R": R}}
+    model = {"objects": cell, "camera": {"R": np.eye(3) if R is None else R}}
     for key in drop:
         model.pop(key)
     scipy.io.savemat(path, {"model": model})
@@ -89,13 +97,15 @@ def test_geometry_matches_what_was_written(tmp_path):
     np.testing.assert_allclose(hi, [0.8, 3.4, 1.0], atol=1e-5)
     # two components merged: all 12 triangles of the night stand
     assert len(scene.objects[1].world_mesh().faces) == 12
-    np.testing.assert_allclose(scene.objects[1].world_mesh().bounds, [[-1.25, 3.8, 0.0], [-0.75, 4.2, 0.6]],
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        scene.objects[1].world_mesh().bounds, [[-1.25, 3.8, 0.0], [-0.75, 4.2, 0.6]], atol=1e-5
+    )
     # the room: floor and walls bound x in [-2, 2], y in [-0.5, 5]; ceiling 2.6 m up
     r = scene.room
     assert r.walls and r.ceiling and r.height == pytest.approx(CEIL_Y - FLOOR_Y)
-    np.testing.assert_allclose(sorted(map(tuple, np.round(r.floor, 6))),
-                               sorted([(-2, -0.5), (2, -0.5), (2, 5), (-2, 5)]), atol=1e-6)
+    np.testing.assert_allclose(
+        sorted(map(tuple, np.round(r.floor, 6))), sorted([(-2, -0.5), (2, -0.5), (2, 5), (-2, 5)]), atol=1e-6
+    )
     # R = I: a level camera 1.3 m up looking along +y (the model's -z)
     cam = scene.cameras[0]
     np.testing.assert_allclose(cam.position, [0, 0, 1.3], atol=1e-9)
@@ -111,6 +121,7 @@ def test_render_from_the_original_camera(tmp_path):
     # world up seen by the camera: R maps the model's up (0, 1, 0) into the GL camera; GL -> CV flips y, z
     up_gl = R @ np.array([0.0, 1.0, 0.0])
     np.testing.assert_allclose(cam.gravity_in_camera(), up_gl * [1, -1, -1], atol=1e-9)
+    assert cam.pose[2, 2] == pytest.approx(-np.sin(np.radians(15.0)))  # the optical axis points down
     frame = make_renderer("raycast").render(scene, cam)
     # the bed's front face centre, Y-up (0.5, -0.8, -2.6): in GL camera coords R p, OpenCV (x, -y, -z)
     p_cv = (R @ np.array([0.5, FLOOR_Y + 0.5, -2.6])) * [1, -1, -1]
@@ -129,8 +140,10 @@ def test_batch_goes_on_past_bad_files(tmp_path):
     src.mkdir()
     write_model(src / "a.mat")
     write_model(src / "b.mat", R=2 * np.eye(3))
-    bad_faces = [_layout("floor", [[-2, FLOOR_Y, 0.5], [2, FLOOR_Y, 0.5], [2, FLOOR_Y, -5]]),
-                 _box_obj("chair", [0, -1, -3], [0.5, 0.5, 0.5])]
+    bad_faces = [
+        _layout("floor", [[-2, FLOOR_Y, 0.5], [2, FLOOR_Y, 0.5], [2, FLOOR_Y, -5]]),
+        _box_obj("chair", [0, -1, -3], [0.5, 0.5, 0.5]),
+    ]
     bad_faces[1]["mesh"]["comp"]["faces"] = bad_faces[1]["mesh"]["comp"]["faces"] + 100
     write_model(src / "c.mat", objects=bad_faces)
     write_model(src / "d.mat", drop=("camera",))

@@ -95,7 +95,9 @@ def write_labeled_mat(path: Path, frames: list[dict], names=NAMES, skip: tuple[s
 
 def _room_scene() -> Scene:
     objs = [
-        SceneObject("bed", "bed", Cuboid(np.array([2.6, 2.2, 0.3]), np.array([2.0, 1.5, 0.6]), yaw_matrix(10), 10.0)),
+        SceneObject(
+            "bed", "bed", Cuboid(np.array([2.6, 2.2, 0.3]), np.array([2.0, 1.5, 0.6]), yaw_matrix(10), 10.0)
+        ),
         SceneObject("ns", "night-stand", Cuboid(np.array([4.0, 3.4, 0.3]), np.array([0.5, 0.4, 0.6]))),
         SceneObject("chair1", "chair", Cuboid(np.array([1.2, 3.2, 0.45]), np.array([0.5, 0.5, 0.9]))),
         SceneObject("chair2", "chair", Cuboid(np.array([1.9, 3.5, 0.45]), np.array([0.5, 0.5, 0.9]))),
@@ -112,15 +114,19 @@ def make_frames() -> tuple[list[dict], list]:
     renderer = make_renderer("raycast")
     K = Intrinsics()
     frames, oracles = [], []
-    for k, (pos, yaw, pitch) in enumerate([([0.4, 0.4, 1.5], 40, -22), ([4.6, 0.5, 1.4], 130, -20),
-                                           ([0.4, 0.3, 1.2], 55, -15)]):
+    for k, (pos, yaw, pitch) in enumerate(
+        [([0.4, 0.4, 1.5], 40, -22), ([4.6, 0.5, 1.4], 130, -20), ([0.4, 0.3, 1.2], 55, -15)]
+    ):
         fr = renderer.render(scene, Camera(K, pose_from_angles(pos, yaw, pitch, 0)))
         labels = np.zeros(K.shape, np.uint16)
         instances = np.zeros(K.shape, np.uint8)
         seen: dict[str, int] = {}
         for info in fr.instances:
-            name = info.class_name if info.kind == "object" else ("wall" if info.object_id.startswith("wall")
-                                                                  else info.object_id)
+            name = (
+                info.class_name
+                if info.kind == "object"
+                else ("wall" if info.object_id.startswith("wall") else info.object_id)
+            )
             name = {"night-stand": "night stand", "garbage-bin": "garbage bin"}.get(name, name)
             m = fr.instance == info.instance_id
             if not m.any():
@@ -129,19 +135,31 @@ def make_frames() -> tuple[list[dict], list]:
             labels[m] = NAMES.index(name) + 1
             instances[m] = seen[name]
         depth = fr.depth.astype(np.float32)
-        v, u = np.mgrid[0:K.height, 0:K.width]
+        v, u = np.mgrid[0 : K.height, 0 : K.width]
         raw = np.where(((u // 16 + v // 16) % 5 == 0) | (u < 8), 0.0, depth).astype(np.float32)
-        rgb = np.stack([(u * 255 // K.width), (v * 255 // K.height), (fr.instance * 29) % 256], -1).astype(np.uint8)
-        frames.append({"rgb": rgb, "depth": depth, "raw": raw, "labels": labels, "instances": instances,
-                       "scene": f"bedroom_{k + 1:04d}"})
+        rgb = np.stack([(u * 255 // K.width), (v * 255 // K.height), (fr.instance * 29) % 256], -1).astype(
+            np.uint8
+        )
+        frames.append(
+            {
+                "rgb": rgb,
+                "depth": depth,
+                "raw": raw,
+                "labels": labels,
+                "instances": instances,
+                "scene": f"bedroom_{k + 1:04d}",
+            }
+        )
         oracles.append(fr)
     return frames, oracles
 
 
 def write_meta(tmp: Path, train=(1, 3), test=(2,)) -> tuple[Path, Path]:
     splits = tmp / "splits.mat"
-    scipy.io.savemat(splits, {"trainNdxs": np.array(train, np.uint16)[:, None],
-                              "testNdxs": np.array(test, np.uint16)[:, None]})
+    scipy.io.savemat(
+        splits,
+        {"trainNdxs": np.array(train, np.uint16)[:, None], "testNdxs": np.array(test, np.uint16)[:, None]},
+    )
     return splits, meta_file("classMapping40.mat")
 
 
@@ -203,10 +221,12 @@ def test_import_converts_every_frame_with_its_split(imported):
 
 def test_images_match_what_was_written(imported):
     out, _, frames, oracles = imported
-    for k, (fr, oracle) in enumerate(zip(frames, oracles)):
+    for k, (fr, oracle) in enumerate(zip(frames, oracles, strict=True)):
         d = out / "frames" / f"nyud2_{k + 1:04d}"
         np.testing.assert_array_equal(read_png(d / "rgb.png"), fr["rgb"])
-        np.testing.assert_array_equal(read_png(d / "depth.png"), np.rint(fr["depth"].astype(np.float64) * 1000).astype(np.uint16))
+        np.testing.assert_array_equal(
+            read_png(d / "depth.png"), np.rint(fr["depth"].astype(np.float64) * 1000).astype(np.uint16)
+        )
         raw_mm = read_png(d / "sensor_depth.png")
         np.testing.assert_array_equal(raw_mm == 0, fr["raw"] == 0)
         np.testing.assert_array_equal(raw_mm, np.rint(fr["raw"].astype(np.float64) * 1000).astype(np.uint16))
@@ -237,9 +257,12 @@ def test_boxes_and_masks_match_the_rendered_instances(imported):
             if info.category is None or not m.any():
                 continue
             rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
-            want[info.object_id] = (DETECTION_CLASSES.index(info.category) + 1,
-                                    [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1),
-                                     int(rows[-1] - rows[0] + 1)], int(m.sum()), m)
+            want[info.object_id] = (
+                DETECTION_CLASSES.index(info.category) + 1,
+                [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)],
+                int(m.sum()),
+                m,
+            )
         got = [a for a in coco["annotations"] if a["image_id"] == k + 1]
         assert len(got) == len(want) and len(want) >= 4
         for a in got:
@@ -268,14 +291,20 @@ def test_split_limit_and_crop(fixture, tmp_path):
     _, mat, splits, mapping, frames, _ = fixture
     report = import_nyud2(mat, tmp_path / "t", splits=splits, mapping=mapping, split="test")
     assert [c["id"] for c in report.converted] == ["nyud2_0002"]
-    report = import_nyud2(mat, tmp_path / "c", splits=splits, mapping=mapping, split="train", limit=1, crop=True)
+    report = import_nyud2(
+        mat, tmp_path / "c", splits=splits, mapping=mapping, split="train", limit=1, crop=True
+    )
     assert [c["id"] for c in report.converted] == ["nyud2_0001"]
     d = tmp_path / "c" / "frames" / "nyud2_0001"
     depth = read_png(d / "depth.png")
     assert depth.shape == (425, 560)
-    np.testing.assert_array_equal(depth, np.rint(frames[0]["depth"][45:470, 40:600].astype(np.float64) * 1000).astype(np.uint16))
+    np.testing.assert_array_equal(
+        depth, np.rint(frames[0]["depth"][45:470, 40:600].astype(np.float64) * 1000).astype(np.uint16)
+    )
     meta = json.loads((d / "frame.json").read_text())
-    assert meta["K"][0][2] == pytest.approx(Intrinsics().cx - 40) and meta["K"][1][2] == pytest.approx(Intrinsics().cy - 45)
+    assert meta["K"][0][2] == pytest.approx(Intrinsics().cx - 40) and meta["K"][1][2] == pytest.approx(
+        Intrinsics().cy - 45
+    )
 
 
 def test_instance_table_follows_the_toolbox():

@@ -106,7 +106,7 @@ def test_render_from_original_camera_matches_projected_corners(imported, stem):
     assert len(boxes) == len(scene.objects)
     renderer = make_renderer("raycast")
     full = renderer.render(scene, cam)
-    for k, ((name, v), obj) in enumerate(zip(boxes, scene.objects)):
+    for k, ((name, v), obj) in enumerate(zip(boxes, scene.objects, strict=True)):
         want = _oracle_mask(_oracle_corners(v), Rtilt, K, W, H)
         oracle = _extent(want)
         alone = Scene("one", None, [obj])
@@ -183,16 +183,30 @@ def test_mat_source_matches_text_source(tmp_path):
             o /= np.linalg.norm(o)
             across = np.array([-o[1], o[0], 0.0])
             # SUN RGB-D: basis rows are the axes; coeffs(1) lies across the orientation, coeffs(2) along it
-            bbs.append({"basis": np.stack([across, o, [0, 0, 1.0]]), "coeffs": b.half_extents[None, :],
-                        "centroid": b.centroid[None, :], "classname": b.classname,
-                        "orientation": o[None, :], "label": 0})
+            bbs.append(
+                {
+                    "basis": np.stack([across, o, [0, 0, 1.0]]),
+                    "coeffs": b.half_extents[None, :],
+                    "centroid": b.centroid[None, :],
+                    "classname": b.classname,
+                    "orientation": o[None, :],
+                    "label": 0,
+                }
+            )
         gt = np.empty((1, len(bbs)), dtype=[(k, object) for k in bbs[0]])
         for j, d in enumerate(bbs):
             for k2, val in d.items():
                 gt[0, j][k2] = val
-        entries.append({"sequenceName": f"/n/fs/sun3d/data/SUNRGBD/kv2/kinect2data/{stem}_sample",
-                        "Rtilt": Rtilt, "K": K, "sensorType": "kv2", "groundtruth3DBB": gt,
-                        "rgbpath": f"/n/fs/sun3d/data/SUNRGBD/kv2/kinect2data/{stem}/image/x.jpg"})
+        entries.append(
+            {
+                "sequenceName": f"/n/fs/sun3d/data/SUNRGBD/kv2/kinect2data/{stem}_sample",
+                "Rtilt": Rtilt,
+                "K": K,
+                "sensorType": "kv2",
+                "groundtruth3DBB": gt,
+                "rgbpath": f"/n/fs/sun3d/data/SUNRGBD/kv2/kinect2data/{stem}/image/x.jpg",
+            }
+        )
     meta = np.empty((1, 2), dtype=[(k, object) for k in entries[0]])
     for j, d in enumerate(entries):
         for k2, val in d.items():
@@ -201,14 +215,16 @@ def test_mat_source_matches_text_source(tmp_path):
     scipy.io.savemat(mat, {"SUNRGBDMeta": meta})
     report = import_sunrgbd(mat, tmp_path / "out")
     assert report.ok, report.summary()
-    assert [c["id"] for c in report.converted] == ["sunrgbd_kv2_kinect2data_000001_sample",
-                                                   "sunrgbd_kv2_kinect2data_000002_sample"]
+    assert [c["id"] for c in report.converted] == [
+        "sunrgbd_kv2_kinect2data_000001_sample",
+        "sunrgbd_kv2_kinect2data_000002_sample",
+    ]
     text = import_sunrgbd(src, tmp_path / "text", limit=2)
-    for a, b in zip(report.converted, text.converted):
+    for a, b in zip(report.converted, text.converted, strict=True):
         sa, sb = load_scene(a["path"]), load_scene(b["path"])
         assert sa.cameras[0].intrinsics == sb.cameras[0].intrinsics
         np.testing.assert_allclose(sa.cameras[0].pose, sb.cameras[0].pose, atol=1e-9)
-        for oa, ob in zip(sa.objects, sb.objects):
+        for oa, ob in zip(sa.objects, sb.objects, strict=True):
             ca, cb = oa.shape.corners(), ob.shape.corners()
             # the same 8 corners, in whatever order
             d = np.linalg.norm(ca[:, None] - cb[None], axis=-1)
@@ -223,9 +239,17 @@ def test_mat_layout_gives_room(tmp_path):
     gt = np.empty((1, 1), dtype=[(k, object) for k in ("basis", "coeffs", "centroid", "classname")])
     gt[0, 0]["basis"], gt[0, 0]["coeffs"] = np.eye(3), np.array([[0.5, 0.4, 0.3]])
     gt[0, 0]["centroid"], gt[0, 0]["classname"] = np.array([[0.0, 3.0, -1.1]]), "chair"
-    meta = np.empty((1, 1), dtype=[(k, object) for k in ("sequenceName", "Rtilt", "K", "groundtruth3DBB",
-                                                          "gtCorner3D", "sensorType")])
-    meta[0, 0]["sequenceName"], meta[0, 0]["Rtilt"], meta[0, 0]["K"] = "SUNRGBD/kv1/b3dodata/img_0063", Rtilt, K
+    meta = np.empty(
+        (1, 1),
+        dtype=[
+            (k, object) for k in ("sequenceName", "Rtilt", "K", "groundtruth3DBB", "gtCorner3D", "sensorType")
+        ],
+    )
+    meta[0, 0]["sequenceName"], meta[0, 0]["Rtilt"], meta[0, 0]["K"] = (
+        "SUNRGBD/kv1/b3dodata/img_0063",
+        Rtilt,
+        K,
+    )
     meta[0, 0]["groundtruth3DBB"], meta[0, 0]["gtCorner3D"] = gt, np.concatenate([floor, ceil]).T
     meta[0, 0]["sensorType"] = "kv1"
     scipy.io.savemat(tmp_path / "m.mat", {"SUNRGBDMeta": meta})

@@ -30,7 +30,7 @@ def room_scene() -> Scene:
     cyl = trimesh.creation.cylinder(radius=0.3, height=0.8, sections=24)
     cyl.apply_translation([1.2, 3.0, 0.4])
     return Scene("gl", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), [
-        SceneObject("b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20), 20)),
+        SceneObject("b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20))),
         SceneObject("c1", "chair", MeshShape(cyl)),
     ])
 

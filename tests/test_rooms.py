@@ -16,8 +16,16 @@ from synthrgbd.scene import Cuboid, MeshShape, load_scene, save_scene
 from synthrgbd.scene.furniture import FURNITURE_CLASSES
 from synthrgbd.scene.rooms import ROOM_KINDS, random_room
 
-ROOMS = [(0, None, None), (1, "bedroom", None), (2, "living_room", None), (3, "office", 14), (4, "kitchen", None),
-         (5, "bathroom", None), (6, "classroom", 22), (7, None, 25)]
+ROOMS = [
+    (0, None, None),
+    (1, "bedroom", None),
+    (2, "living_room", None),
+    (3, "office", 14),
+    (4, "kitchen", None),
+    (5, "bathroom", None),
+    (6, "classroom", 22),
+    (7, None, 25),
+]
 SUPPORTED_ONLY = {"pillow", "monitor"}
 
 
@@ -98,11 +106,15 @@ def test_objects_rest_on_the_floor_or_their_support(room):
         grid = [(u, v) for u in (-0.6, 0.0, 0.6) for v in (-0.6, 0.0, 0.6)]
         pts = np.array([c + R @ [u * e[0], v * e[1], 0.0] for u, v in grid])
         pts[:, 2] = zmin + 1e-4
-        loc, ray, _ = bmesh.ray.intersects_location(pts, np.tile([0, 0, -1.0], (len(pts), 1)), multiple_hits=False)
+        loc, ray, _ = bmesh.ray.intersects_location(
+            pts, np.tile([0, 0, -1.0], (len(pts), 1)), multiple_hits=False
+        )
         assert len(ray) > 0, o.id
         assert np.all(zmin - loc[:, 2] < 1e-3), o.id
         # oracle 2: nothing of the support stands above the object's base within its footprint
-        up, ray_up, _ = bmesh.ray.intersects_location(pts, np.tile([0, 0, 1.0], (len(pts), 1)), multiple_hits=False)
+        up, ray_up, _ = bmesh.ray.intersects_location(
+            pts, np.tile([0, 0, 1.0], (len(pts), 1)), multiple_hits=False
+        )
         assert len(ray_up) == 0, (o.id, sup)
 
 
@@ -148,13 +160,16 @@ def test_same_seed_same_scene_bytes(tmp_path):
     for k in range(2):
         save_scene(random_room(42, 9, kind="office", n_cameras=2), tmp_path / f"r{k}" / "room.json")
         root = tmp_path / f"r{k}"
-        files.append({p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()})
+        files.append(
+            {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+        )
     assert files[0].keys() == files[1].keys() and len(files[0]) > 2
     assert files[0] == files[1]
     other = random_room(43, 9, kind="office")
     a = random_room(42, 9, kind="office")
     assert [o.class_name for o in a.objects] != [o.class_name for o in other.objects] or not np.allclose(
-        a.room.floor, other.room.floor)
+        a.room.floor, other.room.floor
+    )
     # and the saved room loads back to the same geometry
     back = load_scene(tmp_path / "r0" / "room.json")
     assert len(back.cameras) == 2
@@ -169,8 +184,15 @@ def test_default_count_is_within_5_to_25():
 
 
 def test_bad_arguments_raise_input_error():
-    for kwargs in ({"seed": -1}, {"seed": 1.5}, {"seed": 0, "n_objects": 0}, {"seed": 0, "n_objects": 41},
-                   {"seed": 0, "kind": "garage"}, {"seed": 0, "n_cameras": 0}, {"seed": 0, "cuboid_fraction": 2}):
+    for kwargs in (
+        {"seed": -1},
+        {"seed": 1.5},
+        {"seed": 0, "n_objects": 0},
+        {"seed": 0, "n_objects": 41},
+        {"seed": 0, "kind": "garage"},
+        {"seed": 0, "n_cameras": 0},
+        {"seed": 0, "cuboid_fraction": 2},
+    ):
         with pytest.raises(InputError):
             random_room(**kwargs)
     with pytest.raises(InputError, match="kind.*bedroom"):

@@ -30,7 +30,9 @@ def _need_scenes():
 
 def _visible(frame) -> list[str]:
     counts = np.bincount(frame.instance.ravel(), minlength=len(frame.instances) + 1)
-    return [i.object_id for i in frame.instances if i.category is not None and counts[i.instance_id] >= MIN_PIXELS]
+    return [
+        i.object_id for i in frame.instances if i.category is not None and counts[i.instance_id] >= MIN_PIXELS
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -95,8 +97,13 @@ def test_scene_is_what_the_generator_makes(path, tmp_path):
     # the shipped files are random_room's output for the recorded seed: regenerate and compare bytes
     data = json.loads(path.read_text())
     meta = data["metadata"]
-    scene = random_room(meta["seed"], len(data["objects"]), kind=meta["kind"], n_cameras=len(data["cameras"]),
-                        scene_id=data["id"])
+    scene = random_room(
+        meta["seed"],
+        len(data["objects"]),
+        kind=meta["kind"],
+        n_cameras=len(data["cameras"]),
+        scene_id=data["id"],
+    )
     out = save_scene(scene, tmp_path / path.name)
     assert out.read_text() == path.read_text()
     for o in data["objects"]:

@@ -452,8 +452,12 @@ class PyrenderRenderer:
             EGL.eglMakeCurrent(plat._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
             EGL.eglDestroyContext(plat._egl_display, plat._egl_context)
             plat._egl_context = None
+            plat._egl_display = None  # so that the platform's __del__ does not eglTerminate it either
         else:
             plat.delete_context()
+        # OffscreenRenderer.__del__ would run pyrender's delete (and its eglTerminate) again
+        r._renderer = None
+        r._platform = None
 
     def __del__(self) -> None:  # pragma: no cover - interpreter shutdown order varies
         try:

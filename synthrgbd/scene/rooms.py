@@ -57,7 +57,7 @@ _KINDS: dict[str, dict] = {
             "chair": 1.5,
             "bookshelf": 1.0,
             "table": 0.7,
-            "box": 1.0,
+            "box": 0.6,
             "pillow": 1.0,
             "garbage-bin": 0.4,
             "door": 0.4,
@@ -162,11 +162,11 @@ _ORDER = [
     "table",
     "chair",
     "garbage-bin",
-    "box",
-    "lamp",
-    "television",
     "monitor",
+    "television",
     "pillow",
+    "lamp",
+    "box",
 ]
 _FILLERS = ("box", "garbage-bin", "chair")
 _CAPS = {"bed": 2, "bathtub": 1, "toilet": 2, "door": 2, "sofa": 3, "counter": 4, "sink": 3, "dresser": 3}
@@ -376,7 +376,8 @@ def _furnish(classes, flags, spec, W, D, H, rng) -> list[_Placed] | None:
     for i in order:
         cls = classes[i]
         p = None
-        for candidate in (cls, *_FILLERS):
+        fillers = [_FILLERS[k] for k in rng.permutation(len(_FILLERS))]
+        for candidate in (cls, *fillers):
             counts[candidate] = counts.get(candidate, 0) + 1
             oid = f"{candidate.replace('-', '_')}{counts[candidate]}"
             p = _place_one(oid, candidate, bool(flags[i]), spec, list(placed.values()), W, D, H, rng)

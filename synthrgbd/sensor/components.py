@@ -43,7 +43,7 @@ class Context:
         return self._rays
 
     def cos_incidence(self) -> np.ndarray:
-        """(H, W) |cos| of the angle between the surface normal and the viewing ray (0 where unknown)."""
+        """(H, W) |cos| of the angle between the surface normal and the viewing ray (1 where unknown)."""
         if self._cos is None:
             n = self.normals if self.normals is not None else estimate_normals(self.depth_in, self.camera)
             r = self.rays
@@ -52,7 +52,9 @@ class Context:
             dot = np.abs(np.einsum("...i,...i->...", n, r))
             with np.errstate(invalid="ignore", divide="ignore"):
                 c = dot / (rn * nn)
-            self._cos = np.where(np.isfinite(c), np.clip(c, 0.0, 1.0), 0.0)
+            # no normal (missing pixel or neighbour): no angle information, treat as head-on
+            known = np.isfinite(c) & (nn > 0)
+            self._cos = np.where(known, np.clip(c, 0.0, 1.0), 1.0)
         return self._cos
 
 

@@ -220,8 +220,8 @@ def finetune(frames: Sequence, proposals: Sequence[np.ndarray], mode: str, label
         opt.step()
         sched.step()
         seen += len(idx)
-        run_loss += float(loss)
-        run_acc += float((logits.argmax(1) == yt).float().mean())
+        run_loss += loss.item()
+        run_acc += (logits.detach().argmax(1) == yt).float().mean().item()
         n_run += 1
         done = it + 1
         if done % config.log_every == 0 or done == config.max_iter:

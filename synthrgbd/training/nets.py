@@ -53,12 +53,12 @@ class RCNNNet(nn.Module):
 
 def _small_body() -> tuple[nn.Module, int]:
     body = nn.Sequential(
-        nn.Conv2d(3, 32, 5, padding=2), nn.ReLU(inplace=True), nn.MaxPool2d(2),   # 64 -> 32
-        nn.Conv2d(32, 64, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 32 -> 16
-        nn.Conv2d(64, 96, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 16 -> 8
-        nn.Conv2d(96, 128, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 8 -> 4
+        nn.Conv2d(3, 16, 5, stride=2, padding=2), nn.ReLU(inplace=True),          # 64 -> 32
+        nn.Conv2d(16, 32, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 32 -> 16
+        nn.Conv2d(32, 64, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 16 -> 8
+        nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 8 -> 4
     )
-    return body, 128 * 4 * 4
+    return body, 64 * 4 * 4
 
 
 def _load_alexnet_imagenet(weights: str | None):

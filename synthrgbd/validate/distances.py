@@ -5,7 +5,8 @@ statistic              distance (and why)
 =====================  ====================================================================
 ``level_spacing``      relative error ``|s - r| / r`` of the overall spacing: one physical
                        constant (1/(8fb)), so "x % off" is the readable measure; 1.0 when the
-                       simulation has no repeated depth levels at all.
+                       simulation has no repeated depth levels at all; NaN (left out) when the
+                       real frame shows no lattice (spacing < 0.5 mm/m^2, a resampled frame).
 ``noise``              mean of ``|ln(sigma_sim / sigma_real)|`` over the depth bins both frames
                        measure, weighted by the real frame's tiles per bin (a symmetric relative
                        error): sigma spans an order of magnitude over depth, the log ratio
@@ -33,6 +34,8 @@ from .stats import FrameStatistics
 STATISTICS = ("level_spacing", "noise", "missing", "missing_vs_depth", "missing_vs_edge", "missing_vs_angle",
               "autocorr", "gradient")
 NOISE_FLOOR_MM = 1e-3
+#: Real level spacings below this (mm/m^2) are not a sensor lattice (a Kinect v1 has 2.85).
+MIN_LATTICE_SPACING = 0.5
 
 
 def _arr(x) -> np.ndarray:
@@ -65,7 +68,9 @@ def statistic_distances(real: FrameStatistics, sim: FrameStatistics) -> dict[str
 
     out: dict[str, float] = {}
     r_ls, s_ls = real.level_spacing["overall"], sim.level_spacing["overall"]
-    if not np.isfinite(r_ls) or r_ls <= 0:
+    # A frame resampled after capture (registered to the colour camera with interpolation) shows no
+    # disparity lattice, only its storage resolution: the statistic does not apply to it.
+    if not np.isfinite(r_ls) or r_ls < MIN_LATTICE_SPACING:
         out["level_spacing"] = float("nan")
     elif not np.isfinite(s_ls):
         out["level_spacing"] = 1.0

@@ -8,7 +8,8 @@ levels are uniform in disparity, hence in ``q``, so residuals in ``q`` treat all
 
 Robustness: iteratively reweighted least squares with Tukey's biweight, started from the tile's
 median (a flat plane), so that a tile that straddles two surfaces converges to its majority surface
-instead of a compromise between both. The pixels that the first plane rejects are fitted again,
+instead of a compromise between both. The scale is each tile's MAD, floored by the image's typical
+scale (so that quantized flat tiles keep their neighbouring levels as inliers). The pixels that the first plane rejects are fitted again,
 which gives up to two planes per tile (a tile across a depth edge).
 """
 
@@ -21,8 +22,8 @@ import numpy as np
 from ..camera import Intrinsics
 
 _TUKEY_C = 4.685
-# The IRLS scale is the 75th percentile of |r| (1.1503 sigma for a Gaussian) rather than the MAD: on
-# quantized depth more than half of a tile's residuals can be exactly 0, which collapses the MAD.
+_MAD_TO_SIGMA = 1.4826
+# The image-wide scale floor uses the 75th percentile of |r| (1.1503 sigma for a Gaussian).
 _SCALE_QUANTILE = 0.75
 _QUANTILE_TO_SIGMA = 1.0 / 1.1503
 #: Fraction of smallest residuals kept by :func:`trimmed_sigma`.
@@ -148,12 +149,22 @@ def _irls(q: np.ndarray, valid: np.ndarray, X: np.ndarray, iters: int, min_point
     # Products of the design columns: A = w @ XX gives every tile's normal matrix with one BLAS call.
     XX = (X[:, :, None] * X[:, None, :]).reshape(len(X), 9)
     qv = np.where(valid, q, 0.0)
-    for _ in range(iters):
+    floor = 0.0
+    for it in range(iters):
         r = q - np.nan_to_num(coef) @ X.T
         absr = np.abs(r)
-        scale = _QUANTILE_TO_SIGMA * _masked_quantile(absr, w > 0, _SCALE_QUANTILE)
-        # A floor keeps exactly planar (noise-free) tiles from dividing by zero.
-        scale = np.maximum(np.nan_to_num(scale, nan=0.0), 1e-9 * np.abs(np.nan_to_num(coef[:, 0])) + 1e-12)
+        scale = _MAD_TO_SIGMA * _nanmedian_masked(absr, w > 0)
+        if it == 1 and ok.any():
+            # The image's typical scale (after one least-squares pass) floors every tile's MAD. On
+            # quantized depth more than half of a flat tile's pixels can sit on one level, which
+            # collapses its MAD and would reject the neighbouring levels; a depth edge, far above the
+            # typical scale, is still rejected. Inverse depth suits a global floor: Kinect disparity
+            # steps and noise are (nearly) the same at every depth.
+            p75 = _QUANTILE_TO_SIGMA * _masked_quantile(absr[ok], valid[ok], _SCALE_QUANTILE)
+            floor = float(np.nanmedian(p75)) if np.isfinite(p75).any() else 0.0
+        # The last term keeps exactly planar (noise-free) tiles from dividing by zero.
+        scale = np.maximum(np.nan_to_num(scale, nan=0.0),
+                           np.maximum(floor, 1e-9 * np.abs(np.nan_to_num(coef[:, 0])) + 1e-12))
         x = absr / (_TUKEY_C * scale[:, None])
         w = np.where(valid & (x < 1.0), (1.0 - x**2) ** 2, 0.0)
         A = (w @ XX).reshape(n, 3, 3)

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ...classes import DETECTION_CLASSES, NYU40_CLASSES
 from ...errors import InputError
 
 REPORT_NAME = "import_report.json"
@@ -59,13 +60,21 @@ class ImportReport:
         bucket[name] = bucket.get(name, 0) + 1
 
     def to_dict(self) -> dict:
-        return {"importer": self.importer, "source": self.source, "out": self.out,
-                "converted": self.converted, "skipped": self.skipped, "notes": self.notes}
+        return {
+            "importer": self.importer,
+            "source": self.source,
+            "out": self.out,
+            "converted": self.converted,
+            "skipped": self.skipped,
+            "notes": self.notes,
+        }
 
     def summary(self) -> str:
         """A human-readable summary: counts, then every skipped item with its reason."""
-        lines = [f"{self.importer}: converted {len(self.converted)}, skipped {len(self.skipped)} "
-                 f"(from {self.source} into {self.out})"]
+        lines = [
+            f"{self.importer}: converted {len(self.converted)}, skipped {len(self.skipped)} "
+            f"(from {self.source} into {self.out})"
+        ]
         for key, value in sorted(self.notes.items()):
             if isinstance(value, dict):
                 items = ", ".join(f"{k} x{v}" for k, v in sorted(value.items()))
@@ -89,6 +98,27 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
+
+
+_CATEGORY_OF_NAME = {c.replace("-", " "): c for c in DETECTION_CLASSES}
+
+
+def detection_category_894(name: str) -> str | None:
+    """The paper's category of an NYUD2 894-list name (exact name match, as detectionTasks.m), or None."""
+    return _CATEGORY_OF_NAME.get(str(name).strip().lower().replace("_", " "))
+
+
+def class_from_894(name: str, nyu894: dict[str, int] | None) -> str | None:
+    """synthrgbd class of a raw name through the NYUD2 894 -> 40 mapping (``read_class_mapping``):
+    the detection category for the 19 names, else the NYU-40 class name; None if the name is not listed."""
+    cat = detection_category_894(name)
+    if cat is not None:
+        return cat
+    if nyu894:
+        key = str(name).strip().lower().replace("_", " ")
+        if key in nyu894:
+            return NYU40_CLASSES[nyu894[key] - 1]
+    return None
 
 
 _ID_BAD = re.compile(r"[^A-Za-z0-9_.-]+")
@@ -178,7 +208,9 @@ def mfield(struct: Any, name: str, file, where: str, *, required: bool = True, d
     elif not (hasattr(struct, "_fieldnames") or isinstance(struct, dict)):
         raise fail(file, where, f"expected a MATLAB struct, got {type(struct).__name__}")
     if required:
-        have = list(getattr(struct, "_fieldnames", None) or (struct.keys() if isinstance(struct, dict) else []))
+        have = list(
+            getattr(struct, "_fieldnames", None) or (struct.keys() if isinstance(struct, dict) else [])
+        )
         raise fail(file, f"{where}.{name}", f"missing field; the struct has {have}")
     return default
 
@@ -203,7 +235,7 @@ def mnumeric(value: Any, file, where: str, shape: tuple | None = None) -> np.nda
     if shape is not None:
         if arr.size == int(np.prod([s for s in shape if s != -1])) and -1 not in shape:
             arr = arr.reshape(shape)
-        if arr.ndim != len(shape) or any(s != -1 and s != a for s, a in zip(shape, arr.shape)):
+        if arr.ndim != len(shape) or any(s != -1 and s != a for s, a in zip(shape, arr.shape, strict=True)):
             want = "x".join("N" if s == -1 else str(s) for s in shape)
             raise fail(file, where, f"expected an array of shape {want}, got shape {arr.shape}")
     if not np.isfinite(arr).all():
@@ -236,7 +268,9 @@ def h5_cell_strings(f, name: str, file) -> list[str]:
     import h5py
 
     if name not in f:
-        raise fail(file, name, f"missing variable; the file holds {sorted(k for k in f if not k.startswith('#'))}")
+        raise fail(
+            file, name, f"missing variable; the file holds {sorted(k for k in f if not k.startswith('#'))}"
+        )
     ds = f[name]
     if not isinstance(ds, h5py.Dataset) or ds.dtype != h5py.ref_dtype:
         raise fail(file, name, "expected a cell array of strings (object references)")

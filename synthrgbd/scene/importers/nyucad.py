@@ -34,6 +34,7 @@ from ..model import MeshShape, Room, Scene, SceneObject
 from ._common import (
     ImportReport,
     as_list,
+    class_from_894,
     fail,
     load_mat_v5,
     mfield,
@@ -42,7 +43,6 @@ from ._common import (
     progress,
     safe_id,
 )
-from .nyud2 import detection_category_894
 from .sunrgbd import FALLBACK_CLASS, _ccw, _hull, intrinsics_from_K
 
 _YUP_TO_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -50,11 +50,24 @@ _GL_TO_CV = np.diag([1.0, -1.0, -1.0])
 LAYOUT_LABELS = ("floor", "wall", "ceiling")
 
 
-def nyucad_class(label: str) -> tuple[str, bool]:
-    """synthrgbd class of an NYUCAD label (an NYUD2 894-list name); ``(otherprop, False)`` if unknown."""
-    cat = detection_category_894(label)
-    if cat is not None:
-        return cat, True
+def nyucad_class(label: str, nyu894: dict[str, int] | None = None) -> tuple[str, bool]:
+    """synthrgbd class of an NYUCAD label (an NYUD2 894-list name).
+
+    Parameters
+    ----------
+    label : str
+    nyu894 : dict, optional
+        The NYUD2 894 -> 40 mapping (``nyud2.read_class_mapping``).
+
+    Returns
+    -------
+    (class_name, known) : (str, bool)
+        The detection category for the 19 names, else the NYU-40 class through ``nyu894``, else a
+        synthrgbd class name; ``("otherprop", False)`` when none applies.
+    """
+    via = class_from_894(label, nyu894)
+    if via is not None:
+        return via, True
     canon = canonical_name(label)
     return (canon, True) if canon is not None else (FALLBACK_CLASS, False)
 
@@ -72,8 +85,16 @@ def _points(pts, file, where: str) -> np.ndarray:
         return np.stack(xyz, axis=1)
     out = []
     for i, p in enumerate(items):
-        out.append([float(mnumeric(mfield(p, k, file, f"{where}({i + 1})"), file,
-                                   f"{where}({i + 1}).{k}").ravel()[0]) for k in "xyz"])
+        out.append(
+            [
+                float(
+                    mnumeric(mfield(p, k, file, f"{where}({i + 1})"), file, f"{where}({i + 1}).{k}").ravel()[
+                        0
+                    ]
+                )
+                for k in "xyz"
+            ]
+        )
     if not out:
         raise fail(file, where, "expected polygon points, found none")
     return np.array(out)
@@ -100,8 +121,11 @@ def _mesh(obj, file, where: str) -> tuple[np.ndarray, np.ndarray]:
         if len(f) and (f != np.round(f)).any():
             raise fail(file, f"{w}.faces", "expected integer vertex indices")
         if len(f) and (f.min() < 1 or f.max() > len(v)):
-            raise fail(file, f"{w}.faces", f"expected 1-based vertex indices in 1..{len(v)}, "
-                                           f"got {int(f.min())}..{int(f.max())}")
+            raise fail(
+                file,
+                f"{w}.faces",
+                f"expected 1-based vertex indices in 1..{len(v)}, got {int(f.min())}..{int(f.max())}",
+            )
         verts.append(v)
         faces.append(f.astype(np.int64) - 1 + offset)
         offset += len(v)
@@ -110,8 +134,13 @@ def _mesh(obj, file, where: str) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(verts), np.concatenate(faces)
 
 
-def scene_from_nyucad(path: str | os.PathLike, *, scene_id: str | None = None,
-                      report: ImportReport | None = None) -> Scene:
+def scene_from_nyucad(
+    path: str | os.PathLike,
+    *,
+    scene_id: str | None = None,
+    report: ImportReport | None = None,
+    nyu894: dict[str, int] | None = None,
+) -> Scene:
     """The scene of one NYUCAD ``.mat`` file.
 
     Parameters
@@ -120,7 +149,9 @@ def scene_from_nyucad(path: str | os.PathLike, *, scene_id: str | None = None,
     scene_id : str, optional
         Default ``nyucad_<file stem>``.
     report : ImportReport, optional
-        Receives labels that fell back to ``otherprop`` and objects without geometry.
+        Receives labels that fell back to ``otherprop``.
+    nyu894 : dict, optional
+        The NYUD2 894 -> 40 mapping, for the labels (see :func:`nyucad_class`).
 
     Returns
     -------
@@ -139,8 +170,12 @@ def scene_from_nyucad(path: str | os.PathLike, *, scene_id: str | None = None,
     R = mnumeric(mfield(camera_s, "R", path, "model.camera"), path, "model.camera.R", (3, 3))
     err = float(np.abs(R @ R.T - np.eye(3)).max())
     if err > 1e-3 or np.linalg.det(R) <= 0:
-        raise fail(path, "model.camera.R", f"expected a rotation matrix (orthonormal, det +1); "
-                                           f"max |R R^T - I| = {err:.3g}, det = {np.linalg.det(R):.4g}")
+        raise fail(
+            path,
+            "model.camera.R",
+            f"expected a rotation matrix (orthonormal, det +1); "
+            f"max |R R^T - I| = {err:.3g}, det = {np.linalg.det(R):.4g}",
+        )
     u, _, vt = np.linalg.svd(R)
     R = u @ vt
     K = mfield(camera_s, "K", path, "model.camera", required=False)
@@ -161,7 +196,9 @@ def scene_from_nyucad(path: str | os.PathLike, *, scene_id: str | None = None,
         raw_objects.append((i, label, otype, _mesh(obj, path, where)))
 
     if not layout["floor"]:
-        raise fail(path, "model.objects", "expected a 'floor' object with a surface polygon (the floor height)")
+        raise fail(
+            path, "model.objects", "expected a 'floor' object with a surface polygon (the floor height)"
+        )
     floor_y = float(np.concatenate(layout["floor"])[:, 1].mean())
     shift = np.array([0.0, 0.0, -floor_y])
 
@@ -170,7 +207,7 @@ def scene_from_nyucad(path: str | os.PathLike, *, scene_id: str | None = None,
 
     objects, originals = [], {}
     for i, label, otype, (v, f) in raw_objects:
-        cls, known = nyucad_class(label)
+        cls, known = nyucad_class(label, nyu894)
         if not known and report is not None:
             report.count(f"labels mapped to {FALLBACK_CLASS}", label)
         oid = f"{i:03d}_{safe_id(label)}"
@@ -192,7 +229,11 @@ def scene_from_nyucad(path: str | os.PathLike, *, scene_id: str | None = None,
         tops = [o.shape.mesh.vertices[:, 2].max() for o in objects] + [-floor_y]
         height = float(max(tops)) + 0.3
     if height <= 0.1:
-        raise fail(path, "model.objects", f"expected the ceiling above the floor, got a room height of {height:.3f} m")
+        raise fail(
+            path,
+            "model.objects",
+            f"expected the ceiling above the floor, got a room height of {height:.3f} m",
+        )
     room = Room(polygon, height, walls=bool(layout["wall"]), ceiling=bool(layout["ceiling"]))
 
     pose = np.eye(4)
@@ -200,13 +241,24 @@ def scene_from_nyucad(path: str | os.PathLike, *, scene_id: str | None = None,
     pose[:3, 3] = shift
     intr = Intrinsics() if K is None else intrinsics_from_K(K, 640, 480, path, "model.camera.K")
     sid = scene_id or f"nyucad_{safe_id(path.stem)}"
-    meta = {"importer": "nyucad", "source_file": str(path), "floor_y": floor_y,
-            "original_labels": originals, "layout_from": {k: len(v) for k, v in layout.items()}}
+    meta = {
+        "importer": "nyucad",
+        "source_file": str(path),
+        "floor_y": floor_y,
+        "original_labels": originals,
+        "layout_from": {k: len(v) for k, v in layout.items()},
+    }
     return Scene(sid, room, objects, [Camera(intr, pose)], ["original"], source=str(path), metadata=meta)
 
 
-def import_nyucad(source: str | os.PathLike, out_dir: str | os.PathLike, *, limit: int | None = None,
-                  show_progress: bool = False) -> ImportReport:
+def import_nyucad(
+    source: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    mapping: str | os.PathLike | None = None,
+    limit: int | None = None,
+    show_progress: bool = False,
+) -> ImportReport:
     """Convert NYUCAD model files into scene files ``out_dir/<scene_id>.json`` (meshes under ``meshes/``).
 
     Parameters
@@ -236,12 +288,13 @@ def import_nyucad(source: str | os.PathLike, out_dir: str | os.PathLike, *, limi
     out.mkdir(parents=True, exist_ok=True)
     for f in progress(files, len(files), "nyucad", show_progress):
         try:
-            scene = scene_from_nyucad(f, report=report)
+            scene = scene_from_nyucad(f, report=report, nyu894=nyu894)
         except InputError as exc:
             report.skip(str(f), str(exc))
             continue
         path = save_scene(scene, out / f"{scene.id}.json")
-        report.converted.append({"id": scene.id, "source": str(f), "path": str(path),
-                                 "objects": len(scene.objects)})
+        report.converted.append(
+            {"id": scene.id, "source": str(f), "path": str(path), "objects": len(scene.objects)}
+        )
     report.write(out)
     return report

@@ -37,6 +37,7 @@ from ...imageio import depth_to_mm, encode_png, write_json
 from ..geometry import InstanceInfo
 from ._common import (
     ImportReport,
+    detection_category_894,
     fail,
     h5_cell_strings,
     is_hdf5,
@@ -55,14 +56,6 @@ GUPTA_CROP = (40, 45, 560, 425)  # x0, y0, width, height (0-based)
 
 _FIELDS = ("images", "depths", "rawDepths", "labels", "instances")
 
-_CATEGORY_OF_NAME = {c.replace("-", " "): c for c in DETECTION_CLASSES}
-
-
-def detection_category_894(name: str) -> str | None:
-    """The paper's category of an NYUD2 894-list name (exact name match, as detectionTasks.m), or None."""
-    return _CATEGORY_OF_NAME.get(str(name).strip().lower())
-
-
 def read_splits(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """``{"train": ..., "test": ...}`` 1-based labeled-image indices from the official ``splits.mat``."""
     data = load_mat_v5(path, required=("trainNdxs", "testNdxs"))
@@ -80,13 +73,17 @@ def read_splits(path: str | os.PathLike) -> dict[str, np.ndarray]:
 def read_class_mapping(path: str | os.PathLike) -> dict[str, int]:
     """894-name -> NYU-40 id from ``classMapping40.mat`` (``allClassName``, ``mapClass``)."""
     data = load_mat_v5(path, required=("allClassName", "mapClass"))
-    names = [mstring(n, path, f"allClassName{{{i + 1}}}") for i, n in enumerate(np.ravel(data["allClassName"]))]
+    names = [
+        mstring(n, path, f"allClassName{{{i + 1}}}") for i, n in enumerate(np.ravel(data["allClassName"]))
+    ]
     ids = mnumeric(data["mapClass"], path, "mapClass").ravel()
     if len(names) != ids.size:
-        raise fail(path, "mapClass", f"expected one id per name in allClassName ({len(names)}), got {ids.size}")
+        raise fail(
+            path, "mapClass", f"expected one id per name in allClassName ({len(names)}), got {ids.size}"
+        )
     if ((ids < 1) | (ids > 40) | (ids != np.round(ids))).any():
         raise fail(path, "mapClass", "expected NYU-40 ids 1..40")
-    return {n: int(i) for n, i in zip(names, ids)}
+    return {n.strip().lower(): int(i) for n, i in zip(names, ids, strict=True)}
 
 
 @dataclass
@@ -139,7 +136,9 @@ class LabeledSet:
             raise fail(self.path, "$", f"corrupt file ({type(exc).__name__}: {exc})") from None
         if self.scenes is not None and len(self.scenes) != self.n:
             self.f.close()
-            raise fail(self.path, "scenes", f"expected {self.n} entries (one per image), got {len(self.scenes)}")
+            raise fail(
+                self.path, "scenes", f"expected {self.n} entries (one per image), got {len(self.scenes)}"
+            )
 
     def _check(self) -> None:
         import h5py
@@ -147,16 +146,24 @@ class LabeledSet:
         f, p = self.f, self.path
         for name in _FIELDS:
             if name not in f or not isinstance(f[name], h5py.Dataset):
-                raise fail(p, name, f"missing variable; the file holds {sorted(k for k in f if k != '#refs#')}")
+                raise fail(
+                    p, name, f"missing variable; the file holds {sorted(k for k in f if k != '#refs#')}"
+                )
         img = f["images"]
         if img.ndim != 4 or img.shape[1] != 3:
-            raise fail(p, "images", f"expected MATLAB H x W x 3 x N (HDF5 (N, 3, W, H)), got HDF5 shape {img.shape}")
+            raise fail(
+                p, "images", f"expected MATLAB H x W x 3 x N (HDF5 (N, 3, W, H)), got HDF5 shape {img.shape}"
+            )
         self.n, _, self.width, self.height = (int(s) for s in img.shape)
         for name in _FIELDS[1:]:
             ds = f[name]
             if ds.shape != (self.n, self.width, self.height):
-                raise fail(p, name, f"expected MATLAB {self.height} x {self.width} x {self.n} "
-                                    f"(HDF5 {(self.n, self.width, self.height)}), got HDF5 shape {ds.shape}")
+                raise fail(
+                    p,
+                    name,
+                    f"expected MATLAB {self.height} x {self.width} x {self.n} "
+                    f"(HDF5 {(self.n, self.width, self.height)}), got HDF5 shape {ds.shape}",
+                )
         if img.dtype != np.uint8:
             raise fail(p, "images", f"expected uint8, got {img.dtype}")
 
@@ -184,15 +191,24 @@ class LabeledSet:
             labels = np.ascontiguousarray(self.f["labels"][i].T).astype(np.int64)
             inst = np.ascontiguousarray(self.f["instances"][i].T).astype(np.int64)
         except (OSError, ValueError, KeyError) as exc:
-            raise fail(self.path, f"image {index}", f"cannot read the arrays ({type(exc).__name__}: {exc})") from None
+            raise fail(
+                self.path, f"image {index}", f"cannot read the arrays ({type(exc).__name__}: {exc})"
+            ) from None
         for name, a in (("depths", depth), ("rawDepths", raw)):
             bad = ~np.isfinite(a) | (a < 0)
             if bad.any():
-                raise fail(self.path, f"{name}(:,:,{index})", f"expected finite depths >= 0 in metres, "
-                                                              f"{int(bad.sum())} pixels are not")
+                raise fail(
+                    self.path,
+                    f"{name}(:,:,{index})",
+                    f"expected finite depths >= 0 in metres, {int(bad.sum())} pixels are not",
+                )
         if labels.min() < 0 or labels.max() > len(self.names):
-            raise fail(self.path, f"labels(:,:,{index})",
-                       f"expected label indices 0..{len(self.names)} (into names), got {labels.min()}..{labels.max()}")
+            raise fail(
+                self.path,
+                f"labels(:,:,{index})",
+                f"expected label indices 0..{len(self.names)} (into names), "
+                f"got {labels.min()}..{labels.max()}",
+            )
         if inst.min() < 0:
             raise fail(self.path, f"instances(:,:,{index})", "expected instance numbers >= 0")
         scene = self.scenes[i] if self.scenes is not None else f"nyud2_{index:04d}"
@@ -240,17 +256,32 @@ def coco_annotations(instance_map: np.ndarray, infos: list[InstanceInfo]) -> lis
         rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
         y0, y1, x0, x1 = int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
         rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
-        out.append({"category_id": DETECTION_CLASSES.index(info.category) + 1,
-                    "bbox": [x0, y0, x1 - x0 + 1, y1 - y0 + 1], "area": int(counts[info.instance_id]),
-                    "iscrowd": 0,
-                    "segmentation": {"size": [int(s) for s in rle["size"]], "counts": rle["counts"].decode("ascii")},
-                    "instance_id": int(info.instance_id),
-                    "truncated": bool(y0 == 0 or x0 == 0 or y1 == H - 1 or x1 == W - 1)})
+        out.append(
+            {
+                "category_id": DETECTION_CLASSES.index(info.category) + 1,
+                "bbox": [x0, y0, x1 - x0 + 1, y1 - y0 + 1],
+                "area": int(counts[info.instance_id]),
+                "iscrowd": 0,
+                "segmentation": {
+                    "size": [int(s) for s in rle["size"]],
+                    "counts": rle["counts"].decode("ascii"),
+                },
+                "instance_id": int(info.instance_id),
+                "truncated": bool(y0 == 0 or x0 == 0 or y1 == H - 1 or x1 == W - 1),
+            }
+        )
     return out
 
 
-def frame_files(fr: LabeledFrame, names: list[str], mapping: dict[str, int], K: Intrinsics, split: str,
-                crop: bool, source: str) -> tuple[dict[str, bytes], dict, list[dict]]:
+def frame_files(
+    fr: LabeledFrame,
+    names: list[str],
+    mapping: dict[str, int],
+    K: Intrinsics,
+    split: str,
+    crop: bool,
+    source: str,
+) -> tuple[dict[str, bytes], dict, list[dict]]:
     """The files of one frame (name -> PNG / JSON bytes), its frame.json dict and its annotations."""
     from ...hha import encode_disparity, encode_hha
 
@@ -261,14 +292,16 @@ def frame_files(fr: LabeledFrame, names: list[str], mapping: dict[str, int], K: 
         rgb, depth, raw, labels, inst = rgb[sl], depth[sl], raw[sl], labels[sl], inst[sl]
     lut40 = np.zeros(len(names) + 1, dtype=np.int64)
     for i, n in enumerate(names):
-        lut40[i + 1] = mapping[n]
+        lut40[i + 1] = mapping[n.strip().lower()]
     imap, label_of, number_of = instance_table(labels, inst)
     infos = []
-    for k, (lab, num) in enumerate(zip(label_of, number_of), start=1):
+    for k, (lab, num) in enumerate(zip(label_of, number_of, strict=True), start=1):
         name = names[lab - 1]
         nyu40 = int(lut40[lab])
         kind = "layout" if nyu40 in (WALL, FLOOR, CEILING) else "object"
-        infos.append(InstanceInfo(k, f"{safe_id(name)}_{int(num)}", name, nyu40, detection_category_894(name), kind))
+        infos.append(
+            InstanceInfo(k, f"{safe_id(name)}_{int(num)}", name, nyu40, detection_category_894(name), kind)
+        )
     missing = ~(raw > 0)
     files = {
         "depth.png": encode_png(depth_to_mm(depth)),
@@ -281,13 +314,25 @@ def frame_files(fr: LabeledFrame, names: list[str], mapping: dict[str, int], K: 
     }
     anns = coco_annotations(imap, infos)
     name = frame_name(fr.index)
-    meta = {"frame": name, "scene_id": fr.scene, "view_index": int(fr.index), "split": split,
-            "width": K.width, "height": K.height, "K": K.K.tolist(), "pose": None,
-            "sensor": {"name": "real", "params": {"dataset": "nyud2", "depth": "depths (filled)",
-                                                  "sensor_depth": "rawDepths"}},
-            "source": source, "crop": list(GUPTA_CROP) if crop else None,
-            "instances": [i.to_dict() for i in infos], "annotations": anns,
-            "hashes": {k: hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())}}
+    meta = {
+        "frame": name,
+        "scene_id": fr.scene,
+        "view_index": int(fr.index),
+        "split": split,
+        "width": K.width,
+        "height": K.height,
+        "K": K.K.tolist(),
+        "pose": None,
+        "sensor": {
+            "name": "real",
+            "params": {"dataset": "nyud2", "depth": "depths (filled)", "sensor_depth": "rawDepths"},
+        },
+        "source": source,
+        "crop": list(GUPTA_CROP) if crop else None,
+        "instances": [i.to_dict() for i in infos],
+        "annotations": anns,
+        "hashes": {k: hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())},
+    }
     files["frame.json"] = (json.dumps(meta, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
     return files, meta, anns
 
@@ -310,9 +355,18 @@ def _write_frame_dir(frames_dir: Path, name: str, files: dict[str, bytes]) -> No
     os.rename(tmp, final)
 
 
-def import_nyud2(source: str | os.PathLike, out_dir: str | os.PathLike, *, splits: str | os.PathLike,
-                 mapping: str | os.PathLike, split: str = "train", indices: list[int] | None = None,
-                 limit: int | None = None, crop: bool = False, show_progress: bool = False) -> ImportReport:
+def import_nyud2(
+    source: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    splits: str | os.PathLike,
+    mapping: str | os.PathLike,
+    split: str = "train",
+    indices: list[int] | None = None,
+    limit: int | None = None,
+    crop: bool = False,
+    show_progress: bool = False,
+) -> ImportReport:
     """Convert (a split of) the NYUD2 labeled set into a real training set.
 
     Parameters
@@ -348,10 +402,14 @@ def import_nyud2(source: str | os.PathLike, out_dir: str | os.PathLike, *, split
     out = Path(out_dir)
     report = ImportReport("nyud2", str(source), str(out))
     with LabeledSet(source) as ds:
-        unknown = sorted({n for n in ds.names if n not in map40})
+        unknown = sorted({n for n in ds.names if n.strip().lower() not in map40})
         if unknown:
-            raise fail(mapping, "allClassName", f"expected every name of {ds.path} 'names' to be mapped; "
-                                                f"missing {unknown[:10]}{' ...' if len(unknown) > 10 else ''}")
+            raise fail(
+                mapping,
+                "allClassName",
+                f"expected every name of {ds.path} 'names' to be mapped; "
+                f"missing {unknown[:10]}{' ...' if len(unknown) > 10 else ''}",
+            )
         split_of = {int(i): "test" for i in split_idx["test"]}
         split_of.update({int(i): "train" for i in split_idx["train"]})
         if indices is not None:
@@ -384,28 +442,73 @@ def import_nyud2(source: str | os.PathLike, out_dir: str | os.PathLike, *, split
             name = meta["frame"]
             _write_frame_dir(frames_dir, name, files)
             image_id = len(images) + 1
-            images.append({"id": image_id, "file_name": f"frames/{name}/hha.png", "width": K.width,
-                           "height": K.height, "frame_dir": f"frames/{name}", "scene_id": fr.scene,
-                           "view_index": int(idx), "split": fsplit})
+            images.append(
+                {
+                    "id": image_id,
+                    "file_name": f"frames/{name}/hha.png",
+                    "width": K.width,
+                    "height": K.height,
+                    "frame_dir": f"frames/{name}",
+                    "scene_id": fr.scene,
+                    "view_index": int(idx),
+                    "split": fsplit,
+                }
+            )
             for a in anns:
                 annotations.append({"id": len(annotations) + 1, "image_id": image_id, **a})
-            entries.append({"frame": name, "scene_id": fr.scene, "view_index": int(idx), "split": fsplit,
-                            "K": K.K.tolist(), "pose": None, "sensor": meta["sensor"], "files": meta["hashes"]})
-            report.converted.append({"id": name, "source": item, "path": str(frames_dir / name),
-                                     "annotations": len(anns), "split": fsplit})
+            entries.append(
+                {
+                    "frame": name,
+                    "scene_id": fr.scene,
+                    "view_index": int(idx),
+                    "split": fsplit,
+                    "K": K.K.tolist(),
+                    "pose": None,
+                    "sensor": meta["sensor"],
+                    "files": meta["hashes"],
+                }
+            )
+            report.converted.append(
+                {
+                    "id": name,
+                    "source": item,
+                    "path": str(frames_dir / name),
+                    "annotations": len(anns),
+                    "split": fsplit,
+                }
+            )
             for a in anns:
                 report.count("annotations per category", DETECTION_CLASSES[a["category_id"] - 1])
-    coco = {"info": {"description": "NYUD2 labeled set imported by synthrgbd", "version": __version__,
-                     "source": str(source)},
-            "images": images, "annotations": annotations,
-            "categories": [{"id": i + 1, "name": c, "supercategory": "furniture"}
-                           for i, c in enumerate(DETECTION_CLASSES)]}
+    coco = {
+        "info": {
+            "description": "NYUD2 labeled set imported by synthrgbd",
+            "version": __version__,
+            "source": str(source),
+        },
+        "images": images,
+        "annotations": annotations,
+        "categories": [
+            {"id": i + 1, "name": c, "supercategory": "furniture"} for i, c in enumerate(DETECTION_CLASSES)
+        ],
+    }
     write_json(out / "annotations.json", coco)
-    write_json(out / "manifest.json", {
-        "format": SET_FORMAT, "kind": "real",
-        "config": {"source": "nyud2", "mat": str(source), "splits": str(splits), "mapping": str(mapping),
-                   "split": split, "crop": list(GUPTA_CROP) if crop else None,
-                   "hha": "filled depth with the raw depth's holes as the missing mask"},
-        "frames": entries, "skipped": report.skipped})
+    write_json(
+        out / "manifest.json",
+        {
+            "format": SET_FORMAT,
+            "kind": "real",
+            "config": {
+                "source": "nyud2",
+                "mat": str(source),
+                "splits": str(splits),
+                "mapping": str(mapping),
+                "split": split,
+                "crop": list(GUPTA_CROP) if crop else None,
+                "hha": "filled depth with the raw depth's holes as the missing mask",
+            },
+            "frames": entries,
+            "skipped": report.skipped,
+        },
+    )
     report.write(out)
     return report

@@ -38,6 +38,7 @@ from ..model import Cuboid, Room, Scene, SceneObject, yaw_matrix
 from ._common import (
     ImportReport,
     as_list,
+    class_from_894,
     fail,
     load_mat_v5,
     mfield,
@@ -49,21 +50,80 @@ from ._common import (
 
 # SUN RGB-D's 37-class segmentation list (seg37list.mat, Song et al. CVPR 2015), in its order.
 SUNRGBD_37: tuple[str, ...] = (
-    "wall", "floor", "cabinet", "bed", "chair", "sofa", "table", "door", "window", "bookshelf",
-    "picture", "counter", "blinds", "desk", "shelves", "curtain", "dresser", "pillow", "mirror",
-    "floor_mat", "clothes", "ceiling", "books", "fridge", "tv", "paper", "towel", "shower_curtain",
-    "box", "whiteboard", "person", "night_stand", "toilet", "sink", "lamp", "bathtub", "bag",
+    "wall",
+    "floor",
+    "cabinet",
+    "bed",
+    "chair",
+    "sofa",
+    "table",
+    "door",
+    "window",
+    "bookshelf",
+    "picture",
+    "counter",
+    "blinds",
+    "desk",
+    "shelves",
+    "curtain",
+    "dresser",
+    "pillow",
+    "mirror",
+    "floor_mat",
+    "clothes",
+    "ceiling",
+    "books",
+    "fridge",
+    "tv",
+    "paper",
+    "towel",
+    "shower_curtain",
+    "box",
+    "whiteboard",
+    "person",
+    "night_stand",
+    "toilet",
+    "sink",
+    "lamp",
+    "bathtub",
+    "bag",
 )
 
 # The 10 3D detection classes of the SUN RGB-D benchmark as VoteNet / mmdetection3d use them.
 SUNRGBD_10: tuple[str, ...] = (
-    "bed", "table", "sofa", "chair", "toilet", "desk", "dresser", "night_stand", "bookshelf", "bathtub",
+    "bed",
+    "table",
+    "sofa",
+    "chair",
+    "toilet",
+    "desk",
+    "dresser",
+    "night_stand",
+    "bookshelf",
+    "bathtub",
 )
 
 # The 19 Gupta et al. categories in SUN RGB-D spelling (DeepSlidingShape dection19list.mat).
 SUNRGBD_DETECTION_19: tuple[str, ...] = (
-    "bathtub", "bed", "bookshelf", "box", "chair", "counter", "desk", "door", "dresser", "garbage_bin",
-    "lamp", "monitor", "night_stand", "pillow", "sink", "sofa", "table", "tv", "toilet",
+    "bathtub",
+    "bed",
+    "bookshelf",
+    "box",
+    "chair",
+    "counter",
+    "desk",
+    "door",
+    "dresser",
+    "garbage_bin",
+    "lamp",
+    "monitor",
+    "night_stand",
+    "pillow",
+    "sink",
+    "sofa",
+    "table",
+    "tv",
+    "toilet",
 )
 
 # SUN RGB-D class name -> synthrgbd class name (a detection category or an NYU-40 name). The names of
@@ -71,34 +131,107 @@ SUNRGBD_DETECTION_19: tuple[str, ...] = (
 # class the NYUD2 894 -> 40 mapping gives the same word. Documented in docs/importers.md.
 CLASS_MAP: dict[str, str] = {
     # the 37 (and with them the 10)
-    "wall": "wall", "floor": "floor", "cabinet": "cabinet", "bed": "bed", "chair": "chair",
-    "sofa": "sofa", "table": "table", "door": "door", "window": "window", "bookshelf": "bookshelf",
-    "picture": "picture", "counter": "counter", "blinds": "blinds", "desk": "desk", "shelves": "shelves",
-    "curtain": "curtain", "dresser": "dresser", "pillow": "pillow", "mirror": "mirror",
-    "floor_mat": "floor mat", "clothes": "clothes", "ceiling": "ceiling", "books": "books",
-    "fridge": "refridgerator", "tv": "television", "paper": "paper", "towel": "towel",
-    "shower_curtain": "shower curtain", "box": "box", "whiteboard": "whiteboard", "person": "person",
-    "night_stand": "night-stand", "toilet": "toilet", "sink": "sink", "lamp": "lamp",
-    "bathtub": "bathtub", "bag": "bag",
+    "wall": "wall",
+    "floor": "floor",
+    "cabinet": "cabinet",
+    "bed": "bed",
+    "chair": "chair",
+    "sofa": "sofa",
+    "table": "table",
+    "door": "door",
+    "window": "window",
+    "bookshelf": "bookshelf",
+    "picture": "picture",
+    "counter": "counter",
+    "blinds": "blinds",
+    "desk": "desk",
+    "shelves": "shelves",
+    "curtain": "curtain",
+    "dresser": "dresser",
+    "pillow": "pillow",
+    "mirror": "mirror",
+    "floor_mat": "floor mat",
+    "clothes": "clothes",
+    "ceiling": "ceiling",
+    "books": "books",
+    "fridge": "refridgerator",
+    "tv": "television",
+    "paper": "paper",
+    "towel": "towel",
+    "shower_curtain": "shower curtain",
+    "box": "box",
+    "whiteboard": "whiteboard",
+    "person": "person",
+    "night_stand": "night-stand",
+    "toilet": "toilet",
+    "sink": "sink",
+    "lamp": "lamp",
+    "bathtub": "bathtub",
+    "bag": "bag",
     # the 19 not already above
-    "garbage_bin": "garbage-bin", "monitor": "monitor",
+    "garbage_bin": "garbage-bin",
+    "monitor": "monitor",
     # frequent raw names in SUNRGBDMeta3DBB_v2 (and the fixture)
-    "dresser_mirror": "mirror", "ottoman": "otherfurniture", "stool": "otherprop",
-    "recycle_bin": "garbage-bin", "trash_can": "garbage-bin", "bin": "garbage-bin",
-    "tv_stand": "otherfurniture", "bench": "otherfurniture", "endtable": "table", "end_table": "table",
-    "coffee_table": "table", "side_table": "table", "dining_table": "table", "kitchen_counter": "counter",
-    "bookcase": "bookshelf", "book_shelf": "bookshelf", "shelf": "shelves", "sofa_chair": "chair",
-    "office_chair": "chair", "computer": "otherprop", "cpu": "otherprop", "laptop": "otherprop",
-    "keyboard": "otherprop", "printer": "otherfurniture", "plant": "otherprop", "flower_vase": "otherprop",
-    "vase": "otherprop", "cup": "otherprop", "bottle": "otherprop", "painting": "picture",
-    "poster": "picture", "file_cabinet": "cabinet", "drawer": "cabinet", "kitchen_cabinet": "cabinet",
-    "wardrobe": "cabinet", "closet": "cabinet", "refrigerator": "refridgerator", "microwave": "otherprop",
-    "oven": "otherfurniture", "stove": "otherfurniture", "piano": "otherfurniture",
-    "rack": "otherfurniture", "cart": "otherfurniture", "backpack": "bag", "suitcase": "bag",
-    "basket": "otherprop", "container": "otherprop", "speaker": "otherprop", "telephone": "otherprop",
-    "fan": "otherprop", "blanket": "clothes", "rug": "floor mat", "carpet": "floor mat",
-    "television": "television", "night_table": "night-stand", "nightstand": "night-stand",
-    "garbage_can": "garbage-bin", "toilet_paper": "paper", "bath_tub": "bathtub", "couch": "sofa",
+    "dresser_mirror": "mirror",
+    "ottoman": "otherfurniture",
+    "stool": "otherprop",
+    "recycle_bin": "garbage-bin",
+    "trash_can": "garbage-bin",
+    "bin": "otherprop",
+    "tv_stand": "otherfurniture",
+    "bench": "otherfurniture",
+    "endtable": "table",
+    "end_table": "table",
+    "coffee_table": "otherfurniture",
+    "side_table": "table",
+    "dining_table": "table",
+    "kitchen_counter": "counter",
+    "bookcase": "bookshelf",
+    "book_shelf": "bookshelf",
+    "shelf": "shelves",
+    "sofa_chair": "chair",
+    "office_chair": "chair",
+    "computer": "otherprop",
+    "cpu": "otherprop",
+    "laptop": "otherprop",
+    "keyboard": "otherprop",
+    "printer": "otherprop",
+    "plant": "otherprop",
+    "flower_vase": "otherprop",
+    "vase": "otherprop",
+    "cup": "otherprop",
+    "bottle": "otherprop",
+    "painting": "picture",
+    "poster": "picture",
+    "file_cabinet": "cabinet",
+    "drawer": "otherfurniture",
+    "kitchen_cabinet": "cabinet",
+    "wardrobe": "otherfurniture",
+    "closet": "cabinet",
+    "refrigerator": "refridgerator",
+    "microwave": "otherprop",
+    "oven": "otherstructure",
+    "stove": "otherstructure",
+    "piano": "otherfurniture",
+    "rack": "otherfurniture",
+    "cart": "otherprop",
+    "backpack": "otherprop",
+    "suitcase": "otherprop",
+    "basket": "otherprop",
+    "container": "otherprop",
+    "speaker": "otherprop",
+    "telephone": "otherprop",
+    "fan": "otherprop",
+    "blanket": "otherprop",
+    "rug": "otherprop",
+    "carpet": "floor mat",
+    "television": "television",
+    "night_table": "night-stand",
+    "nightstand": "night-stand",
+    "garbage_can": "garbage-bin",
+    "toilet_paper": "otherprop",
+    "bath_tub": "bathtub",
+    "couch": "sofa",
 }
 
 FALLBACK_CLASS = "otherprop"
@@ -112,23 +245,29 @@ _NYU_CROP_SIZE = (561, 427)
 _DEPTH_TO_CV = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
-def map_class(name: str) -> tuple[str, bool]:
+def map_class(name: str, nyu894: dict[str, int] | None = None) -> tuple[str, bool]:
     """The synthrgbd class of a SUN RGB-D class name.
 
     Parameters
     ----------
     name : str
         A SUN RGB-D class name (any of the 37 / 10 / 19 lists, or a raw 3D-box name).
+    nyu894 : dict, optional
+        The NYUD2 894-name -> NYU-40 mapping (``nyud2.read_class_mapping``): consulted for names not in
+        :data:`CLASS_MAP` (many raw SUN RGB-D names are NYUD2 names).
 
     Returns
     -------
     (class_name, known) : (str, bool)
-        ``known`` is False when the name is not in :data:`CLASS_MAP` and not a synthrgbd class
-        name either: it then maps to :data:`FALLBACK_CLASS`.
+        ``known`` is False when no table knows the name and it is not a synthrgbd class name either:
+        it then maps to :data:`FALLBACK_CLASS`.
     """
     key = str(name).strip().lower().replace(" ", "_")
     if key in CLASS_MAP:
         return CLASS_MAP[key], True
+    via = class_from_894(key, nyu894)
+    if via is not None:
+        return via, True
     canon = canonical_name(key)
     if canon is not None:
         return canon, True
@@ -168,8 +307,12 @@ class SunBox:
         if self.basis is None:
             yaw = math.degrees(math.atan2(float(self.orientation[1]), float(self.orientation[0])))
             return Cuboid(center, np.array([2 * hy, 2 * hx, 2 * hz]), yaw_matrix(yaw), yaw)
-        return Cuboid(center, 2.0 * np.abs(np.asarray(self.half_extents, dtype=np.float64)),
-                      _rotation_from_basis(self.basis), None)
+        return Cuboid(
+            center,
+            2.0 * np.abs(np.asarray(self.half_extents, dtype=np.float64)),
+            _rotation_from_basis(self.basis),
+            None,
+        )
 
     def corners(self) -> np.ndarray:
         """(8, 3) corners in the upright frame."""
@@ -189,8 +332,12 @@ def _rotation_from_basis(basis: np.ndarray) -> np.ndarray:
 def _nearest_rotation(M: np.ndarray, file, where: str, tol: float = 1e-3) -> np.ndarray:
     err = float(np.abs(M @ M.T - np.eye(3)).max())
     if err > tol or np.linalg.det(M) <= 0:
-        raise fail(file, where, f"expected a rotation matrix (orthonormal, det +1); max |R R^T - I| = "
-                                f"{err:.3g}, det = {np.linalg.det(M):.4g}")
+        raise fail(
+            file,
+            where,
+            f"expected a rotation matrix (orthonormal, det +1); max |R R^T - I| = "
+            f"{err:.3g}, det = {np.linalg.det(M):.4g}",
+        )
     u, _, vt = np.linalg.svd(M)
     return u @ vt
 
@@ -198,16 +345,28 @@ def _nearest_rotation(M: np.ndarray, file, where: str, tol: float = 1e-3) -> np.
 def intrinsics_from_K(K: np.ndarray, width: int, height: int, file=None, where: str = "K") -> Intrinsics:
     """synthrgbd intrinsics (0-based) from a SUN RGB-D ``K`` (MATLAB, 1-based pixel centres)."""
     K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or abs(K[0, 1]) > 1e-6 or np.abs(K[1, 0]) + np.abs(K[2, :2]).sum() > 1e-9 \
-            or abs(K[2, 2] - 1.0) > 1e-9 or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise fail(file, where, f"expected a pinhole matrix [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, "
-                                f"got {np.round(K, 4).tolist()}")
-    return Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) - 1.0, float(K[1, 2]) - 1.0,
-                      int(width), int(height))
+    if (
+        K.shape != (3, 3)
+        or abs(K[0, 1]) > 1e-6
+        or np.abs(K[1, 0]) + np.abs(K[2, :2]).sum() > 1e-9
+        or abs(K[2, 2] - 1.0) > 1e-9
+        or K[0, 0] <= 0
+        or K[1, 1] <= 0
+    ):
+        raise fail(
+            file,
+            where,
+            f"expected a pinhole matrix [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, "
+            f"got {np.round(K, 4).tolist()}",
+        )
+    return Intrinsics(
+        float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) - 1.0, float(K[1, 2]) - 1.0, int(width), int(height)
+    )
 
 
-def camera_from_sunrgbd(Rtilt: np.ndarray, K: np.ndarray, width: int, height: int, floor_z: float,
-                        file=None) -> Camera:
+def camera_from_sunrgbd(
+    Rtilt: np.ndarray, K: np.ndarray, width: int, height: int, floor_z: float, file=None
+) -> Camera:
     """The original camera in synthrgbd's world (the upright frame shifted by ``-floor_z`` in z).
 
     Parameters
@@ -232,9 +391,20 @@ def camera_from_sunrgbd(Rtilt: np.ndarray, K: np.ndarray, width: int, height: in
     return Camera(intrinsics_from_K(K, width, height, file), pose)
 
 
-def scene_from_boxes(scene_id: str, boxes: list[SunBox], Rtilt: np.ndarray, K: np.ndarray, width: int,
-                     height: int, *, layout: np.ndarray | None = None, source: str | None = None,
-                     metadata: dict | None = None, report: ImportReport | None = None) -> Scene:
+def scene_from_boxes(
+    scene_id: str,
+    boxes: list[SunBox],
+    Rtilt: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    *,
+    layout: np.ndarray | None = None,
+    source: str | None = None,
+    metadata: dict | None = None,
+    report: ImportReport | None = None,
+    nyu894: dict[str, int] | None = None,
+) -> Scene:
     """Build a scene from one image's boxes and calibration.
 
     Parameters
@@ -253,6 +423,8 @@ def scene_from_boxes(scene_id: str, boxes: list[SunBox], Rtilt: np.ndarray, K: n
         Extra metadata to store.
     report : ImportReport, optional
         Receives class names that fell back to ``otherprop`` and degenerate boxes.
+    nyu894 : dict, optional
+        The NYUD2 894 -> 40 mapping, for raw class names (see :func:`map_class`).
 
     Returns
     -------
@@ -269,8 +441,11 @@ def scene_from_boxes(scene_id: str, boxes: list[SunBox], Rtilt: np.ndarray, K: n
     if layout is not None:
         layout = np.asarray(layout, dtype=np.float64)
         if layout.ndim != 2 or layout.shape[0] != 3 or layout.shape[1] < 6 or layout.shape[1] % 2:
-            raise fail(source, "gtCorner3D", f"expected a 3 x 2N array of layout corners (N >= 3), "
-                                             f"got shape {layout.shape}")
+            raise fail(
+                source,
+                "gtCorner3D",
+                f"expected a 3 x 2N array of layout corners (N >= 3), got shape {layout.shape}",
+            )
         n = layout.shape[1] // 2
         floor_z = float(layout[2, :n].mean())
         ceil_z = float(layout[2, n:].mean())
@@ -280,8 +455,12 @@ def scene_from_boxes(scene_id: str, boxes: list[SunBox], Rtilt: np.ndarray, K: n
         except ValueError:
             floor_polygon = _hull(layout[:2, :n].T)
         if ceil_z - floor_z <= 0.1:
-            raise fail(source, "gtCorner3D", f"expected the ceiling corners above the floor corners, "
-                                             f"got floor z {floor_z:.3f} and ceiling z {ceil_z:.3f}")
+            raise fail(
+                source,
+                "gtCorner3D",
+                f"expected the ceiling corners above the floor corners, "
+                f"got floor z {floor_z:.3f} and ceiling z {ceil_z:.3f}",
+            )
     elif good:
         floor_z = float(min(b.corners()[:, 2].min() for _, b in good))
     else:
@@ -291,7 +470,7 @@ def scene_from_boxes(scene_id: str, boxes: list[SunBox], Rtilt: np.ndarray, K: n
 
     objects, originals = [], {}
     for i, b in good:
-        cls, known = map_class(b.classname)
+        cls, known = map_class(b.classname, nyu894)
         if not known and report is not None:
             report.count(f"classes mapped to {FALLBACK_CLASS}", b.classname)
         oid = f"{i:03d}_{safe_id(b.classname)}"
@@ -306,12 +485,21 @@ def scene_from_boxes(scene_id: str, boxes: list[SunBox], Rtilt: np.ndarray, K: n
         allp = np.concatenate(pts)
         lo, hi = allp.min(axis=0) - 1.0, allp.max(axis=0) + 1.0
         top = max([o.shape.corners()[:, 2].max() for o in objects] + [-floor_z])
-        room = Room(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]),
-                    float(top) + 0.3, walls=False, ceiling=False)
+        room = Room(
+            np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]),
+            float(top) + 0.3,
+            walls=False,
+            ceiling=False,
+        )
         floor_from = "lowest box base"
-    meta = {"importer": "sunrgbd", "source_file": source, "floor_from": floor_from,
-            "upright_floor_z": floor_z, "original_classes": originals,
-            "upright_to_world": offset.tolist()}
+    meta = {
+        "importer": "sunrgbd",
+        "source_file": source,
+        "floor_from": floor_from,
+        "upright_floor_z": floor_z,
+        "original_classes": originals,
+        "upright_to_world": offset.tolist(),
+    }
     if metadata:
         meta.update(metadata)
     return Scene(scene_id, room, objects, [camera], ["original"], source=source, metadata=meta)
@@ -352,7 +540,9 @@ def read_calib(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         try:
             vals = np.array([float(v) for v in lines[i]])
         except ValueError:
-            raise fail(path, f"line {i + 1} ({name})", f"expected 9 numbers, got {' '.join(lines[i])!r}") from None
+            raise fail(
+                path, f"line {i + 1} ({name})", f"expected 9 numbers, got {' '.join(lines[i])!r}"
+            ) from None
         if not np.isfinite(vals).all():
             raise fail(path, f"line {i + 1} ({name})", "expected finite numbers")
         out.append(vals.reshape(3, 3, order="F"))
@@ -374,8 +564,11 @@ def read_labels(path: str | os.PathLike) -> list[SunBox]:
         if not parts:
             continue
         if len(parts) != 13:
-            raise fail(path, f"line {n}", f"expected 13 fields (class xmin ymin w h cx cy cz hx hy hz ox oy), "
-                                          f"found {len(parts)}")
+            raise fail(
+                path,
+                f"line {n}",
+                f"expected 13 fields (class xmin ymin w h cx cy cz hx hy hz ox oy), found {len(parts)}",
+            )
         try:
             v = np.array([float(x) for x in parts[1:]])
         except ValueError:
@@ -407,8 +600,15 @@ def iter_text_export(root: str | os.PathLike, *, labels: str = "label") -> Itera
         yield lab.stem, calib_dir / f"{lab.stem}.txt", lab
 
 
-def scene_from_text(root: str | os.PathLike, stem: str, *, labels: str = "label",
-                    image_size: tuple[int, int] | None = None, report: ImportReport | None = None) -> Scene:
+def scene_from_text(
+    root: str | os.PathLike,
+    stem: str,
+    *,
+    labels: str = "label",
+    image_size: tuple[int, int] | None = None,
+    report: ImportReport | None = None,
+    nyu894: dict[str, int] | None = None,
+) -> Scene:
     """The scene of one image of the text export.
 
     Parameters
@@ -422,6 +622,8 @@ def scene_from_text(root: str | os.PathLike, stem: str, *, labels: str = "label"
     image_size : (width, height), optional
         Used when ``image/<stem>.jpg`` is absent; otherwise twice the principal point.
     report : ImportReport, optional
+    nyu894 : dict, optional
+        The NYUD2 894 -> 40 mapping, for raw class names (see :func:`map_class`).
 
     Returns
     -------
@@ -436,12 +638,23 @@ def scene_from_text(root: str | os.PathLike, stem: str, *, labels: str = "label"
     if size is None:
         size = (int(round(2 * K[0, 2])), int(round(2 * K[1, 2])))
         size_from = "twice the principal point"
-    return scene_from_boxes(f"sunrgbd_{safe_id(stem)}", boxes, Rtilt, K, size[0], size[1], source=str(lab),
-                            metadata={"format": "votenet-text", "calib_file": str(calib),
-                                      "image_size_from": size_from,
-                                      "box2d": {f"{i:03d}_{safe_id(b.classname)}": b.box2d.tolist()
-                                                for i, b in enumerate(boxes)}},
-                            report=report)
+    return scene_from_boxes(
+        f"sunrgbd_{safe_id(stem)}",
+        boxes,
+        Rtilt,
+        K,
+        size[0],
+        size[1],
+        source=str(lab),
+        metadata={
+            "format": "votenet-text",
+            "calib_file": str(calib),
+            "image_size_from": size_from,
+            "box2d": {f"{i:03d}_{safe_id(b.classname)}": b.box2d.tolist() for i, b in enumerate(boxes)},
+        },
+        report=report,
+        nyu894=nyu894,
+    )
 
 
 # --- SUNRGBDMeta3DBB_v2.mat ---------------------------------------------------------------------
@@ -455,7 +668,9 @@ def _meta_boxes(entry, file, where: str) -> list[SunBox]:
         coeffs = mnumeric(mfield(b, "coeffs", file, w), file, f"{w}.coeffs").ravel()
         centroid = mnumeric(mfield(b, "centroid", file, w), file, f"{w}.centroid").ravel()
         if coeffs.size != 3 or centroid.size != 3:
-            raise fail(file, w, f"expected 3 coeffs and a 3-vector centroid, got {coeffs.size} and {centroid.size}")
+            raise fail(
+                file, w, f"expected 3 coeffs and a 3-vector centroid, got {coeffs.size} and {centroid.size}"
+            )
         name = mstring(mfield(b, "classname", file, w), file, f"{w}.classname")
         ori = mfield(b, "orientation", file, w, required=False)
         ori = np.zeros(3) if ori is None else mnumeric(ori, file, f"{w}.orientation").ravel()
@@ -465,7 +680,9 @@ def _meta_boxes(entry, file, where: str) -> list[SunBox]:
     return boxes
 
 
-def _meta_size(entry, file, where: str, K: np.ndarray, image_root: Path | None) -> tuple[tuple[int, int], str]:
+def _meta_size(
+    entry, file, where: str, K: np.ndarray, image_root: Path | None
+) -> tuple[tuple[int, int], str]:
     rgbpath = mfield(entry, "rgbpath", file, where, required=False)
     seq = mstring(mfield(entry, "sequenceName", file, where, required=False, default=""), file, where)
     if image_root is not None and rgbpath is not None:
@@ -484,8 +701,13 @@ def _meta_size(entry, file, where: str, K: np.ndarray, image_root: Path | None) 
     return (int(round(2 * K[0, 2])), int(round(2 * K[1, 2]))), "twice the principal point"
 
 
-def iter_meta_mat(path: str | os.PathLike, *, image_root: str | os.PathLike | None = None,
-                  report: ImportReport | None = None) -> Iterator[tuple[str, Scene | InputError]]:
+def iter_meta_mat(
+    path: str | os.PathLike,
+    *,
+    image_root: str | os.PathLike | None = None,
+    report: ImportReport | None = None,
+    nyu894: dict[str, int] | None = None,
+) -> Iterator[tuple[str, Scene | InputError]]:
     """``(item, scene or error)`` for every image of ``SUNRGBDMeta3DBB_v2.mat``; a bad entry yields its
     :class:`InputError` and the iteration goes on."""
     path = Path(path)
@@ -508,12 +730,27 @@ def iter_meta_mat(path: str | os.PathLike, *, image_root: str | os.PathLike | No
             tail = seq.replace("\\", "/").rstrip("/")
             if "SUNRGBD/" in tail:
                 tail = tail.split("SUNRGBD/", 1)[1]
-            sensor = mstring(mfield(entry, "sensorType", path, where, required=False, default=""), path, where)
-            scene = scene_from_boxes(f"sunrgbd_{safe_id(tail)}", boxes, Rtilt, K, size[0], size[1],
-                                     layout=layout, source=f"{path}:{where}",
-                                     metadata={"format": "meta3dbb-mat", "sequenceName": seq,
-                                               "sensor": sensor, "image_size_from": size_from},
-                                     report=report)
+            sensor = mstring(
+                mfield(entry, "sensorType", path, where, required=False, default=""), path, where
+            )
+            scene = scene_from_boxes(
+                f"sunrgbd_{safe_id(tail)}",
+                boxes,
+                Rtilt,
+                K,
+                size[0],
+                size[1],
+                layout=layout,
+                source=f"{path}:{where}",
+                metadata={
+                    "format": "meta3dbb-mat",
+                    "sequenceName": seq,
+                    "sensor": sensor,
+                    "image_size_from": size_from,
+                },
+                report=report,
+                nyu894=nyu894,
+            )
             yield where, scene
         except InputError as exc:
             yield where, exc
@@ -522,9 +759,17 @@ def iter_meta_mat(path: str | os.PathLike, *, image_root: str | os.PathLike | No
 # --- batch ----------------------------------------------------------------------------------------
 
 
-def import_sunrgbd(source: str | os.PathLike, out_dir: str | os.PathLike, *, labels: str = "label",
-                   image_size: tuple[int, int] | None = None, image_root: str | os.PathLike | None = None,
-                   limit: int | None = None, show_progress: bool = False) -> ImportReport:
+def import_sunrgbd(
+    source: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    labels: str = "label",
+    image_size: tuple[int, int] | None = None,
+    image_root: str | os.PathLike | None = None,
+    mapping: str | os.PathLike | None = None,
+    limit: int | None = None,
+    show_progress: bool = False,
+) -> ImportReport:
     """Convert SUN RGB-D annotations into scene files ``out_dir/<scene_id>.json``.
 
     Parameters
@@ -539,6 +784,9 @@ def import_sunrgbd(source: str | os.PathLike, out_dir: str | os.PathLike, *, lab
         Text export only: the image size when the images are absent.
     image_root : path-like, optional
         ``.mat`` only: the SUNRGBD folder, to read each image's size.
+    mapping : path-like, optional
+        NYUD2 ``classMapping40.mat``: maps raw class names that :data:`CLASS_MAP` does not list
+        (otherwise they fall back to ``otherprop``).
     limit : int, optional
         Convert at most this many images.
     show_progress : bool
@@ -551,20 +799,30 @@ def import_sunrgbd(source: str | os.PathLike, out_dir: str | os.PathLike, *, lab
     """
     source, out = Path(source), Path(out_dir)
     report = ImportReport("sunrgbd", str(source), str(out))
+    nyu894 = None
+    if mapping is not None:
+        from .nyud2 import read_class_mapping
+
+        nyu894 = read_class_mapping(mapping)
     if source.is_dir():
         items = list(iter_text_export(source, labels=labels))[:limit]
 
         def scenes():
             for stem, _calib, lab in items:
                 try:
-                    yield str(lab), scene_from_text(source, stem, labels=labels, image_size=image_size,
-                                                    report=report)
+                    yield (
+                        str(lab),
+                        scene_from_text(
+                            source, stem, labels=labels, image_size=image_size, report=report, nyu894=nyu894
+                        ),
+                    )
                 except InputError as exc:
                     yield str(lab), exc
+
         total = len(items)
         gen = scenes()
     elif source.is_file():
-        gen, total = iter_meta_mat(source, image_root=image_root, report=report), None
+        gen, total = iter_meta_mat(source, image_root=image_root, report=report, nyu894=nyu894), None
         if limit is not None:
             import itertools
 
@@ -577,7 +835,8 @@ def import_sunrgbd(source: str | os.PathLike, out_dir: str | os.PathLike, *, lab
             report.skip(item, str(result))
             continue
         path = save_scene(result, out / f"{result.id}.json")
-        report.converted.append({"id": result.id, "source": item, "path": str(path),
-                                 "objects": len(result.objects)})
+        report.converted.append(
+            {"id": result.id, "source": item, "path": str(path), "objects": len(result.objects)}
+        )
     report.write(out)
     return report

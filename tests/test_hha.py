@@ -1,0 +1,446 @@
+"""synthrgbd.hha against the authors' MATLAB output, brute-force oracles and rendered scenes.
+
+Measured when written (this machine): the oracle frame encodes to the MATLAB image with 0 differing
+pixels out of 307200 in every channel (100.000% identical) with ``NYU_MATLAB`` intrinsics; read with
+the toolkit's 0-based ``Intrinsics()`` instead, the 1-pixel principal-point shift leaves R identical
+but G 94.35% and B 98.21% identical (max difference 1).
+"""
+
+from __future__ import annotations
+
+import glob
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from synthrgbd import hha
+from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
+from synthrgbd.classes import FLOOR
+from synthrgbd.errors import InputError
+from synthrgbd.hha import NYU_MATLAB, encode_disparity, encode_hha, geocentric, matlab_intrinsics
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data"
+ORACLE_DEPTH = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0.png"
+ORACLE_RAW = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0_raw.png"
+ORACLE_HHA = SHARED / "reference_hha" / "matlab_hha.png"
+
+
+def need(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"needs {path}")
+    return path
+
+
+def read_u16(path: Path, scale: float) -> np.ndarray:
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float64) / scale
+
+
+@pytest.fixture(scope="module")
+def oracle():
+    depth = read_u16(need(ORACLE_DEPTH), 10000.0)
+    ref = cv2.cvtColor(cv2.imread(str(need(ORACLE_HHA))), cv2.COLOR_BGR2RGB)
+    return depth, ref
+
+
+# --------------------------------------------------------------------------------------------------
+# the MATLAB oracle
+
+
+def test_matches_matlab_oracle(oracle):
+    depth, ref = oracle
+    out = encode_hha(depth, NYU_MATLAB)  # README: depth/10000, RD = D (no missing), uncropped NYU camera
+    assert out.shape == ref.shape and out.dtype == np.uint8
+    diff = np.abs(out.astype(int) - ref.astype(int))
+    for c in range(3):
+        identical = float((diff[..., c] == 0).mean())
+        assert identical >= 0.999, f"channel {'RGB'[c]}: {identical:.5f} identical"
+        assert diff[..., c].max() <= 1
+    # Measured: all 307200 pixels identical in all three channels.
+    assert int((diff != 0).sum()) == 0
+
+
+def test_zero_based_convention_is_the_documented_one_pixel_shift(oracle):
+    depth, ref = oracle
+    shifted = encode_hha(depth, Intrinsics())  # NYU numbers read as 0-based: rays move by one pixel
+    diff = np.abs(shifted.astype(int) - ref)
+    assert (diff[..., 0] == 0).all()  # disparity does not depend on the camera
+    assert (diff[..., 1:] != 0).mean() > 0.01 and diff.max() <= 1
+    assert NYU_MATLAB.cx == pytest.approx(Intrinsics().cx - 1)
+    assert NYU_MATLAB.cy == pytest.approx(Intrinsics().cy - 1)
+    assert matlab_intrinsics(500, 500, 1, 1, 10, 10).cx == 0.0
+
+
+def test_general_path_equals_separable_path(oracle):
+    depth, _ = oracle
+    fast = hha._process(depth, NYU_MATLAB, None, None, None)
+    slow = hha._process(depth, NYU_MATLAB, None, None, None, _force_general=True)
+    np.testing.assert_allclose(fast["down"], slow["down"], atol=1e-10)
+    for a, b in zip(fast["normals"], slow["normals"], strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-5)
+    np.testing.assert_allclose(fast["angle"], slow["angle"], atol=1e-3)
+
+
+def test_raw_filled_pair_masks_only_the_fits(oracle):
+    depth, ref = oracle
+    raw = read_u16(need(ORACLE_RAW), 10000.0)
+    missing = raw == 0
+    pair = encode_hha(depth, NYU_MATLAB, missing)
+    # Geometry comes from the filled depth: disparity is unchanged, no pixel is a hole.
+    np.testing.assert_array_equal(pair[..., 0], ref[..., 0])
+    g = geocentric(depth, NYU_MATLAB, missing)
+    assert np.isfinite(g.height).all() and np.isfinite(g.angle).all()
+    assert g.valid.all()
+    # Measured: gravity moves by 0.243 deg; G within 1 everywhere (76.8% identical); B within 1 on
+    # 95.9% of the measured pixels; masked pixels whose whole 7x7 window is masked get 180 + 38.
+    free = geocentric(depth, NYU_MATLAB)
+    assert np.degrees(np.arccos(np.clip(g.gravity @ free.gravity, -1, 1))) < 0.5
+    diff = np.abs(pair.astype(int) - ref)
+    assert diff[..., 1].max() <= 1
+    assert (diff[~missing][:, 2] <= 1).mean() > 0.9
+    seen = cv2.boxFilter((~missing).astype(np.float64), -1, (7, 7), normalize=False,
+                         borderType=cv2.BORDER_CONSTANT)
+    blind = seen == 0
+    assert blind.sum() > 1000 and (pair[blind][:, 2] == 218).all()
+    assert (pair[~blind][:, 2] < 218).mean() > 0.99
+
+
+# --------------------------------------------------------------------------------------------------
+# brute-force oracles
+
+
+def brute_normals(depth_cm: np.ndarray, K: Intrinsics, valid: np.ndarray, r: int) -> np.ndarray:
+    """Per-pixel least squares n.P = 1 over the window's valid pixels (lstsq), MATLAB orientation."""
+    H, W = depth_cm.shape
+    v, u = np.mgrid[0:H, 0:W].astype(float)
+    X, Y = (u - K.cx) * depth_cm / K.fx, (v - K.cy) * depth_cm / K.fy
+    out = np.full((H, W, 3), np.nan)
+    for i in range(H):
+        for j in range(W):
+            sl = (slice(max(0, i - r), i + r + 1), slice(max(0, j - r), j + r + 1))
+            m = valid[sl]
+            if not m.any():
+                continue
+            Z = depth_cm[sl][m]
+            A = np.stack([X[sl][m] / Z, Y[sl][m] / Z, np.ones_like(Z)], axis=1)
+            n = np.linalg.lstsq(A, 1 / Z, rcond=None)[0]
+            n /= np.linalg.norm(n)
+            if n[2] < 0:
+                n = -n
+            if n @ [X[i, j], Y[i, j], depth_cm[i, j]] < 0:
+                n = -n
+            out[i, j] = n
+    return out
+
+
+def test_normals_match_per_pixel_least_squares():
+    rng = np.random.default_rng(0)
+    K = Intrinsics(60.0, 62.0, 14.3, 11.7, 30, 24)
+    v, u = np.mgrid[0:24, 0:30].astype(float)
+    depth = 2.0 + 0.02 * u - 0.03 * v + 0.05 * np.sin(u / 3) * np.cos(v / 4) + rng.normal(0, 0.002, u.shape)
+    depth[10:14, 5:9] = 0.0  # a hole, and NaN
+    depth[2, 20] = np.nan
+    missing = rng.random(depth.shape) < 0.1
+    valid = np.isfinite(depth) & (depth > 0) & ~missing
+    g = geocentric(depth, K, missing, gravity=[0, -1, 0], camera_height=1.0)
+    ref = brute_normals(np.nan_to_num(depth) * 100, K, valid, 3)
+    ok = ~np.isnan(ref[..., 0])
+    assert ok.sum() > 600
+    np.testing.assert_allclose(g.normals[ok], ref[ok], atol=1e-6)
+    assert np.isnan(g.normals[~ok]).all()
+
+
+def test_window_without_valid_pixels_gives_nan_normal_and_180_degrees():
+    K = Intrinsics(50.0, 50.0, 20.0, 20.0, 40, 40)
+    depth = np.full((40, 40), 2.0)
+    missing = np.zeros((40, 40), bool)
+    missing[10:30, 10:30] = True  # 20x20 missing: the 7x7 windows at its centre see nothing
+    g = geocentric(depth, K, missing, gravity=[0, -1, 0], camera_height=1.0)
+    assert np.isnan(g.normals[20, 20]).all() and g.angle[20, 20] == pytest.approx(180.0)
+    out = encode_hha(depth, K, missing, gravity=[0, -1, 0], camera_height=1.0)
+    assert out[20, 20, 2] == 218  # 180 + 38
+    assert np.isfinite(g.normals[5, 5]).all()
+
+
+def reference_ydir(normals: np.ndarray) -> np.ndarray:
+    """getYDir.m written out literally: every iteration re-tests every normal."""
+    nn = normals.reshape(-1, 3)
+    nn = nn[~np.isnan(nn[:, 0])]
+    y = np.array([0.0, 1.0, 0.0])
+    for thresh, iters in ((45.0, 5), (15.0, 5)):
+        for _ in range(iters):
+            sim = nn @ y
+            F, Wm = np.abs(sim) > np.cos(np.radians(thresh)), np.abs(sim) < np.sin(np.radians(thresh))
+            A = nn[Wm].T @ nn[Wm] - nn[F].T @ nn[F]
+            vals, vecs = np.linalg.eigh(A)
+            new = vecs[:, np.argmin(vals)]
+            y = new * np.sign(y @ new)
+    return y
+
+
+@pytest.mark.parametrize("tilt", [0.0, 12.0, 30.0])
+def test_gravity_iteration_equals_literal_getydir(tilt):
+    rng = np.random.default_rng(int(tilt))
+    down = np.array([0.0, np.cos(np.radians(tilt)), np.sin(np.radians(tilt))])
+    side = np.cross(down, [1.0, 0, 0])
+    side /= np.linalg.norm(side)
+    # floor-like, wall-like and scattered normals, with noise: many normals near both thresholds
+    n = np.concatenate([
+        down + rng.normal(0, 0.15, (4000, 3)),
+        np.cross(down, rng.normal(0, 1, (6000, 3))) + rng.normal(0, 0.2, (6000, 3)),
+        rng.normal(0, 1, (3000, 3)),
+        side + rng.normal(0, 0.1, (1000, 3)),
+    ])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n[::97] = np.nan
+    field = n.reshape(100, 140, 3)
+    got = hha._estimate_down(*(np.ascontiguousarray(field[..., i]) for i in range(3)))
+    np.testing.assert_allclose(got, reference_ydir(field), atol=1e-9)
+
+
+def test_planes_give_exact_angles_and_heights():
+    K = Intrinsics(40.0, 40.0, 31.5, 47.5, 64, 96)
+    u, v = K.pixel_grid()
+    # The floor plane y = 1.2 m below the camera (camera y points down), seen by a level camera:
+    # z = 1.2 fy / (v - cy) for rows below the horizon; above it a wall at z = 3 m.
+    floor_z = np.where(v > K.cy + 2, 1.2 * K.fy / np.maximum(v - K.cy, 1e-9), np.inf)
+    depth = np.minimum(floor_z, 3.0)
+    g = geocentric(depth, K, gravity=[0, -1, 0], camera_height=1.2)
+    floor = floor_z < 2.9
+    wall = v < K.cy - 5
+    inner = (u > 4) & (u < 59) & (v > 4) & (v < 91)
+    assert np.abs(g.height[floor]).max() < 1e-9
+    np.testing.assert_allclose(g.height[wall], 1.2 - (v[wall] - K.cy) * 3.0 / K.fy, atol=1e-9)
+    # floor normal points away from the camera = down: 0 degrees; the wall faces the camera: 90
+    assert np.abs(g.angle[floor & inner & (floor_z < 2.5)]).max() < 1e-4
+    assert np.abs(g.angle[wall & inner & (v < K.cy - 8)] - 90).max() < 1e-4
+    out = encode_hha(depth, K, gravity=[0, -1, 0], camera_height=1.2)
+    assert set(np.unique(out[floor & inner & (floor_z < 2.5)][:, 2])) == {38}
+    assert set(np.unique(out[wall & inner & (v < K.cy - 8)][:, 2])) == {128}
+    disparity = np.clip(np.floor(31000 / np.maximum(depth * 100, 100) + 0.5), 0, 255)
+    np.testing.assert_array_equal(out[..., 0], disparity)
+
+
+def test_floor_rule_assumes_130cm_when_the_lowest_point_is_near():
+    K = Intrinsics(100.0, 100.0, 15.5, 15.5, 32, 32)
+    depth = np.full((32, 32), 2.0)  # a wall straight ahead: lowest point 0.31 m below the camera
+    g = geocentric(depth, K, gravity=[0, -1, 0])
+    assert g.floor_offset == pytest.approx(1.30)
+    np.testing.assert_allclose(g.height, 1.30 - g.points[..., 1], atol=1e-12)
+    # Estimated from a lone wall, gravity is only known to lie in the wall's plane (the eigenproblem
+    # is degenerate there), yet the 130 cm rule still applies.
+    est = geocentric(depth, K)
+    assert est.estimated_gravity and abs(est.gravity[2]) < 1e-6
+    assert est.floor_offset == pytest.approx(1.30)
+    tall = geocentric(depth, K, gravity=[0, -1, 0], camera_height=2.0)
+    assert tall.floor_offset == 2.0 and not np.allclose(tall.height, g.height)
+
+
+def test_matlab_uint8_rounding():
+    x = np.array([0.5, 1.5, 2.5, 254.49, 254.5, 255.7, 1e9, -3.0, -0.5, 0.49999999999999994, 37.5])
+    np.testing.assert_array_equal(hha._to_uint8(x), [1, 2, 3, 254, 255, 255, 255, 0, 0, 0, 38])
+
+
+# --------------------------------------------------------------------------------------------------
+# holes, crops, disparity, input errors
+
+
+def test_raw_only_depth_keeps_holes_out_and_writes_no_nan():
+    K = Intrinsics(100.0, 100.0, 31.5, 23.5, 64, 48)
+    rng = np.random.default_rng(3)
+    depth = np.full((48, 64), 2.5) + rng.normal(0, 0.001, (48, 64))
+    holes = rng.random(depth.shape) < 0.2
+    depth[holes] = 0.0
+    depth[0, 0] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = encode_hha(depth, K)
+        matlab = encode_hha(depth, K, holes="matlab")
+        g = geocentric(depth, K)
+    holes[0, 0] = True
+    assert (out[holes] == 0).all() and (out[~holes] > 0).all()
+    assert (matlab[holes][:, 0] == 255).all()  # a zero depth clamps to 1 m: 310 saturates
+    np.testing.assert_array_equal(matlab[~holes], out[~holes])
+    assert not g.valid[holes].any() and np.isfinite(g.height).all()
+    # the holes do not enter the fits: the wall's normals are those of the hole-free wall
+    assert np.nanmax(np.abs(g.normals[~holes][:, 2] - 1)) < 1e-2
+
+
+def test_crop_with_shifted_principal_point_matches_the_full_frame(oracle):
+    depth, _ = oracle
+    up = np.array([0.03, -0.999, 0.01])
+    up /= np.linalg.norm(up)
+    full = encode_hha(depth, NYU_MATLAB, gravity=up, camera_height=1.25)
+    x0, y0, w, h = 40, 44, 561, 427  # the NYUD2 crop
+    crop = encode_hha(depth[y0:y0 + h, x0:x0 + w], NYU_MATLAB.crop(x0, y0, w, h), gravity=up,
+                      camera_height=1.25)
+    # with gravity and floor given, only the 7x7 windows at the crop's edge see a different neighbourhood
+    np.testing.assert_array_equal(crop[3:-3, 3:-3], full[y0 + 3:y0 + h - 3, x0 + 3:x0 + w - 3])
+
+
+def test_encode_disparity():
+    depth = np.array([[0.5, 1.0, 1.213, 1.2131, 2.0, 4.0], [10.0, 0.0, np.nan, 3.1, 31.0, 6.2]])
+    out = encode_disparity(depth)
+    assert out.shape == (2, 6, 3)
+    assert (out[..., 0] == out[..., 1]).all() and (out[..., 0] == out[..., 2]).all()
+    np.testing.assert_array_equal(out[..., 0], [[255, 255, 255, 255, 155, 78], [31, 0, 0, 100, 10, 50]])
+    assert encode_disparity(depth, holes="matlab")[1, 1, 0] == 255
+    K = Intrinsics(10.0, 10.0, 2.5, 0.5, 6, 2)
+    np.testing.assert_array_equal(encode_disparity(depth, K, np.zeros((2, 6), bool)), out)
+
+
+def test_bad_input_raises_input_error():
+    K = Intrinsics(10.0, 10.0, 2.5, 1.5, 6, 4)
+    good = np.ones((4, 6))
+    with pytest.raises(InputError, match="depth: shape"):
+        encode_hha(np.ones((4, 5)), K)
+    with pytest.raises(InputError, match="depth: expected a 2-D"):
+        encode_hha(np.ones((4, 6, 1)), K)
+    with pytest.raises(InputError, match="missing: expected a bool mask of shape"):
+        encode_hha(good, K, np.zeros((3, 6), bool))
+    with pytest.raises(InputError, match="gravity"):
+        encode_hha(good, K, gravity=[0, 0, 0])
+    with pytest.raises(InputError, match="gravity"):
+        encode_hha(good, K, gravity=[0, 1])
+    with pytest.raises(InputError, match="camera_height"):
+        encode_hha(good, K, camera_height="high")
+    with pytest.raises(InputError, match="holes"):
+        encode_hha(good, K, holes="nan")
+    with pytest.raises(InputError, match="intrinsics"):
+        encode_hha(good, "nyu")
+    with pytest.raises(InputError, match="depth: shape"):
+        encode_disparity(np.ones((4, 5)), K)
+    assert issubclass(InputError, ValueError)
+
+
+def test_input_is_not_mutated():
+    K = Intrinsics(10.0, 10.0, 2.5, 1.5, 6, 4)
+    depth = np.array(np.arange(24, dtype=np.float32).reshape(4, 6) / 10 + 1)
+    depth[0, 0] = np.nan
+    keep = depth.copy()
+    encode_hha(depth, K)
+    np.testing.assert_array_equal(depth, keep)
+
+
+# --------------------------------------------------------------------------------------------------
+# real frames
+
+
+def real_frames():
+    root = SHARED / "real_depth"
+    frames = []
+    for path in sorted(glob.glob(str(root / "7scenes_redkitchen_tsdf_fusion" / "*.depth.png"))):
+        frames.append((Path(path).name, read_u16(Path(path), 1000.0), Intrinsics(585.0, 585.0, 320.0, 240.0)))
+    nyu = root / "nyu_labeled_depth2hha"
+    for name in ("0.png", "0_raw.png"):
+        if (nyu / name).exists():
+            frames.append((name, read_u16(nyu / name, 10000.0), NYU_MATLAB))
+    o3d = root / "open3d_testdata"
+    if (o3d / "TUM_depth.png").exists():
+        tum = Intrinsics(525.0, 525.0, 319.5, 239.5)
+        frames.append(("TUM", read_u16(o3d / "TUM_depth.png", 5000.0), tum))
+    if (o3d / "SUN_depth.png").exists():
+        v = cv2.imread(str(o3d / "SUN_depth.png"), cv2.IMREAD_UNCHANGED)
+        mm = (v >> 3) | (v << 13)  # SUN RGB-D stores depth rotated by 3 bits
+        frames.append(("SUN", mm.astype(np.float64) / 1000.0, Intrinsics(570.3422, 570.3422, 320.0, 240.0)))
+    if (o3d / "NYU_depth.pgm").exists():
+        data = (o3d / "NYU_depth.pgm").read_bytes()
+        raw = np.frombuffer(data[-640 * 480 * 2:], dtype="<u2").reshape(480, 640).astype(np.float64)
+        with np.errstate(divide="ignore"):
+            z = np.where(raw < 2047, 351.3 / (1092.5 - raw), 0.0)
+        frames.append(("NYU_raw", np.where(z > 0, z, 0.0), matlab_intrinsics(582.6245, 582.6910, 313.0448,
+                                                                              238.4439)))
+    return frames
+
+
+def test_every_real_frame_encodes_without_nan_or_warnings():
+    need(SHARED / "real_depth")
+    frames = real_frames()
+    assert len(frames) >= 13
+    for name, depth, K in frames:
+        holes = ~(depth > 0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            g = geocentric(depth, K)
+            out = encode_hha(depth, K)
+        for field in ("height", "angle", "disparity", "gravity"):
+            assert np.isfinite(getattr(g, field)).all(), (name, field)
+        assert out.dtype == np.uint8 and (out[holes] == 0).all(), name
+        # upright handheld / tripod frames: gravity points mostly along -y of the camera
+        assert g.gravity[1] < -0.7, (name, g.gravity)
+        if name != "0.png":
+            assert 0.05 < holes.mean() < 0.30, (name, holes.mean())
+
+
+# --------------------------------------------------------------------------------------------------
+# synthetic oracle: rendered rooms with known gravity and floor
+
+
+def code_room():
+    from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, yaw_matrix
+
+    objs = [
+        SceneObject("b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]),
+                                        yaw_matrix(20), 20.0)),
+        SceneObject("t1", "table", Cuboid(np.array([4.0, 3.2, 0.375]), np.array([0.8, 0.6, 0.75]),
+                                          yaw_matrix(-10), -10.0)),
+        SceneObject("d1", "dresser", Cuboid(np.array([0.5, 3.5, 0.5]), np.array([0.6, 0.9, 1.0]),
+                                            yaw_matrix(0), 0.0)),
+    ]
+    return Scene("t", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), objs)
+
+
+def synthetic_cases():
+    """(label, scene, position, yaw): the code-built room, and shipped scenes when they exist."""
+    cases = [("code_room", code_room, np.array([0.5, 0.5, 1.4]), 35.0)]
+    for path in sorted(glob.glob(str(REPO / "scenes" / "*.json")))[:3]:
+        def load(path=path):
+            from synthrgbd.scene import load_scene
+
+            return load_scene(path)
+
+        cases.append((Path(path).stem, load, None, None))
+    return cases
+
+
+SYNTHETIC_CASES = synthetic_cases()
+
+
+@pytest.mark.parametrize("label,make,position,yaw", SYNTHETIC_CASES, ids=[c[0] for c in SYNTHETIC_CASES])
+def test_rendered_scenes_gravity_and_floor_height(label, make, position, yaw):
+    from synthrgbd.renderers import make_renderer
+
+    scene = make()
+    if position is None:
+        if not scene.cameras:
+            pytest.skip(f"{label} has no camera")
+        c0 = scene.cameras[0]
+        position, fwd = c0.position, c0.pose[:3, 2]
+        yaw = float(np.degrees(np.arctan2(fwd[1], fwd[0])))
+    renderer = make_renderer("raycast")
+    worst = 0.0
+    for pitch, roll in ((-15.0, 15.0), (-5.0, -15.0)):
+        cam = Camera(Intrinsics(), pose_from_angles(position, yaw, pitch, roll))
+        frame = renderer.render(scene, cam)
+        floor = frame.class_id == FLOOR
+        assert floor.sum() > 2000, "the floor must be visible for this check"
+        est = geocentric(frame.depth, cam.intrinsics)
+        err = np.degrees(np.arccos(np.clip(est.gravity @ cam.gravity_in_camera(), -1, 1)))
+        worst = max(worst, err)
+        assert err < 1.0, f"{label} pitch {pitch} roll {roll}: gravity off by {err:.3f} deg"
+        # Measured: 0.09-0.44 deg; floor |h| median 0.2-0.9 cm, 96-100% of floor pixels within 2 cm
+        # (a 0.3 deg tilt lifts a floor point 5 m away by 2.6 cm).
+        h_est = np.abs(est.height[floor])
+        assert np.median(h_est) < 0.01 and (h_est < 0.02).mean() > 0.95
+        known = geocentric(frame.depth, cam.intrinsics, gravity=cam.gravity_in_camera(),
+                           camera_height=float(position[2]))
+        assert np.abs(known.height[floor]).max() < 0.02
+        assert np.abs(known.height[floor]).max() < 1e-4  # exact up to the float32 render
+        assert not known.estimated_gravity and known.floor_offset == pytest.approx(position[2])
+        hha_known = encode_hha(frame.depth, cam.intrinsics, gravity=cam.gravity_in_camera(),
+                               camera_height=float(position[2]))
+        assert (hha_known[floor][:, 1] == 0).all()
+    assert worst < 1.0
