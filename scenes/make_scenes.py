@@ -5,7 +5,8 @@ Usage: ``python scenes/make_scenes.py [OUT_DIR]`` (default: the folder of this s
 Each scene is :func:`synthrgbd.scene.rooms.random_room` of a fixed kind, with the first seed (from a
 fixed start) whose every camera sees at least 3 instances of the 19 detection classes with at least
 200 pixels each at 640x480 (raycast renderer) and that mixes cuboids and meshes. Mesh objects are
-written as OBJ files under ``meshes/`` (``<scene id>__<object id>.obj``) by ``save_scene``.
+written as OBJ files under ``meshes/`` (``<scene id>__<object id>.obj``) by ``save_scene``. It prints
+one row per scene of the table in scenes/README.md.
 """
 
 from __future__ import annotations
@@ -67,9 +68,16 @@ def main(argv: list[str]) -> int:
         for old in (out / "meshes").glob(f"{name}__*.obj"):
             old.unlink()
         save_scene(scene, out / f"{name}.json")
+        # one row of the table in scenes/README.md
+        f = scene.room.floor
+        n_obj = len(scene.objects)
+        n_mesh = sum(isinstance(o.shape, MeshShape) for o in scene.objects)
+        seen = " / ".join(
+            str(len(visible_detection_instances(renderer.render(scene, c)))) for c in scene.cameras
+        )
         print(
-            f"{name}: seed {scene.metadata['seed']}, {len(scene.objects)} objects, "
-            f"{sum(isinstance(o.shape, MeshShape) for o in scene.objects)} meshes"
+            f"| `{name}.json` | {kind} | {scene.metadata['seed']} | {f[2, 0]:.2f} x {f[2, 1]:.2f} x "
+            f"{scene.room.height:.2f} | {n_obj} ({n_mesh} / {n_obj - n_mesh}) | {seen} |"
         )
     return 0
 

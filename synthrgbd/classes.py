@@ -41,11 +41,10 @@ _ALIASES = {
     "refrigerator": "refridgerator", "fridge": "refridgerator", "floor_mat": "floor mat",
     "shower_curtain": "shower curtain", "other structure": "otherstructure",
     "other furniture": "otherfurniture", "other prop": "otherprop", "books": "books",
-    "kitchen counter": "counter", "endtable": "table", "end table": "table", "coffee table": "table",
-    "dining table": "table", "couch": "sofa", "computer monitor": "monitor", "bin": "garbage-bin",
+    "kitchen counter": "counter", "couch": "sofa", "computer monitor": "monitor",
     "cabinets": "cabinet", "shelf": "shelves", "bath tub": "bathtub", "tub": "bathtub",
     "plant": "otherprop", "cup": "otherprop", "bottle": "otherprop", "keyboard": "otherprop",
-    "laptop": "otherprop", "printer": "otherfurniture", "stool": "chair", "ottoman": "otherfurniture",
+    "laptop": "otherprop", "printer": "otherfurniture", "ottoman": "otherfurniture",
     "wardrobe": "cabinet", "closet": "cabinet", "file cabinet": "cabinet", "bench": "otherfurniture",
     "piano": "otherfurniture", "fireplace": "otherstructure", "column": "otherstructure",
     "stairs": "otherstructure", "painting": "picture", "poster": "picture", "rug": "floor mat",
@@ -58,8 +57,15 @@ _NYU40_INDEX = {name: i + 1 for i, name in enumerate(NYU40_CLASSES)}
 def canonical_name(name: str) -> str | None:
     """The canonical class name for ``name`` (case and separators normalised), or None."""
     key = str(name).strip().lower()
-    for candidate in (key, key.replace("_", " "), key.replace("-", " "), key.replace(" ", "-")):
-        if candidate in _DETECTION_TO_NYU40 or candidate in _NYU40_INDEX:
+    candidates = (key, key.replace("_", " "), key.replace("-", " "), key.replace(" ", "-"))
+    # detection categories win over their NYU-40 twins ("night stand" is the category night-stand)
+    for candidate in candidates:
+        if candidate in _DETECTION_TO_NYU40:
+            return candidate
+        if _ALIASES.get(candidate) in _DETECTION_TO_NYU40:
+            return _ALIASES[candidate]
+    for candidate in candidates:
+        if candidate in _NYU40_INDEX:
             return candidate
         if candidate in _ALIASES:
             return _ALIASES[candidate]

@@ -2,10 +2,10 @@
 
 HHA turns a depth map into three 8-bit channels a CNN can learn from:
 
-* **R, disparity**: ``31000 / max(Z_cm, 100)``; everything nearer than 31000 / 255.5 cm = 1.213 m
-  saturates at 255 (the 1 m clamp itself never shows in 8 bits); 4 m gives 78, 10 m gives 31.
+* **R, disparity**: ``31000 / max(Z_cm, 100)``; everything nearer than 31000 / 254.5 cm = 1.218 m
+  rounds to 255 (the 1 m clamp itself never shows in 8 bits); 4 m gives 78, 10 m gives 31.
 * **G, height** above the floor in centimetres; the floor is the lowest point of the frame, or 130 cm
-  below the camera when the lowest point is less than 90 cm below it; 255 cm and above saturate.
+  below the camera when the lowest point is less than 90 cm below it; 254.5 cm and above give 255.
 * **B, angle** between the surface normal and gravity in degrees, plus 38 (``128 - 90``): the floor is
   near 38, walls near 128, the ceiling near 218; a normal that cannot be estimated counts as 180.
 
@@ -94,7 +94,8 @@ class Geocentric:
     ----------
     points : (H, W, 3) camera-frame points in metres (0 at holes).
     normals : (H, W, 3) unit normals from the 7x7 plane fits, oriented as in the MATLAB code:
-        ``N.P >= 0``, i.e. pointing away from the camera; NaN where the window held no valid pixel.
+        ``N.P >= 0``, i.e. pointing away from the camera; NaN where the window held fewer than two
+        valid pixels (MATLAB gets 0 / 0 there).
     gravity : (3,) unit **up** direction in the camera frame (given, or estimated from 21x21 normals).
     height : (H, W) height above the floor in metres (the G channel is ``100 * height``).
     angle : (H, W) angle between the normal and the downward direction in degrees (floor ~0, walls ~90,
@@ -127,8 +128,8 @@ def _check_depth(depth, intrinsics: Intrinsics | None) -> np.ndarray:
         raise InputError(f"depth: expected a 2-D array of metres, got {type(depth).__name__}") from exc
     if arr.ndim != 2:
         raise InputError(f"depth: expected a 2-D (H, W) array of metres, got shape {arr.shape}")
-    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
-            or arr.dtype == bool):
+    numeric = np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+    if arr.dtype == bool or not numeric:
         raise InputError(f"depth: expected a numeric array, got dtype {arr.dtype}")
     if intrinsics is not None:
         if not isinstance(intrinsics, Intrinsics):
@@ -234,15 +235,15 @@ def _finish(x, y, z, pts, out, sl) -> None:
     np.multiply(z, inv, out=out[2][sl])
 
 
-def _solve(sums: list[np.ndarray], pts=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _solve(sums: list[np.ndarray], pts=None) -> np.ndarray:
     """Unit plane normals from the nine box sums (the closed-form 3x3 solve of the MATLAB code).
 
     The unnormalised solution adj(AtA) Atb has the direction of inv(AtA) Atb up to the sign of
     det(AtA), which the orientation fixes, so no division by the determinant is needed. A window
-    without valid pixels gives 0 / 0 = NaN, as in MATLAB.
+    without valid pixels gives 0 / 0 = NaN, as in MATLAB. Returns (3, H, W): nx, ny, nz.
     """
     shape = sums[0].shape
-    out = (np.empty(shape), np.empty(shape), np.empty(shape))
+    out = np.empty((3,) + shape)
     with np.errstate(invalid="ignore", divide="ignore"):
         for r0 in range(0, shape[0], _BAND_ROWS):
             sl = slice(r0, r0 + _BAND_ROWS)
@@ -263,7 +264,7 @@ def _solve(sums: list[np.ndarray], pts=None) -> tuple[np.ndarray, np.ndarray, np
 
 
 def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums: list[np.ndarray], radius: int,
-                     pts=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     pts=None) -> np.ndarray:
     """:func:`_solve` for a frame without holes: AtA's six sums factor into row and column sums.
 
     With every pixel valid, the window sum of f(u) g(v) is (sum of f over the columns) x (sum of g
@@ -276,7 +277,7 @@ def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums: list[np.ndarray], ra
     vv = sv0 * sv2 - sv1 * sv1
     u02, u11, u01 = su0 * su2, su1 * su1, su0 * su1
     shape = bsums[0].shape
-    out = (np.empty(shape), np.empty(shape), np.empty(shape))
+    out = np.empty((3,) + shape)
     with np.errstate(invalid="ignore", divide="ignore"):
         for r0 in range(0, shape[0], _BAND_ROWS):
             sl = slice(r0, r0 + _BAND_ROWS)
@@ -289,53 +290,53 @@ def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums: list[np.ndarray], ra
     return out
 
 
-_BAND_MARGIN = 0.06  # |n.y| margin of the normals re-examined between full passes of getYDir
+# |n.y| margins of the normals re-examined between full passes of getYDir, per stage: wide enough
+# that a typical stage needs one full pass (its later steps add up to less), narrow enough to keep the
+# re-examined set small. Any value gives the same result; only the number of full passes changes.
+_BAND_MARGINS = (0.06, 0.03)
 
 
-def _estimate_down(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray) -> np.ndarray:
+def _estimate_down(normals: np.ndarray) -> np.ndarray:
     """getYDir.m: the downward direction from the normals, starting from the camera's +y.
 
     Exactly the MATLAB iteration (every valid normal, 2 stages x 5 iterations), made cheap by a
     bound: a step of y by d changes every |n.y| by at most |d|. After a full pass the normals whose
-    |n.y| lies within ``_BAND_MARGIN`` of a threshold are kept aside; while the summed steps stay under
-    the margin no other normal can change set, so later iterations re-test only those and update A by
+    |n.y| lies within a margin of a threshold are kept aside; while the summed steps stay under the
+    margin no other normal can change set, so later iterations re-test only those and update A by
     the normals that moved. A full pass is made again whenever the bound no longer holds.
+
+    ``normals`` is (3, H, W) (NaN = no normal).
     """
-    ok = ~np.isnan(nx)
-    if ok.all():
-        nn = np.stack([nx.ravel(), ny.ravel(), nz.ravel()], axis=0)
-    else:
-        nn = np.stack([nx[ok], ny[ok], nz[ok]], axis=0)  # (3, N): rows contiguous
+    nn = normals.reshape(3, -1)
+    ok = ~np.isnan(nn[0])
+    if not ok.all():
+        nn = nn[:, ok]
     y = np.array([0.0, 1.0, 0.0])
     if nn.shape[1] == 0:
         return y
-    # The six distinct entries of every n n^T: A = prods @ weights, weights +1 (perpendicular set),
-    # -1 (parallel set), 0 (neither).
-    n0, n1, n2 = nn
-    prods = np.empty((6, nn.shape[1]))
-    for row, (p, q) in enumerate(((n0, n0), (n0, n1), (n0, n2), (n1, n1), (n1, n2), (n2, n2))):
-        np.multiply(p, q, out=prods[row])
-    for thresh, iters in _GRAVITY_STAGES:
+    for (thresh, iters), margin in zip(_GRAVITY_STAGES, _BAND_MARGINS, strict=True):
         cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
         drift = np.inf
         for _ in range(iters):
-            if drift + 1e-9 >= _BAND_MARGIN:
+            if drift + 1e-9 >= margin:
                 sim = np.abs(y @ nn)
+                # +1 perpendicular set, -1 parallel set, 0 neither: A = sum_i w_i n_i n_i^T
                 weights = (sim < sin_t).astype(np.float64) - (sim > cos_t)
-                a = prods @ weights
-                near = np.flatnonzero((np.abs(sim - cos_t) < _BAND_MARGIN)
-                                      | (np.abs(sim - sin_t) < _BAND_MARGIN))
-                band_n, band_p, band_w = nn[:, near], prods[:, near], weights[near]
+                A = (nn * weights) @ nn.T
+                near = np.abs(sim - cos_t) < margin
+                if sin_t != cos_t:
+                    near |= np.abs(sim - sin_t) < margin
+                near = np.flatnonzero(near)
+                band_n, band_w = nn[:, near], weights[near]
                 drift = 0.0
             else:
                 sim = np.abs(y @ band_n)
                 new_w = (sim < sin_t).astype(np.float64) - (sim > cos_t)
-                delta = new_w - band_w
-                moved = np.flatnonzero(delta)
+                moved = np.flatnonzero(new_w != band_w)
                 if moved.size:
-                    a = a + band_p[:, moved] @ delta[moved]
+                    m = band_n[:, moved]
+                    A = A + (m * (new_w[moved] - band_w[moved])) @ m.T
                 band_w = new_w
-            A = np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
             vals, vecs = np.linalg.eigh(A)
             new = vecs[:, int(np.argmin(vals))]
             sgn = np.sign(y @ new)
@@ -368,9 +369,14 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
     up = _check_gravity(gravity)
     cam_h = _check_height(camera_height)
 
+    z = d * 100.0  # centimetres, as the MATLAB code wants
     with np.errstate(invalid="ignore"):
-        has_depth = np.isfinite(d) & (d > 0)
-    z = np.where(has_depth, d * 100.0, 0.0)  # centimetres, as the MATLAB code wants
+        if np.isfinite(z.max()):  # NaN and inf propagate to the max: one pass rules them out
+            has_depth = z > 0
+        else:
+            has_depth = np.isfinite(z) & (z > 0)
+    if not has_depth.all():
+        z[~has_depth] = 0.0
     valid = has_depth if mask is None else has_depth & ~mask
 
     xr = ((np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx)[None, :]
@@ -383,19 +389,20 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
         bterms = [xr * inv_z, yr * inv_z, inv_z]
         nx, ny, nz = _solve_separable(xr, yr, _box(bterms, _ANGLE_WINDOW_RADIUS), _ANGLE_WINDOW_RADIUS, pts)
         if up is None:
-            down = _estimate_down(*_solve_separable(xr, yr, _box(bterms, _GRAVITY_WINDOW_RADIUS),
-                                                    _GRAVITY_WINDOW_RADIUS))
+            down = _estimate_down(_solve_separable(xr, yr, _box(bterms, _GRAVITY_WINDOW_RADIUS),
+                                                   _GRAVITY_WINDOW_RADIUS))
     else:
         terms = _moments(xr, yr, inv_z, valid)
         nx, ny, nz = _solve(_box(terms, _ANGLE_WINDOW_RADIUS), pts)
         if up is None:
-            down = _estimate_down(*_solve(_box(terms, _GRAVITY_WINDOW_RADIUS)))
+            down = _estimate_down(_solve(_box(terms, _GRAVITY_WINDOW_RADIUS)))
     if up is not None:
         down = -up
 
     R = _rotation_to(down)
-    # h = -(R' P)_y: only the second column of R is needed.
-    h = -(px * R[0, 1] + py * R[1, 1] + z * R[2, 1])
+    # h = -(R' P)_y with P = Z (xr, yr, 1): only the second column of R is needed, and the bracket is
+    # an outer sum of a row and a column.
+    h = (xr * -R[0, 1] + (yr * -R[1, 1] - R[2, 1])) * z
     if cam_h is None:
         # prctile(h(:), 0) over every pixel, holes (P = 0, h = 0) included, as in the MATLAB code.
         y_min = float(h.min())

@@ -4,8 +4,8 @@ Defaults follow NYUD2's capture: camera 1.0 to 1.7 m above the floor, pitch -35 
 (looking down), roll within 5 degrees. A pose is kept when the camera is inside the room, at
 least ``clearance`` from every wall, the ceiling and the footprint of every object's oriented
 bounding box (a person holds it, so it is never above furniture), and
-the rendered view shows at least ``min_instances`` detection instances with ``min_pixels`` visible
-pixels each. Sampling is bounded rejection: at most ``max_tries`` candidates per view.
+the rendered view shows at least ``min_instances`` detection instances (or all the scene has, when
+it has fewer) with ``min_pixels`` visible pixels each. Sampling is bounded rejection: at most ``max_tries`` candidates per view.
 """
 
 from __future__ import annotations
@@ -121,6 +121,9 @@ class ViewpointSampler:
             lo, hi = c.min(axis=0)[:2] - 2.0, c.max(axis=0)[:2] + 2.0
             self.poly = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
         self.min_pixels = scaled_min_area(intrinsics.shape, config.min_pixels)
+        # a scene with fewer labelled objects than the rule asks for (an imported image with 2 boxes)
+        # can at best show them all
+        self.min_instances = min(config.min_instances, sum(o.category is not None for o in scene.objects))
 
     def position_ok(self, p: np.ndarray) -> bool:
         cfg = self.config
@@ -164,7 +167,7 @@ class ViewpointSampler:
     def visible_ok(self, frame: Frame) -> bool:
         counts = np.bincount(frame.instance.ravel(), minlength=len(frame.instances) + 1)
         n = sum(1 for info in frame.instances if info.category is not None and counts[info.instance_id] >= self.min_pixels)
-        return n >= self.config.min_instances
+        return n >= self.min_instances
 
     def sample(self, rng: np.random.Generator) -> tuple[Camera, Frame, int] | None:
         """One accepted view: (camera, its rendered frame, tries used), or None after ``max_tries``."""

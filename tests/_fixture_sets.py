@@ -32,13 +32,20 @@ def _random_scene(rng: np.random.Generator, sid: str) -> Scene:
         sx, sy, sz = SIZES[cls]
         r = 0.5 * np.hypot(sx, sy)
         for _ in range(200):
-            c = np.array([rng.uniform(1.0 + r * 0.5, w - 1.0 - r * 0.5), rng.uniform(1.0 + r * 0.5, d - 1.0 - r * 0.5)])
+            c = np.array(
+                [rng.uniform(1.0 + r * 0.5, w - 1.0 - r * 0.5), rng.uniform(1.0 + r * 0.5, d - 1.0 - r * 0.5)]
+            )
             if all(np.linalg.norm(c - pc) > r + pr + 0.1 for pc, pr in placed):
                 break
         placed.append((c, r))
         yaw = float(rng.uniform(0, 180))
-        objects.append(SceneObject(f"{cls}{k}", cls, Cuboid(np.array([c[0], c[1], sz / 2]), np.array([sx, sy, sz]),
-                                                              yaw_matrix(yaw), yaw)))
+        objects.append(
+            SceneObject(
+                f"{cls}{k}",
+                cls,
+                Cuboid(np.array([c[0], c[1], sz / 2]), np.array([sx, sy, sz]), yaw_matrix(yaw), yaw),
+            )
+        )
     return Scene(sid, room, objects)
 
 
@@ -70,9 +77,17 @@ def _write_png(path: Path, img: np.ndarray) -> None:
     path.write_bytes(buf.tobytes())
 
 
-def write_fixture_set(root: Path, n_scenes: int = 4, views: int = 3, seed: int = 0, size=(160, 120),
-                      kind: str = "synthetic", splits: dict[str, str] | None = None,
-                      split_of_scene=None, min_area: int = 40) -> Path:
+def write_fixture_set(
+    root: Path,
+    n_scenes: int = 4,
+    views: int = 3,
+    seed: int = 0,
+    size=(160, 120),
+    kind: str = "synthetic",
+    splits: dict[str, str] | None = None,
+    split_of_scene=None,
+    min_area: int = 40,
+) -> Path:
     """Render and write a set; returns ``root``.
 
     ``split_of_scene(k) -> str`` chooses each scene's split (default: all train).
@@ -92,7 +107,9 @@ def write_fixture_set(root: Path, n_scenes: int = 4, views: int = 3, seed: int =
         split = split_of_scene(s) if split_of_scene else "train"
         for v in range(views):
             ang = rng.uniform(0, 2 * np.pi)
-            eye = np.array([w / 2 + 0.42 * w * np.cos(ang), d / 2 + 0.42 * d * np.sin(ang), rng.uniform(1.1, 1.6)])
+            eye = np.array(
+                [w / 2 + 0.42 * w * np.cos(ang), d / 2 + 0.42 * d * np.sin(ang), rng.uniform(1.1, 1.6)]
+            )
             target = np.array([w / 2 + rng.uniform(-0.5, 0.5), d / 2 + rng.uniform(-0.5, 0.5), 0.3])
             cam = Camera(K, look_at(eye, target))
             fr = renderer.render(scene, cam)
@@ -114,8 +131,18 @@ def write_fixture_set(root: Path, n_scenes: int = 4, views: int = 3, seed: int =
             _write_png(fdir / "instance.png", fr.instance.astype(np.uint16))
             _write_png(fdir / "class.png", fr.class_id.astype(np.uint16))
             iid = len(images) + 1
-            images.append({"id": iid, "file_name": f"frames/{name}/hha.png", "width": size[0], "height": size[1],
-                           "frame_dir": f"frames/{name}", "scene_id": scene.id, "view_index": v, "split": split})
+            images.append(
+                {
+                    "id": iid,
+                    "file_name": f"frames/{name}/hha.png",
+                    "width": size[0],
+                    "height": size[1],
+                    "frame_dir": f"frames/{name}",
+                    "scene_id": scene.id,
+                    "view_index": v,
+                    "split": split,
+                }
+            )
             for info in fr.instances:
                 cid = coco_category_id(info.class_name) if info.kind == "object" else None
                 if cid is None:
@@ -127,22 +154,54 @@ def write_fixture_set(root: Path, n_scenes: int = 4, views: int = 3, seed: int =
                 ys, xs = np.nonzero(m)
                 rle = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
                 rle["counts"] = rle["counts"].decode("ascii")
-                anns.append({"id": len(anns) + 1, "image_id": iid, "category_id": cid,
-                             "bbox": [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1),
-                                      int(ys.max() - ys.min() + 1)],
-                             "area": area, "iscrowd": 0, "segmentation": rle, "instance_id": info.instance_id,
-                             "truncated": bool(xs.min() == 0 or ys.min() == 0 or xs.max() == size[0] - 1
-                                               or ys.max() == size[1] - 1)})
-            meta = {"frame": name, "scene_id": scene.id, "view_index": v, "K": K.K.tolist(),
-                    "pose": cam.pose.tolist(), "sensor": {"name": "fixture-quantise-5mm"},
-                    "instances": [i.to_dict() for i in fr.instances], "split": split}
+                anns.append(
+                    {
+                        "id": len(anns) + 1,
+                        "image_id": iid,
+                        "category_id": cid,
+                        "bbox": [
+                            int(xs.min()),
+                            int(ys.min()),
+                            int(xs.max() - xs.min() + 1),
+                            int(ys.max() - ys.min() + 1),
+                        ],
+                        "area": area,
+                        "iscrowd": 0,
+                        "segmentation": rle,
+                        "instance_id": info.instance_id,
+                        "truncated": bool(
+                            xs.min() == 0
+                            or ys.min() == 0
+                            or xs.max() == size[0] - 1
+                            or ys.max() == size[1] - 1
+                        ),
+                    }
+                )
+            meta = {
+                "frame": name,
+                "scene_id": scene.id,
+                "view_index": v,
+                "K": K.K.tolist(),
+                "pose": cam.pose.tolist(),
+                "sensor": {"name": "fixture-quantise-5mm"},
+                "instances": [i.to_dict() for i in fr.instances],
+                "split": split,
+            }
             (fdir / "frame.json").write_text(json.dumps(meta))
             manifest_frames.append({"frame": name, "split": split})
-    coco = {"info": {"description": "synthrgbd test fixture"}, "images": images, "annotations": anns,
-            "categories": [{"id": k + 1, "name": n} for k, n in enumerate(DETECTION_CLASSES)]}
+    coco = {
+        "info": {"description": "synthrgbd test fixture"},
+        "images": images,
+        "annotations": anns,
+        "categories": [{"id": k + 1, "name": n} for k, n in enumerate(DETECTION_CLASSES)],
+    }
     (root / "annotations.json").write_text(json.dumps(coco))
-    manifest = {"format": "synthrgbd.set/1", "kind": kind, "config": {"seed": seed, "size": list(size)},
-                "frames": manifest_frames}
+    manifest = {
+        "format": "synthrgbd.set/1",
+        "kind": kind,
+        "config": {"seed": seed, "size": list(size)},
+        "frames": manifest_frames,
+    }
     tmp = root / ".manifest.json.tmp"
     tmp.write_text(json.dumps(manifest))
     os.replace(tmp, root / "manifest.json")

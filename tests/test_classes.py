@@ -29,3 +29,10 @@ def test_mapping_agrees_with_the_nyud2_894_to_40_table():
     for cat in DETECTION_CLASSES:
         raw = cat.replace("-", " ")
         assert nyu40_id(cat) == mapping[names.index(raw)], cat
+
+
+def test_spellings_of_detection_categories():
+    for spelling in ("night stand", "night_stand", "Night-Stand", "nightstand"):
+        assert detection_category(spelling) == "night-stand", spelling
+    assert detection_category("tv") == "television" and detection_category("garbage_bin") == "garbage-bin"
+    assert nyu40_id("night stand") == 32

@@ -22,8 +22,14 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 @pytest.fixture(scope="module")
 def sets(tmp_path_factory):
     base = tmp_path_factory.mktemp("sets")
-    real = write_fixture_set(base / "real", n_scenes=3, views=2, seed=1, kind="real",
-                             split_of_scene=lambda s: ["train", "train", "test"][s])
+    real = write_fixture_set(
+        base / "real",
+        n_scenes=3,
+        views=2,
+        seed=1,
+        kind="real",
+        split_of_scene=lambda s: ["train", "train", "test"][s],
+    )
     synth = write_fixture_set(base / "synth", n_scenes=5, views=3, seed=2)
     return RGBDSet(real), RGBDSet(synth)
 
@@ -134,8 +140,10 @@ def test_torch_dataset(sets):
 
 
 def test_package_imports_without_torch():
-    code = ("import sys; import synthrgbd.datasets, synthrgbd.training, synthrgbd.training.proposals; "
-            "assert 'torch' not in sys.modules, 'torch imported'")
+    code = (
+        "import sys; import synthrgbd.datasets, synthrgbd.training, synthrgbd.training.proposals; "
+        "assert 'torch' not in sys.modules, 'torch imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

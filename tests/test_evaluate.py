@@ -19,15 +19,28 @@ FAR = [300, 300, 10, 10]
 
 
 def gt_set(boxes_by_image: dict[int, list[tuple[int, list]]], cats=("bed", "chair", "lamp"), crowd=()):
-    images = [{"id": i, "file_name": f"frames/f{i}/hha.png", "width": 640, "height": 480}
-              for i in sorted(boxes_by_image)]
+    images = [
+        {"id": i, "file_name": f"frames/f{i}/hha.png", "width": 640, "height": 480}
+        for i in sorted(boxes_by_image)
+    ]
     anns = []
     for iid, items in sorted(boxes_by_image.items()):
         for cid, box in items:
-            anns.append({"id": len(anns) + 1, "image_id": iid, "category_id": cid, "bbox": box,
-                         "area": box[2] * box[3], "iscrowd": int(len(anns) + 1 in crowd)})
-    return {"images": images, "annotations": anns,
-            "categories": [{"id": k + 1, "name": n} for k, n in enumerate(cats)]}
+            anns.append(
+                {
+                    "id": len(anns) + 1,
+                    "image_id": iid,
+                    "category_id": cid,
+                    "bbox": box,
+                    "area": box[2] * box[3],
+                    "iscrowd": int(len(anns) + 1 in crowd),
+                }
+            )
+    return {
+        "images": images,
+        "annotations": anns,
+        "categories": [{"id": k + 1, "name": n} for k, n in enumerate(cats)],
+    }
 
 
 def det(iid, cid, box, score):
@@ -191,14 +204,27 @@ def test_nms_by_hand():
 def test_evaluate_cli(tmp_path, capsys):
     gt = gt_set({1: [(1, A), (2, B)]})
     (tmp_path / "gt.json").write_text(json.dumps(gt))
-    (tmp_path / "dets.json").write_text(json.dumps([det(1, 1, A, 0.9), det(1, 2, FAR, 0.8), det(1, 2, B, 0.1)]))
+    (tmp_path / "dets.json").write_text(
+        json.dumps([det(1, 1, A, 0.9), det(1, 2, FAR, 0.8), det(1, 2, B, 0.1)])
+    )
     out = tmp_path / "ev"
-    rc = main(["evaluate", "--gt", str(tmp_path / "gt.json"), "--detections", str(tmp_path / "dets.json"),
-               "--out", str(out)])
+    rc = main(
+        [
+            "evaluate",
+            "--gt",
+            str(tmp_path / "gt.json"),
+            "--detections",
+            str(tmp_path / "dets.json"),
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     res = json.loads((out / "ap.json").read_text())
     assert res["classes"]["chair"]["ap"] == pytest.approx(0.5) and res["mean_ap"] == pytest.approx(0.75)
     assert "| bed | 100.0 |" in (out / "ap.md").read_text()
     assert "| chair | 50.0 |" in capsys.readouterr().out
-    (tmp_path / "bad.json").write_text("[{\"image_id\": 1}]")
-    assert main(["evaluate", "--gt", str(tmp_path / "gt.json"), "--detections", str(tmp_path / "bad.json")]) == 2
+    (tmp_path / "bad.json").write_text('[{"image_id": 1}]')
+    assert (
+        main(["evaluate", "--gt", str(tmp_path / "gt.json"), "--detections", str(tmp_path / "bad.json")]) == 2
+    )

@@ -197,7 +197,7 @@ def test_gravity_iteration_equals_literal_getydir(tilt):
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     n[::97] = np.nan
     field = n.reshape(100, 140, 3)
-    got = hha._estimate_down(*(np.ascontiguousarray(field[..., i]) for i in range(3)))
+    got = hha._estimate_down(np.ascontiguousarray(np.moveaxis(field, 2, 0)))
     np.testing.assert_allclose(got, reference_ydir(field), atol=1e-9)
 
 

@@ -69,6 +69,7 @@ def write_model(path: Path, R=None, objects=None, drop: tuple[str, ...] = ()) ->
             _box_obj("bed", [0.5, FLOOR_Y + 0.5, -3.0], [0.6, 1.0, 0.8]),
             _box_obj("night stand", [-1.0, FLOOR_Y + 0.3, -4.0], [0.5, 0.6, 0.4], split_comps=True),
             _box_obj("weird gadget", [1.5, FLOOR_Y + 0.1, -2.0], [0.2, 0.2, 0.2]),
+            _box_obj("coffee table", [-1.5, FLOOR_Y + 0.2, -2.0], [0.6, 0.4, 0.6]),
         ]
         if objects is None
         else objects
@@ -88,9 +89,10 @@ def test_geometry_matches_what_was_written(tmp_path):
     assert report.ok, report.summary()
     scene = load_scene(report.converted[0]["path"])
     assert scene.id == "nyucad_0001_bedroom_0001_1"
-    assert [o.class_name for o in scene.objects] == ["bed", "night-stand", "otherprop"]
+    # without the 894 mapping an alias never makes a detection category: coffee table is not 'table'
+    assert [o.class_name for o in scene.objects] == ["bed", "night-stand", "otherprop", "otherprop"]
     assert all(isinstance(o.shape, MeshShape) for o in scene.objects)
-    assert report.notes["labels mapped to otherprop"] == {"weird gadget": 1}
+    assert report.notes["labels mapped to otherprop"] == {"weird gadget": 1, "coffee table": 1}
     # Y-up (x, y, z) -> z-up (x, -z, y - floor): the bed box, derived by hand
     lo, hi = scene.objects[0].world_mesh().bounds
     np.testing.assert_allclose(lo, [0.2, 2.6, 0.0], atol=1e-5)
@@ -161,7 +163,7 @@ def test_batch_goes_on_past_bad_files(tmp_path):
     saved = json.loads((tmp_path / "out" / "import_report.json").read_text())
     assert len(saved["skipped"]) == 5
     # the meshes were written beside the scene and load back
-    assert len(list((tmp_path / "out" / "meshes").glob("nyucad_a__*.obj"))) == 3
+    assert len(list((tmp_path / "out" / "meshes").glob("nyucad_a__*.obj"))) == 4
 
 
 def test_missing_source_raises(tmp_path):
@@ -170,3 +172,16 @@ def test_missing_source_raises(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="found none"):
         import_nyucad(tmp_path / "empty", tmp_path / "out")
+
+
+def test_labels_through_the_nyud2_mapping(tmp_path):
+    mapping = Path(__file__).resolve().parents[2] / "shared" / "data" / "nyud2_meta" / "classMapping40.mat"
+    if not mapping.is_file():
+        pytest.skip(f"needs {mapping}")
+    write_model(tmp_path / "m.mat")
+    report = import_nyucad(tmp_path / "m.mat", tmp_path / "out", mapping=mapping)
+    scene = load_scene(report.converted[0]["path"])
+    # the 894 -> 40 mapping: coffee table -> otherfurniture (39); the unknown name still falls back
+    assert [o.class_name for o in scene.objects] == ["bed", "night-stand", "otherprop", "otherfurniture"]
+    assert [o.nyu40 for o in scene.objects] == [4, 32, 40, 39]
+    assert report.notes["labels mapped to otherprop"] == {"weird gadget": 1}

@@ -309,3 +309,41 @@ def test_bad_mat_entry_is_skipped(tmp_path):
     assert [c["id"] for c in report.converted] == ["sunrgbd_a"]
     assert len(report.skipped) == 1 and report.skipped[0]["source"] == "SUNRGBDMeta(2)"
     assert "Rtilt: expected a rotation matrix" in report.skipped[0]["reason"]
+
+
+def test_raw_names_through_the_nyud2_mapping(tmp_path):
+    mapping = SHARED / "nyud2_meta" / "classMapping40.mat"
+    if not mapping.is_file():
+        pytest.skip(f"needs {mapping}")
+    root = tmp_path / "export"
+    shutil.copytree(fixture_dir(), root)
+    lines = (root / "label" / "000002.txt").read_text().splitlines()
+    extra = [name + ln[ln.index(" ") :] for ln, name in zip(lines, ["kitchen_island", "ladder"], strict=True)]
+    (root / "label" / "000002.txt").write_text("\n".join(lines + extra) + "\n")
+    plain = import_sunrgbd(root, tmp_path / "a", limit=2)
+    assert plain.notes["classes mapped to otherprop"] == {"kitchen_island": 1, "ladder": 1}
+    mapped = import_sunrgbd(root, tmp_path / "b", limit=2, mapping=mapping)
+    assert "classes mapped to otherprop" not in mapped.notes
+    scene = load_scene(tmp_path / "b" / "sunrgbd_000002.json")
+    assert [o.class_name for o in scene.objects] == ["bed", "night-stand", "otherstructure", "otherfurniture"]
+
+
+def test_docs_mapping_table_is_the_code_table():
+    import re
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "importers.md").read_text()
+    section = doc.split("### Class mapping", 1)[1].split("\n## ", 1)[0]
+    rows = dict(re.findall(r"^\| `([^`]+)` \| `([^`]+)` \|", section, flags=re.M))
+    assert rows == CLASS_MAP
+
+
+def test_degenerate_layout_is_skipped(tmp_path):
+    Rtilt, K = read_calib(fixture_dir() / "calib" / "000002.txt")
+    floor = np.array([[-2, 0.5, -1.4], [0, 0.5, -1.4], [2, 0.5, -1.4], [2, 0.5, -1.4]])  # collinear
+    meta = np.empty((1, 1), dtype=[(k, object) for k in ("sequenceName", "Rtilt", "K", "gtCorner3D")])
+    meta[0, 0]["sequenceName"], meta[0, 0]["Rtilt"], meta[0, 0]["K"] = "SUNRGBD/x", Rtilt, K
+    meta[0, 0]["gtCorner3D"] = np.concatenate([floor, floor + [0, 0, 2.6]]).T
+    scipy.io.savemat(tmp_path / "m.mat", {"SUNRGBDMeta": meta})
+    report = import_sunrgbd(tmp_path / "m.mat", tmp_path / "out")
+    assert not report.converted
+    assert "gtCorner3D: expected floor corners that span an area" in report.skipped[0]["reason"]

@@ -29,8 +29,10 @@ def box_room() -> Scene:
     ball = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
     ball.apply_translation([3.9, 0.9, 0.3])
     objects = [
-        SceneObject("bed", "bed", Cuboid(np.array([2.5, 2.0, 0.3]), np.array([2.0, 1.5, 0.6]), yaw_matrix(20), 20.0)),
-        SceneObject("desk", "desk", Cuboid(np.array([4.2, 3.2, 0.38]), np.array([1.2, 0.6, 0.76]), yaw_matrix(-5))),
+        SceneObject("bed", "bed",
+                    Cuboid(np.array([2.5, 2.0, 0.3]), np.array([2.0, 1.5, 0.6]), yaw_matrix(20))),
+        SceneObject("desk", "desk",
+                    Cuboid(np.array([4.2, 3.2, 0.38]), np.array([1.2, 0.6, 0.76]), yaw_matrix(-5))),
         SceneObject("shelf", "bookshelf", Cuboid(np.array([0.25, 1.5, 0.9]), np.array([0.4, 1.0, 1.8]))),
         SceneObject("bin", "garbage bin", MeshShape(cyl)),
         SceneObject("ball", "pillow", MeshShape(ball)),

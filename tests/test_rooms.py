@@ -12,9 +12,9 @@ from matplotlib.path import Path as MplPath
 from synthrgbd.camera import Intrinsics
 from synthrgbd.errors import InputError
 from synthrgbd.renderers import make_renderer
-from synthrgbd.scene import Cuboid, MeshShape, load_scene, save_scene
+from synthrgbd.scene import Cuboid, MeshShape, Room, Scene, SceneObject, load_scene, save_scene, yaw_matrix
 from synthrgbd.scene.furniture import FURNITURE_CLASSES
-from synthrgbd.scene.rooms import ROOM_KINDS, random_room
+from synthrgbd.scene.rooms import ROOM_KINDS, kinect_viewpoints, random_room
 
 ROOMS = [
     (0, None, None),
@@ -205,3 +205,32 @@ def test_meshes_are_closed_models():
         if isinstance(o.shape, MeshShape):
             assert isinstance(o.shape.mesh, trimesh.Trimesh) and o.shape.mesh.is_watertight
             assert abs(o.shape.mesh.bounds[0, 2]) < 1e-9
+
+
+def test_kinect_viewpoints_for_a_scene_built_in_code():
+    objs = [
+        SceneObject(
+            "b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20), 20.0)
+        ),
+        SceneObject("t1", "table", Cuboid(np.array([4.2, 0.8, 0.37]), np.array([0.8, 0.6, 0.74]))),
+        SceneObject("c1", "chair", Cuboid(np.array([0.8, 3.2, 0.45]), np.array([0.45, 0.45, 0.9]))),
+    ]
+    scene = Scene("t", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), objs)
+    rng = np.random.default_rng(0)
+    cams = kinect_viewpoints(scene, rng, n_cameras=2)
+    assert len(cams) == 2
+    again = kinect_viewpoints(scene, np.random.default_rng(0), n_cameras=2)
+    for (a, sa), (b, sb) in zip(cams, again, strict=True):
+        np.testing.assert_array_equal(a.pose, b.pose)
+        assert sa == sb
+    assert np.linalg.norm(cams[0][0].position[:2] - cams[1][0].position[:2]) >= 1.0
+    frame = make_renderer("raycast").render(scene, cams[0][0])
+    counts = np.bincount(frame.instance.ravel(), minlength=len(frame.instances) + 1)
+    assert all(counts[i] >= 200 for i in (1, 2, 3)), counts[:4]
+    for cam, _ in cams:
+        assert 1.0 <= cam.position[2] <= 1.6
+        for o in objs:  # 0.45 m from every footprint
+            local = (cam.position - o.shape.center) @ o.shape.rotation
+            assert (np.abs(local[:2]) - o.shape.size[:2] / 2).max() > 0.3
+    with pytest.raises(InputError, match="room"):
+        kinect_viewpoints(Scene("n", None, objs), rng)

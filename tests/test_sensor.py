@@ -274,9 +274,9 @@ def test_dot_window_matches_a_loop_transcription_of_simkinect():
     d[:, 26:] = 12.0  # a depth edge
     d += np.rint(rng.normal(0, 0.3, (H, W)) * 8) / 8
     d[5:9, 5:12] = 0.0  # a hole
-    f = C.DotWindowFilter(dot_density=0.3, dot_seed=7)
+    f = C.DotWindowFilter(dot_spacing=2, dot_seed=7)
     got = f.filter_disparity(d.astype(np.float32))
-    pat = C.dot_pattern((H, W), 0.3, 7).astype(float)
+    pat = C.dot_pattern((H, W), 2, 7).astype(float)
     invalid = 1e9
     disp = np.where(d > 0, d, invalid).astype(np.float32).astype(np.float64)
     yy, xx = np.mgrid[0:9, 0:9] - 4

@@ -305,7 +305,8 @@ def test_autocorrelation_separates_white_and_smooth_noise():
 
     z = plane_depth(SMALL, [0.1, -0.3, -1.0], -2.4).astype(np.float32)
     surf = fit_clean_surface(z, SMALL)
-    white = get_model("axial_noise", a=0.004, b=0.0, c=0.0).apply(z, rng=np.random.default_rng(1), camera=SMALL)
+    white = get_model("axial_noise", a=0.004, b=0.0, c=0.0).apply(z, rng=np.random.default_rng(1),
+                                                                  camera=SMALL)
     rng = np.random.default_rng(2)
     smooth = z + cv2.GaussianBlur(rng.standard_normal(z.shape), (0, 0), 2.0).astype(np.float32) * 0.02
     a_w = compute_statistics(white, SMALL, surf).autocorr
@@ -394,12 +395,13 @@ def test_report_on_all_real_frames_ranks_clean_last(tmp_path):
 
     rels = ["open3d_testdata/NYU_depth.pgm", "open3d_testdata/TUM_depth.png", "open3d_testdata/SUN_depth.png",
             *[f"7scenes_redkitchen_tsdf_fusion/frame-{i:06d}.depth.png" for i in range(150, 160)]]
-    frames = [crop_center(read_real_depth(real(r)), 256, 192) for r in rels]
+    # Central crops keep the test fast; the bench runs the full frames.
+    frames = [crop_center(read_real_depth(real(r)), 192, 144) for r in rels]
     frames.append(crop_center(read_real_depth(real("nyu_labeled_depth2hha/0_raw.png"), depth_scale=1e-4),
-                              256, 192))
+                              192, 144))
     presets = list(list_presets())
     result = validate_models(prepare_frames(frames), [get_model(n) for n in presets], seed=0)
-    rep = write_report(result, tmp_path)
+    rep = write_report(result, tmp_path, plots=False)  # plots: tests/test_validate_cli.py
     assert set(rep["models"]) == set(presets) and {"clean", "gupta2014", "handa2014"} <= set(presets)
     on_disk = json.loads((tmp_path / "report.json").read_text())
     assert on_disk["format"] == "synthrgbd.validate/1" and len(on_disk["frames"]) == len(frames)
@@ -412,9 +414,6 @@ def test_report_on_all_real_frames_ranks_clean_last(tmp_path):
     md = (tmp_path / "summary.md").read_text()
     for name in presets:
         assert f"`{name}`" in md
-    for png in rep["plots"]:
-        img = cv2.imread(str(tmp_path / png))
-        assert img is not None and img.shape[0] > 100
 
 
 def test_stats_config_changes_the_binning_thresholds():

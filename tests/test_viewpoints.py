@@ -72,8 +72,20 @@ def test_near_original_stays_close():
 
 def test_impossible_rule_fails_cleanly():
     scene = load_scene(SCENE)
-    sampler = ViewpointSampler(scene, K, ViewpointConfig(min_instances=99, max_tries=5), make_renderer("raycast"))
+    sampler = ViewpointSampler(scene, K, ViewpointConfig(min_pixels=10**7, max_tries=5), make_renderer("raycast"))
     assert sampler.sample(rng_for(0, scene.id, 0)) is None
+
+
+def test_scene_with_fewer_objects_than_the_rule_needs_all_of_them():
+    scene = load_scene(SCENE)
+    labelled = [o for o in scene.objects if o.category is not None][:2]
+    small = scene.with_objects(labelled)
+    sampler = ViewpointSampler(small, K, ViewpointConfig(min_instances=3), make_renderer("raycast"))
+    assert sampler.min_instances == 2
+    got = sampler.sample(rng_for(0, small.id, 0))
+    assert got is not None
+    counts = np.bincount(got[1].instance.ravel(), minlength=len(got[1].instances) + 1)
+    assert (counts[1:3] >= sampler.min_pixels).all()
 
 
 def test_bad_config_is_refused():

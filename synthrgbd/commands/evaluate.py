@@ -15,11 +15,18 @@ DESCRIPTION = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gt", required=True, help="COCO ground truth (a set's annotations.json)")
-    parser.add_argument("--detections", required=True, help="COCO results JSON (list of image_id, "
-                        "category_id, bbox, score), as written by `synthrgbd detect`")
+    parser.add_argument(
+        "--detections",
+        required=True,
+        help="COCO results JSON (list of image_id, "
+        "category_id, bbox, score), as written by `synthrgbd detect`",
+    )
     parser.add_argument("--iou", type=float, default=0.5, help="IoU threshold for a true positive")
-    parser.add_argument("--split", default=None, help="evaluate only the images of this split "
-                        "(train/val/test, from the COCO images' 'split' field)")
+    parser.add_argument(
+        "--split",
+        default=None,
+        help="evaluate only the images of this split (train/val/test, from the COCO images' 'split' field)",
+    )
     parser.add_argument("--out", default=None, help="folder for ap.json and ap.md (default: print only)")
 
 

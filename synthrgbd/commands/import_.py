@@ -52,6 +52,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder (scenes, or the real set for nyud2)")
     p.add_argument("--limit", type=int, default=None, help="convert at most this many images / files")
     p.add_argument("--no-progress", action="store_true", help="do not show a progress bar")
+    p.add_argument(
+        "--mapping",
+        default=None,
+        help="NYUD2 classMapping40.mat (894 names -> 40 classes): required for nyud2; for sunrgbd and nyucad "
+        "it maps raw class names the built-in table lacks (else they become otherprop)",
+    )
     g = p.add_argument_group("sunrgbd")
     g.add_argument(
         "--labels",
@@ -73,7 +79,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     g = p.add_argument_group("nyud2")
     g.add_argument("--splits", default=None, help="the official splits.mat (trainNdxs, testNdxs); required")
-    g.add_argument("--mapping", default=None, help="classMapping40.mat (894 -> 40 classes); required")
     g.add_argument(
         "--split", default="train", choices=("train", "test", "all"), help="which images to convert"
     )
@@ -105,13 +110,16 @@ def run(args: argparse.Namespace) -> int:
             labels=args.labels,
             image_size=args.image_size,
             image_root=args.image_root,
+            mapping=args.mapping,
             limit=args.limit,
             show_progress=show,
         )
     elif args.format == "nyucad":
         from ..scene.importers.nyucad import import_nyucad
 
-        report = import_nyucad(args.source, args.out, limit=args.limit, show_progress=show)
+        report = import_nyucad(
+            args.source, args.out, mapping=args.mapping, limit=args.limit, show_progress=show
+        )
     else:
         for opt in ("splits", "mapping"):
             if getattr(args, opt) is None:

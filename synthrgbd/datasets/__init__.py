@@ -15,5 +15,14 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-__all__ = ["FORMAT", "IMAGE_FILES", "SPLITS", "FrameRecord", "RGBDSet", "RGBDTorchDataset", "collate",
-           "mix_frames", "read_png"]
+__all__ = [
+    "FORMAT",
+    "IMAGE_FILES",
+    "SPLITS",
+    "FrameRecord",
+    "RGBDSet",
+    "RGBDTorchDataset",
+    "collate",
+    "mix_frames",
+    "read_png",
+]

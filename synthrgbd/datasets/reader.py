@@ -26,8 +26,13 @@ from ..errors import InputError
 FORMAT = "synthrgbd.set/1"
 SPLITS = ("train", "val", "test")
 IMAGE_FILES = {
-    "depth": "depth.png", "sensor_depth": "sensor_depth.png", "hha": "hha.png", "disparity": "disparity.png",
-    "instance": "instance.png", "class": "class.png", "rgb": "rgb.png",
+    "depth": "depth.png",
+    "sensor_depth": "sensor_depth.png",
+    "hha": "hha.png",
+    "disparity": "disparity.png",
+    "instance": "instance.png",
+    "class": "class.png",
+    "rgb": "rgb.png",
 }
 
 
@@ -62,13 +67,16 @@ def read_png(path: Path, kind: str) -> np.ndarray:
         raise InputError(f"{path}: cannot read the {kind} image (missing or not a PNG)")
     if kind in ("depth", "sensor_depth"):
         if img.dtype != np.uint16 or img.ndim != 2:
-            raise InputError(f"{path}: {kind} must be a 16-bit single-channel PNG in mm, got {img.dtype} "
-                             f"with shape {img.shape}")
+            raise InputError(
+                f"{path}: {kind} must be a 16-bit single-channel PNG in mm, got {img.dtype} "
+                f"with shape {img.shape}"
+            )
         return img.astype(np.float32) / 1000.0
     if kind in ("hha", "disparity", "rgb"):
         if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
-            raise InputError(f"{path}: {kind} must be an 8-bit 3-channel PNG, got {img.dtype} "
-                             f"with shape {img.shape}")
+            raise InputError(
+                f"{path}: {kind} must be an 8-bit 3-channel PNG, got {img.dtype} with shape {img.shape}"
+            )
         return np.ascontiguousarray(img[..., ::-1])  # cv2 reads BGR; the layout stores RGB
     if img.ndim != 2:
         raise InputError(f"{path}: {kind} must be a single-channel PNG, got shape {img.shape}")
@@ -130,8 +138,10 @@ class FrameRecord:
         """Read ``kind`` (a key of :data:`IMAGE_FILES`), see :func:`read_png`."""
         img = read_png(self.path(kind), kind)
         if img.shape[:2] != (self.height, self.width):
-            raise InputError(f"{self.path(kind)}: shape {img.shape[:2]} differs from the COCO image size "
-                             f"{self.height}x{self.width}")
+            raise InputError(
+                f"{self.path(kind)}: shape {img.shape[:2]} differs from the COCO image size "
+                f"{self.height}x{self.width}"
+            )
         return img
 
     def depth(self) -> np.ndarray:
@@ -168,8 +178,10 @@ class FrameRecord:
         for k, a in enumerate(self.annotations):
             seg = a.get("segmentation")
             if not isinstance(seg, dict) or "counts" not in seg:
-                raise InputError(f"{self.set_root}/annotations.json: annotation {a.get('id')} field "
-                                 "'segmentation' must be a COCO RLE {size, counts}")
+                raise InputError(
+                    f"{self.set_root}/annotations.json: annotation {a.get('id')} field "
+                    "'segmentation' must be a COCO RLE {size, counts}"
+                )
             rle = dict(seg)
             if isinstance(rle["counts"], str):
                 rle["counts"] = rle["counts"].encode("ascii")
@@ -196,7 +208,9 @@ class RGBDSet:
         mpath = self.root / "manifest.json"
         self.manifest = _read_json(mpath, "manifest.json") if mpath.is_file() else {}
         if self.manifest and self.manifest.get("format", FORMAT) != FORMAT:
-            raise InputError(f"{mpath}: field 'format' is {self.manifest.get('format')!r}, expected {FORMAT!r}")
+            raise InputError(
+                f"{mpath}: field 'format' is {self.manifest.get('format')!r}, expected {FORMAT!r}"
+            )
         self.coco = _read_json(self.root / "annotations.json", "annotations.json (COCO)")
         for key in ("images", "annotations", "categories"):
             if not isinstance(self.coco.get(key), list):
@@ -226,8 +240,10 @@ class RGBDSet:
     def _read_split_file(path: Path) -> dict:
         data = _read_json(path, "split file")
         if not isinstance(data, dict) or not set(data) <= set(SPLITS):
-            raise InputError(f"{path}: expected an object with keys among {', '.join(SPLITS)}, each a list of "
-                             "frame names or image ids")
+            raise InputError(
+                f"{path}: expected an object with keys among {', '.join(SPLITS)}, each a list of "
+                "frame names or image ids"
+            )
         out = {}
         for split, items in data.items():
             if not isinstance(items, list):
@@ -263,8 +279,12 @@ class RGBDSet:
             if not fdir or fdir == ".":
                 raise InputError(f"{where}: needs field 'frame_dir' (or a 'file_name' inside frames/<name>/)")
             name = Path(fdir).name
-            split = (self._overrides.get(name) or self._overrides.get(str(iid)) or im.get("split")
-                     or manifest_split.get(name))
+            split = (
+                self._overrides.get(name)
+                or self._overrides.get(str(iid))
+                or im.get("split")
+                or manifest_split.get(name)
+            )
             if split is None:
                 fj = self.root / fdir / "frame.json"
                 split = (_read_json(fj, "frame.json").get("split") if fj.is_file() else None) or "train"
@@ -275,18 +295,32 @@ class RGBDSet:
             for j, a in enumerate(anns):
                 b = a.get("bbox")
                 if not isinstance(b, list) or len(b) != 4:
-                    raise InputError(f"{ann_path}: annotation {a.get('id')} field 'bbox' must be [x, y, w, h]")
+                    raise InputError(
+                        f"{ann_path}: annotation {a.get('id')} field 'bbox' must be [x, y, w, h]"
+                    )
                 if int(a.get("category_id", -1)) not in cat_ids:
-                    raise InputError(f"{ann_path}: annotation {a.get('id')} field 'category_id' "
-                                     f"{a.get('category_id')!r} is not among the categories")
+                    raise InputError(
+                        f"{ann_path}: annotation {a.get('id')} field 'category_id' "
+                        f"{a.get('category_id')!r} is not among the categories"
+                    )
                 boxes[j] = [b[0], b[1], b[0] + b[2], b[1] + b[3]]
-            frames.append(FrameRecord(
-                image_id=iid, name=name, frame_dir=self.root / fdir, width=int(im["width"]),
-                height=int(im["height"]), split=split, boxes=boxes,
-                labels=np.array([int(a["category_id"]) for a in anns], dtype=np.int64),
-                crowd=np.array([bool(a.get("iscrowd", 0)) for a in anns], dtype=bool),
-                annotations=anns, set_root=self.root, scene_id=im.get("scene_id"),
-                view_index=im.get("view_index")))
+            frames.append(
+                FrameRecord(
+                    image_id=iid,
+                    name=name,
+                    frame_dir=self.root / fdir,
+                    width=int(im["width"]),
+                    height=int(im["height"]),
+                    split=split,
+                    boxes=boxes,
+                    labels=np.array([int(a["category_id"]) for a in anns], dtype=np.int64),
+                    crowd=np.array([bool(a.get("iscrowd", 0)) for a in anns], dtype=bool),
+                    annotations=anns,
+                    set_root=self.root,
+                    scene_id=im.get("scene_id"),
+                    view_index=im.get("view_index"),
+                )
+            )
         return frames
 
     def split(self, name: str) -> list[FrameRecord]:
@@ -299,8 +333,13 @@ class RGBDSet:
         return [f.image_id for f in (self.frames if split is None else self.split(split))]
 
 
-def mix_frames(real: RGBDSet, synthetic: RGBDSet | None = None, ratio: float = 0.0, seed: int = 0,
-               real_split: str = "train") -> list[FrameRecord]:
+def mix_frames(
+    real: RGBDSet,
+    synthetic: RGBDSet | None = None,
+    ratio: float = 0.0,
+    seed: int = 0,
+    real_split: str = "train",
+) -> list[FrameRecord]:
     """Training frames with ``ratio`` x |real train| synthetic frames added.
 
     The synthetic frames are the first ``n = round(ratio * n_real)`` of a permutation of the pool
@@ -336,7 +375,9 @@ def mix_frames(real: RGBDSet, synthetic: RGBDSet | None = None, ratio: float = 0
         raise InputError(f"--ratio {ratio} needs a synthetic set (--synthetic DIR)")
     pool = synthetic.split("train") or list(synthetic.frames)
     if len(pool) < n:
-        raise InputError(f"{synthetic.root}: ratio {ratio} x {len(base)} real training images needs {n} "
-                         f"synthetic images, but the pool holds only {len(pool)}: generate more or lower --ratio")
+        raise InputError(
+            f"{synthetic.root}: ratio {ratio} x {len(base)} real training images needs {n} "
+            f"synthetic images, but the pool holds only {len(pool)}: generate more or lower --ratio"
+        )
     order = np.random.default_rng(seed).permutation(len(pool))[:n]
     return list(base) + [pool[i] for i in order]

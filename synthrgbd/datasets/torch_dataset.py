@@ -30,8 +30,9 @@ class RGBDTorchDataset:
     category ids, ``iscrowd`` (N,) bool, ``image_id`` and, with ``masks``, ``masks`` (N, H, W) uint8.
     """
 
-    def __init__(self, frames: Sequence[FrameRecord], inputs: Sequence[str] = ("depth", "hha"),
-                 masks: bool = True) -> None:
+    def __init__(
+        self, frames: Sequence[FrameRecord], inputs: Sequence[str] = ("depth", "hha"), masks: bool = True
+    ) -> None:
         import torch  # noqa: F401  (fail here, not in a worker, when torch is absent)
 
         bad = [k for k in inputs if k not in IMAGE_FILES]

@@ -4,8 +4,8 @@ Which backend is fastest depends on the machine: EGL on a GPU beats everything, 
 llvmpipe is still fast, Mitsuba's llvm variant needs LLVM >= 16, and ``raycast`` always works. So
 each candidate that loads renders the same small probe room at the requested resolution once to
 warm up and then a few timed frames, and the fastest wins. The outcome is printed (stderr) and kept
-on the renderer as ``auto_report``; it is cached for the process, so only the first call pays the
-probe (about 1-2 s on a CPU machine).
+on the renderer as ``auto_report``; the choice is cached for the process, so later calls build and
+warm only the picked backend (the first call's probe of every candidate took about 1-2 s here).
 """
 
 from __future__ import annotations

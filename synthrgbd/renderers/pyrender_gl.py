@@ -328,6 +328,7 @@ class PyrenderRenderer:
         self.znear, self.zfar = float(znear), float(zfar)
         self._renderer = None
         self._size = None
+        self._gl_name: str | None = None
         self._labels: _LabelPass | None = None
         self._scene_key = None
         self._prep: _Prepared | None = None
@@ -353,13 +354,15 @@ class PyrenderRenderer:
 
     @property
     def gl_renderer(self) -> str:
-        """The ``GL_RENDERER`` string of the context (e.g. ``llvmpipe`` or the GPU's name)."""
-        self._context(*(self._size or (8, 8)))
-        from OpenGL import GL
+        """The ``GL_RENDERER`` string of the context (e.g. ``llvmpipe (LLVM 15.0.6, 256 bits)`` or a GPU)."""
+        if self._gl_name is None:
+            from OpenGL import GL
 
-        self._renderer._platform.make_current()
-        value = GL.glGetString(GL.GL_RENDERER)
-        return value.decode() if isinstance(value, bytes) else str(value)
+            self._context(*(self._size or (8, 8)))
+            self._renderer._platform.make_current()
+            value = GL.glGetString(GL.GL_RENDERER)
+            self._gl_name = value.decode() if isinstance(value, bytes) else str(value)
+        return self._gl_name
 
     def render(self, scene: Scene, camera: Camera) -> Frame:
         """Render one view.
@@ -398,18 +401,24 @@ class PyrenderRenderer:
         rgb = self._rgb(prep, camera) if self.rgb else None
         return Frame(depth=depth, instance=inst, class_id=prep.class_lut[inst].astype(np.int32),
                      normals=normals, instances=list(prep.geometry.instances), camera=camera,
-                     renderer=self.name, rgb=rgb, extra={"platform": self.platform})
+                     renderer=self.name, rgb=rgb,
+                     extra={"platform": self.platform, "gl_renderer": self.gl_renderer})
 
-    def _rgb(self, prep: _Prepared, camera: Camera) -> np.ndarray:
+    def _place_camera(self, prep: _Prepared, camera: Camera) -> None:
         pr = self.pyrender
         K = camera.intrinsics
         gl_pose = camera.pose @ CV_TO_GL
+        # pyrender puts pixel centres at i + 0.5: shift the OpenCV principal point by half a pixel
         cam = pr.IntrinsicsCamera(K.fx, K.fy, K.cx + 0.5, K.cy + 0.5, znear=self.znear, zfar=self.zfar)
         if prep.cam_node is not None:
             prep.pscene.remove_node(prep.cam_node)
         prep.cam_node = prep.pscene.add(cam, pose=gl_pose)
         if prep.light_node is not None:
             prep.pscene.set_pose(prep.light_node, gl_pose)
+
+    def _rgb(self, prep: _Prepared, camera: Camera) -> np.ndarray:
+        pr = self.pyrender
+        self._place_camera(prep, camera)
         color, _ = self._renderer.render(prep.pscene, flags=pr.RenderFlags.SKIP_CULL_FACES)
         return np.ascontiguousarray(color[..., :3], dtype=np.uint8)
 
@@ -428,6 +437,7 @@ class PyrenderRenderer:
         """
         self.render(scene, camera)
         pr = self.pyrender
+        self._place_camera(self._prep, camera)
         flags = pr.RenderFlags.DEPTH_ONLY | pr.RenderFlags.SKIP_CULL_FACES
         return np.asarray(self._renderer.render(self._prep.pscene, flags=flags), dtype=np.float32)
 
@@ -439,6 +449,7 @@ class PyrenderRenderer:
         self._renderer = None
         self._labels = None
         self._size = None
+        self._gl_name = None
         if self._prep is not None:
             self._prep.uploaded = False
         plat = r._platform

@@ -577,8 +577,13 @@ def kinect_viewpoints(
             lo, hi = obj.world_mesh().bounds
             footprints.append(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]))
     polygon = _MplPath(floor)
+    rects = np.asarray(footprints, dtype=np.float64).reshape(-1, 4, 2)
     geo = scene_geometry(scene)
-    mesh = trimesh.Trimesh(geo.vertices, geo.faces, process=False)
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    tracer = rtcore_scene.EmbreeScene()
+    TriangleMesh(tracer, geo.triangles.astype(np.float32))
     det = np.array([False] + [i.category is not None for i in geo.instances])
     is_obj = np.array([False] + [i.kind == "object" for i in geo.instances])
     small = K.scaled(max(K.width // 4, 1), max(K.height // 4, 1))
@@ -603,7 +608,7 @@ def kinect_viewpoints(
         )
         if not polygon.contains_points(ring).all():
             continue
-        if any(_point_near_rect(xy, f, 0.45) for f in footprints):
+        if _near_any(xy, rects, 0.45):
             continue
         z = rng.uniform(1.0, 1.6)
         target = centres[int(rng.integers(len(centres)))] * 0.5 + centres.mean(axis=0) * 0.5
@@ -618,13 +623,13 @@ def kinect_viewpoints(
     for cam in cands:
         R, t = cam.pose[:3, :3], cam.pose[:3, 3]
         dirs = rays @ R.T
-        tri, ray_idx, loc = mesh.ray.intersects_id(
-            np.broadcast_to(t, dirs.shape), dirs, multiple_hits=False, return_locations=True
-        )
+        origins = np.ascontiguousarray(np.broadcast_to(t, dirs.shape), dtype=np.float32)
+        res = tracer.run(origins, np.ascontiguousarray(dirs, dtype=np.float32), output=1)
+        hit = res["primID"] >= 0
         inst = np.zeros(len(rays), dtype=np.int64)
-        inst[ray_idx] = geo.face_instance[tri]
-        depth = np.zeros(len(rays))
-        depth[ray_idx] = (loc - t) @ R[:, 2]
+        inst[hit] = geo.face_instance[res["primID"][hit]]
+        # the rays have camera z = 1, so the ray parameter is the z-depth
+        depth = np.where(hit, res["tfar"], 0.0)
         counts = np.bincount(inst, minlength=len(det))
         visible = int(np.count_nonzero((counts >= min_px) & det))
         cover = float(counts[is_obj].sum()) / len(rays)
@@ -647,27 +652,17 @@ def kinect_viewpoints(
     return [(scored[i][1], scored[i][0]) for i in chosen]
 
 
-def _point_near_rect(p: np.ndarray, rect: np.ndarray, dist: float) -> bool:
-    """Whether point p lies within ``dist`` of the convex quadrilateral ``rect`` (or inside it)."""
-    inside = True
-    best = np.inf
-    for k in range(4):
-        a, b = rect[k], rect[(k + 1) % 4]
-        e = b - a
-        tt = np.clip(np.dot(p - a, e) / max(np.dot(e, e), 1e-12), 0.0, 1.0)
-        best = min(best, float(np.linalg.norm(p - (a + tt * e))))
-        cross = e[0] * (p[1] - a[1]) - e[1] * (p[0] - a[0])
-        inside &= bool(cross >= 0)
-    return inside or best < dist or _inside_cw(p, rect)
-
-
-def _inside_cw(p, rect) -> bool:
-    c = [
-        (rect[(k + 1) % 4][0] - rect[k][0]) * (p[1] - rect[k][1])
-        - (rect[(k + 1) % 4][1] - rect[k][1]) * (p[0] - rect[k][0])
-        for k in range(4)
-    ]
-    return all(v <= 0 for v in c)
+def _near_any(p: np.ndarray, rects: np.ndarray, dist: float) -> bool:
+    """Whether point p lies inside, or within ``dist`` of, any of the convex quadrilaterals (F, 4, 2)."""
+    if len(rects) == 0:
+        return False
+    a, b = rects, np.roll(rects, -1, axis=1)
+    e, ap = b - a, p - a
+    t = np.clip(np.sum(ap * e, axis=-1) / np.maximum(np.sum(e * e, axis=-1), 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(ap - t[..., None] * e, axis=-1).min(axis=1)
+    cross = e[..., 0] * ap[..., 1] - e[..., 1] * ap[..., 0]
+    inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)  # either winding
+    return bool((inside | (d < dist)).any())
 
 
 __all__ = ["ROOM_KINDS", "kinect_viewpoints", "random_room"]

@@ -43,18 +43,20 @@ class Context:
         return self._rays
 
     def cos_incidence(self) -> np.ndarray:
-        """(H, W) |cos| of the angle between the surface normal and the viewing ray (1 where unknown)."""
+        """(H, W) float32 |cos| of the angle between the surface normal and the viewing ray (1 where
+        the normal is unknown: no angle information, treated as head-on)."""
         if self._cos is None:
             n = self.normals if self.normals is not None else estimate_normals(self.depth_in, self.camera)
-            r = self.rays
-            rn = np.sqrt(np.einsum("...i,...i->...", r, r))
-            nn = np.sqrt(np.einsum("...i,...i->...", n, n))
-            dot = np.abs(np.einsum("...i,...i->...", n, r))
+            n = np.asarray(n, dtype=np.float32)
+            r = self.rays.astype(np.float32)
+            n0, n1, n2 = n[..., 0], n[..., 1], n[..., 2]
+            dot = np.abs(n0 * r[..., 0] + n1 * r[..., 1] + n2)  # rays have z = 1
+            nn = n0 * n0 + n1 * n1 + n2 * n2
+            rn = r[..., 0] * r[..., 0] + r[..., 1] * r[..., 1] + 1.0
+            known = nn > 0
             with np.errstate(invalid="ignore", divide="ignore"):
-                c = dot / (rn * nn)
-            # no normal (missing pixel or neighbour): no angle information, treat as head-on
-            known = np.isfinite(c) & (nn > 0)
-            self._cos = np.where(known, np.clip(c, 0.0, 1.0), 1.0)
+                c = dot / np.sqrt(nn * rn)
+            self._cos = np.where(known & np.isfinite(c), np.minimum(c, np.float32(1)), np.float32(1))
         return self._cos
 
 
@@ -166,16 +168,26 @@ class DisparityLattice:
 
 @dataclass(frozen=True)
 class Quantize(Component):
-    """Snap depth to the Kinect disparity lattice (1/8-pixel disparity steps)."""
+    """Snap depth to the Kinect disparity lattice (1/8-pixel disparity steps), after adding the
+    disparity-noise fields of ``noises`` (components with a ``field(shape, rng)`` method, drawn in
+    order). Doing both in one pass is what the sensor does (noise on the disparity, then the 1/8-px
+    code) and saves the depth <-> disparity round trips of chaining them as separate steps."""
 
     lattice: DisparityLattice = DisparityLattice()
+    noises: tuple = ()
     kind: ClassVar[str] = "quantize"
 
     def __post_init__(self) -> None:
         self.lattice.check(self.kind)
+        for n in self.noises:
+            _check(hasattr(n, "field"), self.kind, "noises", "components with a field(shape, rng) method", n)
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        return self.lattice.quantize_disparity(_disparity(z, self.lattice.focal_baseline))
+        d = _disparity(z, self.lattice.focal_baseline)
+        for n in self.noises:
+            if n.sigma_px > 0:
+                d += n.field(z.shape, ctx.rng)
+        return self.lattice.quantize_disparity(d)
 
 
 # -------------------------------------------------------------------------------------------- noise
@@ -206,6 +218,8 @@ class LowResDisparityNoise(Component):
         return cv2.resize(low, (W, H), interpolation=cv2.INTER_LINEAR)
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        if self.sigma_px == 0:
+            return z
         d = _disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng)
         return _depth(d, self.focal_baseline)
 
@@ -223,9 +237,14 @@ class DisparityNoise(Component):
         _check(self.sigma_px >= 0, self.kind, "sigma_px", ">= 0", self.sigma_px)
         _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
 
+    def field(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+        """The white noise field (H, W) in disparity pixels."""
+        return rng.standard_normal(shape, dtype=np.float32) * np.float32(self.sigma_px)
+
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        noise = ctx.rng.standard_normal(z.shape, dtype=np.float32) * np.float32(self.sigma_px)
-        return _depth(_disparity(z, self.focal_baseline) + noise, self.focal_baseline)
+        if self.sigma_px == 0:
+            return z
+        return _depth(_disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng), self.focal_baseline)
 
 
 @dataclass(frozen=True)
@@ -264,6 +283,8 @@ class CorrelatedNoise(Component):
         return np.ascontiguousarray(up[:H, :W])
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        if self.sigma_px == 0:
+            return z
         d = _disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng)
         return _depth(d, self.focal_baseline)
 
@@ -322,6 +343,8 @@ class LateralNoise(Component):
         _check(self.angle_coeff >= 0, self.kind, "angle_coeff", ">= 0", self.angle_coeff)
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        if self.sigma_px == 0 and self.angle_coeff == 0:
+            return z
         H, W = z.shape
         shifts = ctx.rng.standard_normal((2, H, W), dtype=np.float32)
         sigma: np.ndarray | float = self.sigma_px
@@ -455,14 +478,26 @@ class EdgeDropout(Component):
 
 # ------------------------------------------------------------------------------ Handa dot windows
 @lru_cache(maxsize=4)
-def dot_pattern(shape: tuple[int, int], density: float, seed: int) -> np.ndarray:
-    """The projector's fixed dot pattern: a reproducible random binary image (bool, read-only).
+def dot_pattern(shape: tuple[int, int], spacing: int, seed: int) -> np.ndarray:
+    """The projector's fixed dot pattern (bool, read-only): one dot at a random place in every
+    ``spacing x spacing`` cell (a jittered grid), reproducible from ``seed``.
 
     The real Kinect pattern (the image ``kinect-pattern_3x3.png`` that simkinect reads) does not ship
-    here; a pattern with the same role is drawn from ``seed``. It is a property of the sensor, not of
-    a frame, so it does not come from the per-frame generator.
+    here. A jittered grid has its two properties that matter to the dot-window filter: a dot density
+    of about 1 / spacing^2 and no large dot-free patches (every pixel has a dot in its own cell, within
+    r^2 <= 2 (spacing - 1)^2, so with spacing 3 the r^2 <= 9 fill reaches every pixel). It is a
+    property of the sensor, not of a frame, so it does not come from the per-frame generator.
     """
-    pat = np.random.default_rng(seed).random(shape) < density
+    H, W = shape
+    rng = np.random.default_rng(seed)
+    gh, gw = -(-H // spacing), -(-W // spacing)
+    oy = rng.integers(0, spacing, (gh, gw))
+    ox = rng.integers(0, spacing, (gh, gw))
+    ys = (np.arange(gh)[:, None] * spacing + oy).ravel()
+    xs = (np.arange(gw)[None, :] * spacing + ox).ravel()
+    keep = (ys < H) & (xs < W)
+    pat = np.zeros(shape, dtype=bool)
+    pat[ys[keep], xs[keep]] = True
     pat.setflags(write=False)
     return pat
 
@@ -472,12 +507,12 @@ _HALF = _WIN // 2
 
 
 @lru_cache(maxsize=4)
-def _dot_pairs(shape: tuple[int, int], density: float, seed: int, valid_ratio: float):
+def _dot_pairs(shape: tuple[int, int], spacing: int, seed: int, valid_ratio: float):
     """For every dot that can be a window centre: its dot neighbours in the 9x9 window with the
     simkinect distance weight ``1 / (1.44 r^2)`` (1 at the centre), and the dot-count threshold
     ``n_dots / valid_ratio`` of its window."""
     H, W = shape
-    pat = dot_pattern(shape, density, seed)
+    pat = dot_pattern(shape, spacing, seed)
     centre_ok = np.zeros(shape, dtype=bool)
     # simkinect's window loop: top-left corners r in [0, H - 9), so centres in [4, H - 6]
     centre_ok[_HALF:H - _WIN + _HALF, _HALF:W - _WIN + _HALF] = True
@@ -496,14 +531,15 @@ def _dot_pairs(shape: tuple[int, int], density: float, seed: int, valid_ratio: f
             r2 = dy * dy + dx * dx
             ci.append(c)
             ni.append(c + dy * W + dx)
-            wt.append(np.full(c.size, 1.0 if r2 == 0 else 1.0 / (r2 * 1.2 ** 2), dtype=np.float32))
+            wt.append(np.full(c.size, 1.0 if r2 == 0 else 1.0 / (r2 * 1.2 ** 2)))
     centre_idx = np.flatnonzero(centres)
     n_dots = cv2.boxFilter(pat.astype(np.float32), -1, ksize=(_WIN, _WIN), normalize=False,
                            borderType=cv2.BORDER_CONSTANT).reshape(-1)[centre_idx]
     order = np.argsort(np.concatenate(ci), kind="stable")  # group pairs by centre: friendlier gathers
     idx_t = np.int32 if H * W < 2 ** 31 else np.int64
     out = (np.concatenate(ci)[order].astype(idx_t), np.concatenate(ni)[order].astype(idx_t),
-           np.concatenate(wt)[order], centre_idx.astype(idx_t), (n_dots / valid_ratio).astype(np.float32))
+           # float64 like simkinect: with 18 dots, 18 / 1.2 is 15.000000000000002 there, 14.999999 in float32
+           np.concatenate(wt)[order], centre_idx.astype(idx_t), n_dots.astype(np.float64) / valid_ratio)
     for a in out:
         a.setflags(write=False)
     return out
@@ -527,11 +563,11 @@ class DotWindowFilter(Component):
     of the window's dots have a valid disparity, and more than that share are inliers
     (``|d - mean| * w(r) < inlier_px`` with ``w = 1 / (1.44 r^2)``), the centre's disparity is kept
     and spread to the pixels within radius 3; every pixel takes its nearest accepted centre, all
-    others become missing. ``dot_density`` and ``dot_seed`` make the (fixed) dot pattern."""
+    others become missing. ``dot_spacing`` and ``dot_seed`` make the (fixed) dot pattern."""
 
     inlier_px: float = 0.1
     valid_ratio: float = 1.2
-    dot_density: float = 0.1
+    dot_spacing: int = 3
     dot_seed: int = 2014
     focal_baseline: float = kinect.FOCAL_BASELINE
     kind: ClassVar[str] = "dot_window"
@@ -539,7 +575,8 @@ class DotWindowFilter(Component):
     def __post_init__(self) -> None:
         _check(self.inlier_px > 0, self.kind, "inlier_px", "> 0", self.inlier_px)
         _check(self.valid_ratio >= 1, self.kind, "valid_ratio", ">= 1", self.valid_ratio)
-        _check(0 < self.dot_density <= 1, self.kind, "dot_density", "in (0, 1]", self.dot_density)
+        _check(int(self.dot_spacing) == self.dot_spacing and 1 <= self.dot_spacing <= 4, self.kind,
+               "dot_spacing", "an integer in 1..4 (px between dots; the fill reaches r^2 <= 9)", self.dot_spacing)
         _check(int(self.dot_seed) == self.dot_seed and self.dot_seed >= 0, self.kind, "dot_seed",
                "an integer >= 0", self.dot_seed)
         _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
@@ -551,9 +588,9 @@ class DotWindowFilter(Component):
         out = np.zeros((H, W), dtype=np.float32)
         if H < _WIN + 1 or W < _WIN + 1:
             return out
-        ci, ni, wt, centres, thresh_c = _dot_pairs((H, W), float(self.dot_density), int(self.dot_seed),
+        ci, ni, wt, centres, thresh_c = _dot_pairs((H, W), int(self.dot_spacing), int(self.dot_seed),
                                                    float(self.valid_ratio))
-        pat = dot_pattern((H, W), float(self.dot_density), int(self.dot_seed))
+        pat = dot_pattern((H, W), int(self.dot_spacing), int(self.dot_seed))
         valid = (d > 0) & np.isfinite(d)
         vf = valid.astype(np.float32)
         dz = np.where(valid, d, np.float32(0))
@@ -567,8 +604,10 @@ class DotWindowFilter(Component):
         cand[centres] = vflat[centres] & (n_valid_dots[centres] > thresh_c)
         sel = cand[ci]
         c_s, n_s = ci[sel], ni[sel]
-        mean = s_valid[c_s] / np.maximum(n_valid[c_s], np.float32(1))
-        good = vflat[n_s] & (np.abs(dflat[n_s] - mean) * wt[sel] < np.float32(self.inlier_px))
+        # the inlier test in float64 as in simkinect (its disparities are multiples of 1/8, so the
+        # float32 window sums are exact; the mean and the weighted distance are not)
+        mean = s_valid[c_s].astype(np.float64) / np.maximum(n_valid[c_s], 1.0)
+        good = vflat[n_s] & (np.abs(dflat[n_s] - mean) * wt[sel] < self.inlier_px)
         count = np.bincount(c_s, weights=good, minlength=H * W)
         acc_mask = cand[centres] & (count[centres] > thresh_c)
         acc = centres[acc_mask]

@@ -41,15 +41,15 @@ def _clip(p: dict) -> C.RangeClip:
 
 
 def _gupta(p: dict) -> list[C.Component]:
-    return [_clip(p), C.LowResDisparityNoise(p["noise_sigma_px"], p["noise_factor"], p["focal_baseline"]),
-            C.Quantize(_lattice(p)), _clip(p)]
+    noise = C.LowResDisparityNoise(p["noise_sigma_px"], p["noise_factor"], p["focal_baseline"])
+    return [_clip(p), C.Quantize(_lattice(p), (noise,)), _clip(p)]
 
 
 def _handa(p: dict) -> list[C.Component]:
     fb = p["focal_baseline"]
     return [_clip(p), C.LateralNoise(p["lateral_sigma_px"]), C.Quantize(_lattice(p)),
-            C.DotWindowFilter(p["inlier_px"], p["valid_ratio"], p["dot_density"], p["dot_seed"], fb),
-            C.DisparityNoise(p["disparity_sigma_px"], fb), C.Quantize(_lattice(p)), _clip(p)]
+            C.DotWindowFilter(p["inlier_px"], p["valid_ratio"], p["dot_spacing"], p["dot_seed"], fb),
+            C.Quantize(_lattice(p), (C.DisparityNoise(p["disparity_sigma_px"], fb),)), _clip(p)]
 
 
 def _nguyen(p: dict) -> list[C.Component]:
@@ -64,9 +64,8 @@ def _kinect_v1(p: dict) -> list[C.Component]:
             C.GrazingDropout(p["grazing_start_deg"], p["grazing_end_deg"]),
             C.EdgeDropout(p["edge_threshold"], p["edge_width_px"], p["edge_probability"]),
             C.LateralNoise(p["lateral_sigma_px"]),
-            C.LowResDisparityNoise(p["noise_sigma_px"], p["noise_factor"], fb),
-            C.DisparityNoise(p["disparity_sigma_px"], fb),
-            C.Quantize(_lattice(p)), _clip(p)]
+            C.Quantize(_lattice(p), (C.LowResDisparityNoise(p["noise_sigma_px"], p["noise_factor"], fb),
+                                     C.DisparityNoise(p["disparity_sigma_px"], fb))), _clip(p)]
 
 
 @dataclass(frozen=True)
@@ -83,7 +82,7 @@ _PRESETS: dict[str, _Spec] = {
         "Gupta et al. ECCV 2014: low-resolution white disparity noise, bilinear upsampling, 1/8-px "
         "disparity quantization"),
     "handa2014": _Spec(
-        {**_GEOMETRY, "lateral_sigma_px": 0.5, "inlier_px": 0.1, "valid_ratio": 1.2, "dot_density": 0.1,
+        {**_GEOMETRY, "lateral_sigma_px": 0.5, "inlier_px": 0.1, "valid_ratio": 1.2, "dot_spacing": 3,
          "dot_seed": 2014, "disparity_sigma_px": 1.0 / 48.0}, _handa,
         "Handa et al. ICRA 2014 (ICL-NUIM, simkinect): lateral shifts, 1/8-px quantization, 9x9 dot-window "
         "dropout and fill, disparity noise"),
@@ -95,8 +94,8 @@ _PRESETS: dict[str, _Spec] = {
     "kinect_v1": _Spec(
         {**_GEOMETRY, "baseline": [kinect.BASELINE_M, 0.0, 0.0], "shadow_tolerance": 0.02,
          "grazing_start_deg": 75.0, "grazing_end_deg": 85.0, "edge_threshold": 0.05, "edge_width_px": 1,
-         "edge_probability": 0.5, "lateral_sigma_px": 0.5, "noise_sigma_px": GUPTA_SIGMA_PX,
-         "noise_factor": GUPTA_FACTOR, "disparity_sigma_px": 1.0 / 48.0},
+         "edge_probability": 0.5, "lateral_sigma_px": 0.25, "noise_sigma_px": GUPTA_SIGMA_PX,
+         "noise_factor": GUPTA_FACTOR, "disparity_sigma_px": 0.0},
         _kinect_v1,
         "everything together: projector shadow, grazing and edge dropout, lateral shifts, gupta2014 "
         "low-resolution noise plus per-pixel disparity noise, 1/8-px quantization"),
@@ -139,9 +138,9 @@ _COMPONENTS: dict[str, _Spec] = {
         C.EdgeDropout, {"threshold": 0.05, "width_px": 1, "probability": 0.5},
         lambda p: [C.EdgeDropout(p["threshold"], p["width_px"], p["probability"])]),
     "dot_window": _component_spec(
-        C.DotWindowFilter, {"inlier_px": 0.1, "valid_ratio": 1.2, "dot_density": 0.1, "dot_seed": 2014,
+        C.DotWindowFilter, {"inlier_px": 0.1, "valid_ratio": 1.2, "dot_spacing": 3, "dot_seed": 2014,
                             "focal_baseline": kinect.FOCAL_BASELINE},
-        lambda p: [C.DotWindowFilter(p["inlier_px"], p["valid_ratio"], p["dot_density"], p["dot_seed"],
+        lambda p: [C.DotWindowFilter(p["inlier_px"], p["valid_ratio"], p["dot_spacing"], p["dot_seed"],
                                      p["focal_baseline"])]),
 }
 
@@ -301,13 +300,14 @@ def get_model(name: str, **overrides) -> SensorModel:
 
 
 def model_from_dict(record: dict) -> SensorModel:
-    """Rebuild a model from :meth:`SensorModel.to_dict` output (e.g. a frame's ``"sensor"`` entry)."""
-    if not isinstance(record, dict) or "model" not in record:
-        raise InputError(f"sensor record must be a dict with 'model' and 'params', got {record!r}")
+    """Rebuild a model from :meth:`SensorModel.to_dict` output, or a frame's ``"sensor"`` entry
+    (``{"name": ..., "params": ...}``)."""
+    if not isinstance(record, dict) or not ("model" in record or "name" in record):
+        raise InputError(f"sensor record must be a dict with 'model' (or 'name') and 'params', got {record!r}")
     params = record.get("params") or {}
     if not isinstance(params, dict):
         raise InputError(f"sensor record field 'params' must be a dict, got {params!r}")
-    return get_model(record["model"], **params)
+    return get_model(record.get("model", record.get("name")), **params)
 
 
 def list_presets() -> dict[str, dict]:

@@ -85,8 +85,10 @@ class Evaluation:
             "metric": "PASCAL VOC box AP (all points)",
             "iou_threshold": self.iou_threshold,
             "mean_ap": self.mean_ap,
-            "classes": {c.name: {"category_id": c.category_id, "ap": c.ap, "n_gt": c.n_gt, "n_det": c.n_det}
-                        for c in self.classes},
+            "classes": {
+                c.name: {"category_id": c.category_id, "ap": c.ap, "n_gt": c.n_gt, "n_det": c.n_det}
+                for c in self.classes
+            },
         }
 
     def to_markdown(self, only_with_gt: bool = False) -> str:
@@ -125,8 +127,9 @@ def _check_box(box, where: str, field_name: str = "bbox") -> list[float]:
     return vals
 
 
-def evaluate_detections(gt, detections, iou_threshold: float = 0.5,
-                        image_ids: list[int] | None = None) -> Evaluation:
+def evaluate_detections(
+    gt, detections, iou_threshold: float = 0.5, image_ids: list[int] | None = None
+) -> Evaluation:
     """VOC box AP per category.
 
     Parameters
@@ -176,7 +179,8 @@ def evaluate_detections(gt, detections, iou_threshold: float = 0.5,
         if int(a["image_id"]) not in selected:
             continue
         gt_boxes.setdefault((int(a["category_id"]), int(a["image_id"])), []).append(
-            (_check_box(a.get("bbox"), where), bool(a.get("iscrowd", 0))))
+            (_check_box(a.get("bbox"), where), bool(a.get("iscrowd", 0)))
+        )
 
     det_by_cat: dict[int, list] = {cid: [] for cid in cat_ids}
     for k, d in enumerate(dets):

@@ -32,8 +32,9 @@ class Stream:
             self.store = ImageStore(self.mode, 512)
 
 
-def stream_features(stream: Stream, frame, boxes: np.ndarray, layer: str = "fc6", batch: int = 128,
-                    device: str = "cpu") -> np.ndarray:
+def stream_features(
+    stream: Stream, frame, boxes: np.ndarray, layer: str = "fc6", batch: int = 128, device: str = "cpu"
+) -> np.ndarray:
     """(N, D) float32 features of ``boxes`` in ``frame`` from one stream (dropout off)."""
     import torch
 
@@ -46,13 +47,21 @@ def stream_features(stream: Stream, frame, boxes: np.ndarray, layer: str = "fc6"
         x *= stream.input_scale
         out.append(stream.net.extract(torch.from_numpy(x).to(device), layer).cpu().numpy())
     if not out:
-        dim = stream.net.extract(torch.zeros(1, 3, stream.input_size, stream.input_size, device=device), layer).shape[1]
+        dim = stream.net.extract(
+            torch.zeros(1, 3, stream.input_size, stream.input_size, device=device), layer
+        ).shape[1]
         return np.zeros((0, dim), np.float32)
     return np.concatenate(out).astype(np.float32)
 
 
-def frame_features(streams: Sequence[Stream], frame, boxes: np.ndarray, layer: str = "fc6",
-                   scale: float = 1.0, device: str = "cpu") -> np.ndarray:
+def frame_features(
+    streams: Sequence[Stream],
+    frame,
+    boxes: np.ndarray,
+    layer: str = "fc6",
+    scale: float = 1.0,
+    device: str = "cpu",
+) -> np.ndarray:
     """Features of every stream concatenated (in stream order) and multiplied by ``scale``."""
     if not streams:
         raise InputError("frame_features: no network stream")

@@ -52,7 +52,9 @@ class FinetuneConfig:
 
     def validate(self) -> None:
         if not 0 < self.fg_per_batch <= self.batch_size:
-            raise InputError(f"fg_per_batch must lie in 1..batch_size ({self.batch_size}), got {self.fg_per_batch}")
+            raise InputError(
+                f"fg_per_batch must lie in 1..batch_size ({self.batch_size}), got {self.fg_per_batch}"
+            )
         for name in ("lr", "momentum", "weight_decay", "lr_gamma"):
             if getattr(self, name) < 0:
                 raise InputError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -74,12 +76,16 @@ class FinetuneResult:
     curve_csv: Path | None = None
 
 
-def sample_batch(pool: WindowPool, rng: np.random.Generator, batch_size: int, fg_per_batch: int) -> np.ndarray:
+def sample_batch(
+    pool: WindowPool, rng: np.random.Generator, batch_size: int, fg_per_batch: int
+) -> np.ndarray:
     """Window indices of one batch: ``fg_per_batch`` foreground (fewer if the pool has fewer, with
     replacement when it is small) and background for the rest."""
     fg, bg = pool.foreground, pool.background
     if len(fg) == 0:
-        raise InputError("no foreground window: no ground-truth box of the trained classes in the training frames")
+        raise InputError(
+            "no foreground window: no ground-truth box of the trained classes in the training frames"
+        )
     n_fg = fg_per_batch if len(bg) else batch_size
     pick_fg = rng.choice(fg, n_fg, replace=len(fg) < n_fg)
     n_bg = batch_size - n_fg
@@ -87,15 +93,30 @@ def sample_batch(pool: WindowPool, rng: np.random.Generator, batch_size: int, fg
     return np.concatenate([pick_fg, pick_bg])
 
 
-def make_batch(pool: WindowPool, idx: np.ndarray, frames: Sequence, store: ImageStore, size: int, context: int,
-               mean: np.ndarray, flip: np.ndarray | None, scale: float) -> tuple[np.ndarray, np.ndarray]:
+def make_batch(
+    pool: WindowPool,
+    idx: np.ndarray,
+    frames: Sequence,
+    store: ImageStore,
+    size: int,
+    context: int,
+    mean: np.ndarray,
+    flip: np.ndarray | None,
+    scale: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """(B, 3, size, size) float32 windows and (B,) labels for window indices ``idx``."""
     x = np.empty((len(idx), 3, size, size), np.float32)
     fi = pool.frame_index[idx]
     for f in np.unique(fi):
         sel = np.nonzero(fi == f)[0]
-        x[sel] = warp_windows(store.get(frames[f]), pool.boxes[idx[sel]], size, context, mean,
-                              None if flip is None else flip[sel])
+        x[sel] = warp_windows(
+            store.get(frames[f]),
+            pool.boxes[idx[sel]],
+            size,
+            context,
+            mean,
+            None if flip is None else flip[sel],
+        )
     x *= scale
     return x, pool.labels[idx]
 
@@ -125,8 +146,16 @@ def plot_curves(csv_path: Path, png_path: Path) -> Path:
     return atomic_write_bytes(png_path, buf.getvalue())
 
 
-def finetune(frames: Sequence, proposals: Sequence[np.ndarray], mode: str, label_map: dict, config: FinetuneConfig,
-             out_dir: str | Path | None, seed: int = 0, resume: bool = False) -> FinetuneResult:
+def finetune(
+    frames: Sequence,
+    proposals: Sequence[np.ndarray],
+    mode: str,
+    label_map: dict,
+    config: FinetuneConfig,
+    out_dir: str | Path | None,
+    seed: int = 0,
+    resume: bool = False,
+) -> FinetuneResult:
     """Finetune a network on the windows of ``frames``.
 
     Parameters
@@ -166,8 +195,9 @@ def finetune(frames: Sequence, proposals: Sequence[np.ndarray], mode: str, label
     net = build_network(config.arch, len(label_map), config.weights)
     dev = torch.device(config.device)
     net.to(dev)
-    opt = torch.optim.SGD(net.parameters(), lr=config.lr, momentum=config.momentum,
-                          weight_decay=config.weight_decay)
+    opt = torch.optim.SGD(
+        net.parameters(), lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay
+    )
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=config.lr_step, gamma=config.lr_gamma)
     start = 0
     mean = None
@@ -175,7 +205,9 @@ def finetune(frames: Sequence, proposals: Sequence[np.ndarray], mode: str, label
     if resume and last is not None and last.is_file():
         ck = torch.load(last, map_location=dev, weights_only=False)
         if ck["arch"] != config.arch or ck["mode"] != mode:
-            raise InputError(f"{last}: checkpoint is {ck['arch']}/{ck['mode']}, asked for {config.arch}/{mode}")
+            raise InputError(
+                f"{last}: checkpoint is {ck['arch']}/{ck['mode']}, asked for {config.arch}/{mode}"
+            )
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
@@ -185,8 +217,17 @@ def finetune(frames: Sequence, proposals: Sequence[np.ndarray], mode: str, label
         log.info("resumed %s from %s at iteration %d", mode, last, start)
     if mean is None:
         mean = channel_mean(store, frames, rng=np.random.default_rng([seed, 2]))
-    log.info("finetune %s/%s: %d frames, %d windows (%d foreground), input %dx%d, mean %s", config.arch, mode,
-             len(frames), len(pool.labels), len(pool.foreground), size, size, np.round(mean, 2).tolist())
+    log.info(
+        "finetune %s/%s: %d frames, %d windows (%d foreground), input %dx%d, mean %s",
+        config.arch,
+        mode,
+        len(frames),
+        len(pool.labels),
+        len(pool.foreground),
+        size,
+        size,
+        np.round(mean, 2).tolist(),
+    )
 
     curve = out / "curve.csv" if out else None
     if curve is not None and not (resume and curve.is_file()):
@@ -196,18 +237,34 @@ def finetune(frames: Sequence, proposals: Sequence[np.ndarray], mode: str, label
     def checkpoint(it: int) -> None:
         if out is None:
             return
-        state = {"arch": config.arch, "mode": mode, "iter": it, "model": net.state_dict(),
-                 "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "rng": rng.bit_generator.state,
-                 "torch_rng": torch.get_rng_state(), "mean": mean.tolist(), "config": asdict(config),
-                 "label_map": label_map, "input_size": size}
+        state = {
+            "arch": config.arch,
+            "mode": mode,
+            "iter": it,
+            "model": net.state_dict(),
+            "optimizer": opt.state_dict(),
+            "scheduler": sched.state_dict(),
+            "rng": rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "mean": mean.tolist(),
+            "config": asdict(config),
+            "label_map": label_map,
+            "input_size": size,
+        }
         atomic_torch_save(out / f"ckpt_{it:06d}.pt", state)
         atomic_torch_save(last, state)
 
     net.train()
     loss_fn = torch.nn.CrossEntropyLoss()
     seen, t0, run_loss, run_acc, n_run = 0, time.perf_counter(), 0.0, 0.0, 0
-    bar = tqdm(range(start, config.max_iter), initial=start, total=config.max_iter, disable=not config.progress,
-               desc=f"finetune {mode}", unit="it")
+    bar = tqdm(
+        range(start, config.max_iter),
+        initial=start,
+        total=config.max_iter,
+        disable=not config.progress,
+        desc=f"finetune {mode}",
+        unit="it",
+    )
     for it in bar:
         idx = sample_batch(pool, rng, config.batch_size, config.fg_per_batch)
         flip = rng.random(len(idx)) < 0.5 if config.flip else None
@@ -229,8 +286,10 @@ def finetune(frames: Sequence, proposals: Sequence[np.ndarray], mode: str, label
             bar.set_postfix(loss=f"{run_loss / n_run:.3f}", acc=f"{run_acc / n_run:.2f}", ims=f"{ips:.0f}/s")
             if curve is not None:
                 with curve.open("a") as fh:
-                    fh.write(f"{done},{run_loss / n_run:.5f},{run_acc / n_run:.4f},"
-                             f"{opt.param_groups[0]['lr']:.3g},{ips:.2f}\n")
+                    fh.write(
+                        f"{done},{run_loss / n_run:.5f},{run_acc / n_run:.4f},"
+                        f"{opt.param_groups[0]['lr']:.3g},{ips:.2f}\n"
+                    )
             run_loss, run_acc, n_run = 0.0, 0.0, 0
         if done % config.snapshot_every == 0 or done == config.max_iter:
             checkpoint(done)
@@ -239,4 +298,6 @@ def finetune(frames: Sequence, proposals: Sequence[np.ndarray], mode: str, label
     if curve is not None and curve.is_file():
         plot_curves(curve, out / "curve.png")
     net.eval()
-    return FinetuneResult(net, mean, mode, size, config.context, config.input_scale, config.max_iter, ips, curve)
+    return FinetuneResult(
+        net, mean, mode, size, config.context, config.input_scale, config.max_iter, ips, curve
+    )

@@ -23,8 +23,16 @@ class RCNNNet(nn.Module):
     ``cls`` has ``num_classes + 1`` outputs (0 = background).
     """
 
-    def __init__(self, body: nn.Module, pool5_dim: int, fc_dim: int, num_classes: int, arch: str,
-                 input_size: int, dropout: float = 0.5) -> None:
+    def __init__(
+        self,
+        body: nn.Module,
+        pool5_dim: int,
+        fc_dim: int,
+        num_classes: int,
+        arch: str,
+        input_size: int,
+        dropout: float = 0.5,
+    ) -> None:
         super().__init__()
         self.arch, self.input_size, self.num_classes = arch, input_size, num_classes
         self.body = body
@@ -52,12 +60,16 @@ class RCNNNet(nn.Module):
 
 
 def _small_body() -> tuple[nn.Module, int]:
-    body = nn.Sequential(
-        nn.Conv2d(3, 16, 5, stride=2, padding=2), nn.ReLU(inplace=True),          # 64 -> 32
-        nn.Conv2d(16, 32, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 32 -> 16
-        nn.Conv2d(32, 64, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 16 -> 8
-        nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(inplace=True), nn.MaxPool2d(2),  # 8 -> 4
-    )
+    # batch norm: trained from scratch, the network learns in a few hundred iterations on a CPU
+    def block(cin, cout, k, stride=1, pool=True):
+        layers = [
+            nn.Conv2d(cin, cout, k, stride=stride, padding=k // 2, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+        ]
+        return layers + ([nn.MaxPool2d(2)] if pool else [])
+
+    body = nn.Sequential(*block(3, 16, 5, 2, False), *block(16, 32, 3), *block(32, 64, 3), *block(64, 64, 3))
     return body, 64 * 4 * 4
 
 
@@ -70,13 +82,18 @@ def _load_alexnet_imagenet(weights: str | None):
     if weights not in ("imagenet", "auto"):
         p = Path(weights)
         if not p.is_file():
-            raise InputError(f"weights file {p} does not exist (expected a torchvision AlexNet state dict, "
-                             "'imagenet' or 'none')")
+            raise InputError(
+                f"weights file {p} does not exist (expected a torchvision AlexNet state dict, "
+                "'imagenet' or 'none')"
+            )
         return torch.load(p, map_location="cpu", weights_only=True), f"ImageNet weights from {p}"
     w = AlexNet_Weights.IMAGENET1K_V1
     cache = Path(torch.hub.get_dir()) / "checkpoints" / Path(w.url).name
     if not cache.is_file():
-        return None, f"random initialisation: torchvision's ImageNet AlexNet weights are not on disk ({cache})"
+        return (
+            None,
+            f"random initialisation: torchvision's ImageNet AlexNet weights are not on disk ({cache})",
+        )
     return torch.load(cache, map_location="cpu", weights_only=True), f"ImageNet weights from {cache}"
 
 

@@ -53,10 +53,14 @@ class TrainConfig:
             raise InputError("train: field 'real' (the real set folder, --real) is required")
         bad = [m for m in self.modes if m not in INPUT_MODES]
         if bad or not self.modes:
-            raise InputError(f"field 'modes' must list input modes among {', '.join(INPUT_MODES)}, got {list(self.modes)}")
+            raise InputError(
+                f"field 'modes' must list input modes among {', '.join(INPUT_MODES)}, got {list(self.modes)}"
+            )
         for c in self.classes:
             if coco_category_id(c) is None:
-                raise InputError(f"field 'classes': {c!r} is not one of the 19 categories {', '.join(DETECTION_CLASSES)}")
+                raise InputError(
+                    f"field 'classes': {c!r} is not one of the 19 categories {', '.join(DETECTION_CLASSES)}"
+                )
         self.finetune.validate()
 
     @classmethod
@@ -71,8 +75,10 @@ class TrainConfig:
                 sub_known = {f.name for f in fields(subs[k])}
                 if not isinstance(v, dict) or not set(v) <= sub_known:
                     extra = set(v) - sub_known if isinstance(v, dict) else v
-                    raise InputError(f"{where}: field {k!r} has unknown entries {extra}; expected among "
-                                     f"{', '.join(sorted(sub_known))}")
+                    raise InputError(
+                        f"{where}: field {k!r} has unknown entries {extra}; expected among "
+                        f"{', '.join(sorted(sub_known))}"
+                    )
                 v = dict(v)
                 for tk in ("marker_quantiles", "component_jumps"):
                     if tk in v:
@@ -113,12 +119,30 @@ class RCNNModel:
 
     def save(self, path: str | Path) -> Path:
         state = {
-            "format": "synthrgbd.rcnn/1", "layer": self.layer, "feat_scale": self.feat_scale,
-            "category_ids": self.category_ids, "W": self.W, "b": self.b, "proposals": asdict(self.proposals),
-            "seed": self.seed, "nms_iou": self.nms_iou, "max_per_class": self.max_per_class, "meta": self.meta,
-            "streams": [{"mode": s.mode, "arch": s.net.arch, "num_classes": s.net.num_classes,
-                         "state": s.net.state_dict(), "mean": np.asarray(s.mean).tolist(), "input_size": s.input_size,
-                         "context": s.context, "input_scale": s.input_scale} for s in self.streams],
+            "format": "synthrgbd.rcnn/1",
+            "layer": self.layer,
+            "feat_scale": self.feat_scale,
+            "category_ids": self.category_ids,
+            "W": self.W,
+            "b": self.b,
+            "proposals": asdict(self.proposals),
+            "seed": self.seed,
+            "nms_iou": self.nms_iou,
+            "max_per_class": self.max_per_class,
+            "meta": self.meta,
+            "streams": [
+                {
+                    "mode": s.mode,
+                    "arch": s.net.arch,
+                    "num_classes": s.net.num_classes,
+                    "state": s.net.state_dict(),
+                    "mean": np.asarray(s.mean).tolist(),
+                    "input_size": s.input_size,
+                    "context": s.context,
+                    "input_scale": s.input_scale,
+                }
+                for s in self.streams
+            ],
         }
         return atomic_torch_save(path, state)
 
@@ -131,7 +155,9 @@ class RCNNModel:
 
         p = Path(path)
         if not p.is_file():
-            raise InputError(f"model file {p} does not exist (written by `synthrgbd train` as <out>/model.pt)")
+            raise InputError(
+                f"model file {p} does not exist (written by `synthrgbd train` as <out>/model.pt)"
+            )
         st = torch.load(p, map_location="cpu", weights_only=False)
         if not isinstance(st, dict) or st.get("format") != "synthrgbd.rcnn/1":
             raise InputError(f"{p}: field 'format' is not 'synthrgbd.rcnn/1': not a synthrgbd detector")
@@ -140,14 +166,25 @@ class RCNNModel:
             net = build_network(s["arch"], s["num_classes"], weights="none")
             net.load_state_dict(s["state"])
             net.eval()
-            streams.append(Stream(s["mode"], net, np.asarray(s["mean"]), s["input_size"], s["context"],
-                                  s["input_scale"]))
+            streams.append(
+                Stream(s["mode"], net, np.asarray(s["mean"]), s["input_size"], s["context"], s["input_scale"])
+            )
         pc = dict(st["proposals"])
         for k in ("marker_quantiles", "component_jumps"):
             pc[k] = tuple(pc[k])
-        return cls(streams, st["layer"], st["feat_scale"], list(st["category_ids"]), np.asarray(st["W"]),
-                   np.asarray(st["b"]), ProposalConfig(**pc), st["seed"], st["nms_iou"], st["max_per_class"],
-                   st.get("meta", {}))
+        return cls(
+            streams,
+            st["layer"],
+            st["feat_scale"],
+            list(st["category_ids"]),
+            np.asarray(st["W"]),
+            np.asarray(st["b"]),
+            ProposalConfig(**pc),
+            st["seed"],
+            st["nms_iou"],
+            st["max_per_class"],
+            st.get("meta", {}),
+        )
 
     def score(self, frame, boxes: np.ndarray) -> np.ndarray:
         """(N, K) SVM scores of ``boxes`` in ``frame``."""
@@ -157,16 +194,28 @@ class RCNNModel:
         return feats @ self.W.T + self.b
 
 
-def detections_from_scores(image_id: int, boxes: np.ndarray, scores: np.ndarray, category_ids: list[int],
-                           nms_iou: float = 0.3, max_per_class: int = 100) -> list[dict]:
+def detections_from_scores(
+    image_id: int,
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    category_ids: list[int],
+    nms_iou: float = 0.3,
+    max_per_class: int = 100,
+) -> list[dict]:
     """Per-class NMS of scored boxes, as COCO results (``bbox`` = ``[x, y, w, h]``)."""
     out = []
     xywh = xyxy_to_xywh(boxes)
     for k, cid in enumerate(category_ids):
         keep = nms(boxes, scores[:, k], nms_iou)[:max_per_class]
         for j in keep:
-            out.append({"image_id": int(image_id), "category_id": int(cid),
-                        "bbox": [round(float(v), 2) for v in xywh[j]], "score": float(scores[j, k])})
+            out.append(
+                {
+                    "image_id": int(image_id),
+                    "category_id": int(cid),
+                    "bbox": [round(float(v), 2) for v in xywh[j]],
+                    "score": float(scores[j, k]),
+                }
+            )
     return out
 
 
@@ -177,8 +226,9 @@ def detect_frames(model: RCNNModel, frames, cache: ProposalCache, progress: bool
     dets = []
     for f in tqdm(frames, desc="detect", unit="img", disable=not progress):
         boxes = cache.get(f).astype(np.float64)
-        dets += detections_from_scores(f.image_id, boxes, model.score(f, boxes), model.category_ids,
-                                       model.nms_iou, model.max_per_class)
+        dets += detections_from_scores(
+            f.image_id, boxes, model.score(f, boxes), model.category_ids, model.nms_iou, model.max_per_class
+        )
     return dets
 
 
@@ -202,29 +252,40 @@ def train(cfg: TrainConfig) -> Path:
     synth = RGBDSet(cfg.synthetic) if cfg.synthetic else None
     frames = mix_frames(real, synth, cfg.ratio, cfg.seed)
     n_real = len(real.split("train"))
-    atomic_write_json(out / "train_frames.json", {"n_real": n_real, "n_synthetic": len(frames) - n_real,
-                                                  "ratio": cfg.ratio, "seed": cfg.seed,
-                                                  "frames": [f.key for f in frames]})
+    atomic_write_json(
+        out / "train_frames.json",
+        {
+            "n_real": n_real,
+            "n_synthetic": len(frames) - n_real,
+            "ratio": cfg.ratio,
+            "seed": cfg.seed,
+            "frames": [f.key for f in frames],
+        },
+    )
     log.info("training on %d real + %d synthetic frames", n_real, len(frames) - n_real)
 
     if cfg.classes:
         cats = [coco_category_id(c) for c in cfg.classes]
     else:
-        cats = sorted({int(v) for f in frames for v, crowd in zip(f.labels, f.crowd, strict=True) if not crowd})
+        cats = sorted(
+            {int(v) for f in frames for v, crowd in zip(f.labels, f.crowd, strict=True) if not crowd}
+        )
     if not cats:
         raise InputError(f"{cfg.real}: the training frames hold no ground-truth box")
     label_map = {c: k + 1 for k, c in enumerate(cats)}
 
-    cache = ProposalCache(Path(cfg.proposal_cache) if cfg.proposal_cache else out / "proposals", cfg.proposals,
-                          cfg.seed)
+    cache = ProposalCache(
+        Path(cfg.proposal_cache) if cfg.proposal_cache else out / "proposals", cfg.proposals, cfg.seed
+    )
     show = cfg.finetune.progress
     proposals = [cache.get(f) for f in tqdm(frames, desc="proposals", unit="img", disable=not show)]
 
     streams = []
     timings = {}
     for mode in cfg.modes:
-        res = finetune(frames, proposals, mode, label_map, cfg.finetune, out / mode, seed=cfg.seed,
-                       resume=cfg.resume)
+        res = finetune(
+            frames, proposals, mode, label_map, cfg.finetune, out / mode, seed=cfg.seed, resume=cfg.resume
+        )
         res.net.to("cpu")
         streams.append(Stream(mode, res.net, res.mean, res.input_size, res.context, res.input_scale))
         timings[f"finetune_{mode}_images_per_s"] = res.images_per_s
@@ -245,12 +306,20 @@ def train(cfg: TrainConfig) -> Path:
                 feats = frame_features(streams, f, f.boxes[keep], cfg.layer, scale)
                 for c in cats:
                     positives[c].append(feats[f.labels[keep] == c])
-        positives = {c: np.concatenate(v) if v else np.zeros((0, 1), np.float32) for c, v in positives.items()}
+        positives = {
+            c: np.concatenate(v) if v else np.zeros((0, 1), np.float32) for c, v in positives.items()
+        }
 
         def images():
             for f, p in zip(svm_frames, proposals[: len(svm_frames)], strict=True):
                 p = p.astype(np.float64)
-                yield f.key, frame_features(streams, f, p, cfg.layer, scale), p, f.boxes[~f.crowd], f.labels[~f.crowd]
+                yield (
+                    f.key,
+                    frame_features(streams, f, p, cfg.layer, scale),
+                    p,
+                    f.boxes[~f.crowd],
+                    f.labels[~f.crowd],
+                )
 
         bar = tqdm(total=len(svm_frames), desc="svm", unit="img", disable=not show)
         svms = train_svms(cats, positives, images(), cfg.svm, progress=lambda: bar.update())
@@ -261,10 +330,35 @@ def train(cfg: TrainConfig) -> Path:
     cats = [c for c in cats if c in svms]
     W = np.stack([svms[c].w for c in cats])
     b = np.array([svms[c].b for c in cats])
-    atomic_write_json(out / "svm.json", {str(c): {"name": DETECTION_CLASSES[c - 1], "n_pos": svms[c].n_pos,
-                                                  "n_neg": svms[c].n_neg, "retrains": svms[c].retrains,
-                                                  "seconds": svms[c].seconds} for c in cats})
-    model = RCNNModel(streams, cfg.layer, scale, cats, W, b, cfg.proposals, cfg.seed, cfg.nms_iou, cfg.max_per_class,
-                      meta={"timings": timings, "n_real": n_real, "n_synthetic": len(frames) - n_real,
-                            "modes": list(cfg.modes)})
+    atomic_write_json(
+        out / "svm.json",
+        {
+            str(c): {
+                "name": DETECTION_CLASSES[c - 1],
+                "n_pos": svms[c].n_pos,
+                "n_neg": svms[c].n_neg,
+                "retrains": svms[c].retrains,
+                "seconds": svms[c].seconds,
+            }
+            for c in cats
+        },
+    )
+    model = RCNNModel(
+        streams,
+        cfg.layer,
+        scale,
+        cats,
+        W,
+        b,
+        cfg.proposals,
+        cfg.seed,
+        cfg.nms_iou,
+        cfg.max_per_class,
+        meta={
+            "timings": timings,
+            "n_real": n_real,
+            "n_synthetic": len(frames) - n_real,
+            "modes": list(cfg.modes),
+        },
+    )
     return model.save(out / "model.pt")

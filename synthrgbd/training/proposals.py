@@ -108,7 +108,9 @@ def _component_boxes(free: np.ndarray, min_area: int) -> np.ndarray:
     return boxes[np.argsort(-st[:, cv2.CC_STAT_AREA], kind="stable")] if len(boxes) else boxes.reshape(0, 4)
 
 
-def superpixels(img: np.ndarray, depth: np.ndarray | None, quantile: float, cfg: ProposalConfig) -> np.ndarray:
+def superpixels(
+    img: np.ndarray, depth: np.ndarray | None, quantile: float, cfg: ProposalConfig
+) -> np.ndarray:
     """Watershed superpixels: (H, W) int32 labels 0..R-1."""
     import cv2
 
@@ -167,8 +169,13 @@ def hierarchical_grouping(labels: np.ndarray, img: np.ndarray) -> np.ndarray:
     C = img.shape[2]
     size = np.bincount(labels.ravel(), minlength=R).astype(np.float64)
     q = np.minimum(img.astype(np.int64) * BINS // 256, BINS - 1)
-    hist = np.concatenate([np.bincount((labels * BINS + q[..., c]).ravel(), minlength=R * BINS).reshape(R, BINS)
-                           for c in range(C)], axis=1).astype(np.float64)
+    hist = np.concatenate(
+        [
+            np.bincount((labels * BINS + q[..., c]).ravel(), minlength=R * BINS).reshape(R, BINS)
+            for c in range(C)
+        ],
+        axis=1,
+    ).astype(np.float64)
     hist /= np.maximum(hist.sum(1, keepdims=True), 1)
     sl = ndimage.find_objects(labels + 1)
     bb = np.array([[s[1].start, s[0].start, s[1].stop, s[0].stop] for s in sl], dtype=np.float64)
@@ -206,7 +213,9 @@ def hierarchical_grouping(labels: np.ndarray, img: np.ndarray) -> np.ndarray:
         nxt += 1
         sizes[k] = sizes[i] + sizes[j]
         hists[k] = (hists[i] * sizes[i] + hists[j] * sizes[j]) / sizes[k]
-        boxes[k] = np.concatenate([np.minimum(boxes[i, :2], boxes[j, :2]), np.maximum(boxes[i, 2:], boxes[j, 2:])])
+        boxes[k] = np.concatenate(
+            [np.minimum(boxes[i, :2], boxes[j, :2]), np.maximum(boxes[i, 2:], boxes[j, 2:])]
+        )
         nb = (neigh.pop(i) | neigh.pop(j)) - {i, j}
         for key in [key for key in S if i in key or j in key]:
             del S[key]
@@ -219,8 +228,14 @@ def hierarchical_grouping(labels: np.ndarray, img: np.ndarray) -> np.ndarray:
     return boxes[np.array(order[::-1], dtype=np.int64)]
 
 
-def propose(hha: np.ndarray, depth: np.ndarray | None = None, rgb: np.ndarray | None = None, *,
-            rng: np.random.Generator, config: ProposalConfig | None = None) -> np.ndarray:
+def propose(
+    hha: np.ndarray,
+    depth: np.ndarray | None = None,
+    rgb: np.ndarray | None = None,
+    *,
+    rng: np.random.Generator,
+    config: ProposalConfig | None = None,
+) -> np.ndarray:
     """Region proposals for one RGB-D image.
 
     Parameters
@@ -318,9 +333,12 @@ def _stable_hash(text: str) -> int:
     return int(hashlib.sha1(text.encode()).hexdigest()[:8], 16)
 
 
-def proposal_recall(gt_boxes: Sequence[np.ndarray], proposals: Sequence[np.ndarray],
-                    counts: Sequence[int] = (10, 20, 50, 100, 200, 500, 1000, 2000),
-                    thresholds: Sequence[float] = (0.5, 0.7)) -> dict:
+def proposal_recall(
+    gt_boxes: Sequence[np.ndarray],
+    proposals: Sequence[np.ndarray],
+    counts: Sequence[int] = (10, 20, 50, 100, 200, 500, 1000, 2000),
+    thresholds: Sequence[float] = (0.5, 0.7),
+) -> dict:
     """Fraction of ground-truth boxes covered by one of the first ``n`` proposals.
 
     Parameters
@@ -338,7 +356,9 @@ def proposal_recall(gt_boxes: Sequence[np.ndarray], proposals: Sequence[np.ndarr
         ``{"counts": [...], "recall": {"0.5": [...], "0.7": [...]}, "n_gt", "mean_proposals"}``.
     """
     if len(gt_boxes) != len(proposals):
-        raise InputError(f"proposal_recall: {len(gt_boxes)} images of ground truth, {len(proposals)} of proposals")
+        raise InputError(
+            f"proposal_recall: {len(gt_boxes)} images of ground truth, {len(proposals)} of proposals"
+        )
     # best-IoU rank: for each gt box, the first proposal rank reaching each threshold
     first_hit = {t: [] for t in thresholds}
     for g, p in zip(gt_boxes, proposals, strict=True):
@@ -353,8 +373,12 @@ def proposal_recall(gt_boxes: Sequence[np.ndarray], proposals: Sequence[np.ndarr
     for t in thresholds:
         fh = np.concatenate(first_hit[t]) if first_hit[t] else np.zeros(0, np.int64)
         recall[f"{t:g}"] = [float((fh < n).mean()) if n_gt else float("nan") for n in counts]
-    return {"counts": list(map(int, counts)), "recall": recall, "n_gt": n_gt,
-            "mean_proposals": float(np.mean([len(p) for p in proposals])) if len(proposals) else 0.0}
+    return {
+        "counts": list(map(int, counts)),
+        "recall": recall,
+        "n_gt": n_gt,
+        "mean_proposals": float(np.mean([len(p) for p in proposals])) if len(proposals) else 0.0,
+    }
 
 
 def plot_recall(result: dict, path: str | Path, title: str = "proposal recall") -> Path:

@@ -53,8 +53,16 @@ def fit_linear_svm(pos: np.ndarray, neg: np.ndarray, cfg: SVMConfig) -> tuple[np
         return np.zeros(pos.shape[1], np.float32), 1.0
     X = np.concatenate([pos, neg]).astype(np.float64)
     y = np.concatenate([np.ones(len(pos)), -np.ones(len(neg))])
-    svc = LinearSVC(C=cfg.C, loss="hinge", dual=True, fit_intercept=True, intercept_scaling=cfg.bias,
-                    class_weight={1: cfg.pos_weight, -1: 1.0}, max_iter=cfg.max_iter, tol=1e-4)
+    svc = LinearSVC(
+        C=cfg.C,
+        loss="hinge",
+        dual=True,
+        fit_intercept=True,
+        intercept_scaling=cfg.bias,
+        class_weight={1: cfg.pos_weight, -1: 1.0},
+        max_iter=cfg.max_iter,
+        tol=1e-4,
+    )
     import warnings
 
     from sklearn.exceptions import ConvergenceWarning
@@ -72,9 +80,13 @@ class _Cache:
     new_since_retrain: int = 0
 
 
-def train_svms(category_ids: list[int], positives: dict[int, np.ndarray],
-               images: Iterable[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
-               cfg: SVMConfig | None = None, progress: Callable | None = None) -> dict[int, ClassSVM]:
+def train_svms(
+    category_ids: list[int],
+    positives: dict[int, np.ndarray],
+    images: Iterable[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    cfg: SVMConfig | None = None,
+    progress: Callable | None = None,
+) -> dict[int, ClassSVM]:
     """Train one SVM per class with hard-negative mining (one pass over the images, as R-CNN).
 
     Parameters
@@ -108,7 +120,9 @@ def train_svms(category_ids: list[int], positives: dict[int, np.ndarray],
     dim = next((p.shape[1] for p in positives.values() if len(p)), None)
     if dim is None:
         raise InputError("train_svms: no class has a positive example")
-    models = {c: ClassSVM(c, np.zeros(dim, np.float32), 0.0, n_pos=len(positives.get(c, ()))) for c in category_ids}
+    models = {
+        c: ClassSVM(c, np.zeros(dim, np.float32), 0.0, n_pos=len(positives.get(c, ()))) for c in category_ids
+    }
     caches = {c: _Cache() for c in category_ids}
 
     def retrain(c: int) -> None:

@@ -62,8 +62,14 @@ def channel_mean(store: ImageStore, frames: Sequence, max_frames: int = 500, rng
     return acc / max(len(idx), 1)
 
 
-def warp_windows(image: np.ndarray, boxes: np.ndarray, size: int, context: int = 16,
-                 mean: np.ndarray | None = None, flip: np.ndarray | None = None) -> np.ndarray:
+def warp_windows(
+    image: np.ndarray,
+    boxes: np.ndarray,
+    size: int,
+    context: int = 16,
+    mean: np.ndarray | None = None,
+    flip: np.ndarray | None = None,
+) -> np.ndarray:
     """Warp each box of ``image`` to ``size x size`` with ``context`` pixels of context, R-CNN style.
 
     The box is enlarged about its centre by ``size / (size - 2 context)`` in each direction so that,
@@ -106,10 +112,20 @@ def warp_windows(image: np.ndarray, boxes: np.ndarray, size: int, context: int =
     for k in range(len(boxes)):
         # output pixel centre u + 0.5 maps to e0 + (u + 0.5) * step in edge coordinates;
         # cv2 puts pixel centres at integers, hence the - 0.5
-        M = np.array([[step[k, 0], 0.0, e0[k, 0] + 0.5 * step[k, 0] - 0.5],
-                      [0.0, step[k, 1], e0[k, 1] + 0.5 * step[k, 1] - 0.5]])
-        out[k] = cv2.warpAffine(img, M, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=border)
+        M = np.array(
+            [
+                [step[k, 0], 0.0, e0[k, 0] + 0.5 * step[k, 0] - 0.5],
+                [0.0, step[k, 1], e0[k, 1] + 0.5 * step[k, 1] - 0.5],
+            ]
+        )
+        out[k] = cv2.warpAffine(
+            img,
+            M,
+            (size, size),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=border,
+        )
     out -= mean.astype(np.float32)
     if flip is not None:
         f = np.asarray(flip, bool)
@@ -135,8 +151,14 @@ class WindowPool:
         return np.nonzero(self.labels == 0)[0]
 
 
-def label_windows(gt_boxes: np.ndarray, gt_labels: np.ndarray, proposals: np.ndarray,
-                  fg_iou: float = 0.5, bg_iou: float = 0.5, label_map: dict | None = None):
+def label_windows(
+    gt_boxes: np.ndarray,
+    gt_labels: np.ndarray,
+    proposals: np.ndarray,
+    fg_iou: float = 0.5,
+    bg_iou: float = 0.5,
+    label_map: dict | None = None,
+):
     """Labels of the ground-truth boxes plus proposals of one image.
 
     A window is foreground with the class of the box it overlaps most when its IoU >= ``fg_iou``,
@@ -165,8 +187,13 @@ def label_windows(gt_boxes: np.ndarray, gt_labels: np.ndarray, proposals: np.nda
     return boxes[keep], lab[keep].astype(np.int64), ov[keep]
 
 
-def build_window_pool(frames: Sequence, proposals: Sequence[np.ndarray], label_map: dict,
-                      fg_iou: float = 0.5, bg_iou: float = 0.5) -> WindowPool:
+def build_window_pool(
+    frames: Sequence,
+    proposals: Sequence[np.ndarray],
+    label_map: dict,
+    fg_iou: float = 0.5,
+    bg_iou: float = 0.5,
+) -> WindowPool:
     """The finetuning windows of all frames (ground truth + proposals)."""
     fi, bx, lb, ov = [], [], [], []
     for k, (f, p) in enumerate(zip(frames, proposals, strict=True)):

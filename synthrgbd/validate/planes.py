@@ -9,8 +9,9 @@ levels are uniform in disparity, hence in ``q``, so residuals in ``q`` treat all
 Robustness: iteratively reweighted least squares with Tukey's biweight, started from the tile's
 median (a flat plane), so that a tile that straddles two surfaces converges to its majority surface
 instead of a compromise between both. The scale is each tile's MAD, floored by the image's typical
-scale (so that quantized flat tiles keep their neighbouring levels as inliers). The pixels that the first plane rejects are fitted again,
-which gives up to two planes per tile (a tile across a depth edge).
+scale (so that quantized flat tiles keep their neighbouring levels as inliers). The pixels that the
+first plane rejects are fitted again, which gives up to two planes per tile (a tile across a depth
+edge).
 """
 
 from __future__ import annotations
@@ -100,7 +101,8 @@ def _masked_quantile(x: np.ndarray, mask: np.ndarray, qtl: float = 0.5) -> np.nd
 
     Sorting with masked entries set to +inf is several times faster than ``np.nanquantile``.
     """
-    y = np.sort(np.where(mask, x, np.inf), axis=-1)
+    # float32 halves the sort time; the quantiles only set scales and starting points.
+    y = np.sort(np.where(mask, x, np.inf).astype(np.float32), axis=-1).astype(np.float64)
     cnt = mask.sum(-1)
     top = x.shape[-1] - 1
     lo = np.clip(np.floor(qtl * (cnt - 1)).astype(np.int64), 0, top)
@@ -121,7 +123,7 @@ def trimmed_sigma(r: np.ndarray, mask: np.ndarray, keep: float = TRIM_KEEP) -> n
     Unlike the MAD it does not collapse to 0 on quantized data, where more than half of a tile's
     residuals can sit exactly on one depth level; trimming the largest 10% keeps it robust.
     """
-    a = np.sort(np.where(mask, np.abs(r), np.inf), axis=-1)
+    a = np.sort(np.where(mask, np.abs(r), np.inf).astype(np.float32), axis=-1).astype(np.float64)
     cnt = mask.sum(-1)
     k = np.maximum(np.floor(keep * cnt).astype(np.int64), 1)
     cs = np.cumsum(np.where(np.isfinite(a), a * a, 0.0), axis=-1)
@@ -148,10 +150,11 @@ def _irls(q: np.ndarray, valid: np.ndarray, X: np.ndarray, iters: int, min_point
     w = valid.astype(np.float64)
     # Products of the design columns: A = w @ XX gives every tile's normal matrix with one BLAS call.
     XX = (X[:, :, None] * X[:, None, :]).reshape(len(X), 9)
+    XT = np.ascontiguousarray(X.T)  # a contiguous (3, P) operand makes coef @ X.T a fast BLAS call
     qv = np.where(valid, q, 0.0)
     floor = 0.0
     for it in range(iters):
-        r = q - np.nan_to_num(coef) @ X.T
+        r = q - np.dot(np.nan_to_num(coef), XT)
         absr = np.abs(r)
         scale = _MAD_TO_SIGMA * _nanmedian_masked(absr, w > 0)
         if it == 1 and ok.any():
@@ -166,7 +169,10 @@ def _irls(q: np.ndarray, valid: np.ndarray, X: np.ndarray, iters: int, min_point
         scale = np.maximum(np.nan_to_num(scale, nan=0.0),
                            np.maximum(floor, 1e-9 * np.abs(np.nan_to_num(coef[:, 0])) + 1e-12))
         x = absr / (_TUKEY_C * scale[:, None])
-        w = np.where(valid & (x < 1.0), (1.0 - x**2) ** 2, 0.0)
+        w = 1.0 - x * x
+        np.maximum(w, 0.0, out=w)
+        w *= w
+        w[~valid] = 0.0
         A = (w @ XX).reshape(n, 3, 3)
         bvec = (w * qv) @ X
         good = ok & ((w > 0).sum(-1) >= min_points)
@@ -240,7 +246,7 @@ def fit_tile_planes(
     support = np.stack([i.sum(-1) for i in inliers], axis=1).reshape(ty, tx, 2)
 
     zt = _to_tiles(depth, tile, 0.0).reshape(-1, p)
-    pred0 = np.nan_to_num(coef0) @ X.T
+    pred0 = np.dot(np.nan_to_num(coef0), np.ascontiguousarray(X.T))
     with np.errstate(divide="ignore", invalid="ignore"):
         rz = np.where(inl0 & (pred0 > 0), zt - 1.0 / pred0, np.nan)
     fit0 = np.isfinite(coef0[:, 0])

@@ -12,6 +12,11 @@ from .sunrgbd import CLASS_MAP as SUNRGBD_CLASS_MAP
 from .sunrgbd import import_sunrgbd, scene_from_text
 
 __all__ = [
-    "SUNRGBD_CLASS_MAP", "ImportReport", "import_nyucad", "import_nyud2", "import_sunrgbd", "scene_from_nyucad",
+    "SUNRGBD_CLASS_MAP",
+    "ImportReport",
+    "import_nyucad",
+    "import_nyud2",
+    "import_sunrgbd",
+    "scene_from_nyucad",
     "scene_from_text",
 ]

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ...classes import DETECTION_CLASSES, NYU40_CLASSES
+from ...classes import DETECTION_CLASSES, NYU40_CLASSES, canonical_name
 from ...errors import InputError
 
 REPORT_NAME = "import_report.json"
@@ -121,6 +121,16 @@ def class_from_894(name: str, nyu894: dict[str, int] | None) -> str | None:
     return None
 
 
+def exact_class(name: str) -> str | None:
+    """``synthrgbd.classes.canonical_name`` of a raw name, except that a detection category is only
+    accepted under its own name: the aliases there (``stool`` -> chair, ``coffee table`` -> table) would
+    put objects into categories that the NYUD2 894 -> 40 mapping and the paper do not."""
+    canon = canonical_name(name)
+    if canon in DETECTION_CLASSES and canon.replace("-", " ") != str(name).strip().lower().replace("_", " "):
+        return None
+    return canon
+
+
 _ID_BAD = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
@@ -144,6 +154,15 @@ def fail(file: str | os.PathLike | None, field_: str, expected: str) -> InputErr
     """An :class:`InputError` whose message names the file, the field and what was expected."""
     where = "<input>" if file is None else str(file)
     return InputError(f"{where}: {field_}: {expected}")
+
+
+def item_error(item: str, exc: Exception) -> InputError:
+    """An error met while converting one item of a batch, as an :class:`InputError` for the report.
+    Errors that are not :class:`InputError` (a degenerate polygon, an unreadable HDF5 chunk) name
+    their type."""
+    if isinstance(exc, InputError):
+        return exc
+    return InputError(f"{item}: {type(exc).__name__}: {exc}")
 
 
 # --- MATLAB v5 files (scipy) -------------------------------------------------------------------

@@ -27,15 +27,15 @@ import numpy as np
 import trimesh
 
 from ...camera import Camera, Intrinsics
-from ...classes import canonical_name
-from ...errors import InputError
 from ..io import save_scene
 from ..model import MeshShape, Room, Scene, SceneObject
 from ._common import (
     ImportReport,
     as_list,
     class_from_894,
+    exact_class,
     fail,
+    item_error,
     load_mat_v5,
     mfield,
     mnumeric,
@@ -68,7 +68,7 @@ def nyucad_class(label: str, nyu894: dict[str, int] | None = None) -> tuple[str,
     via = class_from_894(label, nyu894)
     if via is not None:
         return via, True
-    canon = canonical_name(label)
+    canon = exact_class(label)
     return (canon, True) if canon is not None else (FALLBACK_CLASS, False)
 
 
@@ -266,6 +266,9 @@ def import_nyucad(
     source : path-like
         A ``.mat`` file or a folder of them (e.g. ``NYUCAD_3D/mat``).
     out_dir : path-like
+    mapping : path-like, optional
+        NYUD2 ``classMapping40.mat``: maps every 894-list label to its NYU-40 class (without it,
+        labels that are not synthrgbd class names fall back to ``otherprop``).
     limit : int, optional
     show_progress : bool
 
@@ -284,13 +287,18 @@ def import_nyucad(
     else:
         raise fail(source, "$", "not found: expected an NYUCAD .mat file or a folder of them")
     files = files[:limit]
+    nyu894 = None
+    if mapping is not None:
+        from .nyud2 import read_class_mapping
+
+        nyu894 = read_class_mapping(mapping)
     report = ImportReport("nyucad", str(source), str(out))
     out.mkdir(parents=True, exist_ok=True)
     for f in progress(files, len(files), "nyucad", show_progress):
         try:
             scene = scene_from_nyucad(f, report=report, nyu894=nyu894)
-        except InputError as exc:
-            report.skip(str(f), str(exc))
+        except (ValueError, OSError) as exc:  # InputError is a ValueError
+            report.skip(str(f), str(item_error(str(f), exc)))
             continue
         path = save_scene(scene, out / f"{scene.id}.json")
         report.converted.append(

@@ -41,6 +41,7 @@ from ._common import (
     fail,
     h5_cell_strings,
     is_hdf5,
+    item_error,
     load_mat_v5,
     mnumeric,
     mstring,
@@ -55,6 +56,7 @@ SPLITS = ("train", "test", "all")
 GUPTA_CROP = (40, 45, 560, 425)  # x0, y0, width, height (0-based)
 
 _FIELDS = ("images", "depths", "rawDepths", "labels", "instances")
+
 
 def read_splits(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """``{"train": ..., "test": ...}`` 1-based labeled-image indices from the official ``splits.mat``."""
@@ -231,15 +233,20 @@ def instance_table(labels: np.ndarray, instances: np.ndarray) -> tuple[np.ndarra
     number_of : (M,) int64
         The instance number within its label.
     """
-    valid = labels > 0
-    key = labels.astype(np.int64) * 65536 + instances.astype(np.int64)
-    uniq, inv = np.unique(key[valid], return_inverse=True)
-    imap = np.zeros(labels.shape, dtype=np.int32)
-    imap[valid] = inv.astype(np.int32) + 1
+    labels = np.asarray(labels, dtype=np.int64)
+    instances = np.asarray(instances, dtype=np.int64)
+    base = int(instances.max(initial=0)) + 1
+    # dense (label, number) keys: a bincount finds the pairs in one pass, in unique(..., 'rows') order
+    key = np.where(labels > 0, labels * base + instances, 0)
+    present = np.bincount(key.ravel(), minlength=int(labels.max(initial=0) + 1) * base) > 0
+    present[0] = False
+    uniq = np.flatnonzero(present)
+    lut = np.zeros(len(present), dtype=np.int32)
+    lut[uniq] = np.arange(1, len(uniq) + 1, dtype=np.int32)
+    imap = lut[key]
     # an instance is one (label, number) pair, so its pixels all carry its label: that label is the
     # majority label the paper's rule asks for
-    label_of = (uniq // 65536).astype(np.int64)
-    return imap, label_of, (uniq % 65536).astype(np.int64)
+    return imap, (uniq // base).astype(np.int64), (uniq % base).astype(np.int64)
 
 
 def coco_annotations(instance_map: np.ndarray, infos: list[InstanceInfo]) -> list[dict]:
@@ -436,8 +443,8 @@ def import_nyud2(
                 fr = ds.frame(idx)
                 fsplit = split_of.get(idx, "train")
                 files, meta, anns = frame_files(fr, ds.names, map40, K, fsplit, crop, str(ds.path))
-            except InputError as exc:
-                report.skip(item, str(exc))
+            except (ValueError, OSError) as exc:  # InputError is a ValueError
+                report.skip(item, str(item_error(item, exc)))
                 continue
             name = meta["frame"]
             _write_frame_dir(frames_dir, name, files)

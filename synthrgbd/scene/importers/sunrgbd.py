@@ -30,7 +30,6 @@ from pathlib import Path
 import numpy as np
 
 from ...camera import Camera, Intrinsics
-from ...classes import canonical_name
 from ...errors import InputError
 from ..geometry import triangulate_polygon
 from ..io import save_scene
@@ -39,7 +38,9 @@ from ._common import (
     ImportReport,
     as_list,
     class_from_894,
+    exact_class,
     fail,
+    item_error,
     load_mat_v5,
     mfield,
     mnumeric,
@@ -268,7 +269,7 @@ def map_class(name: str, nyu894: dict[str, int] | None = None) -> tuple[str, boo
     via = class_from_894(key, nyu894)
     if via is not None:
         return via, True
-    canon = canonical_name(key)
+    canon = exact_class(key)
     if canon is not None:
         return canon, True
     return FALLBACK_CLASS, False
@@ -452,8 +453,11 @@ def scene_from_boxes(
         floor_polygon = _ccw(layout[:2, :n].T)
         try:
             triangulate_polygon(floor_polygon)
-        except ValueError:
-            floor_polygon = _hull(layout[:2, :n].T)
+        except ValueError:  # not simple: the hull is the room those corners bound
+            try:
+                floor_polygon = _hull(layout[:2, :n].T)
+            except Exception:  # qhull: collinear or repeated corners
+                raise fail(source, "gtCorner3D", "expected floor corners that span an area") from None
         if ceil_z - floor_z <= 0.1:
             raise fail(
                 source,
@@ -752,8 +756,8 @@ def iter_meta_mat(
                 nyu894=nyu894,
             )
             yield where, scene
-        except InputError as exc:
-            yield where, exc
+        except (ValueError, OSError) as exc:  # InputError is a ValueError
+            yield where, item_error(f"{path}: {where}", exc)
 
 
 # --- batch ----------------------------------------------------------------------------------------
@@ -816,8 +820,8 @@ def import_sunrgbd(
                             source, stem, labels=labels, image_size=image_size, report=report, nyu894=nyu894
                         ),
                     )
-                except InputError as exc:
-                    yield str(lab), exc
+                except (ValueError, OSError) as exc:  # InputError is a ValueError
+                    yield str(lab), item_error(str(lab), exc)
 
         total = len(items)
         gen = scenes()

@@ -1,0 +1,141 @@
+"""Sensor-model speed: ms per 640x480 frame for every preset and component, on one thread.
+
+    .venv/bin/python bench/bench_sensor.py [--repeats 15] [--no-reference]
+
+Prints the median (and min) over ``--repeats`` runs after one warm-up (which fills the dot-pattern
+caches), the ratio to the issue's targets (gupta2014 <= 10 ms, handa2014 <= 60 ms), and, side by side,
+a direct loop transcription of simkinect's ``filterDisp`` (the per-window Python loop that makes the
+original take about a second per frame) against the vectorised dot-window filter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from synthrgbd.camera import Camera, Intrinsics, pose_from_angles  # noqa: E402
+from synthrgbd.renderers import make_renderer  # noqa: E402
+from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, load_scene, yaw_matrix  # noqa: E402
+from synthrgbd.sensor import get_model, list_components, list_presets  # noqa: E402
+from synthrgbd.sensor import components as C  # noqa: E402
+
+TARGETS_MS = {"gupta2014": 10.0, "handa2014": 60.0}
+
+
+def frame_for_bench():
+    path = REPO / "scenes" / "living_room.json"
+    if path.exists():
+        scene = load_scene(path)
+        cam = scene.cameras[0]
+        label = f"scenes/{path.name} camera 0"
+    else:
+        scene = Scene("b", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6),
+                      [SceneObject("b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]),
+                                                       yaw_matrix(20), 20.0))])
+        cam = Camera(Intrinsics(), pose_from_angles([0.5, 0.5, 1.4], 35, -20, 0))
+        label = "a bed in a room (built in code)"
+    return make_renderer("raycast").render(scene, cam), label
+
+
+def time_model(model, frame, repeats: int) -> tuple[float, float]:
+    kw = dict(camera=frame.camera.intrinsics, normals=frame.normals)
+    model.apply(frame.depth, rng=np.random.default_rng(0), **kw)  # warm-up: caches
+    ts = []
+    for i in range(repeats):
+        t = time.perf_counter()
+        model.apply(frame.depth, rng=np.random.default_rng(i), **kw)
+        ts.append(time.perf_counter() - t)
+    return 1000 * float(np.median(ts)), 1000 * float(np.min(ts))
+
+
+def simkinect_loop(disp: np.ndarray, pat: np.ndarray) -> np.ndarray:
+    """simkinect's filterDisp as written there (loops over windows), binary dots, 0 = invalid."""
+    invalid = 99999999.9
+    disp = np.where(disp > 0, disp, invalid)
+    yy, xx = np.mgrid[0:9, 0:9] - 4
+    r2 = (xx ** 2 + yy ** 2).astype(float)
+    vals = r2 * 1.2 ** 2
+    vals[vals == 0] = 1
+    weights = 1 / vals
+    fill = 1 / (1 + r2)
+    fill[r2 > 9] = -1.0
+    H, W = disp.shape
+    out = np.full((H, W), invalid)
+    interp = np.zeros((H, W))
+    p = pat.astype(float)
+    for r in range(H - 9):
+        for c in range(W - 9):
+            if p[r + 4, c + 4] > 0:
+                win = disp[r:r + 9, c:c + 9]
+                dots = p[r:r + 9, c:c + 9]
+                n_thresh = dots.sum()
+                if dots[win < invalid].sum() > n_thresh / 1.2:
+                    mean = win[win < invalid].mean()
+                    cur = np.where(win < invalid, dots, 0) * ((np.abs(win - mean) * weights) < 0.1)
+                    if cur.sum() > n_thresh / 1.2 and win[4, 4] < invalid:
+                        out[r + 4, c + 4] = win[4, 4]
+                        iw = interp[r:r + 9, c:c + 9]
+                        dw = out[r:r + 9, c:c + 9]
+                        sub = iw < fill
+                        iw[sub] = fill[sub]
+                        dw[sub] = out[r + 4, c + 4]
+    return np.where(out < invalid, out, 0.0)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=15, help="timed runs per model")
+    ap.add_argument("--no-reference", action="store_true", help="skip the simkinect loop reference")
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    frame, label = frame_for_bench()
+    H, W = frame.depth.shape
+    print(f"frame: {label}, {W}x{H}; one thread (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
+          f"cv2 threads {cv2.getNumThreads()}); median (min) of {args.repeats} runs")
+    print("presets:")
+    results = {}
+    for name in list_presets():
+        med, mn = time_model(get_model(name), frame, args.repeats)
+        results[name] = med
+        extra = ""
+        if name in TARGETS_MS:
+            extra = f"   target <= {TARGETS_MS[name]:.0f} ms: ratio {med / TARGETS_MS[name]:.2f}"
+        print(f"  {name:24s} {med:7.1f} ms ({mn:.1f}){extra}")
+    print("components alone:")
+    for name in list_components():
+        med, mn = time_model(get_model(name), frame, args.repeats)
+        print(f"  {name:24s} {med:7.1f} ms ({mn:.1f})")
+    if not args.no_reference:
+        f = C.DotWindowFilter()
+        d = f.focal_baseline / np.where(frame.depth > 0, frame.depth, np.inf)
+        d = (np.rint(d * 8) / 8).astype(np.float32)
+        pat = C.dot_pattern((H, W), f.dot_spacing, f.dot_seed)
+        t = time.perf_counter()
+        ref = simkinect_loop(d.astype(np.float64), pat)
+        t_loop = time.perf_counter() - t
+        f.filter_disparity(d)
+        ts = []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            got = f.filter_disparity(d)
+            ts.append(time.perf_counter() - t)
+        t_vec = float(np.median(ts))
+        same = float(np.mean(np.isclose(got, ref, rtol=1e-6, atol=1e-6)))
+        print(f"dot-window filter, {W}x{H}: simkinect-style loop {1000 * t_loop:.0f} ms (one run), vectorised "
+              f"{1000 * t_vec:.1f} ms: {t_loop / t_vec:.0f}x faster; identical on {100 * same:.3f}% of pixels")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,47 @@
+"""``synthrgbd detect``: run a trained RGB-D R-CNN on a set's frames, COCO results out."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "detect"
+HELP = "score every proposal with a trained detector, per-class NMS at IoU 0.3, write COCO results JSON"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--model", required=True, help="model.pt written by `synthrgbd train`")
+    parser.add_argument("--set", required=True, help="the set folder to detect on")
+    parser.add_argument("--split", default="test", help="split to run on (train, val, test or all)")
+    parser.add_argument(
+        "--split-file", default=None, help="JSON {train|val|test: [frame names]} overriding splits"
+    )
+    parser.add_argument("--out", required=True, help="detections file to write (COCO results JSON)")
+    parser.add_argument("--cache", default=None, help="proposal cache folder (default: beside --out)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import torch
+
+    from ..datasets import RGBDSet
+    from ..errors import InputError
+    from ..training._io import atomic_write_json
+    from ..training.pipeline import RCNNModel, detect_frames
+    from ..training.proposals import ProposalCache
+
+    model = RCNNModel.load(args.model)
+    s = RGBDSet(args.set, args.split_file)
+    frames = s.frames if args.split == "all" else s.split(args.split)
+    if not frames:
+        raise InputError(f"{s.root}: no frame in split {args.split!r}")
+    out = Path(args.out)
+    cache = ProposalCache(
+        Path(args.cache) if args.cache else out.parent / "proposals", model.proposals, model.seed
+    )
+    with torch.no_grad():
+        dets = detect_frames(model, frames, cache, progress=not args.no_progress)
+    atomic_write_json(out, dets)
+    print(f"wrote {len(dets)} detections on {len(frames)} images to {out}")
+    return 0

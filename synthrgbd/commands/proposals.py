@@ -1,0 +1,59 @@
+"""``synthrgbd proposals``: compute and cache region proposals; recall at IoU 0.5 / 0.7 with a plot."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "proposals"
+HELP = "RGB-D region proposals for every image of a set (cached), recall vs number of proposals + plot"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--set", required=True, help="the set folder")
+    parser.add_argument("--split", default="all", help="split to process (train, val, test or all)")
+    parser.add_argument("--cache", default=None, help="proposal cache folder (default: <out>/proposals)")
+    parser.add_argument("--out", required=True, help="folder for recall.json and recall.png")
+    parser.add_argument("--max", type=int, default=2000, help="proposals per image at most")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the selective-search ranking")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from ..datasets import RGBDSet
+    from ..errors import InputError
+    from ..training.proposals import ProposalCache, ProposalConfig, proposal_recall, write_recall
+
+    if args.max < 1:
+        raise InputError(f"--max must be >= 1, got {args.max}")
+    s = RGBDSet(args.set)
+    frames = s.frames if args.split == "all" else s.split(args.split)
+    if not frames:
+        raise InputError(f"{s.root}: no frame in split {args.split!r}")
+    out = Path(args.out)
+    cache = ProposalCache(
+        Path(args.cache) if args.cache else out / "proposals",
+        ProposalConfig(max_proposals=args.max),
+        args.seed,
+    )
+    t0 = time.perf_counter()
+    props = [cache.get(f) for f in tqdm(frames, desc="proposals", unit="img", disable=args.no_progress)]
+    dt = time.perf_counter() - t0
+    counts = [n for n in (10, 20, 50, 100, 200, 500, 1000, 2000) if n <= args.max] or [args.max]
+    res = proposal_recall([f.boxes[~f.crowd] for f in frames], props, counts=counts)
+    res["seconds_per_image"] = dt / len(frames)
+    write_recall(res, out)
+    print(
+        f"{len(frames)} images, {res['mean_proposals']:.0f} proposals per image on average, "
+        f"{res['n_gt']} ground-truth boxes"
+    )
+    print("| proposals | " + " | ".join(str(c) for c in res["counts"]) + " |")
+    print("|---|" + "---:|" * len(res["counts"]))
+    for t, r in res["recall"].items():
+        print(f"| recall @ IoU {t} | " + " | ".join(f"{v:.3f}" for v in r) + " |")
+    print(f"wrote {out / 'recall.json'} and {out / 'recall.png'}")
+    return 0

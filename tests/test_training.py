@@ -1,0 +1,213 @@
+"""Units of the training stack: window warps, labels and batches, networks and finetuning
+(one full-size AlexNet iteration), resume, features and SVMs with hard negatives."""
+
+from __future__ import annotations
+
+import csv
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("sklearn")
+
+from synthrgbd.datasets import RGBDSet  # noqa: E402
+from synthrgbd.errors import InputError  # noqa: E402
+from synthrgbd.training.finetune import FinetuneConfig, finetune, sample_batch  # noqa: E402
+from synthrgbd.training.svm import SVMConfig, fit_linear_svm, train_svms  # noqa: E402
+from synthrgbd.training.windows import build_window_pool, label_windows, warp_windows  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _fixture_sets import write_fixture_set  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def small_set(tmp_path_factory):
+    root = write_fixture_set(tmp_path_factory.mktemp("tr") / "set", n_scenes=2, views=2, seed=3)
+    s = RGBDSet(root)
+    from synthrgbd.training.proposals import ProposalCache
+
+    cache = ProposalCache(root.parent / "props")
+    return s, [cache.get(f) for f in s.frames]
+
+
+def test_warp_identity_and_context_geometry():
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (40, 40, 3)).astype(np.uint8)
+    # the whole image, no context, output size = image size: the warp is the identity
+    out = warp_windows(img, np.array([[0, 0, 40, 40]]), size=40, context=0)
+    np.testing.assert_allclose(out[0].transpose(1, 2, 0), img, atol=1e-4)
+    # a horizontal ramp (value = column): linear interpolation of it is exact, so every output
+    # column shows where it samples. With context 16 at 227, the box edges land 16 px in.
+    ramp = np.repeat(np.arange(300, dtype=np.float32)[None, :, None], 200, 0).repeat(3, 2)
+    box = np.array([[100.0, 50.0, 200.0, 150.0]])
+    w = warp_windows(ramp, box, size=227, context=16)[0, 0, 100]
+    step = 100 * 227 / 195 / 227  # enlarged box width / output size
+    e0 = 150 - 0.5 * 100 * 227 / 195
+    u = np.arange(227)
+    np.testing.assert_allclose(w, e0 + (u + 0.5) * step - 0.5, atol=1e-3)
+    # edge coordinate of output column 16's left edge = the box's left edge
+    assert e0 + 16 * step == pytest.approx(100.0)
+    assert e0 + (227 - 16) * step == pytest.approx(200.0)
+
+
+def test_warp_fills_outside_with_the_mean_and_flips():
+    img = np.full((20, 20, 3), 100, np.uint8)
+    mean = np.array([100.0, 100.0, 100.0])
+    out = warp_windows(img, np.array([[0, 0, 20, 20]]), size=64, context=16, mean=mean)
+    # inside the image: 100 - mean = 0; the context outside the image: the mean -> 0 as well
+    assert np.abs(out).max() < 1e-4
+    ramp = np.repeat(np.arange(50, dtype=np.uint8)[None, :, None], 50, 0).repeat(3, 2)
+    a = warp_windows(ramp, np.array([[5, 5, 45, 45]] * 2), size=32, context=0, flip=np.array([False, True]))
+    np.testing.assert_allclose(a[1], a[0][:, :, ::-1])
+    with pytest.raises(InputError, match="context"):
+        warp_windows(img, np.array([[0, 0, 5, 5]]), size=32, context=16)
+
+
+def test_label_windows_thresholds():
+    gt = np.array([[0, 0, 10, 10], [50, 50, 70, 70]], float)
+    labels = np.array([5, 2])  # COCO ids
+    props = np.array([[0, 0, 20, 10],  # IoU .5 with gt0 -> fg class of gt0
+                      [0, 0, 21, 10],  # IoU < .5 -> background
+                      [50, 50, 70, 71],  # IoU 400/420 with gt1 -> fg
+                      [200, 200, 210, 210]], float)
+    b, lab, ov = label_windows(gt, labels, props, label_map={5: 1, 2: 2})
+    assert lab.tolist() == [1, 2, 1, 0, 2, 0]
+    np.testing.assert_allclose(ov, [1, 1, 0.5, 100 / 210, 400 / 420, 0])
+    # bg_iou below fg_iou leaves the windows in between out
+    b, lab, _ = label_windows(gt, labels, props, bg_iou=0.3, label_map={5: 1, 2: 2})
+    assert lab.tolist() == [1, 2, 1, 2, 0]
+    # classes outside the map give no window (not a background one)
+    b, lab, _ = label_windows(gt, labels, props, label_map={5: 1})
+    assert lab.tolist() == [1, 1, 0, 0]
+
+
+def test_batches_hold_32_foreground_and_96_background(small_set):
+    s, props = small_set
+    pool = build_window_pool(s.frames, props, {2: 1, 17: 2, 5: 3})
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        idx = sample_batch(pool, rng, 128, 32)
+        assert len(idx) == 128
+        assert (pool.labels[idx[:32]] > 0).all() and (pool.labels[idx[32:]] == 0).all()
+    assert pool.overlap[pool.foreground].min() >= 0.5 and pool.overlap[pool.background].max() < 0.5
+
+
+def test_alexnet_full_size_iteration(small_set, tmp_path, caplog):
+    s, props = small_set
+    from synthrgbd.training.nets import build_network
+
+    cfg = FinetuneConfig(arch="alexnet", weights="none", max_iter=1, progress=False, snapshot_every=1)
+    torch.manual_seed(0)
+    before = build_network("alexnet", 3, "none").state_dict()
+    with caplog.at_level(logging.INFO, logger="synthrgbd.training"):
+        res = finetune(s.frames, props, "hha", {2: 1, 17: 2, 5: 3}, cfg, tmp_path, seed=0)
+    assert "random initialisation" in caplog.text
+    assert res.input_size == 227 and res.net.cls.out_features == 4
+    rows = list(csv.DictReader((tmp_path / "curve.csv").open()))
+    assert len(rows) == 1 and np.isfinite(float(rows[0]["loss"]))
+    assert (tmp_path / "ckpt_000001.pt").is_file() and (tmp_path / "curve.png").is_file()
+    after = res.net.state_dict()
+    # same seed, same init: one SGD step moved the weights
+    assert not torch.equal(before["body.0.0.weight"], after["body.0.0.weight"])
+    x = torch.zeros(2, 3, 227, 227)
+    assert res.net.extract(x, "pool5").shape == (2, 9216)
+    assert res.net.extract(x, "fc6").shape == (2, 4096) and res.net.extract(x, "fc7").min() >= 0
+
+
+def test_resume_continues_exactly(small_set, tmp_path):
+    s, props = small_set
+    lm = {2: 1, 17: 2, 5: 3}
+    cfg = dict(arch="small", max_iter=4, batch_size=16, fg_per_batch=4, lr=0.01, progress=False, snapshot_every=2,
+               log_every=1)
+    full = finetune(s.frames, props, "hha", lm, FinetuneConfig(**cfg), tmp_path / "a", seed=5)
+    finetune(s.frames, props, "hha", lm, FinetuneConfig(**{**cfg, "max_iter": 2}), tmp_path / "b", seed=5)
+    resumed = finetune(s.frames, props, "hha", lm, FinetuneConfig(**cfg), tmp_path / "b", seed=5, resume=True)
+    for k, v in full.net.state_dict().items():
+        assert torch.equal(v, resumed.net.state_dict()[k]), k
+    assert len((tmp_path / "b" / "curve.csv").read_text().splitlines()) == 5  # header + 4 iterations
+
+
+def test_config_validation():
+    with pytest.raises(InputError, match="fg_per_batch"):
+        FinetuneConfig(batch_size=16, fg_per_batch=32).validate()
+    from synthrgbd.training.nets import build_network
+
+    with pytest.raises(InputError, match="unknown network"):
+        build_network("vgg", 3)
+    with pytest.raises(InputError, match="does not exist"):
+        build_network("alexnet", 3, weights="/nonexistent/alexnet.pth")
+
+
+def test_features_are_concatenated_and_scaled_to_norm_20(small_set):
+    s, props = small_set
+    from synthrgbd.training.features import Stream, frame_features, norm_scale
+    from synthrgbd.training.nets import build_network
+
+    torch.manual_seed(0)
+    streams = [Stream(m, build_network("small", 3).eval(), np.array([100.0, 60, 80]), 64, 16, 1 / 57.6)
+               for m in ("hha", "disparity")]
+    f = s.frames[0]
+    raw = frame_features(streams, f, props[0][:50])
+    assert raw.shape == (50, 512)
+    one = frame_features(streams[:1], f, props[0][:50])
+    np.testing.assert_allclose(raw[:, :256], one, rtol=1e-5, atol=1e-6)
+    scale = norm_scale(raw)
+    scaled = frame_features(streams, f, props[0][:50], scale=scale)
+    assert np.linalg.norm(scaled, axis=1).mean() == pytest.approx(20.0, rel=1e-4)
+
+
+def _blobs(rng, n, center, d=8):
+    x = rng.normal(0, 1, (n, d))
+    x[:, 0] += center
+    return x.astype(np.float32)
+
+
+def test_svm_uses_liblinear_with_bias_and_positive_weight():
+    from sklearn.svm import LinearSVC
+
+    rng = np.random.default_rng(0)
+    pos, neg = _blobs(rng, 30, 6), _blobs(rng, 300, -6)
+    cfg = SVMConfig(C=0.01)
+    w, b = fit_linear_svm(pos, neg, cfg)
+    # the oracle: liblinear with an explicit bias column of value 10 and sample weights 2 / 1
+    X = np.concatenate([pos, neg]).astype(np.float64)
+    Xb = np.column_stack([X, np.full(len(X), 10.0)])
+    y = np.r_[np.ones(30), -np.ones(300)]
+    ref = LinearSVC(C=0.01, loss="hinge", dual=True, fit_intercept=False, max_iter=10000, tol=1e-4)
+    ref.fit(Xb, y, sample_weight=np.r_[np.full(30, 2.0), np.ones(300)])
+    np.testing.assert_allclose(w, ref.coef_[0, :-1], rtol=1e-3, atol=1e-4)
+    assert b == pytest.approx(10.0 * ref.coef_[0, -1], rel=1e-3, abs=1e-4)
+
+
+def test_hard_negative_mining():
+    rng = np.random.default_rng(1)
+    d = 8
+    pos = {1: _blobs(rng, 40, 3, d)}
+    gt_boxes, gt_labels = np.array([[0, 0, 10, 10.0]]), np.array([1])
+    images = []
+    for k in range(12):
+        # per image: 300 easy negatives far away, 10 hard ones near the positives, 2 boxes overlapping the gt
+        feats = np.concatenate([_blobs(rng, 300, -8, d), _blobs(rng, 10, 1.0, d), _blobs(rng, 2, 3, d)])
+        boxes = np.tile([100, 100, 110, 110.0], (312, 1))
+        boxes[-2:] = [[0, 0, 10, 11], [1, 0, 10, 10]]  # IoU >= .3 with the gt: never negatives
+        images.append((f"im{k}", feats, boxes, gt_boxes, gt_labels))
+    cfg = SVMConfig(C=0.1, retrain_after=400)
+    m = train_svms([1], pos, iter(images), cfg)[1]
+    # the zero model makes all 310 negatives of image 0 hard; image 1 adds more -> > 400 -> a retrain;
+    # afterwards the easy ones score far below -1.0001 and are no longer added; the final retrain
+    # evicts cached negatives below -1.2
+    assert m.retrains >= 2
+    assert m.n_neg < 310 + 12 * 10
+    score_easy = _blobs(rng, 100, -8, d) @ m.w + m.b
+    score_hard = _blobs(rng, 100, 1.0, d) @ m.w + m.b
+    score_pos = _blobs(rng, 100, 3, d) @ m.w + m.b
+    assert np.median(score_pos) > np.median(score_hard) > np.median(score_easy)
+    assert (score_easy < -1.2).mean() > 0.9
+    with pytest.raises(InputError, match="positive"):
+        train_svms([1], {1: np.zeros((0, d), np.float32)}, iter([]))

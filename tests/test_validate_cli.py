@@ -1,0 +1,111 @@
+"""``synthrgbd validate-noise``: end to end on real frames, --fit, and bad input (exit code 2)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from synthrgbd.cli import main
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+REAL = SHARED / "real_depth"
+
+
+def real(rel: str) -> Path:
+    path = REAL / rel
+    if not path.exists():
+        pytest.skip(f"needs {path}")
+    return path
+
+
+def test_validate_noise_end_to_end(tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["validate-noise", "--real", str(real("open3d_testdata/NYU_depth.pgm")),
+               str(real("open3d_testdata/TUM_depth.png")), "--model", "clean,gupta2014",
+               "--crop", "192x144", "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "format tum" in text and "gupta2014" in text
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["models"] == ["clean", "gupta2014"] and len(rep["frames"]) == 2
+    assert rep["frames"][0]["format"] == "nyu-pgm" and rep["frames"][0]["shape"] == [144, 192]
+    assert rep["ranks"]["clean"]["level_spacing"] == 2
+    assert (out / "summary.md").read_text().startswith("# Sensor-model validation")
+    assert len(rep["plots"]) == 7
+    for png in rep["plots"]:
+        img = cv2.imread(str(out / png))
+        assert img is not None and img.shape[0] > 100 and img.std() > 0
+
+
+def test_validate_noise_fit_writes_a_usable_preset(tmp_path, capsys):
+    from synthrgbd.sensor import get_model
+
+    out = tmp_path / "fit"
+    rc = main(["validate-noise", "--real", str(real("7scenes_redkitchen_tsdf_fusion/frame-000150.depth.png")),
+               "--model", "gupta2014", "--fit", "--fit-params", "noise_sigma_px", "--fit-evals", "5",
+               "--crop", "160x120", "--no-plots", "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "fitted gupta2014: objective" in text
+    fitted = json.loads((out / "fitted_presets.json").read_text())
+    model = get_model("gupta2014", **fitted["gupta2014"])
+    assert model.params() == fitted["gupta2014"]
+    rep = json.loads((out / "report.json").read_text())
+    fit = rep["fits"][0]
+    assert fit["searched"] == ["noise_sigma_px"] and fit["evaluations"] <= 5
+    assert fit["objective"] <= fit["objective_start"]
+    assert not (out / "plots").exists()
+
+
+def test_validate_noise_fuse_option(tmp_path):
+    folder = real("7scenes_redkitchen_tsdf_fusion")
+    frames = [str(folder / f"frame-{i:06d}.depth.png") for i in range(150, 153)]
+    rc = main(["validate-noise", "--real", *frames, "--model", "gupta2014", "--fuse", "--no-plots",
+               "--crop", "320x240", "--out", str(tmp_path)])
+    assert rc == 0
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert all("re-projected neighbours" in f["clean_surface"] for f in rep["frames"])
+
+
+@pytest.mark.parametrize("case, args, message", [
+    ("format", ["--format", "kinect2"], "--format 'kinect2': expected one of nyu-pgm, tum, mm, sun"),
+    ("model", ["--model", "nosuch"], "unknown sensor model 'nosuch'"),
+    ("crop", ["--crop", "big"], "--crop 'big': expected WxH"),
+    ("crop2", ["--crop", "9000x10"], "--crop 9000x10: expected 32x32 up to the frame size"),
+    ("scale", ["--format", "tum", "--depth-scale", "0.001"], "--depth-scale applies to format 'mm' only"),
+    ("intr", ["--intrinsics", "1,2,3"], "--intrinsics '1,2,3': expected four comma-separated numbers"),
+    ("fit", ["--model", "clean", "--fit"], "--fit: name a model other than 'clean'"),
+    ("fitparam", ["--model", "gupta2014", "--fit", "--fit-params", "zz"], "not parameters of 'gupta2014'"),
+])
+def test_validate_noise_bad_options(tmp_path, capsys, case, args, message):
+    mm = np.random.default_rng(0).integers(1000, 3000, size=(64, 64)).astype(np.uint16)
+    cv2.imwrite(str(tmp_path / "d.png"), mm)
+    argv = ["validate-noise", "--real", str(tmp_path / "d.png"), "--model", "clean", "--out",
+            str(tmp_path / "o"), "--no-plots", *args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_validate_noise_bad_files(tmp_path, capsys):
+    cv2.imwrite(str(tmp_path / "zero.png"), np.zeros((64, 64), np.uint16))
+    cv2.imwrite(str(tmp_path / "u8.png"), np.full((64, 64), 7, np.uint8))
+    (tmp_path / "empty").mkdir()
+    cases = [
+        (tmp_path / "zero.png", "zero.png: depth image has no non-zero pixel"),
+        (tmp_path / "u8.png", "pixel type is uint8: expected uint16"),
+        (tmp_path / "empty", "folder holds no depth frame"),
+        (tmp_path / "missing.png", "no such file"),
+    ]
+    for path, message in cases:
+        rc = main(["validate-noise", "--real", str(path), "--model", "clean", "--out", str(tmp_path / "o")])
+        assert rc == 2
+        assert message in capsys.readouterr().err
+    labeled = real("nyu_labeled_depth2hha/0_raw.png")
+    argv = ["validate-noise", "--real", str(labeled), "--model", "clean", "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    assert "--depth-scale (e.g. 0.0001 for the NYUD2 labeled set)" in capsys.readouterr().err
