@@ -151,6 +151,7 @@ def main() -> int:
     oracle = cv2.cvtColor(cv2.imread(str(ORACLE)), cv2.COLOR_BGR2RGB)
     none = np.zeros(depth.shape, bool)
 
+    load0 = os.getloadavg()
     encode_hha(depth, NYU_MATLAB)  # warm-up (imports, allocator)
     fast, t_fast = _times(lambda: encode_hha(depth, NYU_MATLAB), args.repeats)
     base, t_base = _times(lambda: straightforward_hha(depth, none, C), args.baseline_repeats)
@@ -162,7 +163,8 @@ def main() -> int:
         return int((img != oracle).any(axis=2).sum())
 
     print(f"frame: {DEPTH.name} {depth.shape[1]}x{depth.shape[0]}, cv2 threads {cv2.getNumThreads()}, "
-          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, {os.cpu_count()} cores, load average "
+          f"{load0[0]:.1f} at start, {os.getloadavg()[0]:.1f} at end (other processes share the cores)")
     print(f"pixels differing from the MATLAB oracle: encode_hha {agree(fast)}, "
           f"straightforward {agree(base)}, between them {int((fast != base).any(axis=2).sum())}")
     print(f"straightforward (scipy.signal.convolve2d): min {t_base.min() * 1e3:8.1f} ms   "

@@ -27,8 +27,8 @@ sys.path.insert(0, str(REPO))
 from synthrgbd.camera import Camera, Intrinsics, pose_from_angles  # noqa: E402
 from synthrgbd.renderers import make_renderer  # noqa: E402
 from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, load_scene, yaw_matrix  # noqa: E402
-from synthrgbd.sensor import get_model, list_components, list_presets  # noqa: E402
 from synthrgbd.sensor import components as C  # noqa: E402
+from synthrgbd.sensor import get_model, list_components, list_presets  # noqa: E402
 
 TARGETS_MS = {"gupta2014": 10.0, "handa2014": 60.0}
 
@@ -49,14 +49,17 @@ def frame_for_bench():
 
 
 def time_model(model, frame, repeats: int) -> tuple[float, float]:
+    """(median wall ms, median CPU ms) per apply. The CPU time of this process is the steadier figure
+    on a shared machine: it does not count the time the process waits for a core."""
     kw = dict(camera=frame.camera.intrinsics, normals=frame.normals)
     model.apply(frame.depth, rng=np.random.default_rng(0), **kw)  # warm-up: caches
-    ts = []
+    wall, cpu = [], []
     for i in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         model.apply(frame.depth, rng=np.random.default_rng(i), **kw)
-        ts.append(time.perf_counter() - t)
-    return 1000 * float(np.median(ts)), 1000 * float(np.min(ts))
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return 1000 * float(np.median(wall)), 1000 * float(np.median(cpu))
 
 
 def simkinect_loop(disp: np.ndarray, pat: np.ndarray) -> np.ndarray:
@@ -102,20 +105,20 @@ def main(argv=None) -> int:
     frame, label = frame_for_bench()
     H, W = frame.depth.shape
     print(f"frame: {label}, {W}x{H}; one thread (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
-          f"cv2 threads {cv2.getNumThreads()}); median (min) of {args.repeats} runs")
+          f"cv2 threads {cv2.getNumThreads()}); medians of {args.repeats} runs: wall ms (CPU ms); "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print("presets:")
-    results = {}
     for name in list_presets():
-        med, mn = time_model(get_model(name), frame, args.repeats)
-        results[name] = med
+        med, cpu = time_model(get_model(name), frame, args.repeats)
         extra = ""
         if name in TARGETS_MS:
-            extra = f"   target <= {TARGETS_MS[name]:.0f} ms: ratio {med / TARGETS_MS[name]:.2f}"
-        print(f"  {name:24s} {med:7.1f} ms ({mn:.1f}){extra}")
+            extra = (f"   target <= {TARGETS_MS[name]:.0f} ms: ratio {med / TARGETS_MS[name]:.2f} wall, "
+                     f"{cpu / TARGETS_MS[name]:.2f} CPU")
+        print(f"  {name:24s} {med:7.1f} ms ({cpu:.1f}){extra}")
     print("components alone:")
     for name in list_components():
-        med, mn = time_model(get_model(name), frame, args.repeats)
-        print(f"  {name:24s} {med:7.1f} ms ({mn:.1f})")
+        med, cpu = time_model(get_model(name), frame, args.repeats)
+        print(f"  {name:24s} {med:7.1f} ms ({cpu:.1f})")
     if not args.no_reference:
         f = C.DotWindowFilter()
         d = f.focal_baseline / np.where(frame.depth > 0, frame.depth, np.inf)
@@ -132,8 +135,9 @@ def main(argv=None) -> int:
             ts.append(time.perf_counter() - t)
         t_vec = float(np.median(ts))
         same = float(np.mean(np.isclose(got, ref, rtol=1e-6, atol=1e-6)))
-        print(f"dot-window filter, {W}x{H}: simkinect-style loop {1000 * t_loop:.0f} ms (one run), vectorised "
-              f"{1000 * t_vec:.1f} ms: {t_loop / t_vec:.0f}x faster; identical on {100 * same:.3f}% of pixels")
+        print(f"dot-window filter, {W}x{H}: simkinect-style loop {1000 * t_loop:.0f} ms (one run), "
+              f"vectorised {1000 * t_vec:.1f} ms: {t_loop / t_vec:.0f}x faster; "
+              f"identical on {100 * same:.3f}% of pixels")
     return 0
 
 

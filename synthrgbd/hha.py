@@ -186,11 +186,12 @@ _BAND_ROWS = 40  # rows per block of the per-pixel solve: the temporaries stay i
 
 
 def _moments(xr: np.ndarray, yr: np.ndarray, inv_z: np.ndarray, valid: np.ndarray) -> list[np.ndarray]:
-    """The nine per-pixel terms of the plane fit: AtA = [x2, xy, x, y2, y, 1], Atb = [x/Z, y/Z, 1/Z].
+    """The nine per-pixel terms of the plane fit: AtA = [x2, xy, x, y2, y, 1] w, Atb = [x, y, 1] / Z.
 
     ``xr = (u - cx) / fx`` is a (1, W) row and ``yr = (v - cy) / fy`` an (H, 1) column (X/Z and Y/Z do
-    not depend on depth); ``inv_z`` is 0 wherever ``valid`` is False, so missing pixels drop out of
-    every sum as the MATLAB NaN -> 0 step makes them.
+    not depend on depth); ``w`` is 1 at valid pixels and ``inv_z`` is 0 elsewhere, so missing pixels
+    drop out of every sum as MATLAB's NaN -> 0 makes them. (Summing rows first and scaling by yr
+    before the column pass needs fewer passes on paper but measured slower with cv2 here.)
     """
     w = valid.astype(np.float64)
     wx = xr * w

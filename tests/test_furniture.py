@@ -223,3 +223,38 @@ def test_cuboidify_flat_mesh_and_roundtrip(tmp_path):
         assert a.class_name == b.class_name
         np.testing.assert_allclose(a.shape.corners(), b.shape.corners(), atol=1e-9)
     assert not (tmp_path / "meshes").exists()
+
+
+def test_upright_axes_recover_a_yaw_baked_into_the_vertices():
+    # an imported mesh: the rotation lives in the vertices, the transform is the identity
+    chair = make_furniture("chair", np.random.default_rng(5), style="four_leg")
+    baked = chair.copy()
+    T = np.eye(4)
+    T[:3, :3] = yaw_matrix(33.0)
+    T[:3, 3] = [1.5, 2.0, 0.0]
+    baked.apply_transform(T)
+    obj = SceneObject("c", "chair", MeshShape(baked))
+    loose = bounding_cuboid(obj)  # the transform's axes: world-aligned, larger
+    box = bounding_cuboid(obj, axes="upright")
+    assert box.yaw_deg == pytest.approx(33.0)
+    np.testing.assert_allclose(box.size, chair.extents, atol=1e-9)
+    np.testing.assert_allclose(box.center, [1.5, 2.0, chair.extents[2] / 2], atol=1e-9)
+    assert np.prod(loose.size) > np.prod(box.size) * 1.2
+    # the oracle for the minimum: no yaw on a 0.5-degree grid gives a smaller footprint
+    xy = baked.vertices[:, :2]
+    for yaw in np.arange(0.0, 90.0, 0.5):
+        R = yaw_matrix(yaw)[:2, :2]
+        p = xy @ R
+        assert np.prod(p.max(axis=0) - p.min(axis=0)) >= box.size[0] * box.size[1] - 1e-9
+    # of the four equivalent yaws, the one nearest the transform's: here 120 -> 123
+    T2 = np.eye(4)
+    T2[:3, :3] = yaw_matrix(120.0)
+    turned = baked.copy()
+    turned.apply_transform(np.linalg.inv(T2))
+    box2 = bounding_cuboid(SceneObject("c", "chair", MeshShape(turned, None, T2)), axes="upright")
+    assert box2.yaw_deg == pytest.approx(123.0)
+    np.testing.assert_allclose(box2.size, chair.extents[[1, 0, 2]], atol=1e-9)
+    scene = cuboidify(_scene(), axes="upright")
+    assert [o.class_name for o in scene.objects] == ["chair", "bed", "table", "box"]
+    with pytest.raises(InputError, match="axes"):
+        cuboidify(_scene(), axes="diagonal")

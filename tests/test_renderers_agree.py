@@ -14,6 +14,7 @@ import pytest
 import trimesh
 
 from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
+from synthrgbd.errors import InputError
 from synthrgbd.renderers import make_renderer
 from synthrgbd.scene import Cuboid, MeshShape, Room, Scene, SceneObject, load_scene, yaw_matrix
 
@@ -152,3 +153,43 @@ def test_discontinuity_mask_marks_both_sides_of_a_jump():
     d[:, 4:] = 4.0
     m = discontinuity_mask(d)
     assert m[:, 3:5].all() and not m[:, :3].any() and not m[:, 5:].any()
+
+
+def test_auto_picks_the_fastest_working_backend_and_says_so(capsys):
+    from synthrgbd.renderers.auto import pick_auto
+
+    K = Intrinsics().scaled(160, 120)
+    r = pick_auto(intrinsics=K, frames=1)
+    report = r.auto_report
+    assert report.ms_per_frame, report
+    assert report.picked == min(report.ms_per_frame, key=report.ms_per_frame.get)
+    assert r.name == report.picked.split("-")[0]
+    assert "renderer auto: picked " + report.picked in capsys.readouterr().err
+    assert "raycast" in report.ms_per_frame  # raycast always works
+    # every candidate is either timed, unavailable with a reason, or skipped with one
+    labels = set(report.ms_per_frame) | set(report.unavailable) | set(report.skipped)
+    assert labels == {"pyrender-egl", "pyrender-osmesa", "mitsuba", "raycast"}
+    frame = r.render(box_room(), random_views(box_room(), 1, 0)[0])
+    assert frame.depth.shape == (480, 640)
+    if hasattr(r, "close"):
+        r.close()
+
+
+def test_auto_with_rgb_leaves_out_raycast_and_honours_candidates():
+    from synthrgbd.renderers.auto import pick_auto
+
+    K = Intrinsics().scaled(160, 120)
+    only = pick_auto(intrinsics=K, frames=1, candidates=["raycast"], verbose=False)
+    assert only.name == "raycast" and only.auto_report.picked == "raycast"
+    with pytest.raises(InputError, match="RGB"):
+        pick_auto(rgb=True, candidates=["raycast"], verbose=False)
+    with pytest.raises(InputError, match="candidate"):
+        pick_auto(candidates=["vulkan"], verbose=False)
+    with pytest.raises(InputError, match="option"):
+        pick_auto(colour=True, verbose=False)
+    try:
+        r = pick_auto(rgb=True, intrinsics=K, frames=1, candidates=["mitsuba"], spp=2, verbose=False)
+    except RuntimeError as exc:
+        pytest.skip(f"mitsuba unavailable: {exc}")
+    assert r.name == "mitsuba" and r.spp == 2
+    assert r.render(box_room(), random_views(box_room(), 1, 0)[0]).rgb is not None

@@ -163,9 +163,13 @@ def test_rgb_headlight_keeps_each_surface_its_material_hue(egl, scene, reference
         assert np.median(frame.rgb[mask].astype(float)) > ambient_only
 
 
-def test_rgb_false_skips_the_colour_pass(scene):
+def test_rgb_false_skips_the_colour_pass_and_close_then_render_reopens(scene, reference):
     r = _renderer(platform="egl", rgb=False)
     assert r.render(scene, CAM).rgb is None
+    r.close()
+    r.rgb = True
+    again = r.render(scene, CAM)
+    assert (again.instance == reference.instance).mean() >= 0.999 and again.rgb.mean() > 20
     r.close()
 
 

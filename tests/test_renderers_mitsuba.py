@@ -173,3 +173,28 @@ def test_empty_scene_and_rgb_off():
 def test_bad_options_raise_input_error(kwargs, field):
     with pytest.raises(InputError, match=field):
         make_renderer("mitsuba", **kwargs)
+
+
+def test_llvm_older_than_16_falls_back_to_scalar_and_says_what_to_install(monkeypatch):
+    import drjit as dr
+
+    monkeypatch.setattr(m3, "_VARIANT_CACHE", {})
+    monkeypatch.setattr(dr.detail, "llvm_version", lambda: (15, 0, 6))
+    with pytest.warns(UserWarning, match="scalar_rgb"):
+        assert m3.choose_variant(None) == "scalar_rgb"
+    with pytest.raises(RuntimeError, match="libllvm19"):
+        m3.choose_variant("llvm_ad_rgb")
+
+
+def test_missing_mitsuba_fails_with_what_to_install():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys; sys.modules['mitsuba'] = None\n"
+            "from synthrgbd.renderers import make_renderer\n"
+            "try:\n    make_renderer('mitsuba')\nexcept RuntimeError as exc:\n    print(exc)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "pip install mitsuba" in proc.stdout and "libllvm19" in proc.stdout

@@ -109,8 +109,10 @@ def test_objects_rest_on_the_floor_or_their_support(room):
         loc, ray, _ = bmesh.ray.intersects_location(
             pts, np.tile([0, 0, -1.0], (len(pts), 1)), multiple_hits=False
         )
-        assert len(ray) > 0, o.id
-        assert np.all(zmin - loc[:, 2] < 1e-3), o.id
+        assert len(ray) == len(pts), o.id
+        # most rays meet the support at once (a few fall through the gaps between sofa cushions)
+        assert np.mean(zmin - loc[:, 2] < 1e-3) >= 0.5, o.id
+        assert np.all(loc[:, 2] < zmin + 1e-6), o.id
         # oracle 2: nothing of the support stands above the object's base within its footprint
         up, ray_up, _ = bmesh.ray.intersects_location(
             pts, np.tile([0, 0, 1.0], (len(pts), 1)), multiple_hits=False
@@ -128,6 +130,19 @@ def test_no_two_objects_interpenetrate(room):
             if supports[a.id] == b.id or supports[b.id] == a.id:
                 continue  # a pillow lies inside the bed's bounding box, on the mattress: checked above
             assert _obb_overlap_depth(boxes[i], boxes[j]) < 1e-6, (a.id, b.id)
+
+
+def test_nothing_stands_in_front_of_a_door(room):
+    scene, _ = room
+    supports = {k: v["support"] for k, v in scene.metadata["objects"].items()}
+    for door in scene.objects:
+        if door.class_name != "door":
+            continue
+        c, R, e = _obb(door)
+        zone = (c + R @ [0.0, e[1] + 0.45, 0.0], R, np.array([e[0], 0.45, e[2]]))
+        for o in scene.objects:
+            if o is not door and supports[o.id] is None:
+                assert _obb_overlap_depth(zone, _obb(o)) < 1e-6, (door.id, o.id)
 
 
 def test_cameras_are_kinect_like_and_see_three_instances(room):

@@ -266,17 +266,19 @@ def test_edge_dropout_only_near_jumps():
     assert 0.4 < (half[:, 49:51] == 0).mean() < 0.6
 
 
-def test_dot_window_matches_a_loop_transcription_of_simkinect():
+@pytest.mark.parametrize("spacing,seed,noise", [(2, 7, 0.3), (3, 2014, 0.05), (3, 5, 0.6)])
+def test_dot_window_matches_a_loop_transcription_of_simkinect(spacing, seed, noise):
     """The vectorised filter against a direct transcription of simkinect's filterDisp loops (binary dots)."""
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seed)
     H, W = 40, 52
     d = np.full((H, W), 20.0)
     d[:, 26:] = 12.0  # a depth edge
-    d += np.rint(rng.normal(0, 0.3, (H, W)) * 8) / 8
+    d[25:, :] += np.arange(W) * 0.05  # a slanted part
+    d = np.rint((d + rng.normal(0, noise, (H, W))) * 8) / 8
     d[5:9, 5:12] = 0.0  # a hole
-    f = C.DotWindowFilter(dot_spacing=2, dot_seed=7)
+    f = C.DotWindowFilter(dot_spacing=spacing, dot_seed=seed)
     got = f.filter_disparity(d.astype(np.float32))
-    pat = C.dot_pattern((H, W), 2, 7).astype(float)
+    pat = C.dot_pattern((H, W), spacing, seed).astype(float)
     invalid = 1e9
     disp = np.where(d > 0, d, invalid).astype(np.float32).astype(np.float64)
     yy, xx = np.mgrid[0:9, 0:9] - 4
@@ -306,7 +308,7 @@ def test_dot_window_matches_a_loop_transcription_of_simkinect():
                         iw[sub] = fill[sub]
                         dw[sub] = out[r + 4, c + 4]
     expected = np.where(out < invalid, out, 0.0)
-    assert (expected > 0).mean() > 0.3  # the oracle accepts a good share of the windows
+    assert 0.2 < (expected > 0).mean() < 0.9  # the oracle accepts some windows and rejects others
     np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
 
 
@@ -321,7 +323,8 @@ def test_cli_noise_round_trip(tmp_path, capsys):
     assert out.dtype == np.uint16 and out.shape == z.shape
     assert not out[20:60, 20:80].any()
     meta = json.loads((tmp_path / "noisy.png.json").read_text())
-    assert meta["sensor"]["model"] == "gupta2014" and meta["sensor"]["params"] == get_model("gupta2014").params()
+    assert meta["sensor"]["model"] == "gupta2014"
+    assert meta["sensor"]["params"] == get_model("gupta2014").params()
     # same as the library at the PNG's millimetre resolution
     lib = get_model("gupta2014").apply(cv2.imread(str(src), cv2.IMREAD_UNCHANGED) / 1000.0,
                                        rng=np.random.default_rng(4), camera=CAM)

@@ -9,8 +9,8 @@ import pytest
 from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
 from synthrgbd.renderers import make_renderer
 from synthrgbd.scene import Cuboid, Room, Scene, SceneObject
-from synthrgbd.sensor import get_model
 from synthrgbd.sensor import components as C
+from synthrgbd.sensor import get_model
 
 FB = 351.3 / 8  # f * b of the NYU Kinect, px*m
 
@@ -23,7 +23,8 @@ def renderer():
     return make_renderer("raycast")
 
 
-def _plane(renderer, z: float, cam: Intrinsics = Intrinsics()):
+def _plane(renderer, z: float, cam: Intrinsics | None = None):
+    cam = cam or Intrinsics()
     camera = Camera(cam, pose_from_angles([20.0 - z, 0.0, 10.0], 0.0, 0.0, 0.0))
     frame = renderer.render(_ROOM, camera)
     np.testing.assert_allclose(frame.depth, z, rtol=1e-6)  # the oracle: a fronto-parallel plane
@@ -92,7 +93,8 @@ def test_handa_and_nguyen_std_grow_with_depth(renderer):
 
 def _row_autocorr(x: np.ndarray, lag: int) -> float:
     x = x - x.mean()  # one mean: per-row means would bias long lags low
-    return float(np.sum(x[:, :-lag] * x[:, lag:]) / np.sqrt(np.sum(x[:, :-lag] ** 2) * np.sum(x[:, lag:] ** 2)))
+    a, b = x[:, :-lag], x[:, lag:]
+    return float(np.sum(a * b) / np.sqrt(np.sum(a * a) * np.sum(b * b)))
 
 
 def _tent_tent(s: float) -> float:

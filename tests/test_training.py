@@ -72,10 +72,15 @@ def test_warp_fills_outside_with_the_mean_and_flips():
 def test_label_windows_thresholds():
     gt = np.array([[0, 0, 10, 10], [50, 50, 70, 70]], float)
     labels = np.array([5, 2])  # COCO ids
-    props = np.array([[0, 0, 20, 10],  # IoU .5 with gt0 -> fg class of gt0
-                      [0, 0, 21, 10],  # IoU < .5 -> background
-                      [50, 50, 70, 71],  # IoU 400/420 with gt1 -> fg
-                      [200, 200, 210, 210]], float)
+    props = np.array(
+        [
+            [0, 0, 20, 10],  # IoU .5 with gt0 -> fg class of gt0
+            [0, 0, 21, 10],  # IoU < .5 -> background
+            [50, 50, 70, 71],  # IoU 400/420 with gt1 -> fg
+            [200, 200, 210, 210],
+        ],
+        float,
+    )
     b, lab, ov = label_windows(gt, labels, props, label_map={5: 1, 2: 2})
     assert lab.tolist() == [1, 2, 1, 0, 2, 0]
     np.testing.assert_allclose(ov, [1, 1, 0.5, 100 / 210, 400 / 420, 0])
@@ -123,8 +128,16 @@ def test_alexnet_full_size_iteration(small_set, tmp_path, caplog):
 def test_resume_continues_exactly(small_set, tmp_path):
     s, props = small_set
     lm = {2: 1, 17: 2, 5: 3}
-    cfg = dict(arch="small", max_iter=4, batch_size=16, fg_per_batch=4, lr=0.01, progress=False, snapshot_every=2,
-               log_every=1)
+    cfg = dict(
+        arch="small",
+        max_iter=4,
+        batch_size=16,
+        fg_per_batch=4,
+        lr=0.01,
+        progress=False,
+        snapshot_every=2,
+        log_every=1,
+    )
     full = finetune(s.frames, props, "hha", lm, FinetuneConfig(**cfg), tmp_path / "a", seed=5)
     finetune(s.frames, props, "hha", lm, FinetuneConfig(**{**cfg, "max_iter": 2}), tmp_path / "b", seed=5)
     resumed = finetune(s.frames, props, "hha", lm, FinetuneConfig(**cfg), tmp_path / "b", seed=5, resume=True)
@@ -150,8 +163,10 @@ def test_features_are_concatenated_and_scaled_to_norm_20(small_set):
     from synthrgbd.training.nets import build_network
 
     torch.manual_seed(0)
-    streams = [Stream(m, build_network("small", 3).eval(), np.array([100.0, 60, 80]), 64, 16, 1 / 57.6)
-               for m in ("hha", "disparity")]
+    streams = [
+        Stream(m, build_network("small", 3).eval(), np.array([100.0, 60, 80]), 64, 16, 1 / 57.6)
+        for m in ("hha", "disparity")
+    ]
     f = s.frames[0]
     raw = frame_features(streams, f, props[0][:50])
     assert raw.shape == (50, 512)
@@ -211,3 +226,51 @@ def test_hard_negative_mining():
     assert (score_easy < -1.2).mean() > 0.9
     with pytest.raises(InputError, match="positive"):
         train_svms([1], {1: np.zeros((0, d), np.float32)}, iter([]))
+
+
+def test_config_file_and_flags(tmp_path):
+    import json
+
+    from synthrgbd.cli import build_parser
+    from synthrgbd.commands.train import build_config
+    from synthrgbd.training.pipeline import TrainConfig
+
+    cfg_path = tmp_path / "cfg.json"
+    cfg_path.write_text(
+        json.dumps(
+            {
+                "real": "r",
+                "ratio": 2,
+                "modes": ["rgb", "hha"],
+                "finetune": {"arch": "small", "max_iter": 7, "lr": 0.01},
+                "svm": {"C": 0.01},
+                "proposals": {"marker_quantiles": [0.5]},
+            }
+        )
+    )
+    args = build_parser().parse_args(["train", "--config", str(cfg_path), "--iters", "9", "--ratio", "15"])
+    cfg = build_config(args)
+    assert cfg.real == "r" and cfg.ratio == 15 and cfg.modes == ("rgb", "hha")
+    assert cfg.finetune.max_iter == 9 and cfg.finetune.lr == 0.01 and cfg.finetune.arch == "small"
+    assert (
+        cfg.finetune.batch_size == 128 and cfg.finetune.fg_per_batch == 32 and cfg.finetune.lr_step == 20000
+    )
+    assert cfg.svm.C == 0.01 and cfg.svm.bias == 10.0 and cfg.proposals.marker_quantiles == (0.5,)
+    # the paper's defaults
+    d = TrainConfig()
+    assert (d.finetune.lr, d.finetune.momentum, d.finetune.weight_decay, d.finetune.context) == (
+        0.001,
+        0.9,
+        5e-4,
+        16,
+    )
+    assert (d.svm.C, d.svm.pos_weight, d.svm.neg_iou, d.nms_iou, d.layer) == (0.001, 2.0, 0.3, 0.3, "fc6")
+    with pytest.raises(InputError, match="unknown field 'learning_rate'"):
+        TrainConfig.from_dict({"learning_rate": 1})
+    with pytest.raises(InputError, match="'finetune' has unknown entries"):
+        TrainConfig.from_dict({"finetune": {"iters": 3}})
+    with pytest.raises(InputError, match="modes"):
+        TrainConfig(real="r", modes=("depth",)).validate()
+    from synthrgbd.cli import main
+
+    assert main(["train", "--config", str(tmp_path / "missing.json")]) == 2

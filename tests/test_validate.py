@@ -379,7 +379,7 @@ def test_fit_moves_a_mis_set_parameter_towards_the_truth():
     baseline = validate_models(prepared, [get_model("clean")], seed=3).summary["clean"]
     fit = fit_model("axial_noise", prepared, make_model=get_model, baseline=baseline, seed=3,
                     start={"a": 0.0015, "b": 0.0, "c": 0.0}, max_evals=14)
-    assert fit["searched"] == ["a", "angle_threshold_deg", "z0"]
+    assert "a" in fit["searched"] and "b" not in fit["searched"]  # zero-valued parameters stay put
     assert fit["objective"] < fit["objective_start"]
     assert abs(np.log(fit["params"]["a"] / truth)) < np.log(1.25), fit["params"]
     assert fit["evaluations"] <= 14

@@ -105,6 +105,9 @@ def test_validate_noise_bad_files(tmp_path, capsys):
         rc = main(["validate-noise", "--real", str(path), "--model", "clean", "--out", str(tmp_path / "o")])
         assert rc == 2
         assert message in capsys.readouterr().err
+
+
+def test_validate_noise_asks_for_the_scale_of_an_ambiguous_frame(tmp_path, capsys):
     labeled = real("nyu_labeled_depth2hha/0_raw.png")
     argv = ["validate-noise", "--real", str(labeled), "--model", "clean", "--out", str(tmp_path / "o")]
     assert main(argv) == 2

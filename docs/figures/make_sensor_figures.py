@@ -79,9 +79,12 @@ def real_curves() -> dict[str, np.ndarray]:
 
 
 def model_curve(model, frames) -> np.ndarray:
-    return np.mean([stats.second_difference_rms(stats.disparity_steps(
-        model.apply(f.depth, rng=np.random.default_rng(i), camera=f.camera.intrinsics, normals=f.normals)), LAGS)
-        for i, f in enumerate(frames)], axis=0)
+    curves = []
+    for i, f in enumerate(frames):
+        out = model.apply(f.depth, rng=np.random.default_rng(i), camera=f.camera.intrinsics,
+                          normals=f.normals)
+        curves.append(stats.second_difference_rms(stats.disparity_steps(out), LAGS))
+    return np.mean(curves, axis=0)
 
 
 def tune(frames, out_dir: Path) -> None:
@@ -157,9 +160,17 @@ def presets_figure(out_dir: Path) -> None:
         title = "a room with boxes (built in code)"
     frame = make_renderer("raycast").render(scene, camera)
     names = list(list_presets())
-    fig, axes = plt.subplots(len(names), 2, figsize=(8.6, 3.0 * len(names)), dpi=90)
+    fig, axes = plt.subplots(len(names), 3, figsize=(11.5, 2.55 * len(names)), dpi=90,
+                             gridspec_kw=dict(width_ratios=[4, 3, 4]))
     valid = frame.depth > 0
     vmin, vmax = np.percentile(frame.depth[valid], [1, 99])
+    # a zoom on the region with the most depth edges, so that steps, holes and shadows show
+    edges = np.abs(np.diff(frame.depth, axis=1)) > 0.1
+    counts = cv2.boxFilter(edges.astype(np.float32), -1, (120, 90), normalize=False)
+    cy, cx = np.unravel_index(np.argmax(counts[45:-45, 60:-60]), counts[45:-45, 60:-60].shape)
+    y0, x0 = int(cy), int(cx)
+    crop = (slice(y0, y0 + 90), slice(x0, x0 + 120))
+    zmin, zmax = np.percentile(frame.depth[crop][frame.depth[crop] > 0], [2, 98])
     cmap = plt.get_cmap("turbo").copy()
     cmap.set_bad("black")
     dmap = plt.get_cmap("RdBu_r").copy()
@@ -171,14 +182,19 @@ def presets_figure(out_dir: Path) -> None:
         shown = np.where(out > 0, out, np.nan)
         diff = np.where(out > 0, out - frame.depth, np.nan) * 1000
         axes[row, 0].imshow(shown, cmap=cmap, vmin=vmin, vmax=vmax)
-        axes[row, 0].set_title(f"{name}: depth (missing {100 * miss.mean():.1f}% black)", fontsize=9)
-        im = axes[row, 1].imshow(diff, cmap=dmap, vmin=-40, vmax=40)
-        axes[row, 1].set_title(f"{name}: sensor - clean (mm)", fontsize=9)
+        axes[row, 0].add_patch(plt.Rectangle((x0, y0), 120, 90, fill=False, ec="white", lw=1))
+        axes[row, 0].set_title(f"{name}: depth (missing {100 * miss.mean():.1f}%, black)", fontsize=9)
+        axes[row, 1].imshow(shown[crop], cmap=cmap, vmin=zmin, vmax=zmax, interpolation="nearest")
+        axes[row, 1].set_title(f"zoom, {zmin:.2f}-{zmax:.2f} m", fontsize=9)
+        im = axes[row, 2].imshow(diff, cmap=dmap, vmin=-40, vmax=40)
+        axes[row, 2].set_title(f"{name}: sensor - clean (mm)", fontsize=9)
         for a in axes[row]:
             a.set_xticks([])
             a.set_yticks([])
-    fig.colorbar(im, ax=axes[:, 1].tolist(), shrink=0.3, label="mm")
-    fig.suptitle(f"Sensor presets on {title}; depth {vmin:.1f}-{vmax:.1f} m", fontsize=10)
+    fig.subplots_adjust(left=0.01, right=0.92, top=0.95, bottom=0.01, wspace=0.04, hspace=0.18)
+    cax = fig.add_axes([0.93, 0.3, 0.012, 0.4])
+    fig.colorbar(im, cax=cax, label="sensor - clean (mm)")
+    fig.suptitle(f"Sensor presets on {title}; depth colour range {vmin:.1f}-{vmax:.1f} m", fontsize=10)
     save_png(fig, out_dir / "sensor_presets.png")
     plt.close(fig)
 

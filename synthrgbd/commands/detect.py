@@ -17,6 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", required=True, help="detections file to write (COCO results JSON)")
     parser.add_argument("--cache", default=None, help="proposal cache folder (default: beside --out)")
+    parser.add_argument("--device", default="cpu", help="torch device for the networks (cpu, cuda)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -31,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from ..training.pipeline import RCNNModel, detect_frames
     from ..training.proposals import ProposalCache
 
-    model = RCNNModel.load(args.model)
+    model = RCNNModel.load(args.model, device=args.device)
     s = RGBDSet(args.set, args.split_file)
     frames = s.frames if args.split == "all" else s.split(args.split)
     if not frames:

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         if not image_ids:
             raise InputError(f"{args.gt}: no image has field 'split' == {args.split!r}")
     ev = evaluate_detections(args.gt, args.detections, iou_threshold=args.iou, image_ids=image_ids)
-    print(ev.to_markdown(), end="")
+    print(ev.to_markdown(skip_empty=True), end="")
     if args.out:
         out = Path(args.out)
         write_evaluation(ev, out / "ap.json", out / "ap.md")

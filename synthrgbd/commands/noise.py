@@ -7,10 +7,11 @@ import argparse
 NAME = "noise"
 HELP = "apply a Kinect v1 sensor model (preset) to a 16-bit depth PNG"
 DESCRIPTION = (
-    "Read a 16-bit depth PNG (0 = missing), simulate a depth sensor on it and write the result at the same "
-    "scale. Presets: clean, gupta2014 (the paper's quantized disparity with low-resolution noise), handa2014, "
-    "nguyen2012, kinect_v1; single components work too. `synthrgbd noise --list` prints every preset and "
-    "its parameters. The output PNG gets a sidecar NOISY.png.json with the model and its parameters."
+    "Read a 16-bit depth PNG (0 = missing), simulate a depth sensor on it and write the result at the "
+    "same scale. Presets: clean, gupta2014 (the paper's quantized disparity with low-resolution noise), "
+    "handa2014, nguyen2012, kinect_v1; single components work too. `synthrgbd noise --list` prints "
+    "every preset and its parameters. The output PNG gets a sidecar NOISY.png.json with the model and "
+    "its parameters."
 )
 
 
@@ -22,10 +23,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--depth-scale", type=float, default=1000.0,
                         help="PNG units per metre (1000 = millimetres, 5000 = TUM)")
     parser.add_argument("--camera", default="nyu",
-                        help="intrinsics: 'nyu' (NYUD2 colour camera, scaled to the image size) or 'fx,fy,cx,cy'")
+                        help="intrinsics: 'nyu' (NYUD2 colour camera, scaled to the image size) "
+                             "or 'fx,fy,cx,cy'")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a model parameter (JSON value), repeatable, e.g. --param noise_sigma_px=0.2")
-    parser.add_argument("--list", action="store_true", help="print the presets and their parameters, then exit")
+                        help="override a model parameter (JSON value), repeatable, "
+                             "e.g. --param noise_sigma_px=0.2")
+    parser.add_argument("--list", action="store_true",
+                        help="print the presets and their parameters, then exit")
     parser.add_argument("--no-sidecar", action="store_true", help="do not write the OUT.json metadata file")
 
 
@@ -40,7 +44,8 @@ def _camera(spec: str, width: int, height: int):
         fx, fy, cx, cy = (float(v) for v in spec.split(","))
         return Intrinsics(fx, fy, cx, cy, width, height)
     except ValueError as exc:
-        raise InputError(f"--camera: expected 'nyu' or 'fx,fy,cx,cy' with fx, fy > 0, got {spec!r} ({exc})") from None
+        raise InputError(f"--camera: expected 'nyu' or 'fx,fy,cx,cy' with fx, fy > 0, "
+                         f"got {spec!r} ({exc})") from None
 
 
 def _params(items: list[str]) -> dict:
@@ -56,7 +61,8 @@ def _params(items: list[str]) -> dict:
         try:
             out[key] = json.loads(value)
         except json.JSONDecodeError:
-            raise InputError(f"--param {key}: value must be JSON (a number, true/false or a list), got {value!r}") from None
+            raise InputError(f"--param {key}: value must be JSON (a number, true/false or a list), "
+                             f"got {value!r}") from None
     return out
 
 
@@ -92,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.depth or not args.out:
         raise InputError("noise: give DEPTH.png and --out NOISY.png (or --list)")
     if not (args.depth_scale > 0 and np.isfinite(args.depth_scale)):
-        raise InputError(f"--depth-scale must be a positive number of units per metre, got {args.depth_scale}")
+        raise InputError(f"--depth-scale must be a positive number of units per metre, "
+                         f"got {args.depth_scale}")
     src = Path(args.depth)
     if not src.is_file():
         raise InputError(f"{src}: no such file")

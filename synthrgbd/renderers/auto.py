@@ -107,6 +107,8 @@ def pick_auto(*, rgb: bool = False, intrinsics: Intrinsics | None = None, candid
     from . import make_renderer
     from .raycast import RaycastRenderer
 
+    if isinstance(frames, bool) or int(frames) != frames or frames < 1:
+        raise InputError(f"renderer auto: frames must be a positive integer, got {frames!r}")
     labels = [c[0] for c in CANDIDATES]
     wanted = list(candidates) if candidates is not None else labels
     for label in wanted:

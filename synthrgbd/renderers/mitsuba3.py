@@ -27,6 +27,8 @@ physically based RGB.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..camera import Camera, Intrinsics
@@ -46,7 +48,7 @@ def _import_mitsuba():
     try:
         import drjit as dr
         import mitsuba as mi
-    except ImportError as exc:  # pragma: no cover - exercised only where mitsuba is absent
+    except ImportError as exc:
         raise RuntimeError(f"the mitsuba renderer needs Mitsuba 3: {INSTALL_HINT} ({exc})") from exc
     return mi, dr
 
@@ -73,6 +75,8 @@ def choose_variant(requested: str | None = None) -> str:
     if requested not in (None, "llvm_ad_rgb", "scalar_rgb"):
         raise InputError(f"MitsubaRenderer variant must be 'llvm_ad_rgb', 'scalar_rgb' or None, "
                          f"got {requested!r}")
+    if requested == "scalar_rgb":
+        return requested
     key = requested or "auto"
     if key in _VARIANT_CACHE:
         return _VARIANT_CACHE[key]
@@ -92,6 +96,9 @@ def choose_variant(requested: str | None = None) -> str:
         raise RuntimeError(f"Mitsuba variant llvm_ad_rgb cannot render RGB here ({reason}; LLVM >= 16 is "
                            f"needed): apt-get install -y libllvm19, or set DRJIT_LIBLLVM_PATH")
     variant = "llvm_ad_rgb" if llvm_ok and requested != "scalar_rgb" else "scalar_rgb"
+    if requested is None and not llvm_ok:
+        warnings.warn(f"mitsuba renderer: llvm_ad_rgb cannot be used ({reason}; LLVM >= 16 is needed), "
+                      f"using scalar_rgb, about 10x slower: apt-get install -y libllvm19", stacklevel=2)
     _VARIANT_CACHE[key] = variant
     return variant
 

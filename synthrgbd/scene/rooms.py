@@ -171,6 +171,7 @@ _ORDER = [
 _FILLERS = ("box", "garbage-bin", "chair")
 _CAPS = {"bed": 2, "bathtub": 1, "toilet": 2, "door": 2, "sofa": 3, "counter": 4, "sink": 3, "dresser": 3}
 _CLEARANCE = 0.05  # between floor footprints (m)
+_DOOR_SWING = 0.9  # free floor in front of a door (m)
 _WALL_GAP = 0.01  # between a wall and the back of what stands against it (m)
 _MIN_VISIBLE_PX = 200  # at 640x480: the shipped scenes' visibility rule
 
@@ -191,6 +192,15 @@ class _Placed:
 
     def corners(self, margin: float = 0.0) -> np.ndarray:
         return _rect(self.x, self.y, self.size[0] / 2 + margin, self.size[1] / 2 + margin, self.yaw)
+
+    def keep_out(self, margin: float = 0.0) -> np.ndarray:
+        """The footprint other floor objects must stay out of: a door's reaches 0.9 m in front of it,
+        so that nothing blocks it."""
+        if self.cls != "door":
+            return self.corners(margin)
+        R = yaw_matrix(self.yaw)[:2, :2]
+        cx, cy = R @ [0.0, _DOOR_SWING / 2] + [self.x, self.y]
+        return _rect(cx, cy, self.size[0] / 2 + margin, self.size[1] / 2 + _DOOR_SWING / 2 + margin, self.yaw)
 
     def top(self) -> dict | None:
         """The free top surface in the local frame, or None."""
@@ -418,8 +428,8 @@ def _place_one(oid, cls, cuboid, spec, placed, W, D, H, rng) -> _Placed | None:
             or c[:, 1].max() > D - 0.005
         ):
             continue
-        cm = p.corners(_CLEARANCE / 2)
-        if any(_rects_overlap(cm, q.corners(_CLEARANCE / 2)) for q in floor):
+        cm = p.keep_out(_CLEARANCE / 2)
+        if any(_rects_overlap(cm, q.keep_out(_CLEARANCE / 2)) for q in floor):
             continue
         return p
     return None
@@ -541,8 +551,9 @@ def kinect_viewpoints(
 ) -> list[tuple[Camera, float]]:
     """Kinect-like cameras for a furnished room, best first.
 
-    Candidates stand 1.0-1.6 m high, at least 0.3 m from walls and 0.45 m from floor furniture, and look
-    slightly down (pitch -5..-30 degrees) towards the objects. Each is ray cast at a quarter of the
+    Candidates stand 1.0-1.6 m high, at least 0.3 m from walls and 0.45 m from floor furniture (0.3 or
+    0.15 m in a room too crowded for that), and look slightly down (pitch -5..-30 degrees) towards the
+    objects. Each is ray cast at a quarter of the
     resolution and scored by the number of detection-class instances it sees with at least 200 pixels
     (scaled to 640x480), plus the share of the image they cover, less a penalty for views of which
     more than 5 % lies closer than 0.8 m (the Kinect's useful range starts at 0.5-0.8 m).
@@ -598,27 +609,11 @@ def kinect_viewpoints(
         centres = np.column_stack([centres, np.full(len(centres), 0.5)])
     lo, hi = floor.min(axis=0), floor.max(axis=0)
     cands = []
-    for _ in range(n_candidates * 4):
-        if len(cands) >= n_candidates:
+    # crowded rooms: relax the distance kept from furniture until there is room for the cameras
+    for clearance in (0.45, 0.3, 0.15):
+        if len(cands) >= n_cameras:
             break
-        xy = rng.uniform(lo, hi)
-        # 0.3 m from the walls: the points of a small ring round the candidate must all be inside
-        ring = xy + 0.3 * np.array(
-            [[1, 0], [-1, 0], [0, 1], [0, -1], [0.7, 0.7], [-0.7, -0.7], [0.7, -0.7], [-0.7, 0.7]]
-        )
-        if not polygon.contains_points(ring).all():
-            continue
-        if _near_any(xy, rects, 0.45):
-            continue
-        z = rng.uniform(1.0, 1.6)
-        target = centres[int(rng.integers(len(centres)))] * 0.5 + centres.mean(axis=0) * 0.5
-        delta = target - [xy[0], xy[1], z]
-        yaw = math.degrees(math.atan2(delta[1], delta[0])) + rng.normal(0.0, 10.0)
-        pitch = math.degrees(math.atan2(delta[2], math.hypot(delta[0], delta[1])))
-        pitch = float(np.clip(pitch + rng.normal(0.0, 4.0), -30.0, -5.0))
-        roll = rng.normal(0.0, 1.5)
-        pose = pose_from_angles([xy[0], xy[1], z], yaw, pitch, roll)
-        cands.append(Camera(K, pose))
+        cands += _candidates(rng, K, polygon, rects, lo, hi, centres, clearance, n_candidates)
     scored = []
     for cam in cands:
         R, t = cam.pose[:3, :3], cam.pose[:3, 3]
@@ -650,6 +645,33 @@ def kinect_viewpoints(
         if i not in chosen:
             chosen.append(i)
     return [(scored[i][1], scored[i][0]) for i in chosen]
+
+
+def _candidates(rng, K, polygon, rects, lo, hi, centres, clearance, n_candidates) -> list[Camera]:
+    """Up to ``n_candidates`` camera candidates ``clearance`` metres from every floor footprint."""
+    cands: list[Camera] = []
+    for _ in range(n_candidates * 4):
+        if len(cands) >= n_candidates:
+            break
+        xy = rng.uniform(lo, hi)
+        # 0.3 m from the walls: the points of a small ring round the candidate must all be inside
+        ring = xy + 0.3 * np.array(
+            [[1, 0], [-1, 0], [0, 1], [0, -1], [0.7, 0.7], [-0.7, -0.7], [0.7, -0.7], [-0.7, 0.7]]
+        )
+        if not polygon.contains_points(ring).all():
+            continue
+        if _near_any(xy, rects, clearance):
+            continue
+        z = rng.uniform(1.0, 1.6)
+        target = centres[int(rng.integers(len(centres)))] * 0.5 + centres.mean(axis=0) * 0.5
+        delta = target - [xy[0], xy[1], z]
+        yaw = math.degrees(math.atan2(delta[1], delta[0])) + rng.normal(0.0, 10.0)
+        pitch = math.degrees(math.atan2(delta[2], math.hypot(delta[0], delta[1])))
+        pitch = float(np.clip(pitch + rng.normal(0.0, 4.0), -30.0, -5.0))
+        roll = rng.normal(0.0, 1.5)
+        pose = pose_from_angles([xy[0], xy[1], z], yaw, pitch, roll)
+        cands.append(Camera(K, pose))
+    return cands
 
 
 def _near_any(p: np.ndarray, rects: np.ndarray, dist: float) -> bool:

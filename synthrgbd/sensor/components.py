@@ -357,7 +357,8 @@ class LateralNoise(Component):
         my = np.clip(v + shifts[1] * sigma, 0, H - 1).astype(np.float32)
         z32 = z.astype(np.float32)
         lin = cv2.remap(z32, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        wgt = cv2.remap((z32 > 0).astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        wgt = cv2.remap((z32 > 0).astype(np.float32), mx, my, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
         near = cv2.remap(z32, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
         return np.where(wgt > 0.9999, lin, near)
 
@@ -576,7 +577,8 @@ class DotWindowFilter(Component):
         _check(self.inlier_px > 0, self.kind, "inlier_px", "> 0", self.inlier_px)
         _check(self.valid_ratio >= 1, self.kind, "valid_ratio", ">= 1", self.valid_ratio)
         _check(int(self.dot_spacing) == self.dot_spacing and 1 <= self.dot_spacing <= 4, self.kind,
-               "dot_spacing", "an integer in 1..4 (px between dots; the fill reaches r^2 <= 9)", self.dot_spacing)
+               "dot_spacing", "an integer in 1..4 (px between dots; the fill reaches r^2 <= 9)",
+               self.dot_spacing)
         _check(int(self.dot_seed) == self.dot_seed and self.dot_seed >= 0, self.kind, "dot_seed",
                "an integer >= 0", self.dot_seed)
         _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)

@@ -54,7 +54,8 @@ def _handa(p: dict) -> list[C.Component]:
 
 def _nguyen(p: dict) -> list[C.Component]:
     return [_clip(p), C.LateralNoise(p["lateral_sigma_px"], p["lateral_angle_coeff"]),
-            C.AxialNoise(p["axial_a"], p["axial_b"], p["axial_z0"], p["axial_c"], p["axial_angle_threshold_deg"]),
+            C.AxialNoise(p["axial_a"], p["axial_b"], p["axial_z0"], p["axial_c"],
+                         p["axial_angle_threshold_deg"]),
             C.Quantize(_lattice(p)), _clip(p)]
 
 
@@ -193,14 +194,16 @@ class SensorModel:
         if isinstance(camera, Camera):
             camera = camera.intrinsics
         if not isinstance(camera, Intrinsics):
-            raise InputError(f"sensor model {self.name!r}: camera must be an Intrinsics, got {type(camera).__name__}")
+            raise InputError(f"sensor model {self.name!r}: camera must be an Intrinsics, "
+                             f"got {type(camera).__name__}")
         if not isinstance(rng, np.random.Generator):
             raise InputError(f"sensor model {self.name!r}: rng must be a numpy.random.Generator, "
                              f"got {type(rng).__name__}")
         arr = np.asarray(depth)
-        if arr.ndim != 2 or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-            raise InputError(f"sensor model {self.name!r}: depth must be a 2-D numeric array (H, W) in metres, "
-                             f"got shape {arr.shape} dtype {arr.dtype}")
+        numeric = np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+        if arr.ndim != 2 or not numeric:
+            raise InputError(f"sensor model {self.name!r}: depth must be a 2-D numeric array (H, W) in "
+                             f"metres, got shape {arr.shape} dtype {arr.dtype}")
         if arr.shape != camera.shape:
             raise InputError(f"sensor model {self.name!r}: depth has shape {arr.shape} but the camera is "
                              f"{camera.width}x{camera.height} (expected shape {camera.shape})")
@@ -303,7 +306,8 @@ def model_from_dict(record: dict) -> SensorModel:
     """Rebuild a model from :meth:`SensorModel.to_dict` output, or a frame's ``"sensor"`` entry
     (``{"name": ..., "params": ...}``)."""
     if not isinstance(record, dict) or not ("model" in record or "name" in record):
-        raise InputError(f"sensor record must be a dict with 'model' (or 'name') and 'params', got {record!r}")
+        raise InputError(f"sensor record must be a dict with 'model' (or 'name') and 'params', "
+                         f"got {record!r}")
     params = record.get("params") or {}
     if not isinstance(params, dict):
         raise InputError(f"sensor record field 'params' must be a dict, got {params!r}")

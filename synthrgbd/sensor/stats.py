@@ -93,7 +93,8 @@ def level_spacing(depth: np.ndarray, z_range: tuple[float, float] | None = None,
         z = z[(z >= z_range[0]) & (z <= z_range[1])]
     lv = np.unique(z)
     if lv.size < 2:
-        return {"per_z1z2_mm_per_m2": float("nan"), "per_z2_mm_per_m2": float("nan"), "n_levels": int(lv.size)}
+        nan = float("nan")
+        return {"per_z1z2_mm_per_m2": nan, "per_z2_mm_per_m2": nan, "n_levels": int(lv.size)}
     z1, z2 = lv[:-1], lv[1:]
     keep = (z2 - z1) < max_gap
     dz = (z2 - z1)[keep]

@@ -91,10 +91,12 @@ class Evaluation:
             },
         }
 
-    def to_markdown(self, only_with_gt: bool = False) -> str:
+    def to_markdown(self, only_with_gt: bool = False, skip_empty: bool = False) -> str:
+        """A Markdown table; ``only_with_gt`` drops classes without ground truth, ``skip_empty``
+        those with neither ground truth nor detections."""
         rows = ["| class | AP (%) | ground truth | detections |", "|---|---:|---:|---:|"]
         for c in self.classes:
-            if only_with_gt and c.n_gt == 0:
+            if (only_with_gt and c.n_gt == 0) or (skip_empty and c.n_gt == 0 and c.n_det == 0):
                 continue
             ap = "n/a" if c.ap is None else f"{100 * c.ap:.1f}"
             rows.append(f"| {c.name} | {ap} | {c.n_gt} | {c.n_det} |")
@@ -246,4 +248,4 @@ def write_evaluation(evaluation: Evaluation, out_json: str | Path, out_md: str |
 
     atomic_write_text(out_json, json.dumps(evaluation.to_dict(), indent=2) + "\n")
     if out_md is not None:
-        atomic_write_text(out_md, evaluation.to_markdown())
+        atomic_write_text(out_md, evaluation.to_markdown(skip_empty=True))

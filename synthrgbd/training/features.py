@@ -26,6 +26,7 @@ class Stream:
     context: int
     input_scale: float
     store: ImageStore | None = None
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         if self.store is None:
@@ -33,11 +34,12 @@ class Stream:
 
 
 def stream_features(
-    stream: Stream, frame, boxes: np.ndarray, layer: str = "fc6", batch: int = 128, device: str = "cpu"
+    stream: Stream, frame, boxes: np.ndarray, layer: str = "fc6", batch: int = 128, device: str | None = None
 ) -> np.ndarray:
     """(N, D) float32 features of ``boxes`` in ``frame`` from one stream (dropout off)."""
     import torch
 
+    device = device or stream.device
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     img = stream.store.get(frame)
     out = []
@@ -60,7 +62,7 @@ def frame_features(
     boxes: np.ndarray,
     layer: str = "fc6",
     scale: float = 1.0,
-    device: str = "cpu",
+    device: str | None = None,
 ) -> np.ndarray:
     """Features of every stream concatenated (in stream order) and multiplied by ``scale``."""
     if not streams:

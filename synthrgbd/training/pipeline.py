@@ -147,7 +147,7 @@ class RCNNModel:
         return atomic_torch_save(path, state)
 
     @classmethod
-    def load(cls, path: str | Path) -> RCNNModel:
+    def load(cls, path: str | Path, device: str = "cpu") -> RCNNModel:
         import torch
 
         from .features import Stream
@@ -166,8 +166,17 @@ class RCNNModel:
             net = build_network(s["arch"], s["num_classes"], weights="none")
             net.load_state_dict(s["state"])
             net.eval()
+            net.to(device)
             streams.append(
-                Stream(s["mode"], net, np.asarray(s["mean"]), s["input_size"], s["context"], s["input_scale"])
+                Stream(
+                    s["mode"],
+                    net,
+                    np.asarray(s["mean"]),
+                    s["input_size"],
+                    s["context"],
+                    s["input_scale"],
+                    device=device,
+                )
             )
         pc = dict(st["proposals"])
         for k in ("marker_quantiles", "component_jumps"):
@@ -286,8 +295,18 @@ def train(cfg: TrainConfig) -> Path:
         res = finetune(
             frames, proposals, mode, label_map, cfg.finetune, out / mode, seed=cfg.seed, resume=cfg.resume
         )
-        res.net.to("cpu")
-        streams.append(Stream(mode, res.net, res.mean, res.input_size, res.context, res.input_scale))
+        # features are extracted where the network was finetuned (a GPU when one was used)
+        streams.append(
+            Stream(
+                mode,
+                res.net,
+                res.mean,
+                res.input_size,
+                res.context,
+                res.input_scale,
+                device=cfg.finetune.device,
+            )
+        )
         timings[f"finetune_{mode}_images_per_s"] = res.images_per_s
 
     torch.set_grad_enabled(False)

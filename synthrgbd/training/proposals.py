@@ -315,7 +315,9 @@ class ProposalCache:
     def get(self, frame) -> np.ndarray:
         """The frame's proposals, computed and cached when absent or stale."""
         p = self.path(frame).with_suffix(".npz")
-        digest = f"{self.config.digest()}-{self.seed}"
+        # the frame's folder is part of the key: two sets with equal folder names never share entries
+        where = hashlib.sha1(str(Path(frame.frame_dir).resolve()).encode()).hexdigest()[:8]
+        digest = f"{self.config.digest()}-{self.seed}-{where}"
         if p.is_file():
             with np.load(p) as z:
                 if str(z["digest"]) == digest:

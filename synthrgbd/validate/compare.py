@@ -73,7 +73,18 @@ class ValidationResult:
 
 
 def crop_center(real: RealDepth, width: int, height: int) -> RealDepth:
-    """The central ``width x height`` crop of a frame, with matching intrinsics."""
+    """The central ``width x height`` crop of a frame, with matching intrinsics.
+
+    Parameters
+    ----------
+    real : RealDepth
+    width, height : int
+        Crop size in pixels (32 up to the frame size).
+
+    Returns
+    -------
+    RealDepth
+    """
     h, w = real.depth.shape
     if width > w or height > h or width < 32 or height < 32:
         raise InputError(f"--crop {width}x{height}: expected 32x32 up to the frame size {w}x{h} "
@@ -128,7 +139,19 @@ def prepare_frames(
 
 
 def store_like(depth: np.ndarray, quantum: float) -> np.ndarray:
-    """Round simulated depth to the real encoding's resolution (0 stays missing)."""
+    """Round simulated depth to the real encoding's resolution (0 stays missing).
+
+    Parameters
+    ----------
+    depth : (H, W) array
+        Metres; NaN, inf and negative values become 0 (missing).
+    quantum : float
+        Metres per stored unit; 0 keeps the values.
+
+    Returns
+    -------
+    (H, W) float32
+    """
     d = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
     d[d < 0] = 0.0
     if quantum > 0:
@@ -167,7 +190,22 @@ def simulate(model, frame: PreparedFrame, seed: int) -> np.ndarray:
 
 def evaluate_model(model, frames: Sequence[PreparedFrame], seed: int, cfg: StatsConfig | None = None,
                    keep_depth: bool = False) -> list[ModelResult]:
-    """Simulate every frame with one model and measure its distances to the real frames."""
+    """Simulate every frame with one model and measure its distances to the real frames.
+
+    Parameters
+    ----------
+    model : SensorModel
+    frames : sequence of PreparedFrame
+    seed : int
+    cfg : StatsConfig, optional
+    keep_depth : bool
+        Keep the simulated depth in each result.
+
+    Returns
+    -------
+    list of ModelResult
+        One per frame, in order.
+    """
     cfg = cfg or StatsConfig()
     results = []
     for fr in frames:
@@ -228,6 +266,8 @@ def validate_models(
 #: Not searched unless asked for by name: the valid range, the disparity lattice's integer layout and
 #: random seeds (a seed is not a physical parameter; fitting it would fit the noise draw).
 FIXED_BY_DEFAULT = ("z_min", "z_max", "subpixel", "raw_offset")
+#: Multiplicative steps of the coordinate search, coarse to fine.
+STEP_FACTORS = tuple(2.0 ** (1.0 / 2**k) for k in range(6))
 
 
 def searchable_params(params: dict, include_fixed: bool = False) -> dict[str, float]:
@@ -273,7 +313,8 @@ def fit_model(
 ) -> dict:
     """Coordinate search of a model's numeric parameters minimising :func:`fit_objective`.
 
-    Each parameter in turn is multiplied and divided by a step factor (2, then 1.41, 1.19, 1.09):
+    Each parameter in turn is multiplied and divided by a step factor (:data:`STEP_FACTORS`: 2, then
+    1.41, 1.19, 1.09, 1.044, 1.022; the last ones resolve the level spacing's few percent):
     a move is kept when it lowers the objective. Multiplicative steps keep signs and suit parameters
     whose scale is unknown; integers are rounded (and moved by at least 1). A parameter set the
     model rejects (``ValueError``) is skipped. The random stream is fixed, so the objective is
@@ -337,7 +378,7 @@ def fit_model(
     f_best, d_best = evaluate(best)
     f_start = f_best
     history.append({"params": {k: best[k] for k in cand}, "objective": f_best})
-    for factor in (2.0, 2.0**0.5, 2.0**0.25, 2.0**0.125):
+    for factor in STEP_FACTORS:
         improved = True
         while improved and evals < max_evals:
             improved = False

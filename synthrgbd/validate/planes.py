@@ -187,7 +187,6 @@ def _irls(q: np.ndarray, valid: np.ndarray, X: np.ndarray, iters: int, min_point
 
 def fit_tile_planes(
     depth: np.ndarray,
-    intrinsics: Intrinsics | None = None,
     *,
     tile: int = 16,
     iters: int = 8,
@@ -200,8 +199,6 @@ def fit_tile_planes(
     ----------
     depth : (H, W) float array
         z-depth in metres; 0 or NaN = missing.
-    intrinsics : Intrinsics, optional
-        Not needed for the fit itself (it is done in pixel coordinates); accepted for symmetry.
     tile : int
         Tile size in pixels.
     iters : int
@@ -215,7 +212,6 @@ def fit_tile_planes(
     -------
     TilePlanes
     """
-    del intrinsics
     depth = np.asarray(depth, dtype=np.float64)
     h, w = depth.shape
     valid = np.isfinite(depth) & (depth > 0)

@@ -304,7 +304,23 @@ def read_real_depth(
 
 
 def parse_intrinsics(text: str, width: int = 640, height: int = 480) -> Intrinsics:
-    """Parse ``"fx,fy,cx,cy"`` (the ``--intrinsics`` option) into :class:`Intrinsics`."""
+    """Parse ``"fx,fy,cx,cy"`` (the ``--intrinsics`` option) into :class:`Intrinsics`.
+
+    Parameters
+    ----------
+    text : str
+    width, height : int
+        The frame size.
+
+    Returns
+    -------
+    Intrinsics
+
+    Raises
+    ------
+    InputError
+        Not four numbers, or not valid intrinsics.
+    """
     try:
         vals = [float(t) for t in text.split(",")]
     except ValueError:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -43,14 +44,28 @@ def _jsonable(x):
     return x
 
 
+def _umask_mode() -> int:
+    # mkstemp creates 0600 files; a report should get the usual permissions.
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write a text file through a temporary file in the same folder and ``os.replace``."""
+    """Write a text file through a temporary file in the same folder and ``os.replace``.
+
+    Parameters
+    ----------
+    path : Path
+    text : str
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
+        os.chmod(tmp, _umask_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -59,7 +74,16 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def report_dict(result: ValidationResult) -> dict:
-    """The JSON form of a validation result."""
+    """The JSON form of a validation result (NaN becomes null).
+
+    Parameters
+    ----------
+    result : ValidationResult
+
+    Returns
+    -------
+    dict
+    """
     frames = []
     for fr in result.frames:
         p = fr.frame
@@ -81,6 +105,7 @@ def report_dict(result: ValidationResult) -> dict:
     return _jsonable({
         "format": REPORT_FORMAT,
         "seed": result.seed,
+        "stats_config": asdict(result.config),
         "statistics": list(STATISTICS),
         "distance_definitions": DISTANCE_NOTES,
         "models": list(result.summary),
@@ -103,7 +128,19 @@ def _fmt(v) -> str:
 
 
 def summary_markdown(result: ValidationResult, plots: list[str]) -> str:
-    """A readable summary: frames, distances and ranks per model, fitted parameters, plots."""
+    """A readable summary: frames, distances and ranks per model, fitted parameters, plots.
+
+    Parameters
+    ----------
+    result : ValidationResult
+    plots : list of str
+        PNG paths relative to the summary.
+
+    Returns
+    -------
+    str
+        Markdown.
+    """
     lines = ["# Sensor-model validation against real depth", ""]
     lines.append(f"Seed {result.seed}; {len(result.frames)} real frame(s); models: "
                  + ", ".join(f"`{m}`" for m in result.summary) + ".")
@@ -225,6 +262,7 @@ def write_plots(result: ValidationResult, out_dir: Path) -> list[str]:
         os.close(fd)
         try:
             fig.savefig(tmp, dpi=80)
+            os.chmod(tmp, _umask_mode())
             os.replace(tmp, path)
         finally:
             plt.close(fig)

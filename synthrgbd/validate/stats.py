@@ -223,6 +223,12 @@ def residual_autocorrelation(planes: TilePlanes, max_lag: int = MAX_LAG) -> dict
     dominate; the coefficient at lag k is ``mean(s(x) s(x+k)) / sqrt(mean(s(x)^2) mean(s(x+k)^2))``
     over the pixel pairs that both have a residual.
 
+    Parameters
+    ----------
+    planes : TilePlanes
+        The frame's tile fits.
+    max_lag : int
+
     Returns
     -------
     dict
@@ -252,7 +258,19 @@ def residual_autocorrelation(planes: TilePlanes, max_lag: int = MAX_LAG) -> dict
 
 
 def gradient_samples(depth: np.ndarray, cfg: StatsConfig | None = None) -> np.ndarray:
-    """Neighbour differences ``dz / z1**2`` in mm/m^2 (horizontal and vertical), depth edges excluded."""
+    """Neighbour differences ``dz / z1**2`` in mm/m^2 (horizontal and vertical), depth edges excluded.
+
+    Parameters
+    ----------
+    depth : (H, W) array
+        Metres, 0 / NaN = missing.
+    cfg : StatsConfig, optional
+
+    Returns
+    -------
+    1-D float64 array
+        At most ``cfg.max_gradient_samples`` values (a regular stride).
+    """
     cfg = cfg or StatsConfig()
     z = np.asarray(depth, dtype=np.float64)
     valid = np.isfinite(z) & (z > 0)

@@ -57,8 +57,19 @@ def _nearest_fill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
 
 
 def depth_edges(depth: np.ndarray, rel_jump: float = 0.04) -> np.ndarray:
-    """Pixels next to a depth discontinuity: a jump to a 4-neighbour above ``rel_jump`` of the depth,
-    or a valid pixel next to a missing one in ``depth`` itself."""
+    """Pixels next to a depth discontinuity: a jump to a 4-neighbour above ``rel_jump`` of the
+    smaller depth (both valid).
+
+    Parameters
+    ----------
+    depth : (H, W) array
+        Metres, 0 = missing.
+    rel_jump : float
+
+    Returns
+    -------
+    (H, W) bool
+    """
     z = np.asarray(depth, dtype=np.float64)
     valid = z > 0
     e = np.zeros(z.shape, bool)
@@ -73,7 +84,18 @@ def depth_edges(depth: np.ndarray, rel_jump: float = 0.04) -> np.ndarray:
 
 
 def edge_distance(depth: np.ndarray, rel_jump: float = 0.04) -> np.ndarray:
-    """Euclidean distance in pixels from each pixel to the nearest :func:`depth_edges` pixel."""
+    """Euclidean distance in pixels from each pixel to the nearest :func:`depth_edges` pixel.
+
+    Parameters
+    ----------
+    depth : (H, W) array
+    rel_jump : float
+
+    Returns
+    -------
+    (H, W) float32
+        ``max(H, W)`` everywhere when there is no edge.
+    """
     import cv2
 
     e = depth_edges(depth, rel_jump)
@@ -83,7 +105,19 @@ def edge_distance(depth: np.ndarray, rel_jump: float = 0.04) -> np.ndarray:
 
 
 def incidence_angle(normals: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """Angle in degrees between each normal and the direction back to the camera."""
+    """Angle in degrees between each normal and the direction back to the camera.
+
+    Parameters
+    ----------
+    normals : (H, W, 3) array
+        Camera-frame unit normals.
+    intrinsics : Intrinsics
+
+    Returns
+    -------
+    (H, W) float32
+        0 = facing the camera, 90 = grazing.
+    """
     rays = intrinsics.rays()
     rays = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
     cos = np.clip(-np.einsum("...i,...i->...", normals.astype(np.float64), rays), -1.0, 1.0)

@@ -1,0 +1,142 @@
+"""Training-stack throughput on this machine: finetuning images/s (small network and AlexNet at
+227 x 227), fc6 feature extraction windows/s, SVM training seconds per class (with hard-negative
+mining) and proposal seconds per image. Prints figures and ratios measured side by side.
+
+Usage: ``python bench/bench_training.py [--device cuda] [--threads N] [--alexnet-iters K]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+SHARED = ROOT.parent / "shared" / "data"
+
+
+def finetune_rate(arch: str, iters: int, device: str, frames, props) -> float:
+    from synthrgbd.training.finetune import FinetuneConfig, finetune
+
+    cfg = FinetuneConfig(
+        arch=arch,
+        weights="none",
+        max_iter=iters,
+        progress=False,
+        snapshot_every=10**9,
+        log_every=10**9,
+        device=device,
+    )
+    # one warm-up iteration (allocations, cuDNN autotuning) not counted
+    finetune(
+        frames, props, "hha", {2: 1, 17: 2, 5: 3}, FinetuneConfig(**{**cfg.__dict__, "max_iter": 1}), None
+    )
+    return finetune(frames, props, "hha", {2: 1, 17: 2, 5: 3}, cfg, None).images_per_s
+
+
+def feature_rate(arch: str, device: str, frame, boxes) -> float:
+    import torch
+
+    from synthrgbd.training.features import Stream, stream_features
+    from synthrgbd.training.nets import ARCHS, build_network
+
+    net = build_network(arch, 3, "none").to(device).eval()
+    s = Stream("hha", net, np.array([120.0, 60, 80]), ARCHS[arch], 16, 1 / 57.6)
+    with torch.no_grad():
+        stream_features(s, frame, boxes[:8], device=device)
+        t = time.perf_counter()
+        stream_features(s, frame, boxes, device=device)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        return len(boxes) / (time.perf_counter() - t)
+
+
+def svm_seconds(n_images: int, per_image: int, dim: int, n_pos: int) -> tuple[float, int, int]:
+    from synthrgbd.training.svm import SVMConfig, train_svms
+
+    rng = np.random.default_rng(0)
+    pos = rng.normal(0.3, 1.0, (n_pos, dim)).astype(np.float32)
+    pos *= 20 / np.linalg.norm(pos, axis=1, keepdims=True)
+    gt_b, gt_l = np.array([[0, 0, 10, 10.0]]), np.array([1])
+    boxes = np.tile([100, 100, 150, 150.0], (per_image, 1))
+
+    def images():
+        for k in range(n_images):
+            f = rng.normal(0, 1.0, (per_image, dim)).astype(np.float32)
+            f *= 20 / np.linalg.norm(f, axis=1, keepdims=True)
+            yield f"im{k}", f, boxes, gt_b, gt_l
+
+    t = time.perf_counter()
+    m = train_svms([1], {1: pos}, images(), SVMConfig())[1]
+    return time.perf_counter() - t, m.retrains, m.n_neg
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--device", default="cpu", help="torch device")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    ap.add_argument("--alexnet-iters", type=int, default=2, help="timed AlexNet iterations (batch 128)")
+    ap.add_argument("--small-iters", type=int, default=20, help="timed small-network iterations (batch 128)")
+    args = ap.parse_args()
+
+    import torch
+
+    from _fixture_sets import write_fixture_set
+    from synthrgbd.datasets import RGBDSet
+    from synthrgbd.training.proposals import ProposalCache, propose
+
+    torch.set_num_threads(args.threads)
+    dev = args.device
+    name = torch.cuda.get_device_name(0) if dev.startswith("cuda") else f"CPU, {args.threads} torch thread(s)"
+    print(f"device: {name}; torch {torch.__version__}")
+    with tempfile.TemporaryDirectory() as tmp:
+        s = RGBDSet(write_fixture_set(Path(tmp) / "set", n_scenes=2, views=2, seed=0, size=(320, 240)))
+        cache = ProposalCache(Path(tmp) / "props")
+        t = time.perf_counter()
+        props = [cache.get(f) for f in s.frames]
+        prop_s = (time.perf_counter() - t) / len(s.frames)
+        print(
+            f"proposals, rendered 320x240: {prop_s:.3f} s/image ({np.mean([len(p) for p in props]):.0f} boxes)"
+        )
+        real = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0.png"
+        hha_png = SHARED / "reference_hha" / "matlab_hha.png"
+        if real.is_file() and hha_png.is_file():
+            import cv2
+
+            d = cv2.imread(str(real), cv2.IMREAD_UNCHANGED).astype(np.float32) / 10000
+            h = cv2.imread(str(hha_png))[..., ::-1].copy()
+            t = time.perf_counter()
+            b = propose(h, d, rng=np.random.default_rng(0))
+            print(f"proposals, NYUD2 640x480 frame: {time.perf_counter() - t:.3f} s/image ({len(b)} boxes)")
+        else:
+            print(f"proposals on a real frame: skipped (needs {real})")
+
+        small = finetune_rate("small", args.small_iters, dev, s.frames, props)
+        alex = finetune_rate("alexnet", args.alexnet_iters, dev, s.frames, props)
+        print(f"finetuning, small network 64x64, batch 128: {small:.0f} images/s")
+        print(f"finetuning, AlexNet 227x227, batch 128:     {alex:.1f} images/s")
+        print(f"  ratio small / AlexNet: {small / alex:.1f}x")
+        boxes = np.concatenate(props)[:256].astype(np.float64)
+        fs = feature_rate("small", dev, s.frames[0], boxes)
+        fa = feature_rate("alexnet", dev, s.frames[0], boxes)
+        print(
+            f"fc6 features, small network: {fs:.0f} windows/s; AlexNet: {fa:.1f} windows/s "
+            f"(ratio {fs / fa:.1f}x)"
+        )
+        print(f"  AlexNet: {2000 / fa:.1f} s per image of 2000 proposals")
+    for n_img, per, dim, npos in ((10, 2000, 4096, 300), (10, 2000, 256, 300)):
+        sec, retrains, n_neg = svm_seconds(n_img, per, dim, npos)
+        print(
+            f"SVM with hard negatives, {n_img} images x {per} proposals, {dim}-D, {npos} positives: "
+            f"{sec:.2f} s per class ({retrains} retrains, {n_neg} cached negatives)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

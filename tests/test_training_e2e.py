@@ -1,0 +1,132 @@
+"""End to end on a small rendered set: train (small network, CLI), detect (CLI), evaluate; the AP
+must be well above that of random scores on the same proposals, measured here."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("sklearn")
+
+from synthrgbd.cli import main  # noqa: E402
+from synthrgbd.datasets import RGBDSet  # noqa: E402
+from synthrgbd.training.evaluate import evaluate_detections  # noqa: E402
+from synthrgbd.training.pipeline import RCNNModel, detections_from_scores  # noqa: E402
+from synthrgbd.training.proposals import ProposalCache  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _fixture_sets import write_fixture_set  # noqa: E402
+
+
+@pytest.mark.slow
+def test_train_detect_evaluate_beats_random_scores(tmp_path):
+    torch.set_num_threads(1)
+    # 10 rooms x 3 views at 160x120: 7 rooms train (21 images), 3 rooms test (9 images)
+    real = write_fixture_set(
+        tmp_path / "real",
+        n_scenes=10,
+        views=3,
+        seed=0,
+        kind="real",
+        split_of_scene=lambda s: "test" if s >= 7 else "train",
+    )
+    synth = write_fixture_set(tmp_path / "synth", n_scenes=4, views=3, seed=11)
+    out = tmp_path / "run"
+    # measured on this 2-core machine (shared): about 35-50 s for training
+    rc = main(
+        [
+            "train",
+            "--real",
+            str(real),
+            "--synthetic",
+            str(synth),
+            "--ratio",
+            "0.5",
+            "--out",
+            str(out),
+            "--arch",
+            "small",
+            "--iters",
+            "60",
+            "--batch-size",
+            "64",
+            "--fg-per-batch",
+            "16",
+            "--lr",
+            "0.01",
+            "--classes",
+            "bed,table,chair",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    used = json.loads((out / "train_frames.json").read_text())
+    assert used["n_real"] == 21 and used["n_synthetic"] == 10  # round(0.5 * 21)
+    assert (out / "hha" / "curve.png").is_file() and (out / "svm.json").is_file()
+    dets_path = tmp_path / "dets.json"
+    assert (
+        main(
+            [
+                "detect",
+                "--model",
+                str(out / "model.pt"),
+                "--set",
+                str(real),
+                "--out",
+                str(dets_path),
+                "--cache",
+                str(out / "proposals"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    dets = json.loads(dets_path.read_text())
+    s = RGBDSet(real)
+    test_ids = s.image_ids("test")
+    assert dets and {d["image_id"] for d in dets} <= set(test_ids)
+    ev = evaluate_detections(real / "annotations.json", dets, image_ids=test_ids)
+
+    # the baseline: the same proposals, the same NMS, scores drawn at random
+    model = RCNNModel.load(out / "model.pt")
+    cache = ProposalCache(out / "proposals", model.proposals, model.seed)
+    rng = np.random.default_rng(0)
+    rand = []
+    for f in s.split("test"):
+        boxes = cache.get(f).astype(np.float64)
+        rand += detections_from_scores(
+            f.image_id, boxes, rng.random((len(boxes), len(model.category_ids))), model.category_ids
+        )
+    ev_rand = evaluate_detections(real / "annotations.json", rand, image_ids=test_ids)
+    print(
+        "\n"
+        + ev.to_markdown(only_with_gt=True)
+        + "\nrandom scores:\n"
+        + ev_rand.to_markdown(only_with_gt=True)
+    )
+    # measured during development: mean AP 0.69 (trained) vs 0.135 (random) on this set
+    assert ev.mean_ap > ev_rand.mean_ap + 0.25
+    assert ev.mean_ap > 0.4
+    ap_md = tmp_path / "ev"
+    assert (
+        main(
+            [
+                "evaluate",
+                "--gt",
+                str(real / "annotations.json"),
+                "--detections",
+                str(dets_path),
+                "--split",
+                "test",
+                "--out",
+                str(ap_md),
+            ]
+        )
+        == 0
+    )
+    assert json.loads((ap_md / "ap.json").read_text())["mean_ap"] == pytest.approx(ev.mean_ap)
