@@ -85,8 +85,8 @@ def main() -> int:
     args = ap.parse_args()
 
     import torch
-
     from _fixture_sets import write_fixture_set
+
     from synthrgbd.datasets import RGBDSet
     from synthrgbd.training.proposals import ProposalCache, propose
 
@@ -100,9 +100,8 @@ def main() -> int:
         t = time.perf_counter()
         props = [cache.get(f) for f in s.frames]
         prop_s = (time.perf_counter() - t) / len(s.frames)
-        print(
-            f"proposals, rendered 320x240: {prop_s:.3f} s/image ({np.mean([len(p) for p in props]):.0f} boxes)"
-        )
+        n_boxes = np.mean([len(p) for p in props])
+        print(f"proposals, rendered 320x240: {prop_s:.3f} s/image ({n_boxes:.0f} boxes)")
         real = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0.png"
         hha_png = SHARED / "reference_hha" / "matlab_hha.png"
         if real.is_file() and hha_png.is_file():

@@ -433,10 +433,12 @@ def _to_uint8(x: np.ndarray) -> np.ndarray:
     ``floor(x + 0.5)`` would round 0.49999999999999994 up (the sum rounds to 1.0); truncating and
     comparing the exact fractional part does not.
     """
-    c = np.clip(x, 0.0, 255.0)
-    t = c.astype(np.uint8)
-    t += (c - t) >= 0.5
-    return t
+    c = np.maximum(x, 0.0)
+    np.minimum(c, 255.0, out=c)
+    r = np.floor(c)
+    c -= r
+    r += c >= 0.5
+    return r.astype(np.uint8)
 
 
 def _check_holes(holes: str) -> str:
@@ -519,10 +521,9 @@ def encode_hha(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
     """
     holes = _check_holes(holes)
     r = _process(depth, intrinsics, missing, gravity, camera_height)
-    out = np.empty(r["h"].shape + (3,), dtype=np.uint8)
-    out[..., 0] = _to_uint8(r["disparity"])
-    out[..., 1] = _to_uint8(r["h"])
-    out[..., 2] = _to_uint8(r["angle"] + ANGLE_OFFSET)
+    import cv2
+
+    out = cv2.merge([_to_uint8(r["disparity"]), _to_uint8(r["h"]), _to_uint8(r["angle"] + ANGLE_OFFSET)])
     if holes == "zero":
         out[~r["has_depth"]] = 0
     return out

@@ -363,3 +363,18 @@ def test_cli_list_and_errors(tmp_path, capsys):
     assert "--camera" in capsys.readouterr().err
     assert main(["noise", str(src), "--out", str(tmp_path / "o.png"), "--param", "noise_sigma_px"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
+
+
+def test_normals_and_registry_are_not_mutated():
+    z = _scene_depth()
+    normals = C.estimate_normals(z, CAM)
+    normals[0, 0] = np.nan  # bad normals are tolerated as unknown
+    before = normals.copy()
+    for name in ("kinect_v1", "nguyen2012", "grazing_dropout"):
+        get_model(name).apply(z, rng=np.random.default_rng(0), camera=CAM, normals=normals)
+    np.testing.assert_array_equal(normals, before)
+    presets = list_presets()
+    presets["gupta2014"]["noise_sigma_px"] = 99.0
+    get_model("kinect_v1").params()["baseline"][0] = 5.0
+    assert list_presets()["gupta2014"]["noise_sigma_px"] != 99.0
+    assert get_model("kinect_v1").params()["baseline"][0] == pytest.approx(0.075)
