@@ -182,7 +182,7 @@ def _check_height(camera_height) -> float | None:
 # the algorithm
 
 
-_BAND_ROWS = 40  # rows per block of the per-pixel solve: the temporaries stay in cache
+_BAND_ROWS = 16  # rows per block of the per-pixel solve: the temporaries stay in cache
 
 
 def _moments(xr: np.ndarray, yr: np.ndarray, inv_z: np.ndarray, valid: np.ndarray) -> list[np.ndarray]:
@@ -241,7 +241,7 @@ def _solve(sums: list[np.ndarray], pts=None) -> np.ndarray:
 
     The unnormalised solution adj(AtA) Atb has the direction of inv(AtA) Atb up to the sign of
     det(AtA), which the orientation fixes, so no division by the determinant is needed. A window
-    without valid pixels gives 0 / 0 = NaN, as in MATLAB. Returns (3, H, W): nx, ny, nz.
+    with fewer than two valid pixels gives NaN, as in MATLAB. Returns (3, H, W): nx, ny, nz.
     """
     shape = sums[0].shape
     out = np.empty((3,) + shape)
@@ -264,29 +264,63 @@ def _solve(sums: list[np.ndarray], pts=None) -> np.ndarray:
     return out
 
 
+_PLANE_CACHE: dict = {}
+
+
+def _separable_planes(xr: np.ndarray, yr: np.ndarray, radius: int) -> tuple:
+    """The depth-independent factors of :func:`_solve_separable` for one camera and window.
+
+    They depend only on the intrinsics and the window, so the last camera's are kept: encoding a
+    sequence of frames from one camera computes them once. They are never written to.
+    """
+    key = (xr.tobytes(), yr.tobytes(), radius)
+    hit = _PLANE_CACHE.get(key)
+    if hit is not None:
+        return hit
+    su0, su1, su2 = (t[None, :] for t in _axis_sums(xr.ravel(), radius))
+    sv0, sv1, sv2 = (t[:, None] for t in _axis_sums(yr.ravel(), radius))
+    vu = su0 * su2 - su1 * su1
+    vv = sv0 * sv2 - sv1 * sv1
+    planes = (
+        su0, su1, sv0, sv1,
+        su0 * vv,  # x = su0 vv (su0 b1 - su1 b3)
+        sv0 * vu,  # y = sv0 vu (sv0 b2 - sv1 b3)
+        (su0 * su2) * (sv0 * sv2) - (su1 * su1) * (sv1 * sv1),  # z = K b3 - su0 su1 vv b1 - sv0 sv1 vu b2
+        (su0 * su1) * vv,
+        (sv0 * sv1) * vu,
+    )
+    if len(_PLANE_CACHE) >= 2:  # the last camera's two windows: 24 MB at 640x480
+        _PLANE_CACHE.clear()
+    _PLANE_CACHE[key] = planes
+    return planes
+
+
 def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums: list[np.ndarray], radius: int,
                      pts=None) -> np.ndarray:
     """:func:`_solve` for a frame without holes: AtA's six sums factor into row and column sums.
 
     With every pixel valid, the window sum of f(u) g(v) is (sum of f over the columns) x (sum of g
     over the rows), so AtA needs no 2-D filtering and its adjugate simplifies (its (1, 2) entry is
-    exactly 0). Only the three Atb terms, which carry 1/Z, are box-filtered.
+    exactly 0; the others are products of row and column factors, see :func:`_separable_planes`).
+    Only the three Atb terms, which carry 1/Z, are box-filtered.
     """
-    su0, su1, su2 = (t[None, :] for t in _axis_sums(xr.ravel(), radius))
-    sv0, sv1, sv2 = (t[:, None] for t in _axis_sums(yr.ravel(), radius))
-    vu = su0 * su2 - su1 * su1
-    vv = sv0 * sv2 - sv1 * sv1
-    u02, u11, u01 = su0 * su2, su1 * su1, su0 * su1
+    su0, su1, sv0, sv1, cx, cy, k, c1, c2 = _separable_planes(xr, yr, radius)
     shape = bsums[0].shape
     out = np.empty((3,) + shape)
     with np.errstate(invalid="ignore", divide="ignore"):
         for r0 in range(0, shape[0], _BAND_ROWS):
             sl = slice(r0, r0 + _BAND_ROWS)
             b1, b2, b3 = (t[sl] for t in bsums)
-            v0, v1, v2, w = sv0[sl], sv1[sl], sv2[sl], vv[sl]
-            x = (su0 * w) * (su0 * b1 - su1 * b3)
-            y = (v0 * vu) * (v0 * b2 - v1 * b3)
-            z = ((u02 * (v0 * v2) - u11 * (v1 * v1)) * b3 - (u01 * w) * b1 - ((v0 * v1) * vu) * b2)
+            v0, v1 = sv0[sl], sv1[sl]
+            x = su0 * b1
+            x -= su1 * b3
+            x *= cx[sl]
+            y = v0 * b2
+            y -= v1 * b3
+            y *= cy[sl]
+            z = k[sl] * b3
+            z -= c1[sl] * b1
+            z -= c2[sl] * b2
             _finish(x, y, z, pts, out, sl)
     return out
 
@@ -295,6 +329,23 @@ def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums: list[np.ndarray], ra
 # that a typical stage needs one full pass (its later steps add up to less), narrow enough to keep the
 # re-examined set small. Any value gives the same result; only the number of full passes changes.
 _BAND_MARGINS = (0.06, 0.03)
+
+
+def _within(sim: np.ndarray, centres, margin: float) -> np.ndarray:
+    """|sim - t| < margin for any t in ``centres``, for 0 <= sim <= 1 (bounds outside it are skipped)."""
+    out = None
+    for t in sorted(centres):
+        lo, hi = t - margin, t + margin
+        if lo <= 0 and hi > 1 + 1e-9:
+            m = np.ones(sim.shape, bool)
+        elif hi > 1 + 1e-9:
+            m = sim > lo
+        elif lo <= 0:
+            m = sim < hi
+        else:
+            m = (sim > lo) & (sim < hi)
+        out = m if out is None else out | m
+    return out
 
 
 def _estimate_down(normals: np.ndarray) -> np.ndarray:
@@ -315,6 +366,10 @@ def _estimate_down(normals: np.ndarray) -> np.ndarray:
     y = np.array([0.0, 1.0, 0.0])
     if nn.shape[1] == 0:
         return y
+    # The six distinct entries of every n n^T, so that a full pass's A is one matrix-vector product.
+    prods = np.empty((6, nn.shape[1]))
+    for row, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+        np.multiply(nn[i], nn[j], out=prods[row])
     for (thresh, iters), margin in zip(_GRAVITY_STAGES, _BAND_MARGINS, strict=True):
         cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
         drift = np.inf
@@ -323,11 +378,9 @@ def _estimate_down(normals: np.ndarray) -> np.ndarray:
                 sim = np.abs(y @ nn)
                 # +1 perpendicular set, -1 parallel set, 0 neither: A = sum_i w_i n_i n_i^T
                 weights = (sim < sin_t).astype(np.float64) - (sim > cos_t)
-                A = (nn * weights) @ nn.T
-                near = np.abs(sim - cos_t) < margin
-                if sin_t != cos_t:
-                    near |= np.abs(sim - sin_t) < margin
-                near = np.flatnonzero(near)
+                a = prods @ weights
+                A = np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
+                near = np.flatnonzero(_within(sim, {cos_t, sin_t}, margin))
                 band_n, band_w = nn[:, near], weights[near]
                 drift = 0.0
             else:
@@ -383,10 +436,14 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
     xr = ((np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx)[None, :]
     yr = ((np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None]
     px, py = xr * z, yr * z
-    inv_z = np.divide(1.0, z, out=np.zeros_like(z), where=valid)
+    all_valid = bool(valid.all())
+    if all_valid:
+        inv_z = 1.0 / z
+    else:
+        inv_z = np.divide(1.0, z, out=np.zeros_like(z), where=valid)
 
     pts = (px, py, z)
-    if valid.all() and not _force_general:
+    if all_valid and not _force_general:
         bterms = [xr * inv_z, yr * inv_z, inv_z]
         nx, ny, nz = _solve_separable(xr, yr, _box(bterms, _ANGLE_WINDOW_RADIUS), _ANGLE_WINDOW_RADIUS, pts)
         if up is None:
@@ -400,10 +457,12 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
     if up is not None:
         down = -up
 
-    R = _rotation_to(down)
-    # h = -(R' P)_y with P = Z (xr, yr, 1): only the second column of R is needed, and the bracket is
-    # an outer sum of a row and a column.
-    h = (xr * -R[0, 1] + (yr * -R[1, 1] - R[2, 1])) * z
+    # h = -(R' P)_y = -(R e_y).P with P = Z (xr, yr, 1): only R's second column is needed, and the
+    # bracket is an outer sum of a row and a column. getRMatrix.m's R takes e_y to the estimate
+    # except within 0.1 degrees of e_y (then R = I) or past 90 degrees (it uses |cos|); the estimate
+    # keeps those quirks to match MATLAB, a given gravity is used exactly.
+    col = _rotation_to(down)[:, 1] if up is None else down
+    h = (xr * -col[0] + (yr * -col[1] - col[2])) * z
     if cam_h is None:
         # prctile(h(:), 0) over every pixel, holes (P = 0, h = 0) included, as in the MATLAB code.
         y_min = float(h.min())

@@ -87,10 +87,13 @@ def write_fixture_set(
     splits: dict[str, str] | None = None,
     split_of_scene=None,
     min_area: int = 40,
+    rgb: bool = False,
 ) -> Path:
     """Render and write a set; returns ``root``.
 
-    ``split_of_scene(k) -> str`` chooses each scene's split (default: all train).
+    ``split_of_scene(k) -> str`` chooses each scene's split (default: all train). With ``rgb`` an
+    ``rgb.png`` is written too: a colour per NYU-40 class, shaded by the surface normal (the raycast
+    renderer has no colour; this stands in for a colour renderer).
     """
     from pycocotools import mask as mask_utils
 
@@ -130,6 +133,10 @@ def write_fixture_set(
             _write_png(fdir / "disparity.png", disp)
             _write_png(fdir / "instance.png", fr.instance.astype(np.uint16))
             _write_png(fdir / "class.png", fr.class_id.astype(np.uint16))
+            if rgb:
+                palette = np.random.default_rng(99).integers(40, 255, (41, 3))
+                shade = 0.4 + 0.6 * np.abs(fr.normals[..., 2:3])
+                _write_png(fdir / "rgb.png", np.clip(palette[fr.class_id] * shade, 0, 255).astype(np.uint8))
             iid = len(images) + 1
             images.append(
                 {

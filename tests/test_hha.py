@@ -239,6 +239,18 @@ def test_floor_rule_assumes_130cm_when_the_lowest_point_is_near():
     assert tall.floor_offset == 2.0 and not np.allclose(tall.height, g.height)
 
 
+@pytest.mark.parametrize("up", [[0.0, -1.0, 0.0], [0.0007, -1.0, 0.0004], [0.3, 0.9, -0.2], [0.0, 1.0, 0.0]])
+def test_given_gravity_is_used_exactly(up):
+    # nearly level (inside getRMatrix's 0.1 degree identity band) and upside down (past its |cos|)
+    rng = np.random.default_rng(7)
+    K = Intrinsics(80.0, 80.0, 19.5, 14.5, 40, 30)
+    depth = rng.uniform(1.0, 4.0, (30, 40))
+    g = geocentric(depth, K, gravity=up, camera_height=1.5)
+    unit = np.asarray(up) / np.linalg.norm(up)
+    np.testing.assert_allclose(g.height, 1.5 + g.points @ unit, atol=1e-12)
+    np.testing.assert_allclose(g.gravity, unit, atol=1e-15)
+
+
 def test_matlab_uint8_rounding():
     x = np.array([0.5, 1.5, 2.5, 254.49, 254.5, 255.7, 1e9, -3.0, -0.5, 0.49999999999999994, 37.5])
     np.testing.assert_array_equal(hha._to_uint8(x), [1, 2, 3, 254, 255, 255, 255, 0, 0, 0, 38])

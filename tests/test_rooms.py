@@ -17,22 +17,26 @@ from synthrgbd.scene.furniture import FURNITURE_CLASSES
 from synthrgbd.scene.rooms import ROOM_KINDS, kinect_viewpoints, random_room
 
 ROOMS = [
-    (0, None, None),
-    (1, "bedroom", None),
-    (2, "living_room", None),
-    (3, "office", 14),
-    (4, "kitchen", None),
-    (5, "bathroom", None),
-    (6, "classroom", 22),
-    (7, None, 25),
+    (0, None, None, None),
+    (1, "bedroom", None, "rect"),
+    (2, "living_room", None, "L"),
+    (3, "office", 14, "L"),
+    (4, "kitchen", None, None),
+    (5, "bathroom", None, None),
+    (6, "classroom", 22, "L"),
+    (7, None, 25, "rect"),
 ]
 SUPPORTED_ONLY = {"pillow", "monitor"}
 
 
-@pytest.fixture(scope="module", params=ROOMS, ids=[f"seed{r[0]}-{r[1]}-{r[2]}" for r in ROOMS])
+@pytest.fixture(scope="module", params=ROOMS, ids=[f"seed{r[0]}-{r[1]}-{r[2]}-{r[3]}" for r in ROOMS])
 def room(request):
-    seed, kind, n = request.param
-    return random_room(seed, n, kind=kind), n
+    seed, kind, n, shape = request.param
+    scene = random_room(seed, n, kind=kind, shape=shape)
+    if shape is not None:
+        assert scene.metadata["shape"] == shape
+        assert len(scene.room.floor) == {"rect": 4, "L": 6}[shape]
+    return scene, n
 
 
 def _obb(obj):
@@ -85,6 +89,24 @@ def test_objects_inside_the_room_and_under_the_ceiling(room):
         v = o.world_mesh().vertices
         assert poly.contains_points(v[:, :2], radius=-1e-9).all(), o.id  # radius < 0: strictly inside (CCW)
         assert v[:, 2].max() < scene.room.height, o.id
+
+
+def test_floor_plan_is_a_ccw_rectangle_or_l(room):
+    scene, _ = room
+    f = scene.room.floor
+    e = np.roll(f, -1, axis=0) - f
+    assert (np.abs(e).min(axis=1) < 1e-9).all(), "axis-aligned walls"
+    area = 0.5 * np.sum(f[:, 0] * np.roll(f[:, 1], -1) - np.roll(f[:, 0], -1) * f[:, 1])
+    assert area > 4.0
+    prev = np.roll(e, 1, axis=0)
+    turn = prev[:, 0] * e[:, 1] - prev[:, 1] * e[:, 0]
+    assert (turn < 0).sum() == (0 if len(f) == 4 else 1)  # an L has one reflex corner
+    # no footprint swallows the reflex corner (all corners inside is not enough for an L)
+    for r in f[turn < 0]:
+        for o in scene.objects:
+            c, R, e3 = _obb(o)
+            local = (np.array([*r, 0.0]) - c) @ R
+            assert not (np.abs(local[:2]) < e3[:2]).all(), o.id
 
 
 def test_objects_rest_on_the_floor_or_their_support(room):
@@ -207,6 +229,7 @@ def test_bad_arguments_raise_input_error():
         {"seed": 0, "kind": "garage"},
         {"seed": 0, "n_cameras": 0},
         {"seed": 0, "cuboid_fraction": 2},
+        {"seed": 0, "shape": "round"},
     ):
         with pytest.raises(InputError):
             random_room(**kwargs)

@@ -96,7 +96,9 @@ def test_cuboidified_scene_keeps_classes_and_boxes(path, renderer):
 def test_scene_is_what_the_generator_makes(path, tmp_path):
     # the shipped files are random_room's output for the recorded seed: regenerate and compare bytes
     data = json.loads(path.read_text())
-    meta = data["metadata"]
+    meta = data.get("metadata", {})
+    if meta.get("generator") != "synthrgbd.scene.rooms.random_room":
+        pytest.skip(f"{path.name} is not a generated room")
     scene = random_room(
         meta["seed"],
         len(data["objects"]),

@@ -138,12 +138,16 @@ def test_resume_continues_exactly(small_set, tmp_path):
         snapshot_every=2,
         log_every=1,
     )
-    full = finetune(s.frames, props, "hha", lm, FinetuneConfig(**cfg), tmp_path / "a", seed=5)
+    full = finetune(
+        s.frames, props, "hha", lm, FinetuneConfig(**cfg, keep_checkpoints=1), tmp_path / "a", seed=5
+    )
+    assert [p.name for p in (tmp_path / "a").glob("ckpt_*.pt")] == ["ckpt_000004.pt"]
     finetune(s.frames, props, "hha", lm, FinetuneConfig(**{**cfg, "max_iter": 2}), tmp_path / "b", seed=5)
     resumed = finetune(s.frames, props, "hha", lm, FinetuneConfig(**cfg), tmp_path / "b", seed=5, resume=True)
     for k, v in full.net.state_dict().items():
         assert torch.equal(v, resumed.net.state_dict()[k]), k
     assert len((tmp_path / "b" / "curve.csv").read_text().splitlines()) == 5  # header + 4 iterations
+    assert sorted(p.name for p in (tmp_path / "b").glob("ckpt_*.pt")) == ["ckpt_000002.pt", "ckpt_000004.pt"]
 
 
 def test_config_validation():

@@ -109,7 +109,7 @@ def test_train_detect_evaluate_beats_random_scores(tmp_path):
         + "\nrandom scores:\n"
         + ev_rand.to_markdown(only_with_gt=True)
     )
-    # measured during development: mean AP 0.69 (trained) vs 0.135 (random) on this set
+    # measured during development: mean AP 0.66 (trained) vs 0.09 (random scores) on this set
     assert ev.mean_ap > ev_rand.mean_ap + 0.25
     assert ev.mean_ap > 0.4
     ap_md = tmp_path / "ev"
@@ -130,3 +130,71 @@ def test_train_detect_evaluate_beats_random_scores(tmp_path):
         == 0
     )
     assert json.loads((ap_md / "ap.json").read_text())["mean_ap"] == pytest.approx(ev.mean_ap)
+
+
+def test_two_stream_rgb_hha_model(tmp_path):
+    torch.set_num_threads(1)
+    real = write_fixture_set(
+        tmp_path / "real",
+        n_scenes=3,
+        views=2,
+        seed=5,
+        kind="real",
+        rgb=True,
+        split_of_scene=lambda s: "test" if s == 2 else "train",
+    )
+    out = tmp_path / "run"
+    assert (
+        main(
+            [
+                "train",
+                "--real",
+                str(real),
+                "--out",
+                str(out),
+                "--modes",
+                "rgb,hha",
+                "--arch",
+                "small",
+                "--iters",
+                "3",
+                "--batch-size",
+                "16",
+                "--fg-per-batch",
+                "4",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    model = RCNNModel.load(out / "model.pt")
+    assert [s.mode for s in model.streams] == ["rgb", "hha"]
+    assert model.W.shape[1] == 2 * 256  # the two fc6 vectors side by side
+    assert (out / "rgb" / "curve.csv").is_file() and (out / "hha" / "curve.csv").is_file()
+    s = RGBDSet(real)
+    f = s.split("train")[0]
+    from synthrgbd.training.features import frame_features
+
+    boxes = ProposalCache(out / "proposals", model.proposals, model.seed).get(f).astype(np.float64)
+    feats = frame_features(model.streams, f, boxes, model.layer, model.feat_scale)
+    # the scale was set on a sample of training proposals: their mean norm is close to 20
+    assert 10 < np.linalg.norm(feats, axis=1).mean() < 40
+    # a set without rgb.png cannot feed an rgb stream: a clear error naming the file
+    plain = write_fixture_set(tmp_path / "plain", n_scenes=1, views=1, seed=6)
+    assert (
+        main(
+            [
+                "detect",
+                "--model",
+                str(out / "model.pt"),
+                "--set",
+                str(plain),
+                "--split",
+                "all",
+                "--out",
+                str(tmp_path / "d.json"),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )

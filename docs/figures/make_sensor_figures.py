@@ -140,6 +140,7 @@ def save_png(fig, path: Path) -> None:
     fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
     os.close(fd)
     fig.savefig(tmp)
+    os.chmod(tmp, 0o644)  # mkstemp makes it private; a repository file is world-readable
     os.replace(tmp, path)
 
 
@@ -160,7 +161,7 @@ def presets_figure(out_dir: Path) -> None:
         title = "a room with boxes (built in code)"
     frame = make_renderer("raycast").render(scene, camera)
     names = list(list_presets())
-    fig, axes = plt.subplots(len(names), 3, figsize=(11.5, 2.55 * len(names)), dpi=90,
+    fig, axes = plt.subplots(len(names), 3, figsize=(11.5, 2.55 * len(names)), dpi=72,
                              gridspec_kw=dict(width_ratios=[4, 3, 4]))
     valid = frame.depth > 0
     vmin, vmax = np.percentile(frame.depth[valid], [1, 99])

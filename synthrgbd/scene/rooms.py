@@ -1,4 +1,5 @@
-"""Procedural rooms: a rectangular room furnished with parametric furniture, plus Kinect-like cameras.
+"""Procedural rooms: a rectangular or L-shaped room furnished with parametric furniture, plus
+Kinect-like cameras.
 
 :func:`random_room` draws everything from ``numpy.random.default_rng(seed)``: the same seed gives the
 same scene. Objects either stand on the floor (against a wall where they belong: beds, dressers,
@@ -6,7 +7,8 @@ counters, doors, ...) or rest on a support where they belong (lamps on night-sta
 dressers; monitors on desks; televisions on dressers, tables or counters; pillows on beds and
 sofas). Footprints are oriented rectangles kept apart by a clearance, inside the room polygon; an
 object on a support lies inside the support's free top surface (see
-:func:`synthrgbd.scene.furniture.support_surface`), so no two objects interpenetrate.
+:func:`synthrgbd.scene.furniture.support_surface`), so no two objects interpenetrate. The floor
+0.9 m in front of a door is kept free.
 
 Cameras stand 1.0-1.6 m above the floor, away from furniture, looking slightly down (pitch -5 to
 -30 degrees) towards the furniture; the candidate that sees the most detection-class instances
@@ -244,8 +246,9 @@ def random_room(
     cuboid_fraction: float = 0.25,
     intrinsics: Intrinsics | None = None,
     scene_id: str | None = None,
+    shape: str | None = None,
 ) -> Scene:
-    """A furnished rectangular room with Kinect-like cameras.
+    """A furnished room (a rectangle or an L) with Kinect-like cameras.
 
     Parameters
     ----------
@@ -264,6 +267,9 @@ def random_room(
         The cameras' intrinsics; the NYUD2 colour camera by default.
     scene_id : str, optional
         The scene id; ``f"{kind}_{seed}"`` by default.
+    shape : {"rect", "L"}, optional
+        The floor plan: a rectangle, or a rectangle with one corner cut away (25-45 % of each side).
+        Drawn when None: an L for a third of the rooms of 12 m^2 or more.
 
     Returns
     -------
@@ -297,6 +303,8 @@ def random_room(
         raise InputError(
             f"random_room: cuboid_fraction: expected a number in [0, 1], got {cuboid_fraction!r}"
         )
+    if shape not in (None, "rect", "L"):
+        raise InputError(f"random_room: shape: expected 'rect', 'L' or None, got {shape!r}")
     rng = np.random.default_rng(int(seed))
     if kind is None:
         kind = ROOM_KINDS[int(rng.integers(len(ROOM_KINDS)))]
@@ -311,35 +319,36 @@ def random_room(
         float(np.prod(size_range(c)[:2].mean(axis=1))) for c in classes if c not in _ALWAYS_SUPPORTED
     )
     area = max(rng.uniform(*spec["area"]), 2.8 * floor_area + 4.0)
-    height = float(rng.uniform(2.5, 3.0))
+    height = round(float(rng.uniform(2.5, 3.0)), 4)
+    if shape is None:
+        shape = "L" if area >= 12.0 and rng.random() < 1.0 / 3.0 else "rect"
     for _attempt in range(8):
-        aspect = rng.uniform(1.0, 1.6)
-        W, D = math.sqrt(area * aspect), math.sqrt(area / aspect)
-        placed = _furnish(classes, flags, spec, W, D, height, rng)
+        plan = _FloorPlan(_floor_polygon(area, rng.uniform(1.0, 1.6), shape, rng))
+        placed = _furnish(classes, flags, spec, plan, height, rng)
         if placed is not None:
             break
         area *= 1.25
     else:  # pragma: no cover - the area grows until everything fits
         raise RuntimeError(f"random_room: could not place {n} objects (seed {seed})")
 
-    W, D = round(W, 4), round(D, 4)
     objects = []
     for p in placed:
         if p.cuboid:
-            shape = Cuboid(
+            geom = Cuboid(
                 np.array([p.x, p.y, p.z + p.size[2] / 2]), p.size.copy(), yaw_matrix(p.yaw), float(p.yaw)
             )
         else:
             T = np.eye(4)
             T[:3, :3] = yaw_matrix(p.yaw)
             T[:3, 3] = [p.x, p.y, p.z]
-            shape = MeshShape(p.mesh, None, T, 1.0)
-        objects.append(SceneObject(p.id, p.cls, shape))
-    room = Room(np.array([[0.0, 0.0], [W, 0.0], [W, D], [0.0, D]]), round(height, 4))
+            geom = MeshShape(p.mesh, None, T, 1.0)
+        objects.append(SceneObject(p.id, p.cls, geom))
+    room = Room(plan.poly.copy(), height)
     meta = {
         "generator": "synthrgbd.scene.rooms.random_room",
         "seed": int(seed),
         "kind": kind,
+        "shape": shape,
         "objects": {p.id: {"style": p.style, "support": p.support} for p in placed},
     }
     scene = Scene(scene_id or f"{kind}_{int(seed)}", room, objects, metadata=meta)
@@ -378,7 +387,59 @@ def _pick_style(cls: str, spec: dict, rng: np.random.Generator, floor: bool | No
     return allowed[int(rng.integers(len(allowed)))]
 
 
-def _furnish(classes, flags, spec, W, D, H, rng) -> list[_Placed] | None:
+def _floor_polygon(area: float, aspect: float, shape: str, rng: np.random.Generator) -> np.ndarray:
+    """A counter-clockwise floor polygon of the given area (m^2), rounded to 0.1 mm."""
+    W, D = math.sqrt(area * aspect), math.sqrt(area / aspect)
+    if shape == "rect":
+        return np.round(np.array([[0.0, 0.0], [W, 0.0], [W, D], [0.0, D]]), 4)
+    fx, fy = rng.uniform(0.25, 0.45, size=2)
+    k = 1.0 / math.sqrt(1.0 - fx * fy)  # keep the area once the corner is cut away
+    W, D = W * k, D * k
+    cw, cd = fx * W, fy * D
+    poly = np.array([[0.0, 0.0], [W, 0.0], [W, D - cd], [W - cw, D - cd], [W - cw, D], [0.0, D]])
+    corner = int(rng.integers(4))  # which corner is cut: mirror the plan, keeping it counter-clockwise
+    if corner & 1:
+        poly[:, 0] = W - poly[:, 0]
+    if corner & 2:
+        poly[:, 1] = D - poly[:, 1]
+    if corner in (1, 2):
+        poly = poly[::-1]
+    return np.round(poly, 4)
+
+
+class _FloorPlan:
+    """A floor polygon with what placement asks of it: edges, inward normals, reflex corners."""
+
+    def __init__(self, poly: np.ndarray) -> None:
+        from matplotlib.path import Path as _MplPath
+
+        self.poly = np.asarray(poly, dtype=np.float64)
+        self.a = self.poly
+        self.b = np.roll(self.poly, -1, axis=0)
+        e = self.b - self.a
+        self.length = np.linalg.norm(e, axis=1)
+        self.u = e / self.length[:, None]
+        self.n = np.column_stack([-self.u[:, 1], self.u[:, 0]])  # left of each edge: the inside (CCW)
+        prev = np.roll(e, 1, axis=0)
+        turn = prev[:, 0] * e[:, 1] - prev[:, 1] * e[:, 0]
+        self.reflex = self.poly[turn < 0]
+        self.path = _MplPath(self.poly)
+        self.lo, self.hi = self.poly.min(axis=0), self.poly.max(axis=0)
+
+    def fits(self, corners: np.ndarray, margin: float) -> bool:
+        """Whether a convex footprint lies inside, ``margin`` metres from every wall."""
+        if not self.path.contains_points(corners).all():
+            return False
+        ap = corners[:, None, :] - self.a[None]  # (4, E, 2)
+        t = np.clip(np.einsum("cej,ej->ce", ap, self.u), 0.0, self.length)
+        d = np.linalg.norm(ap - t[..., None] * self.u[None], axis=-1)
+        if d.min() < margin:
+            return False
+        # a reflex corner of the wall must not poke into the footprint
+        return not any(_near_any(r, corners[None], margin) for r in self.reflex)
+
+
+def _furnish(classes, flags, spec, plan, H, rng) -> list[_Placed] | None:
     """Place every object, or return None when the room is too small for them."""
     order = sorted(range(len(classes)), key=lambda i: (_ORDER.index(classes[i]), i))
     placed: dict[int, _Placed] = {}
@@ -390,7 +451,7 @@ def _furnish(classes, flags, spec, W, D, H, rng) -> list[_Placed] | None:
         for candidate in (cls, *fillers):
             counts[candidate] = counts.get(candidate, 0) + 1
             oid = f"{candidate.replace('-', '_')}{counts[candidate]}"
-            p = _place_one(oid, candidate, bool(flags[i]), spec, list(placed.values()), W, D, H, rng)
+            p = _place_one(oid, candidate, bool(flags[i]), spec, list(placed.values()), plan, H, rng)
             if p is not None:
                 break
             counts[candidate] -= 1
@@ -400,7 +461,7 @@ def _furnish(classes, flags, spec, W, D, H, rng) -> list[_Placed] | None:
     return [placed[i] for i in range(len(classes))]
 
 
-def _place_one(oid, cls, cuboid, spec, placed, W, D, H, rng) -> _Placed | None:
+def _place_one(oid, cls, cuboid, spec, placed, plan, H, rng) -> _Placed | None:
     supports = [q for q in placed if q.cls in _SUPPORTS.get(cls, ()) and q.top() is not None]
     on_support = (
         cls in _ALWAYS_SUPPORTED
@@ -416,17 +477,11 @@ def _place_one(oid, cls, cuboid, spec, placed, W, D, H, rng) -> _Placed | None:
     size = np.array(mesh.metadata["size"])
     floor = [q for q in placed if q.support is None]
     for _try in range(60):
-        pose = _floor_pose(cls, size, floor, W, D, rng)
+        pose = _floor_pose(cls, size, floor, plan, rng)
         if pose is None:
             continue
         p = _Placed(oid, cls, style, mesh, size, *pose, cuboid=cuboid)
-        c = p.corners()
-        if (
-            c[:, 0].min() < 0.005
-            or c[:, 1].min() < 0.005
-            or c[:, 0].max() > W - 0.005
-            or c[:, 1].max() > D - 0.005
-        ):
+        if not plan.fits(p.corners(), 0.005):
             continue
         cm = p.keep_out(_CLEARANCE / 2)
         if any(_rects_overlap(cm, q.keep_out(_CLEARANCE / 2)) for q in floor):
@@ -435,7 +490,7 @@ def _place_one(oid, cls, cuboid, spec, placed, W, D, H, rng) -> _Placed | None:
     return None
 
 
-def _floor_pose(cls, size, floor, W, D, rng) -> tuple[float, float, float] | None:
+def _floor_pose(cls, size, floor, plan, rng) -> tuple[float, float, float] | None:
     w, d = size[0], size[1]
     partner = None
     if cls == "night-stand":
@@ -470,16 +525,17 @@ def _floor_pose(cls, size, floor, W, D, rng) -> tuple[float, float, float] | Non
         xy = R @ local + [q.x, q.y]
         return float(xy[0]), float(xy[1]), float(yaw % 360.0)
     if cls in _WALL_CLASSES:
-        wall = int(rng.integers(4))
-        length = W if wall in (0, 2) else D
+        wall = int(rng.integers(len(plan.poly)))
+        length = plan.length[wall]
         if length < w + 0.02:
             return None
         s = rng.uniform(w / 2 + 0.01, length - w / 2 - 0.01)
         off = d / 2 + (0.005 if cls == "door" else _WALL_GAP)
-        # wall k: its inward normal is local +y after a yaw of 0, 90, 180, 270 degrees
-        x, y = [(s, off), (W - off, s), (W - s, D - off), (off, D - s)][wall]
-        return float(x), float(y), float(90.0 * wall)
-    x, y = rng.uniform(0.0, W), rng.uniform(0.0, D)
+        n = plan.n[wall]
+        x, y = plan.a[wall] + s * plan.u[wall] + off * n
+        yaw = math.degrees(math.atan2(n[1], n[0])) - 90.0  # the model's front (+y) along the inward normal
+        return float(x), float(y), float(yaw % 360.0)
+    x, y = rng.uniform(plan.lo, plan.hi)
     if cls in ("table", "desk", "bookshelf", "dresser"):
         yaw = 90.0 * int(rng.integers(4)) + rng.normal(0.0, 4.0)
     else:

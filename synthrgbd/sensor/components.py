@@ -386,39 +386,39 @@ class ProjectorShadow(Component):
         object.__setattr__(self, "baseline", b)
         _check(self.tolerance >= 0, self.kind, "tolerance", ">= 0", self.tolerance)
 
-    def lit(self, z: np.ndarray, camera: Intrinsics, rays: np.ndarray) -> np.ndarray:
+    def lit(self, z: np.ndarray, camera: Intrinsics) -> np.ndarray:
         """(H, W) bool: True where the projector sees the surface point (False on missing pixels)."""
+        H, W = z.shape
+        z = np.asarray(z, dtype=np.float32)
         valid = z > 0
-        idx = np.flatnonzero(valid)
-        lit = np.zeros(z.size, dtype=bool)
-        if idx.size == 0:
-            return lit.reshape(z.shape)
-        P = rays.reshape(-1, 3)[idx] * z.reshape(-1)[idx, None]
-        Q = P - np.asarray(self.baseline)
-        qz = Q[:, 2]
-        front = qz > 1e-9
-        safe = np.where(front, qz, 1.0)
-        iu = np.rint(camera.fx * Q[:, 0] / safe + camera.cx).astype(np.int64)
-        iv = np.rint(camera.fy * Q[:, 1] / safe + camera.cy).astype(np.int64)
+        if not valid.any():
+            return valid
+        bx, by, bz = (np.float32(v) for v in self.baseline)
+        # x / z and y / z of each pixel's ray depend on the column / row only: broadcast, no (H, W, 3)
+        rx = ((np.arange(W) - camera.cx) / camera.fx).astype(np.float32)[None, :]
+        ry = ((np.arange(H) - camera.cy) / camera.fy).astype(np.float32)[:, None]
+        qz = z - bz
+        front = valid & (qz > 1e-6)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.float32(1) / qz
+            iu = np.rint((rx * z - bx) * inv * np.float32(camera.fx) + np.float32(camera.cx))
+            iv = np.rint((ry * z - by) * inv * np.float32(camera.fy) + np.float32(camera.cy))
         # points far outside the projector's image cannot occlude anything we test: leave them lit
-        ok = (front & (iu >= -camera.width) & (iu < 2 * camera.width)
-              & (iv >= -camera.height) & (iv < 2 * camera.height))
+        ok = front & (iu >= -W) & (iu < 2 * W) & (iv >= -H) & (iv < 2 * H)
         if not ok.any():
-            lit[idx] = True
-            return lit.reshape(z.shape)
-        iu0, iv0 = int(iu[ok].min()), int(iv[ok].min())
-        nu = int(iu[ok].max()) - iu0 + 1
-        nv = int(iv[ok].max()) - iv0 + 1
-        bins = (iv - iv0) * nu + (iu - iu0)
-        zbuf = np.full(nu * nv, np.inf)
-        np.minimum.at(zbuf, bins[ok], qz[ok])
-        seen = ~ok
-        seen[ok] = qz[ok] <= zbuf[bins[ok]] * (1.0 + self.tolerance)
-        lit[idx] = seen
-        return lit.reshape(z.shape)
+            return valid
+        iu_ok = (iu[ok] + W).astype(np.int32)  # in [0, 3W)
+        iv_ok = (iv[ok] + H).astype(np.int32)
+        bins = iv_ok * (3 * W) + iu_ok
+        qz_ok = qz[ok]
+        zbuf = np.full(9 * H * W, np.inf, dtype=np.float32)
+        np.minimum.at(zbuf, bins, qz_ok)
+        lit = valid.copy()
+        lit[ok] = qz_ok <= zbuf[bins] * np.float32(1.0 + self.tolerance)
+        return lit
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        return np.where(self.lit(z, ctx.camera, ctx.rays), z, np.float32(0))
+        return np.where(self.lit(z, ctx.camera), z, np.float32(0))
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ class FinetuneConfig:
     flip: bool = True
     input_scale: float = 1 / 57.6  # (x - mean) / (255 * 0.226): the range torchvision's weights expect
     snapshot_every: int = 5000
+    keep_checkpoints: int = 3  # ours: AlexNet snapshots with momentum are ~0.5 GB each
     log_every: int = 20
     image_cache_mb: float = 2048.0
     device: str = "cpu"
@@ -253,6 +254,8 @@ def finetune(
         }
         atomic_torch_save(out / f"ckpt_{it:06d}.pt", state)
         atomic_torch_save(last, state)
+        for old in sorted(out.glob("ckpt_*.pt"))[: -max(config.keep_checkpoints, 1)]:
+            old.unlink()
 
     net.train()
     loss_fn = torch.nn.CrossEntropyLoss()

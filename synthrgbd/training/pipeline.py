@@ -80,7 +80,7 @@ class TrainConfig:
                         f"{', '.join(sorted(sub_known))}"
                     )
                 v = dict(v)
-                for tk in ("marker_quantiles", "component_jumps"):
+                for tk in ("marker_quantiles", "component_jumps", "grouped_jumps"):
                     if tk in v:
                         v[tk] = tuple(v[tk])
                 v = subs[k](**v)
@@ -179,7 +179,7 @@ class RCNNModel:
                 )
             )
         pc = dict(st["proposals"])
-        for k in ("marker_quantiles", "component_jumps"):
+        for k in ("marker_quantiles", "component_jumps", "grouped_jumps"):
             pc[k] = tuple(pc[k])
         return cls(
             streams,

@@ -51,6 +51,7 @@ class ProposalConfig:
     depth_jump: float = 0.04
     component_jumps: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2)
     angle_jump_deg: float = 12.0
+    grouped_jumps: tuple[float, ...] = (0.02, 0.05)
     min_region_frac: float = 2e-4
     min_box_frac: float = 0.02
 
@@ -109,14 +110,22 @@ def _component_boxes(free: np.ndarray, min_area: int) -> np.ndarray:
 
 
 def superpixels(
-    img: np.ndarray, depth: np.ndarray | None, quantile: float, cfg: ProposalConfig
+    img: np.ndarray,
+    depth: np.ndarray | None,
+    quantile: float,
+    cfg: ProposalConfig,
+    hard: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Watershed superpixels: (H, W) int32 labels 0..R-1."""
+    """Watershed superpixels: (H, W) int32 labels 0..R-1.
+
+    ``hard`` (bool, H x W) replaces the depth-discontinuity edges when given.
+    """
     import cv2
 
     H, W = img.shape[:2]
     edge = _edges(img, cfg.smooth_sigma)
-    hard = depth_discontinuities(depth, cfg.depth_jump) if depth is not None else np.zeros((H, W), bool)
+    if hard is None:
+        hard = depth_discontinuities(depth, cfg.depth_jump) if depth is not None else np.zeros((H, W), bool)
     thr = np.quantile(edge[~hard], quantile) if (~hard).any() else 0.0
     free = (edge <= thr) & ~hard
     n, markers = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
@@ -286,6 +295,10 @@ def propose(
             de = depth_discontinuities(depth_s, jump)
             hierarchies.append(_component_boxes(~de, min_area))
             hierarchies.append(_component_boxes(~(de | angle_edge), min_area))
+        # surfaces cut along depth and orientation edges, regrouped: whole objects from their faces
+        for jump in cfg.grouped_jumps:
+            hard = depth_discontinuities(depth_s, jump) | angle_edge
+            hierarchies.append(hierarchical_grouping(superpixels(hha_s, depth_s, 1.0, cfg, hard), hha_s))
     boxes = np.concatenate(hierarchies) if hierarchies else np.zeros((0, 4))
     rank = np.concatenate([np.arange(1, len(hb) + 1) for hb in hierarchies]) * rng.random(len(boxes))
     boxes = boxes[np.argsort(rank, kind="stable")] / s
