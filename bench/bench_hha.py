@@ -126,12 +126,15 @@ def straightforward_hha(depth_m, missing, C):
 
 
 def _times(fn, repeats):
-    out, ts = None, []
+    """(result, wall seconds, CPU seconds of this process) per run. CPU time is less disturbed by the
+    other processes that share this machine's cores than wall time."""
+    out, ts, cs = None, [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         ts.append(time.perf_counter() - t)
-    return out, np.array(ts)
+        cs.append(time.process_time() - c)
+    return out, np.array(ts), np.array(cs)
 
 
 def main() -> int:
@@ -144,7 +147,7 @@ def main() -> int:
             print(f"needs {p}", file=sys.stderr)
             return 2
     cv2.setNumThreads(1)
-    from synthrgbd.hha import NYU_MATLAB, encode_hha
+    from synthrgbd.hha import NYU_MATLAB, encode_hha, tune_malloc
 
     depth = cv2.imread(str(DEPTH), cv2.IMREAD_UNCHANGED).astype(np.float64) / 10000.0
     raw = cv2.imread(str(RAW), cv2.IMREAD_UNCHANGED)
@@ -152,31 +155,51 @@ def main() -> int:
     none = np.zeros(depth.shape, bool)
 
     load0 = os.getloadavg()
-    encode_hha(depth, NYU_MATLAB)  # warm-up (imports, allocator)
-    fast, t_fast = _times(lambda: encode_hha(depth, NYU_MATLAB), args.repeats)
-    base, t_base = _times(lambda: straightforward_hha(depth, none, C), args.baseline_repeats)
-    fast2, t_fast2 = _times(lambda: encode_hha(depth, NYU_MATLAB), args.repeats)  # again, after the baseline
-    _, t_mask = _times(lambda: encode_hha(depth, NYU_MATLAB, raw == 0), args.repeats)
-    t_fast = np.concatenate([t_fast, t_fast2])
+    encode_hha(depth, NYU_MATLAB)  # warm-up (imports, allocator, the per-camera factor cache)
+    fast, t_fast, c_fast = _times(lambda: encode_hha(depth, NYU_MATLAB), args.repeats)
+    base, t_base, c_base = _times(lambda: straightforward_hha(depth, none, C), args.baseline_repeats)
+    # encode_hha again after the baseline, so that both see the same machine
+    fast2, t_fast2, c_fast2 = _times(lambda: encode_hha(depth, NYU_MATLAB), args.repeats)
+    _, t_mask, c_mask = _times(lambda: encode_hha(depth, NYU_MATLAB, raw == 0), args.repeats)
+    t_fast, c_fast = np.concatenate([t_fast, t_fast2]), np.concatenate([c_fast, c_fast2])
+    # Then with glibc told to keep freed memory (what `synthrgbd hha` does); it cannot be undone, so
+    # it comes last.
+    tuned = tune_malloc()
+    _, t_tuned, c_tuned = _times(lambda: encode_hha(depth, NYU_MATLAB), 2 * args.repeats)
+    _, t_tmask, c_tmask = _times(lambda: encode_hha(depth, NYU_MATLAB, raw == 0), args.repeats)
 
     def agree(img):
         return int((img != oracle).any(axis=2).sum())
+
+    def row(name, t, c):
+        print(f"{name:42s} wall min {t.min() * 1e3:8.1f} median {np.median(t) * 1e3:8.1f} ms | "
+              f"CPU min {c.min() * 1e3:8.1f} median {np.median(c) * 1e3:8.1f} ms ({len(t)} runs)")
 
     print(f"frame: {DEPTH.name} {depth.shape[1]}x{depth.shape[0]}, cv2 threads {cv2.getNumThreads()}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, {os.cpu_count()} cores, load average "
           f"{load0[0]:.1f} at start, {os.getloadavg()[0]:.1f} at end (other processes share the cores)")
     print(f"pixels differing from the MATLAB oracle: encode_hha {agree(fast)}, "
           f"straightforward {agree(base)}, between them {int((fast != base).any(axis=2).sum())}")
-    print(f"straightforward (scipy.signal.convolve2d): min {t_base.min() * 1e3:8.1f} ms   "
-          f"median {np.median(t_base) * 1e3:8.1f} ms   ({len(t_base)} runs)")
-    print(f"encode_hha (no missing mask):            min {t_fast.min() * 1e3:8.1f} ms   "
-          f"median {np.median(t_fast) * 1e3:8.1f} ms   ({len(t_fast)} runs)")
-    print(f"encode_hha (raw-depth mask, 24% masked): min {t_mask.min() * 1e3:8.1f} ms   "
-          f"median {np.median(t_mask) * 1e3:8.1f} ms   ({len(t_mask)} runs)")
-    print(f"ratio straightforward / encode_hha: {t_base.min() / t_fast.min():6.1f}x (min / min), "
-          f"{np.median(t_base) / np.median(t_fast):6.1f}x (median / median)")
-    print(f"ms per 640x480 frame, one thread: {t_fast.min() * 1e3:.1f} (min), {np.median(t_fast) * 1e3:.1f} "
-          f"(median); target <= 40 ms and ratio >= 100")
+    row("straightforward (scipy.signal.convolve2d)", t_base, c_base)
+    row("encode_hha (no missing mask)", t_fast, c_fast)
+    row("encode_hha (raw-depth mask, 24% masked)", t_mask, c_mask)
+    if tuned:
+        row("encode_hha, tune_malloc() (no mask)", t_tuned, c_tuned)
+        row("encode_hha, tune_malloc() (raw-depth mask)", t_tmask, c_tmask)
+    print(f"ratio straightforward / encode_hha: wall {t_base.min() / t_fast.min():.1f}x (min/min), "
+          f"{np.median(t_base) / np.median(t_fast):.1f}x (median/median); "
+          f"CPU {c_base.min() / c_fast.min():.1f}x (min/min), "
+          f"{np.median(c_base) / np.median(c_fast):.1f}x (median/median)")
+    if tuned:
+        print(f"ratio with tune_malloc(): wall {t_base.min() / t_tuned.min():.1f}x (min/min), "
+              f"{np.median(t_base) / np.median(t_tuned):.1f}x (median/median); "
+              f"CPU {c_base.min() / c_tuned.min():.1f}x (min/min), "
+              f"{np.median(c_base) / np.median(c_tuned):.1f}x (median/median)")
+    best_t, best_c = (t_tuned, c_tuned) if tuned else (t_fast, c_fast)
+    label = ", tune_malloc()" if tuned else ""
+    print(f"ms per 640x480 frame, one thread{label}: wall {best_t.min() * 1e3:.1f} "
+          f"(min) {np.median(best_t) * 1e3:.1f} (median), CPU {best_c.min() * 1e3:.1f} (min) "
+          f"{np.median(best_c) * 1e3:.1f} (median); targets: <= 40 ms, ratio >= 100")
     assert agree(fast2) == agree(fast)
     return 0
 

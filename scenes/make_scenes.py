@@ -19,15 +19,15 @@ import numpy as np
 from synthrgbd.scene import Cuboid, MeshShape, save_scene
 from synthrgbd.scene.rooms import random_room
 
-# (file stem = scene id, room kind, object count or None = drawn, first seed tried)
+# (file stem = scene id, room kind, object count (None: drawn), first seed tried, floor plan (None: drawn))
 SCENES = [
-    ("bedroom", "bedroom", 12, 100),
-    ("living_room", "living_room", 14, 200),
-    ("office", "office", 14, 300),
-    ("kitchen", "kitchen", 12, 400),
-    ("bathroom", "bathroom", 7, 500),
-    ("classroom", "classroom", 20, 600),
-    ("office_25", "office", 25, 700),  # the 25-object room of the renderer benchmark
+    ("bedroom", "bedroom", 12, 100, None),
+    ("living_room", "living_room", 14, 200, "L"),
+    ("office", "office", 14, 300, None),
+    ("kitchen", "kitchen", 12, 400, None),
+    ("bathroom", "bathroom", 7, 500, None),
+    ("classroom", "classroom", 20, 600, "L"),
+    ("office_25", "office", 25, 700, "rect"),  # the 25-object room of the renderer benchmark
 ]
 N_CAMERAS = 2
 MIN_PIXELS = 200
@@ -44,9 +44,9 @@ def visible_detection_instances(frame) -> list[str]:
     ]
 
 
-def build(name: str, kind: str, n: int | None, seed0: int, renderer):
+def build(name: str, kind: str, n: int | None, seed0: int, shape: str | None, renderer):
     for seed in range(seed0, seed0 + 100):
-        scene = random_room(seed, n, kind=kind, n_cameras=N_CAMERAS, scene_id=name)
+        scene = random_room(seed, n, kind=kind, n_cameras=N_CAMERAS, scene_id=name, shape=shape)
         kinds = {type(o.shape) for o in scene.objects}
         if kinds != {Cuboid, MeshShape}:
             continue
@@ -63,20 +63,21 @@ def main(argv: list[str]) -> int:
 
     out = Path(argv[0]) if argv else Path(__file__).resolve().parent
     renderer = make_renderer("raycast")
-    for name, kind, n, seed0 in SCENES:
-        scene = build(name, kind, n, seed0, renderer)
+    for name, kind, n, seed0, shape in SCENES:
+        scene = build(name, kind, n, seed0, shape, renderer)
         for old in (out / "meshes").glob(f"{name}__*.obj"):
             old.unlink()
         save_scene(scene, out / f"{name}.json")
         # one row of the table in scenes/README.md
-        f = scene.room.floor
+        size = scene.room.floor.max(axis=0) - scene.room.floor.min(axis=0)
         n_obj = len(scene.objects)
         n_mesh = sum(isinstance(o.shape, MeshShape) for o in scene.objects)
         seen = " / ".join(
             str(len(visible_detection_instances(renderer.render(scene, c)))) for c in scene.cameras
         )
         print(
-            f"| `{name}.json` | {kind} | {scene.metadata['seed']} | {f[2, 0]:.2f} x {f[2, 1]:.2f} x "
+            f"| `{name}.json` | {kind} | {scene.metadata['seed']} | {scene.metadata['shape']} | "
+            f"{size[0]:.2f} x {size[1]:.2f} x "
             f"{scene.room.height:.2f} | {n_obj} ({n_mesh} / {n_obj - n_mesh}) | {seen} |"
         )
     return 0

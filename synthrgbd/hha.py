@@ -32,6 +32,7 @@ from .camera import Intrinsics
 from .errors import InputError
 
 __all__ = [
+    "tune_malloc",
     "Geocentric",
     "geocentric",
     "encode_hha",
@@ -221,7 +222,9 @@ def _finish(x, y, z, pts, out, sl) -> None:
     Orientation: Nz > 0 first, then N.P >= 0 with P the unmasked point; a zero or NaN sign counts as
     +1. Without ``pts`` the normals stay unoriented (gravity uses only n n^T and |n.y|).
     """
-    inv = 1.0 / np.sqrt(x * x + y * y + z * z)
+    import cv2
+
+    inv = 1.0 / cv2.magnitude(cv2.magnitude(x, y), z)
     if pts is not None:
         # Flipping to Nz > 0 and then to N.P >= 0 multiplies by sign(N.P) alone, except where N.P is
         # exactly 0: there only the first flip acts.
@@ -486,18 +489,19 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
     }
 
 
-def _to_uint8(x: np.ndarray) -> np.ndarray:
-    """MATLAB ``uint8`` of a NaN-free array: saturate to 0..255, round half away from zero.
+_HALF_DOWN = 0.49999999999999994  # the largest double below 0.5
 
-    ``floor(x + 0.5)`` would round 0.49999999999999994 up (the sum rounds to 1.0); truncating and
-    comparing the exact fractional part does not.
+
+def _to_uint8(x: np.ndarray) -> np.ndarray:
+    """MATLAB ``uint8`` of a NaN-free array: round half away from zero, saturate to 0..255.
+
+    For x >= 0, ``floor(x + 0.49999999999999994)`` is exactly MATLAB's ``round``: ``floor(x + 0.5)``
+    would round 0.49999999999999994 up (the sum rounds to 1.0), and for every other x the two agree
+    (x = k + 0.5 still rounds up because the sum rounds to k + 1). Negative values clip to 0 either way.
     """
-    c = np.maximum(x, 0.0)
-    np.minimum(c, 255.0, out=c)
-    r = np.floor(c)
-    c -= r
-    r += c >= 0.5
-    return r.astype(np.uint8)
+    t = x + _HALF_DOWN
+    np.clip(t, 0.0, 255.0, out=t)
+    return t.astype(np.uint8)  # truncation = floor for t >= 0
 
 
 def _check_holes(holes: str) -> str:
@@ -508,6 +512,41 @@ def _check_holes(holes: str) -> str:
 
 # ----------------------------------------------------------------------------------------------
 # public API
+
+
+def tune_malloc(trim_threshold: int = 256 << 20, mmap_threshold: int = 32 << 20) -> bool:
+    """Make glibc keep freed memory for reuse instead of returning it to the OS, process-wide.
+
+    An HHA frame allocates and frees a few dozen full-frame float64 temporaries (2.4-15 MB each at
+    640x480). With glibc's default, adaptive thresholds much of that memory goes back to the OS
+    and is faulted in again on the next frame: measured here, 5000-9000 page faults per hole-free
+    frame and 21000 per frame with a missing mask, 20-35% of the time. This raises
+    ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` (``mallopt``), as the ``MALLOC_MMAP_THRESHOLD_`` /
+    ``MALLOC_TRIM_THRESHOLD_`` environment variables would; the cost is that the process keeps its
+    peak heap (about 0.2 GB for 640x480 frames). It is not done on import because it affects the
+    whole process: the ``synthrgbd hha`` command calls it, and so may any long-running encoder.
+
+    Parameters
+    ----------
+    trim_threshold, mmap_threshold : int
+        Bytes: free heap kept before trimming; allocations above this are mmap'ed.
+
+    Returns
+    -------
+    bool
+        True if glibc accepted both settings (False elsewhere, e.g. on macOS or musl).
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # glibc <malloc.h>
+    return bool(mallopt(m_mmap_threshold, int(mmap_threshold))) and bool(
+        mallopt(m_trim_threshold, int(trim_threshold)))
 
 
 def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | None = None, *,

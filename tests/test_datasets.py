@@ -147,10 +147,56 @@ def test_package_imports_without_torch():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_real_nyud2_set_when_shared():
-    # A real set imported by the NYUD2 importer lives in the same layout; read it when it is there.
-    path = SHARED / "sets" / "nyud2"
-    if not (path / "annotations.json").is_file():
-        pytest.skip(f"needs {path}")
-    s = RGBDSet(path)
-    assert s.kind == "real" and len(s.frames) > 0
+def test_reads_a_set_written_by_generate(tmp_path):
+    # the contract: the generator's layout is what the reader reads
+    gen = pytest.importorskip("synthrgbd.generate", reason="needs synthrgbd.generate (the lead's module)")
+    del gen
+    from synthrgbd.cli import main
+    from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, save_scene, yaw_matrix
+
+    scene = Scene(
+        "t",
+        Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6),
+        [
+            SceneObject(
+                "b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20), 20.0)
+            ),
+            SceneObject(
+                "c1",
+                "chair",
+                Cuboid(np.array([1.0, 1.0, 0.45]), np.array([0.5, 0.5, 0.9]), yaw_matrix(0), 0.0),
+            ),
+        ],
+    )
+    save_scene(scene, tmp_path / "t.json")
+    out = tmp_path / "gen"
+    assert (
+        main(
+            [
+                "generate",
+                str(tmp_path / "t.json"),
+                "--out",
+                str(out),
+                "--ratio",
+                "3",
+                "--size",
+                "160x120",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    s = RGBDSet(out)
+    assert s.kind == "synthetic" and len(s) == 3 and len(s.split("train")) == 3
+    coco = json.loads((out / "annotations.json").read_text())
+    for f in s.frames:
+        assert f.depth().shape == (120, 160) and f.sensor_depth().shape == (120, 160)
+        assert f.hha().shape == (120, 160, 3) and f.disparity().shape == (120, 160, 3)
+        masks = f.masks()
+        inst = f.image("instance")
+        anns = [a for a in coco["annotations"] if a["image_id"] == f.image_id]
+        for a, m, box in zip(anns, masks, f.boxes, strict=True):
+            np.testing.assert_array_equal(m, inst == a["instance_id"])
+            ys, xs = np.nonzero(m)
+            assert box.tolist() == [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
+        assert f.K is not None

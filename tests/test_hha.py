@@ -405,54 +405,69 @@ def code_room():
     return Scene("t", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), objs)
 
 
-def synthetic_cases():
-    """(label, scene, position, yaw): the code-built room, and shipped scenes when they exist."""
-    cases = [("code_room", code_room, np.array([0.5, 0.5, 1.4]), 35.0)]
-    for path in sorted(glob.glob(str(REPO / "scenes" / "*.json")))[:3]:
-        def load(path=path):
-            from synthrgbd.scene import load_scene
-
-            return load_scene(path)
-
-        cases.append((Path(path).stem, load, None, None))
-    return cases
+ANGLES = ((-15.0, 15.0), (-5.0, -15.0), (-15.0, -10.0))  # (pitch, roll) in degrees
 
 
-SYNTHETIC_CASES = synthetic_cases()
-
-
-@pytest.mark.parametrize("label,make,position,yaw", SYNTHETIC_CASES, ids=[c[0] for c in SYNTHETIC_CASES])
-def test_rendered_scenes_gravity_and_floor_height(label, make, position, yaw):
+def check_view(scene, position, yaw, pitch, roll):
+    """Render one view; return (gravity error in degrees, floor |h| with the estimate) after checking
+    the exact case (true gravity and camera height), or None when the floor is hardly visible."""
     from synthrgbd.renderers import make_renderer
 
-    scene = make()
-    if position is None:
-        if not scene.cameras:
-            pytest.skip(f"{label} has no camera")
-        c0 = scene.cameras[0]
-        position, fwd = c0.position, c0.pose[:3, 2]
-        yaw = float(np.degrees(np.arctan2(fwd[1], fwd[0])))
-    renderer = make_renderer("raycast")
-    worst = 0.0
-    for pitch, roll in ((-15.0, 15.0), (-5.0, -15.0)):
-        cam = Camera(Intrinsics(), pose_from_angles(position, yaw, pitch, roll))
-        frame = renderer.render(scene, cam)
-        floor = frame.class_id == FLOOR
-        assert floor.sum() > 2000, "the floor must be visible for this check"
-        est = geocentric(frame.depth, cam.intrinsics)
-        err = np.degrees(np.arccos(np.clip(est.gravity @ cam.gravity_in_camera(), -1, 1)))
-        worst = max(worst, err)
-        assert err < 1.0, f"{label} pitch {pitch} roll {roll}: gravity off by {err:.3f} deg"
-        # Measured: 0.09-0.44 deg; floor |h| median 0.2-0.9 cm, 96-100% of floor pixels within 2 cm
-        # (a 0.3 deg tilt lifts a floor point 5 m away by 2.6 cm).
-        h_est = np.abs(est.height[floor])
-        assert np.median(h_est) < 0.01 and (h_est < 0.02).mean() > 0.95
-        known = geocentric(frame.depth, cam.intrinsics, gravity=cam.gravity_in_camera(),
-                           camera_height=float(position[2]))
-        assert np.abs(known.height[floor]).max() < 0.02
-        assert np.abs(known.height[floor]).max() < 1e-4  # exact up to the float32 render
-        assert not known.estimated_gravity and known.floor_offset == pytest.approx(position[2])
-        hha_known = encode_hha(frame.depth, cam.intrinsics, gravity=cam.gravity_in_camera(),
-                               camera_height=float(position[2]))
-        assert (hha_known[floor][:, 1] == 0).all()
-    assert worst < 1.0
+    cam = Camera(Intrinsics(), pose_from_angles(position, yaw, pitch, roll))
+    frame = make_renderer("raycast").render(scene, cam)
+    floor = frame.class_id == FLOOR
+    if floor.sum() < 2000:
+        return None
+    up, height = cam.gravity_in_camera(), float(position[2])
+    known = geocentric(frame.depth, cam.intrinsics, gravity=up, camera_height=height)
+    assert np.abs(known.height[floor]).max() < 1e-4  # exact up to the float32 render
+    assert not known.estimated_gravity and known.floor_offset == pytest.approx(height)
+    assert (encode_hha(frame.depth, cam.intrinsics, gravity=up, camera_height=height)[floor][:, 1] == 0).all()
+    est = geocentric(frame.depth, cam.intrinsics)
+    assert est.estimated_gravity
+    err = float(np.degrees(np.arccos(np.clip(est.gravity @ up, -1, 1))))
+    return err, np.abs(est.height[floor])
+
+
+def test_code_room_gravity_and_floor_height():
+    # Measured: gravity off by 0.11, 0.20, 0.24 deg; floor |h| median 0.17-0.29 cm, all within 1.5 cm.
+    for pitch, roll in ANGLES:
+        got = check_view(code_room(), np.array([0.5, 0.5, 1.4]), 35.0, pitch, roll)
+        assert got is not None
+        err, h = got
+        assert err < 1.0, f"pitch {pitch} roll {roll}: gravity off by {err:.3f} deg"
+        assert np.median(h) < 0.01 and (h < 0.02).all()
+
+
+def test_shipped_scenes_gravity_and_floor_height():
+    """Every shipped scene, from its first two cameras' positions and headings, at each of ANGLES.
+
+    Measured on the 7 scenes of 21:36 UTC (42 views): 39 views within 0.10-0.58 deg; bathroom camera
+    0 at 1.31-2.01 deg. That is the authors' estimator, not its port: started from the true
+    gravity, its iteration moves to the same 1.92 deg, because 72k normals of non-layout surfaces
+    fall in its "perpendicular" set. Floor median |h| with the estimate: 0.1-2.7 cm (5.4 cm for the
+    biased views); with the true gravity and camera height every floor pixel is exact.
+    """
+    from synthrgbd.scene import load_scene
+
+    paths = sorted(glob.glob(str(REPO / "scenes" / "*.json")))
+    if not paths:
+        pytest.skip(f"needs shipped scenes under {REPO / 'scenes'}")
+    errors, medians = [], []
+    for path in paths:
+        scene = load_scene(path)
+        for cam in scene.cameras[:2]:
+            fwd = cam.pose[:3, 2]
+            yaw = float(np.degrees(np.arctan2(fwd[1], fwd[0])))
+            for pitch, roll in ANGLES:
+                got = check_view(scene, cam.position, yaw, pitch, roll)
+                if got is not None:
+                    errors.append((got[0], Path(path).stem, pitch, roll))
+                    medians.append(float(np.median(got[1])))
+    assert len(errors) >= 10
+    errs = np.array([e[0] for e in errors])
+    worst = max(errors)
+    assert (errs < 1.0).mean() >= 0.9, f"{(errs < 1.0).mean():.2f} of views within 1 deg; worst {worst}"
+    assert worst[0] < 2.5, worst
+    good = errs < 1.0
+    assert np.median(np.array(medians)[good]) < 0.01

@@ -121,6 +121,27 @@ def test_batch_with_raw_folder(tmp_path):
     np.testing.assert_array_equal(read_rgb(out / "a.png"), expect)
 
 
+def test_batch_keeps_relative_paths_of_same_named_files(tmp_path):
+    # the dataset layout: frames/<name>/sensor_depth.png, with a raw tree mirroring it
+    frames, raws, out = tmp_path / "set" / "frames", tmp_path / "raw", tmp_path / "out"
+    K = Intrinsics(50.0, 50.0, 31.5, 23.5, 64, 48)
+    expect = {}
+    for i, name in enumerate(("a", "b")):
+        (frames / name).mkdir(parents=True)
+        (raws / name).mkdir(parents=True)
+        depth = small_depth(10 + i)
+        depth[depth == 0] = 2.2
+        write_mm(frames / name / "sensor_depth.png", depth)
+        holes = small_depth(20 + i) == 0
+        write_mm(raws / name / "sensor_depth.png", np.where(holes, 0.0, depth))
+        expect[name] = encode_hha(np.round(depth * 1000) / 1000, K, holes)
+    rc = main(["hha", str(frames / "*" / "sensor_depth.png"), "--out", str(out), "--raw", str(raws),
+               "--camera", "50,50,31.5,23.5"])
+    assert rc == 0
+    for name, img in expect.items():
+        np.testing.assert_array_equal(read_rgb(out / name / "sensor_depth.png"), img)
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["--camera", "1,2"], "--camera"),
     (["--camera", "0,1,2,3"], "focal lengths"),

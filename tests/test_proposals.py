@@ -94,7 +94,7 @@ def test_proposals_cover_the_objects_and_are_deterministic(fixture_set):
     cache = ProposalCache(Path(fixture_set.root).parent / "c")
     props = [cache.get(fr) for fr in fixture_set.frames]
     r = proposal_recall([fr.boxes for fr in fixture_set.frames], props)
-    # rendered rooms of cuboids: nearly every object is found (measured 0.98 / 0.95 on another seed)
+    # rendered rooms of cuboids: nearly every object is found (0.977 / 0.921 measured on 54 images)
     assert r["recall"]["0.5"][-1] >= 0.9 and r["recall"]["0.7"][-1] >= 0.75
 
 

@@ -121,6 +121,7 @@ def test_objects_rest_on_the_floor_or_their_support(room):
             assert abs(zmin) < 1e-9, o.id
             continue
         base = scene.object(sup)
+        assert zmin <= 1.35, (o.id, sup)  # on a table, desk, dresser, bed...: not on a headboard
         assert base.class_name in {"bed", "sofa", "table", "desk", "dresser", "night-stand", "counter"}
         bmesh = base.world_mesh()
         c, R, e = _obb(o)

@@ -105,6 +105,7 @@ def test_scene_is_what_the_generator_makes(path, tmp_path):
         kind=meta["kind"],
         n_cameras=len(data["cameras"]),
         scene_id=data["id"],
+        shape=meta["shape"],
     )
     out = save_scene(scene, tmp_path / path.name)
     assert out.read_text() == path.read_text()

@@ -109,7 +109,7 @@ def test_train_detect_evaluate_beats_random_scores(tmp_path):
         + "\nrandom scores:\n"
         + ev_rand.to_markdown(only_with_gt=True)
     )
-    # measured during development: mean AP 0.66 (trained) vs 0.09 (random scores) on this set
+    # measured with the current defaults: mean AP 0.61 (trained) vs 0.10 (random scores)
     assert ev.mean_ap > ev_rand.mean_ap + 0.25
     assert ev.mean_ap > 0.4
     ap_md = tmp_path / "ev"

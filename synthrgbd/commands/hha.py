@@ -12,7 +12,8 @@ NAME = "hha"
 HELP = "encode depth images as HHA (disparity, height, angle) PNGs, one file or a batch"
 DESCRIPTION = (
     "Encode depth maps with the authors' HHA (Gupta et al. 2014). One file: DEPTH.png --out HHA.png. "
-    "Batch: folders and/or globs (quote them) --out OUTDIR, one output per input with the same name. "
+    "Batch: folders and/or globs (quote them) --out OUTDIR, one output per input at the same path below "
+    "the inputs' common folder. "
     "Depth PNGs hold integer units (--depth-scale per metre, 0 = missing); .npy files hold float metres. "
     "With --raw the input is the filled depth and the raw file's zeros mark the missing measurements "
     "(the NYUD2 recipe). Use --camera nyu-matlab for real NYUD2 frames: it is the NYU toolbox calibration "
@@ -26,10 +27,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("inputs", nargs="+", metavar="DEPTH",
                    help="depth file(s) (.png integer units or .npy metres), folders or quoted globs")
     p.add_argument("--out", required=True,
-                   help="output PNG for one input file; output folder (created) for a batch")
+                   help="output PNG for one input file; output folder (created) for a batch, where outputs "
+                        "keep the inputs' paths below their common folder")
     p.add_argument("--raw", default=None,
                    help="raw depth whose zeros mark missing pixels: a file (one input) or a folder holding "
-                        "files named as the inputs (batch)")
+                        "files at the inputs' relative paths (batch)")
     p.add_argument("--depth-scale", type=float, default=1000.0,
                    help="PNG depth units per metre (1000 = mm, 10000 = NYUD2 0.1 mm, 5000 = TUM)")
     p.add_argument("--camera", default="nyu",
@@ -195,7 +197,9 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..errors import InputError
-    from ..hha import _check_gravity, _check_height
+    from ..hha import _check_gravity, _check_height, tune_malloc
+
+    tune_malloc()  # this process only encodes: keep freed heap for the next frame (see its docstring)
 
     if not args.depth_scale > 0:
         raise InputError(f"--depth-scale {args.depth_scale}: expected a positive number of units per metre")
@@ -223,24 +227,27 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--out {args.out}: a batch of {len(files)} inputs needs an output folder, "
                          "not a .png")
     if args.raw is not None and not Path(args.raw).is_dir():
-        raise InputError(f"--raw {args.raw}: a batch needs a folder of raw depth files named as the inputs")
-    names: dict[str, Path] = {}
+        raise InputError(f"--raw {args.raw}: a batch needs a folder of raw depth files at the inputs' "
+                         "relative paths")
+    # Outputs mirror the inputs' paths below their common folder, so that
+    # 'frames/*/sensor_depth.png' gives OUT/<frame>/sensor_depth.png rather than clashing names.
+    root = Path(os.path.commonpath([str(f.resolve().parent) for f in files]))
+    rel = {f: f.resolve().relative_to(root) for f in files}
+    outs: dict[Path, Path] = {}
     for f in files:
-        name = f.stem + ".png"
-        if name in names:
-            raise InputError(f"{f}: its output name {name} clashes with {names[name]}'s; "
-                             "encode them separately")
-        names[name] = f
-    out_dir.mkdir(parents=True, exist_ok=True)
+        dst = out_dir / rel[f].with_suffix(".png")
+        if dst in outs:
+            raise InputError(f"{f}: its output {dst} clashes with {outs[dst]}'s; encode them separately")
+        outs[dst] = f
     jobs = []
     skipped = 0
-    for name, f in names.items():
-        dst = out_dir / name
+    for dst, f in outs.items():
         if dst.exists() and not args.overwrite:
             skipped += 1
             continue
+        dst.parent.mkdir(parents=True, exist_ok=True)
         # A raw file that does not exist fails that input alone (reported, skipped).
-        raw = None if args.raw is None else str(Path(args.raw) / f.name)
+        raw = None if args.raw is None else str(Path(args.raw) / rel[f])
         jobs.append((str(f), str(dst), raw))
 
     failures: list[tuple[str, str]] = []
@@ -259,7 +266,7 @@ def run(args: argparse.Namespace) -> int:
                 record(src, exc)
             bar.update(1)
     else:
-        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        with ProcessPoolExecutor(max_workers=args.workers, initializer=tune_malloc) as pool:
             futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
             for fut in as_completed(futures):
                 try:

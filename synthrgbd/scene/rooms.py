@@ -171,10 +171,22 @@ _ORDER = [
     "box",
 ]
 _FILLERS = ("box", "garbage-bin", "chair")
-_CAPS = {"bed": 2, "bathtub": 1, "toilet": 2, "door": 2, "sofa": 3, "counter": 4, "sink": 3, "dresser": 3}
+_CAPS = {
+    "bed": 2,
+    "bathtub": 1,
+    "toilet": 2,
+    "door": 2,
+    "sofa": 3,
+    "counter": 4,
+    "sink": 3,
+    "dresser": 3,
+    "pillow": 4,
+    "night-stand": 3,
+}
 _CLEARANCE = 0.05  # between floor footprints (m)
 _DOOR_SWING = 0.9  # free floor in front of a door (m)
 _WALL_GAP = 0.01  # between a wall and the back of what stands against it (m)
+_DOOR_GAP = 0.008  # a door stands closer, yet clear of the 5 mm margin that every footprint keeps
 _MIN_VISIBLE_PX = 200  # at 640x480: the shipped scenes' visibility rule
 
 
@@ -206,17 +218,13 @@ class _Placed:
 
     def top(self) -> dict | None:
         """The free top surface in the local frame, or None."""
-        if self.cuboid:
-            w, d, h = self.size
-            return (
-                {"rect": [-w / 2, w / 2, -d / 2, d / 2], "z": float(h)}
-                if self.cls in _SUPPORT_CLASSES
-                else None
-            )
-        return support_surface(self.mesh)
-
-
-_SUPPORT_CLASSES = {c for v in _SUPPORTS.values() for c in v}
+        s = support_surface(self.mesh)
+        if not self.cuboid or s is None:
+            return s
+        # a cuboid's top is its whole lid, at the model's full height: a surface to rest on only where
+        # the model's own top is that high (a table, not a bed with a headboard or a sofa with a back)
+        w, d, h = self.size
+        return {"rect": [-w / 2, w / 2, -d / 2, d / 2], "z": float(h)} if s["z"] >= h - 1e-6 else None
 
 
 def _rect(x: float, y: float, a: float, b: float, yaw_deg: float) -> np.ndarray:
@@ -275,8 +283,10 @@ def random_room(
     -------
     Scene
         Mesh objects are in-memory :class:`MeshShape` (``path`` None) in their model's local frame
-        with a rigid ``transform``; ``metadata`` records the generator, seed, kind and, per object,
-        the style and the id of its support (None = the floor).
+        with a rigid ``transform``; ``metadata`` records the generator, seed, kind, floor plan
+        (``shape``), per object the style and the id of its support (None = the floor), the
+        ``[asked, placed]`` class pairs of objects that did not fit and were replaced by a filler
+        (box, garbage-bin or chair), and the cameras' viewpoint scores.
 
     Raises
     ------
@@ -320,8 +330,9 @@ def random_room(
     )
     area = max(rng.uniform(*spec["area"]), 2.8 * floor_area + 4.0)
     height = round(float(rng.uniform(2.5, 3.0)), 4)
+    draw = rng.random()  # drawn either way, so that naming the plan changes nothing else
     if shape is None:
-        shape = "L" if area >= 12.0 and rng.random() < 1.0 / 3.0 else "rect"
+        shape = "L" if area >= 12.0 and draw < 1.0 / 3.0 else "rect"
     for _attempt in range(8):
         plan = _FloorPlan(_floor_polygon(area, rng.uniform(1.0, 1.6), shape, rng))
         placed = _furnish(classes, flags, spec, plan, height, rng)
@@ -350,6 +361,8 @@ def random_room(
         "kind": kind,
         "shape": shape,
         "objects": {p.id: {"style": p.style, "support": p.support} for p in placed},
+        # [asked, placed] where an object did not fit and a small filler took its place
+        "substituted": [[c, p.cls] for c, p in zip(classes, placed, strict=True) if c != p.cls],
     }
     scene = Scene(scene_id or f"{kind}_{int(seed)}", room, objects, metadata=meta)
     cams = kinect_viewpoints(
@@ -493,8 +506,8 @@ def _place_one(oid, cls, cuboid, spec, placed, plan, H, rng) -> _Placed | None:
 def _floor_pose(cls, size, floor, plan, rng) -> tuple[float, float, float] | None:
     w, d = size[0], size[1]
     partner = None
-    if cls == "night-stand":
-        partner = [q for q in floor if q.cls == "bed"]
+    if cls == "night-stand":  # mostly beside a bed; else (both sides taken) against any wall
+        partner = [q for q in floor if q.cls == "bed"] if rng.random() < 0.75 else []
     elif cls == "chair":
         partner = [q for q in floor if q.cls in ("desk", "table")] if rng.random() < 0.8 else []
     if partner:
@@ -530,7 +543,7 @@ def _floor_pose(cls, size, floor, plan, rng) -> tuple[float, float, float] | Non
         if length < w + 0.02:
             return None
         s = rng.uniform(w / 2 + 0.01, length - w / 2 - 0.01)
-        off = d / 2 + (0.005 if cls == "door" else _WALL_GAP)
+        off = d / 2 + (_DOOR_GAP if cls == "door" else _WALL_GAP)
         n = plan.n[wall]
         x, y = plan.a[wall] + s * plan.u[wall] + off * n
         yaw = math.degrees(math.atan2(n[1], n[0])) - 90.0  # the model's front (+y) along the inward normal
@@ -554,16 +567,19 @@ def _on_support(oid, cls, cuboid, spec, placed, supports, H, rng) -> _Placed | N
         top = q.top()
         x0, x1, y0, y1 = top["rect"]
         w, d = size[0], size[1]
-        if cls == "pillow":  # at the head of the bed, against the back of the sofa
-            dyaw = rng.normal(0.0, 6.0)
-            ly = y0 + d / 2 + rng.uniform(0.02, 0.1)
+        lx = rng.uniform(x0, x1)
+        if cls == "pillow":  # side by side at the head of the bed / against the back of the sofa
+            dyaw = rng.normal(0.0, 4.0)
+            row = 0 if _try < 25 else 1  # the head row full: a second row in front of it
+            ly = y0 + d / 2 + rng.uniform(0.02, 0.06) + row * (d + 0.05)
+            slots = max(int((x1 - x0) // (w + 0.04)), 1)
+            lx = x0 + (x1 - x0) * (int(rng.integers(slots)) + 0.5) / slots + rng.uniform(-0.02, 0.02)
         elif cls in ("monitor", "television"):  # towards the back, screen to the front
             dyaw = rng.normal(0.0, 10.0)
             ly = y0 + max(w, d) / 2 + rng.uniform(0.0, 0.15)
         else:
             dyaw = rng.uniform(0.0, 360.0)
             ly = rng.uniform(y0, y1)
-        lx = rng.uniform(x0, x1)
         R = yaw_matrix(q.yaw)[:2, :2]
         xy = R @ [lx, ly] + [q.x, q.y]
         p = _Placed(
@@ -611,8 +627,9 @@ def kinect_viewpoints(
     0.15 m in a room too crowded for that), and look slightly down (pitch -5..-30 degrees) towards the
     objects. Each is ray cast at a quarter of the
     resolution and scored by the number of detection-class instances it sees with at least 200 pixels
-    (scaled to 640x480), plus the share of the image they cover, less a penalty for views of which
-    more than 5 % lies closer than 0.8 m (the Kinect's useful range starts at 0.5-0.8 m).
+    (scaled to 640x480), plus the share of the image they cover, less penalties for views of which
+    more than 5 % lies closer than 0.8 m (the Kinect's useful range starts at 0.5-0.8 m) and for
+    views where one object covers more than 30 % of the image.
 
     Parameters
     ----------
@@ -685,7 +702,10 @@ def kinect_viewpoints(
         visible = int(np.count_nonzero((counts >= min_px) & det))
         cover = float(counts[is_obj].sum()) / len(rays)
         near = float(np.count_nonzero((depth > 0) & (depth < 0.8))) / len(rays)
-        scored.append((visible + cover - 10.0 * max(near - 0.05, 0.0), cam))
+        # one object filling the view (standing over the bed) hides the rest of the room
+        dominant = float(counts[is_obj].max(initial=0)) / len(rays)
+        score = visible + cover - 10.0 * max(near - 0.05, 0.0) - 10.0 * max(dominant - 0.3, 0.0)
+        scored.append((score, cam))
     if not scored:
         raise InputError(f"kinect_viewpoints: scene {scene.id!r}: no free place for a camera in the room")
     order = sorted(range(len(scored)), key=lambda i: -scored[i][0])

@@ -85,7 +85,8 @@ class TrainConfig:
                         v[tk] = tuple(v[tk])
                 v = subs[k](**v)
             elif k in ("modes", "classes"):
-                v = tuple(v)
+                # "rgb,hha" and ["rgb", "hha"] both mean two streams
+                v = tuple(x.strip() for x in v.split(",") if x.strip()) if isinstance(v, str) else tuple(v)
             kwargs[k] = v
         return cls(**kwargs)
 

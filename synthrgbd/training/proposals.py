@@ -6,15 +6,17 @@ RGB-D R-CNN paper runs MCG on RGB-D contours):
 1. **Superpixels** per input image (HHA, and RGB when the set has it): the image is smoothed, its
    per-channel Sobel magnitude is taken (max over channels), and depth discontinuities
    (relative jump ``|dz| / z`` above ``depth_jump``) are added as hard edges. Markers are the
-   connected components of pixels whose edge strength is below a quantile of the edge map (one
-   quantile per strategy); ``cv2.watershed`` grows them over the whole image.
+   connected components of pixels whose edge strength is below a quantile of the edge map (six
+   quantiles, one strategy each); ``cv2.watershed`` grows them over the whole image.
 2. **Hierarchical grouping**: adjacent regions are merged greedily by the selective-search
    similarity ``s = s_colour + s_size + s_fill`` (histogram intersection of 25-bin per-channel
    histograms, small regions first, regions that fill their joint box first). Every region of the
    hierarchy, from superpixel to the whole image, gives a box.
 3. **Depth components**: connected components of the image after cutting it along depth
    discontinuities (several thresholds), and along depth + surface-orientation (HHA angle)
-   discontinuities: on indoor scenes these are whole objects and object faces.
+   discontinuities: on indoor scenes these are whole objects and object faces. The surfaces cut
+   along depth + orientation edges (``grouped_jumps``) are also grouped as in 2, which joins the
+   faces of an object into the whole object.
 4. **Ranking**: as in selective search, the box at position ``i`` (1 = the top) of hierarchy ``j``
    gets the value ``i * u`` with ``u ~ U(0, 1)`` drawn from the generator passed in; boxes are
    sorted by value, exact duplicates dropped, and the first ``max_proposals`` (2000) kept.
@@ -26,6 +28,7 @@ back. Boxes follow :mod:`synthrgbd.training.boxes` (``x1, y1, x2, y2``, end excl
 from __future__ import annotations
 
 import hashlib
+import heapq
 import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -47,11 +50,11 @@ class ProposalConfig:
     max_proposals: int = 2000
     work_size: int = 320
     smooth_sigma: float = 1.0
-    marker_quantiles: tuple[float, ...] = (0.3, 0.55, 0.8)
+    marker_quantiles: tuple[float, ...] = (0.15, 0.3, 0.45, 0.6, 0.75, 0.9)
     depth_jump: float = 0.04
     component_jumps: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2)
     angle_jump_deg: float = 12.0
-    grouped_jumps: tuple[float, ...] = (0.02, 0.05)
+    grouped_jumps: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1)
     min_region_frac: float = 2e-4
     min_box_frac: float = 0.02
 
@@ -213,11 +216,17 @@ def hierarchical_grouping(labels: np.ndarray, img: np.ndarray) -> np.ndarray:
         s_fill = 1.0 - ((u[2] - u[0]) * (u[3] - u[1]) - sizes[i] - sizes[j]) / total
         return float(s_col + s_size + s_fill)
 
-    S = {(int(i), int(j)): sim(int(i), int(j)) for i, j in pairs}
+    # a max-heap of pair similarities with lazy deletion: entries of merged regions are skipped
+    heap = [(-sim(int(i), int(j)), int(i), int(j)) for i, j in pairs]
+    heapq.heapify(heap)
+    alive = np.zeros(cap, bool)
+    alive[:R] = True
     order = list(range(R))
     nxt = R
-    while S:
-        (i, j), _ = max(S.items(), key=lambda kv: kv[1])
+    while heap:
+        _, i, j = heapq.heappop(heap)
+        if not (alive[i] and alive[j]):
+            continue
         k = nxt
         nxt += 1
         sizes[k] = sizes[i] + sizes[j]
@@ -225,14 +234,14 @@ def hierarchical_grouping(labels: np.ndarray, img: np.ndarray) -> np.ndarray:
         boxes[k] = np.concatenate(
             [np.minimum(boxes[i, :2], boxes[j, :2]), np.maximum(boxes[i, 2:], boxes[j, 2:])]
         )
+        alive[i] = alive[j] = False
+        alive[k] = True
         nb = (neigh.pop(i) | neigh.pop(j)) - {i, j}
-        for key in [key for key in S if i in key or j in key]:
-            del S[key]
         neigh[k] = nb
         for n in nb:
             neigh[n] -= {i, j}
             neigh[n].add(k)
-            S[(n, k)] = sim(n, k)
+            heapq.heappush(heap, (-sim(n, k), n, k))
         order.append(k)
     return boxes[np.array(order[::-1], dtype=np.int64)]
 
