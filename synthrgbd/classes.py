@@ -33,7 +33,8 @@ _DETECTION_TO_NYU40 = {
     "pillow": 18, "sink": 34, "sofa": 6, "table": 7, "television": 25, "toilet": 33,
 }
 
-# Other spellings seen in NYUD2 / SUN RGB-D label lists, mapped to a canonical name.
+# Other spellings seen in NYUD2 / SUN RGB-D label lists, mapped to a canonical name. Where the name is
+# one of NYUD2's 894 raw labels, the target is its class in the official 894 -> 40 mapping (tested).
 _ALIASES = {
     "garbage bin": "garbage-bin", "garbage_bin": "garbage-bin", "trash can": "garbage-bin",
     "night stand": "night-stand", "night_stand": "night-stand", "nightstand": "night-stand",
@@ -44,11 +45,12 @@ _ALIASES = {
     "kitchen counter": "counter", "couch": "sofa", "computer monitor": "monitor",
     "cabinets": "cabinet", "shelf": "shelves", "bath tub": "bathtub", "tub": "bathtub",
     "plant": "otherprop", "cup": "otherprop", "bottle": "otherprop", "keyboard": "otherprop",
-    "laptop": "otherprop", "printer": "otherfurniture", "ottoman": "otherfurniture",
-    "wardrobe": "cabinet", "closet": "cabinet", "file cabinet": "cabinet", "bench": "otherfurniture",
+    "laptop": "otherprop", "printer": "otherprop", "ottoman": "otherfurniture", "stool": "otherprop",
+    "coffee table": "otherfurniture", "bin": "otherprop",
+    "wardrobe": "otherfurniture", "closet": "cabinet", "file cabinet": "cabinet", "bench": "otherfurniture",
     "piano": "otherfurniture", "fireplace": "otherstructure", "column": "otherstructure",
-    "stairs": "otherstructure", "painting": "picture", "poster": "picture", "rug": "floor mat",
-    "carpet": "floor mat", "blanket": "clothes", "backpack": "bag", "suitcase": "bag",
+    "stairs": "otherstructure", "painting": "picture", "poster": "picture", "rug": "otherprop",
+    "carpet": "floor mat", "blanket": "otherprop", "backpack": "otherprop", "suitcase": "otherprop",
 }
 
 _NYU40_INDEX = {name: i + 1 for i, name in enumerate(NYU40_CLASSES)}

@@ -36,3 +36,18 @@ def test_spellings_of_detection_categories():
         assert detection_category(spelling) == "night-stand", spelling
     assert detection_category("tv") == "television" and detection_category("garbage_bin") == "garbage-bin"
     assert nyu40_id("night stand") == 32
+
+
+def test_aliases_that_are_raw_nyud2_labels_follow_the_official_mapping():
+    scipy_io = pytest.importorskip("scipy.io")
+    from synthrgbd.classes import _ALIASES
+
+    m = scipy_io.loadmat(shared_path("nyud2_meta", "classMapping40.mat"))
+    names = [str(x[0]) for x in m["allClassName"][0]]
+    mapping = m["mapClass"][0]
+    checked = 0
+    for alias in _ALIASES:
+        if alias in names and detection_category(alias) is None:
+            assert nyu40_id(alias) == mapping[names.index(alias)], alias
+            checked += 1
+    assert checked >= 10

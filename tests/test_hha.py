@@ -444,7 +444,7 @@ def test_shipped_scenes_gravity_and_floor_height():
 
     Measured on the 7 scenes of 21:36 UTC (42 views): 39 views within 0.10-0.58 deg; bathroom camera
     0 at 1.31-2.01 deg. That is the authors' estimator, not its port: started from the true
-    gravity, its iteration moves to the same 1.92 deg, because 72k normals of non-layout surfaces
+    gravity, its 15 deg iteration settles at the same 1.92 deg, because 72k normals of non-layout surfaces
     fall in its "perpendicular" set. Floor median |h| with the estimate: 0.1-2.7 cm (5.4 cm for the
     biased views); with the true gravity and camera height every floor pixel is exact.
     """

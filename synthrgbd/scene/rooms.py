@@ -322,6 +322,10 @@ def random_room(
     n = int(rng.integers(spec["n"][0], spec["n"][1] + 1)) if n_objects is None else int(n_objects)
     classes = _class_list(spec, n, rng)
     flags = rng.random(n) < cuboid_fraction
+    if "pillow" in classes:  # a cuboid bed or sofa has no seat or mattress to rest pillows on
+        beds = [i for i, c in enumerate(classes) if c in ("bed", "sofa")]
+        if beds:
+            flags[beds[0]] = False
     if n >= 2 and (flags.all() or not flags.any()):
         flags[int(rng.integers(n))] ^= True
 
