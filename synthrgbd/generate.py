@@ -252,6 +252,12 @@ def _chunk_job(args):
 
 
 def _chunk_task(scene, views, config_dict):
+    # runs in a worker process (local pool or Ray), which does nothing but make frames: keep the
+    # steady full-frame temporaries instead of re-faulting them each frame (synthrgbd.hha.tune_malloc)
+    if not _WORKER.get("malloc_tuned"):
+        from .hha import tune_malloc
+
+        _WORKER["malloc_tuned"] = tune_malloc()
     return render_chunk(scene, views, GenerateConfig.from_dict(config_dict))
 
 

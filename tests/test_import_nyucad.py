@@ -89,10 +89,11 @@ def test_geometry_matches_what_was_written(tmp_path):
     assert report.ok, report.summary()
     scene = load_scene(report.converted[0]["path"])
     assert scene.id == "nyucad_0001_bedroom_0001_1"
-    # without the 894 mapping an alias never makes a detection category: coffee table is not 'table'
-    assert [o.class_name for o in scene.objects] == ["bed", "night-stand", "otherprop", "otherprop"]
+    # without the 894 mapping an alias never makes a detection category: coffee table is otherfurniture
+    # (its class in the official 894 -> 40 mapping), not the category table
+    assert [o.class_name for o in scene.objects] == ["bed", "night-stand", "otherprop", "otherfurniture"]
     assert all(isinstance(o.shape, MeshShape) for o in scene.objects)
-    assert report.notes["labels mapped to otherprop"] == {"weird gadget": 1, "coffee table": 1}
+    assert report.notes["labels mapped to otherprop"] == {"weird gadget": 1}
     # Y-up (x, y, z) -> z-up (x, -z, y - floor): the bed box, derived by hand
     lo, hi = scene.objects[0].world_mesh().bounds
     np.testing.assert_allclose(lo, [0.2, 2.6, 0.0], atol=1e-5)

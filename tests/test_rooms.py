@@ -69,6 +69,21 @@ def _obb_overlap_depth(a, b) -> float:
     return depth
 
 
+def test_the_overlap_oracle_itself():
+    I = np.eye(3)
+    R45 = yaw_matrix(45.0)
+    h = np.array([0.5, 0.5, 0.5])
+    assert _obb_overlap_depth((np.zeros(3), I, h), (np.array([0.9, 0, 0]), I, h)) == pytest.approx(0.1)
+    assert _obb_overlap_depth((np.zeros(3), I, h), (np.array([1.0, 0, 0]), I, h)) == pytest.approx(0.0)
+    assert _obb_overlap_depth((np.zeros(3), I, h), (np.array([1.2, 0, 0]), I, h)) < 0
+    # corner of a turned box into a face: apart at 0.5 + sqrt(0.5) + eps, overlapping just inside
+    d = 0.5 + np.sqrt(0.5)
+    assert _obb_overlap_depth((np.zeros(3), I, h), (np.array([d + 0.01, 0, 0]), R45, h)) < 0
+    assert _obb_overlap_depth((np.zeros(3), I, h), (np.array([d - 0.01, 0, 0]), R45, h)) > 0
+    # stacked: touching in z is apart
+    assert _obb_overlap_depth((np.zeros(3), I, h), (np.array([0, 0, 1.0]), R45, h)) <= 1e-12
+
+
 def test_object_count_classes_and_mix(room):
     scene, n = room
     if n is not None:
@@ -80,6 +95,9 @@ def test_object_count_classes_and_mix(room):
     assert types == {Cuboid, MeshShape}
     assert all(o.shape.path is None for o in scene.objects if isinstance(o.shape, MeshShape))
     assert scene.metadata["kind"] in ROOM_KINDS
+    subs = scene.metadata["substituted"]
+    assert all(placed in ("box", "garbage-bin", "chair") for _, placed in subs)
+    assert len(subs) <= 0.25 * len(scene.objects), subs  # fillers stay the exception
 
 
 def test_objects_inside_the_room_and_under_the_ceiling(room):
@@ -273,3 +291,24 @@ def test_kinect_viewpoints_for_a_scene_built_in_code():
             assert (np.abs(local[:2]) - o.shape.size[:2] / 2).max() > 0.3
     with pytest.raises(InputError, match="room"):
         kinect_viewpoints(Scene("n", None, objs), rng)
+
+
+def test_the_room_checks_catch_a_broken_room():
+    # the checks above are the oracle: a room with an object pushed into another must fail them
+    scene = random_room(8, 10, kind="office", cuboid_fraction=0.0)
+    meshes = [o for o in scene.objects if isinstance(o.shape, MeshShape)]
+    floor = [o for o in meshes if scene.metadata["objects"][o.id]["support"] is None]
+    a, b = floor[0], floor[1]
+    b.shape.transform = b.shape.transform.copy()
+    b.shape.transform[:2, 3] = a.shape.transform[:2, 3] + 0.1
+    with pytest.raises(AssertionError):
+        test_no_two_objects_interpenetrate((scene, None))
+    lifted = random_room(8, 10, kind="office", cuboid_fraction=0.0)
+    first = next(o for o in lifted.objects if isinstance(o.shape, MeshShape))
+    first.shape.transform[2, 3] += 0.05  # floating above the floor or its support
+    with pytest.raises(AssertionError):
+        test_objects_rest_on_the_floor_or_their_support((lifted, None))
+    outside = random_room(8, 10, kind="office", cuboid_fraction=0.0)
+    next(o for o in outside.objects if isinstance(o.shape, MeshShape)).shape.transform[0, 3] -= 20.0
+    with pytest.raises(AssertionError):
+        test_objects_inside_the_room_and_under_the_ceiling((outside, None))
