@@ -658,7 +658,8 @@ def _lamp(style, w, d, h, rng) -> _Parts:
     return parts, None
 
 
-def _screen(w, d, h, rng, base_w, base_d) -> list[trimesh.Trimesh]:
+def _screen(w, d, h, rng, base_w) -> list[trimesh.Trimesh]:
+    """A flat screen on a neck and a foot that spans the depth."""
     st = rng.uniform(0.02, 0.05)
     sh = min(w * rng.uniform(0.56, 0.65), h - 0.06)
     parts = [
@@ -666,7 +667,6 @@ def _screen(w, d, h, rng, base_w, base_d) -> list[trimesh.Trimesh]:
         _box(-0.03, 0.03, -st / 2 - 0.03, -st / 2, 0.02, h - sh * 0.5),
         _box(-w / 2, w / 2, -st / 2, st / 2, h - sh, h),
     ]
-    del base_d
     return parts
 
 
@@ -678,7 +678,7 @@ def _monitor(style, w, d, h, rng) -> _Parts:
             _box(-0.35 * w, 0.35 * w, -d / 2, d / 2 - fd, 0.06, h - 0.06),
             _box(-0.3 * w, 0.3 * w, -0.3 * d, 0.3 * d, 0, 0.02),
         ], None
-    return _screen(w, d, h, rng, rng.uniform(0.3, 0.45) * w, d), None
+    return _screen(w, d, h, rng, rng.uniform(0.3, 0.45) * w), None
 
 
 def _television(style, w, d, h, rng) -> _Parts:
@@ -688,7 +688,7 @@ def _television(style, w, d, h, rng) -> _Parts:
             _box(-w / 2, w / 2, d / 2 - fd, d / 2, 0, h),
             _box(-0.38 * w, 0.38 * w, -d / 2, d / 2 - fd, 0.05, h - 0.05),
         ], None
-    return _screen(w, d, h, rng, rng.uniform(0.35, 0.6) * w, d), None
+    return _screen(w, d, h, rng, rng.uniform(0.35, 0.6) * w), None
 
 
 def _pillow(style, w, d, h, rng) -> _Parts:
