@@ -1,7 +1,8 @@
 """The embedded default backend: one ray through each pixel centre, traced with Embree (embreex).
 
-Deterministic and free of system libraries. Embree reports hits in float32; the depth is then
-recomputed in float64 from the hit triangle's plane, so it is exact to rounding.
+Deterministic and free of system libraries. Embree reports which triangle each ray hits; the
+depth is then recomputed from that triangle's plane (n . (x, y, 1) z = n . (v0 - eye) in the camera
+frame), so it is exact to float32 rounding, independent of Embree's intersection arithmetic.
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ class RaycastRenderer:
         if self._rays_key != K:
             rays = K.rays().reshape(-1, 3)  # z = 1: the hit distance along a ray is its z-depth
             self._rays = rays.astype(np.float32)
-            self._rx, self._ry = np.ascontiguousarray(rays[:, 0]), np.ascontiguousarray(rays[:, 1])
+            self._rx, self._ry = (np.ascontiguousarray(rays[:, k], dtype=np.float32) for k in (0, 1))
+            self._origins = np.empty(rays.shape, dtype=np.float32)
             self._rays_key = K
         return self._rays, self._rx, self._ry
 
@@ -63,15 +65,16 @@ class RaycastRenderer:
             return Frame(np.zeros((H, W), np.float32), np.zeros((H, W), np.int32), np.zeros((H, W), np.int32),
                          np.zeros((H, W, 3), np.float32), list(prep.geometry.instances), camera, self.name)
         dirs = rays_cam @ R.T.astype(np.float32)
-        origins = np.empty(dirs.shape, dtype=np.float32)
+        origins = self._origins
         origins[:] = t
         res = prep.scene.run(origins, dirs, output=1)
         face = res["primID"]
         hit = face >= 0
         face[~hit] = prep.n_faces  # the sentinel row
         # per face, for this camera: the normal in the camera frame and the plane offset n.(v0 - eye)
-        n_cam = prep.normals @ R
-        offset = prep.plane_d - prep.normals[:, :3] @ t
+        # float32 from here: relative error ~1e-7 (under a micrometre at 8 m), half the memory traffic
+        n_cam = (prep.normals @ R).astype(np.float32)
+        offset = (prep.plane_d - prep.normals @ t).astype(np.float32)
         nx, ny, nz = (np.take(n_cam[:, k], face) for k in range(3))
         denom = nx * rx
         denom += ny * ry
@@ -81,7 +84,7 @@ class RaycastRenderer:
         t_f32 = res["tfar"]
         # grazing hits make the plane solve ill-conditioned: keep Embree's distance there
         ok = np.abs(t_exact - t_f32) < 1e-3 * np.maximum(t_f32, 1.0)
-        depth = np.where(hit, np.where(ok, t_exact, t_f32), 0.0).astype(np.float32)
+        depth = np.where(hit & ok, t_exact, np.where(hit, t_f32, np.float32(0)))
         # face normals are unit length; flip those facing away from the camera (n . ray > 0)
         sign = np.where(denom > 0, np.float32(-1), np.float32(1))
         normals = np.empty((H * W, 3), np.float32)
