@@ -54,13 +54,18 @@ def main() -> None:
     th.join()
     n = summary.written
     print(f"scenes: {len(scenes)}, views per scene: {ratio}, frames written: {n}, workers: {args.workers}")
-    print(f"end-to-end: {n / dt:.2f} frames/s ({dt:.1f} s; target >= 10 frames/s; ratio to target {n / dt / 10:.2f})")
+    print(
+        f"end-to-end: {n / dt:.2f} frames/s ({dt:.1f} s; target >= 10 frames/s; "
+        f"ratio to target {n / dt / 10:.2f})"
+    )
     if samples:
         total = max(f for f, _ in samples) or 1
         early = [m for f, m in samples if f <= 0.2 * total] or [samples[0][1]]
         late = [m for f, m in samples if f >= 0.8 * total] or [samples[-1][1]]
-        print(f"worker peak RSS: first fifth {max(early):.0f} MiB, last fifth {max(late):.0f} MiB "
-              f"(growth {max(late) - max(early):+.0f} MiB over {total} frames)")
+        print(
+            f"worker peak RSS: first fifth {max(early):.0f} MiB, last fifth {max(late):.0f} MiB "
+            f"(growth {max(late) - max(early):+.0f} MiB over {total} frames)"
+        )
     shutil.rmtree(out.parent, ignore_errors=True)
 
 

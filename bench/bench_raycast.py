@@ -35,17 +35,20 @@ def median_ms(fn, repeats: int = 9) -> float:
 
 
 def main() -> None:
-    print(f"{'scene':14s} {'objects':>7s} {'triangles':>9s} {'ms/frame':>9s} {'embree ms':>9s} {'ratio to 40 ms':>14s}")
+    print(
+        f"{'scene':14s} {'objects':>7s} {'triangles':>9s} {'ms/frame':>9s} {'embree ms':>9s} "
+        f"{'ratio to 40 ms':>14s}"
+    )
     for path in sorted((REPO / "scenes").glob("*.json")):
         scene = load_scene(path)
         cam = scene.cameras[0]
         r = make_renderer("raycast")
-        ms = median_ms(lambda: r.render(scene, cam))
+        ms = median_ms(lambda r=r, scene=scene, cam=cam: r.render(scene, cam))
         prep = r._cache._value
-        dirs = (r._rays @ cam.pose[:3, :3].T.astype(np.float32))
+        dirs = r._rays @ cam.pose[:3, :3].T.astype(np.float32)
         orig = np.empty_like(dirs)
         orig[:] = cam.pose[:3, 3]
-        embree = median_ms(lambda: prep.scene.run(orig, dirs, output=1))
+        embree = median_ms(lambda prep=prep, orig=orig, dirs=dirs: prep.scene.run(orig, dirs, output=1))
         tris = len(scene_geometry(scene).faces)
         print(f"{scene.id:14s} {len(scene.objects):7d} {tris:9d} {ms:9.1f} {embree:9.1f} {ms / 40:14.2f}")
 

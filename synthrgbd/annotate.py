@@ -38,9 +38,15 @@ class Annotation:
     mask: np.ndarray  # (H, W) bool
 
     def to_dict(self) -> dict:
-        return {"instance_id": self.instance_id, "object_id": self.object_id, "category": self.category,
-                "category_id": self.category_id, "bbox": list(self.bbox), "area": self.area,
-                "truncated": self.truncated}
+        return {
+            "instance_id": self.instance_id,
+            "object_id": self.object_id,
+            "category": self.category,
+            "category_id": self.category_id,
+            "bbox": list(self.bbox),
+            "area": self.area,
+            "truncated": self.truncated,
+        }
 
 
 def scaled_min_area(shape: tuple[int, int], min_area: int = DEFAULT_MIN_AREA) -> int:
@@ -77,6 +83,16 @@ def annotate(frame: Frame, *, min_area: int | None = None) -> list[Annotation]:
         cols = np.flatnonzero(mask.any(axis=0))
         y0, y1, x0, x1 = int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
         truncated = y0 == 0 or x0 == 0 or y1 == H - 1 or x1 == W - 1
-        out.append(Annotation(iid, info.object_id, info.category, coco_category_id(info.category),
-                              (x0, y0, x1 - x0 + 1, y1 - y0 + 1), int(counts[iid]), bool(truncated), mask))
+        out.append(
+            Annotation(
+                iid,
+                info.object_id,
+                info.category,
+                coco_category_id(info.category),
+                (x0, y0, x1 - x0 + 1, y1 - y0 + 1),
+                int(counts[iid]),
+                bool(truncated),
+                mask,
+            )
+        )
     return out

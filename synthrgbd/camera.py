@@ -49,7 +49,12 @@ class Intrinsics:
                 raise ValueError(f"Intrinsics.{name} must be finite, got {value!r}")
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError(f"Intrinsics focal lengths must be > 0, got fx={self.fx}, fy={self.fy}")
-        if int(self.width) != self.width or int(self.height) != self.height or self.width < 1 or self.height < 1:
+        if (
+            int(self.width) != self.width
+            or int(self.height) != self.height
+            or self.width < 1
+            or self.height < 1
+        ):
             raise ValueError(
                 f"Intrinsics width/height must be positive integers, got {self.width}x{self.height}"
             )
@@ -89,8 +94,12 @@ class Intrinsics:
         """Intrinsics of the same camera resampled to ``width x height`` (pixel-centre aligned)."""
         sx, sy = width / self.width, height / self.height
         return Intrinsics(
-            self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5,
-            int(width), int(height),
+            self.fx * sx,
+            self.fy * sy,
+            (self.cx + 0.5) * sx - 0.5,
+            (self.cy + 0.5) * sy - 0.5,
+            int(width),
+            int(height),
         )
 
     def pixel_grid(self) -> tuple[np.ndarray, np.ndarray]:
@@ -107,7 +116,9 @@ class Intrinsics:
         """Project (N, 3) camera-frame points to (N, 2) pixel coordinates (u, v)."""
         points = np.asarray(points, dtype=np.float64)
         z = points[..., 2]
-        return np.stack([self.fx * points[..., 0] / z + self.cx, self.fy * points[..., 1] / z + self.cy], axis=-1)
+        return np.stack(
+            [self.fx * points[..., 0] / z + self.cx, self.fy * points[..., 1] / z + self.cy], axis=-1
+        )
 
     def backproject(self, depth: np.ndarray) -> np.ndarray:
         """(H, W, 3) camera-frame points from an (H, W) z-depth map in metres."""

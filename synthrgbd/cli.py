@@ -32,13 +32,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="synthrgbd",
         description="Synthetic RGB-D training data: render indoor scenes, simulate a Kinect v1, encode HHA, "
-                    "write augmentation sets, train and evaluate RGB-D detectors.",
+        "write augmentation sets, train and evaluate RGB-D detectors.",
     )
     parser.add_argument("--version", action="version", version=f"synthrgbd {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in _command_modules():
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP),
-                           formatter_class=_HelpFormatter)
+        p = sub.add_parser(
+            mod.NAME,
+            help=mod.HELP,
+            description=getattr(mod, "DESCRIPTION", mod.HELP),
+            formatter_class=_HelpFormatter,
+        )
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser

@@ -30,7 +30,7 @@ from .annotate import annotate
 from .camera import Intrinsics
 from .classes import DETECTION_CLASSES
 from .errors import InputError
-from .imageio import atomic_write_bytes, depth_to_mm, encode_png, write_json
+from .imageio import depth_to_mm, encode_png, write_json
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .viewpoints import ViewpointConfig, ViewpointSampler
@@ -97,7 +97,10 @@ class GenerateConfig:
         known = {f for f in cls.__dataclass_fields__}
         unknown = sorted(set(d) - known)
         if unknown:
-            raise InputError(f"{source}: unknown field(s) {', '.join(unknown)}: expected some of {', '.join(sorted(known))}")
+            raise InputError(
+                f"{source}: unknown field(s) {', '.join(unknown)}: "
+                f"expected some of {', '.join(sorted(known))}"
+            )
         d = dict(d)
         if d.get("size") is not None:
             d["size"] = tuple(d["size"])
@@ -130,8 +133,11 @@ class Summary:
 
     def lines(self) -> list[str]:
         fps = self.written / self.seconds if self.seconds > 0 else 0.0
-        out = [f"{self.written} frames written ({fps:.1f} frames/s), {self.resumed} already present, "
-               f"{len(self.failed_views)} views without a valid viewpoint, {len(self.bad_scenes)} bad scenes -> {self.out}"]
+        out = [
+            f"{self.written} frames written ({fps:.1f} frames/s), {self.resumed} already present, "
+            f"{len(self.failed_views)} views without a valid viewpoint, {len(self.bad_scenes)} bad scenes "
+            f"-> {self.out}"
+        ]
         out += [f"  no valid viewpoint: {v}" for v in self.failed_views]
         out += [f"  bad scene {p}: {why}" for p, why in self.bad_scenes]
         return out
@@ -175,8 +181,11 @@ def _worker_tools(config: GenerateConfig):
         from .renderers import make_renderer
         from .sensor import get_model
 
-        _WORKER.update(key=key, renderer=make_renderer(config.renderer),
-                       sensor=get_model(config.sensor, **config.sensor_params))
+        _WORKER.update(
+            key=key,
+            renderer=make_renderer(config.renderer),
+            sensor=get_model(config.sensor, **config.sensor_params),
+        )
     return _WORKER["renderer"], _WORKER["sensor"]
 
 
@@ -202,14 +211,22 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         name = frame_name(scene.id, view)
         got = sampler.sample(rng_for(config.seed, scene.id, view, STREAM_VIEWPOINT))
         if got is None:
-            results.append({"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries"})
+            results.append(
+                {"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries"}
+            )
             continue
         cam, frame, tries = got
-        noisy = sensor.apply(frame.depth, rng=rng_for(config.seed, scene.id, view, STREAM_SENSOR), camera=K,
-                             normals=frame.normals)
+        noisy = sensor.apply(
+            frame.depth,
+            rng=rng_for(config.seed, scene.id, view, STREAM_SENSOR),
+            camera=K,
+            normals=frame.normals,
+        )
         missing = ~(noisy > 0)
         if config.hha_gravity == "pose":
-            hha = encode_hha(noisy, K, missing, gravity=cam.gravity_in_camera(), camera_height=float(cam.pose[2, 3]))
+            hha = encode_hha(
+                noisy, K, missing, gravity=cam.gravity_in_camera(), camera_height=float(cam.pose[2, 3])
+            )
         else:
             hha = encode_hha(noisy, K, missing)
         files = {
@@ -226,14 +243,25 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         for a in annotate(frame, min_area=None if config.min_area == 200 else _scaled(config.min_area, K)):
             rle = mask_utils.encode(np.asfortranarray(a.mask.astype(np.uint8)))
             d = a.to_dict()
-            d["segmentation"] = {"size": [int(x) for x in rle["size"]], "counts": rle["counts"].decode("ascii")}
+            d["segmentation"] = {
+                "size": [int(x) for x in rle["size"]],
+                "counts": rle["counts"].decode("ascii"),
+            }
             anns.append(d)
         meta = {
-            "frame": name, "scene_id": scene.id, "view_index": view, "split": "train",
-            "width": K.width, "height": K.height, "K": K.K.tolist(), "pose": cam.pose.tolist(),
-            "renderer": frame.renderer, "viewpoint_tries": tries,
+            "frame": name,
+            "scene_id": scene.id,
+            "view_index": view,
+            "split": "train",
+            "width": K.width,
+            "height": K.height,
+            "K": K.K.tolist(),
+            "pose": cam.pose.tolist(),
+            "renderer": frame.renderer,
+            "viewpoint_tries": tries,
             "sensor": {"name": sensor.name, "params": sensor.params()},
-            "instances": [i.to_dict() for i in frame.instances], "annotations": anns,
+            "instances": [i.to_dict() for i in frame.instances],
+            "annotations": anns,
             "hashes": {k: hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())},
         }
         files["frame.json"] = (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode()
@@ -262,6 +290,7 @@ def _chunk_task(scene, views, config_dict):
 
 
 # ----------------------------------------------------------------------------- driver side
+
 
 def _write_frame(frames_dir: Path, result: dict) -> None:
     name = result["name"]
@@ -298,8 +327,11 @@ def _frame_complete(fdir: Path) -> bool:
 
 
 def _identity(config: GenerateConfig, scenes: list[tuple[Path, Scene]]) -> dict:
-    return {"format": SET_FORMAT, "config": config.to_dict(),
-            "scenes": [{"id": s.id, "file": str(p)} for p, s in scenes]}
+    return {
+        "format": SET_FORMAT,
+        "config": config.to_dict(),
+        "scenes": [{"id": s.id, "file": str(p)} for p, s in scenes],
+    }
 
 
 def _check_or_claim(out: Path, identity: dict) -> None:
@@ -312,14 +344,21 @@ def _check_or_claim(out: Path, identity: dict) -> None:
         except json.JSONDecodeError as exc:
             raise InputError(f"{marker}: unreadable ({exc}); this folder is not a synthrgbd set") from None
         if old != identity:
-            diff = sorted(k for k in set(old.get("config", {})) | set(identity["config"])
-                          if old.get("config", {}).get(k) != identity["config"].get(k))
+            diff = sorted(
+                k
+                for k in set(old.get("config", {})) | set(identity["config"])
+                if old.get("config", {}).get(k) != identity["config"].get(k)
+            )
             if old.get("scenes") != identity["scenes"]:
                 diff.append("scenes")
-            raise InputError(f"{out}: this set was made with another configuration (differs in: "
-                             f"{', '.join(diff) or 'format'}); use another --out folder or delete it")
+            raise InputError(
+                f"{out}: this set was made with another configuration (differs in: "
+                f"{', '.join(diff) or 'format'}); use another --out folder or delete it"
+            )
     elif any((out / "frames").iterdir()):
-        raise InputError(f"{out}: holds frames but no config.json: not a set this tool made; use another --out")
+        raise InputError(
+            f"{out}: holds frames but no config.json: not a set this tool made; use another --out"
+        )
     else:
         write_json(marker, identity)
     for stale in (out / "frames").glob(".tmp-*"):
@@ -338,16 +377,26 @@ def load_scenes(paths: list[Path], cuboids: bool, summary: Summary) -> list[tupl
             summary.bad_scenes.append((str(p), str(exc)))
             continue
         if scene.id in ids:
-            summary.bad_scenes.append((str(p), f"$.id: scene id {scene.id!r} is also used by {ids[scene.id]}"))
+            summary.bad_scenes.append(
+                (str(p), f"$.id: scene id {scene.id!r} is also used by {ids[scene.id]}")
+            )
             continue
         ids[scene.id] = p
         out.append((p, cuboidify(scene) if cuboids else scene))
     return out
 
 
-def generate(scene_paths: list[str | os.PathLike], out: str | os.PathLike, config: GenerateConfig, *,
-             workers: int = 1, executor: str = "local", ray_address: str | None = None,
-             chunk_size: int | None = None, progress: bool = True) -> Summary:
+def generate(
+    scene_paths: list[str | os.PathLike],
+    out: str | os.PathLike,
+    config: GenerateConfig,
+    *,
+    workers: int = 1,
+    executor: str = "local",
+    ray_address: str | None = None,
+    chunk_size: int | None = None,
+    progress: bool = True,
+) -> Summary:
     """Make (or resume) an augmentation set.
 
     Parameters
@@ -389,9 +438,12 @@ def generate(scene_paths: list[str | os.PathLike], out: str | os.PathLike, confi
     size = chunk_size or (4 if workers > 1 or executor == "ray" else config.ratio)
     n_todo = 0
     for _, scene in scenes:
-        views = [v for v in range(config.ratio)
-                 if not _frame_complete(frames_dir / frame_name(scene.id, v))
-                 and not (frames_dir / f"{frame_name(scene.id, v)}.failed.json").exists()]
+        views = [
+            v
+            for v in range(config.ratio)
+            if not _frame_complete(frames_dir / frame_name(scene.id, v))
+            and not (frames_dir / f"{frame_name(scene.id, v)}.failed.json").exists()
+        ]
         summary.resumed += config.ratio - len(views)
         n_todo += len(views)
         for i in range(0, len(views), size):
@@ -417,8 +469,14 @@ def generate(scene_paths: list[str | os.PathLike], out: str | os.PathLike, confi
 def _progress(total: int, enabled: bool):
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="frame", disable=not enabled or total == 0, file=sys.stderr,
-                dynamic_ncols=True, desc="generate")
+    return tqdm(
+        total=total,
+        unit="frame",
+        disable=not enabled or total == 0,
+        file=sys.stderr,
+        dynamic_ncols=True,
+        desc="generate",
+    )
 
 
 def _run(todo, config: GenerateConfig, workers: int, executor: str, ray_address: str | None):
@@ -485,28 +543,72 @@ def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> No
                 continue
             meta = json.loads(meta_path.read_text())
             image_id = len(images) + 1
-            images.append({"id": image_id, "file_name": f"frames/{name}/hha.png", "width": meta["width"],
-                           "height": meta["height"], "frame_dir": f"frames/{name}", "scene_id": scene.id,
-                           "view_index": view, "split": meta["split"]})
+            images.append(
+                {
+                    "id": image_id,
+                    "file_name": f"frames/{name}/hha.png",
+                    "width": meta["width"],
+                    "height": meta["height"],
+                    "frame_dir": f"frames/{name}",
+                    "scene_id": scene.id,
+                    "view_index": view,
+                    "split": meta["split"],
+                }
+            )
             for a in meta["annotations"]:
-                annotations.append({"id": len(annotations) + 1, "image_id": image_id, "category_id": a["category_id"],
-                                    "bbox": a["bbox"], "area": a["area"], "iscrowd": 0,
-                                    "segmentation": a["segmentation"], "instance_id": a["instance_id"],
-                                    "truncated": a["truncated"]})
-            frames.append({"frame": name, "scene_id": scene.id, "scene_file": str(path), "view_index": view,
-                           "pose": meta["pose"], "K": meta["K"], "sensor": meta["sensor"],
-                           "renderer": meta["renderer"], "files": meta["hashes"]})
-    coco = {"info": {"description": "synthrgbd augmentation set", "version": __version__},
-            "images": images, "annotations": annotations,
-            "categories": [{"id": i + 1, "name": c, "supercategory": "furniture"} for i, c in enumerate(DETECTION_CLASSES)]}
+                annotations.append(
+                    {
+                        "id": len(annotations) + 1,
+                        "image_id": image_id,
+                        "category_id": a["category_id"],
+                        "bbox": a["bbox"],
+                        "area": a["area"],
+                        "iscrowd": 0,
+                        "segmentation": a["segmentation"],
+                        "instance_id": a["instance_id"],
+                        "truncated": a["truncated"],
+                    }
+                )
+            frames.append(
+                {
+                    "frame": name,
+                    "scene_id": scene.id,
+                    "scene_file": str(path),
+                    "view_index": view,
+                    "pose": meta["pose"],
+                    "K": meta["K"],
+                    "sensor": meta["sensor"],
+                    "renderer": meta["renderer"],
+                    "files": meta["hashes"],
+                }
+            )
+    coco = {
+        "info": {"description": "synthrgbd augmentation set", "version": __version__},
+        "images": images,
+        "annotations": annotations,
+        "categories": [
+            {"id": i + 1, "name": c, "supercategory": "furniture"} for i, c in enumerate(DETECTION_CLASSES)
+        ],
+    }
     write_json(out / "annotations.json", coco)
-    write_json(out / "manifest.json", {
-        "format": SET_FORMAT, "kind": "synthetic", "config": config.to_dict(), "seed": config.seed,
-        "versions": _versions(), "frames": frames,
-        "scenes": [{"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
-                   for p, s in scenes],
-        "failed_views": sorted(p.name[: -len(".failed.json")] for p in (out / "frames").glob("*.failed.json")),
-    })
+    write_json(
+        out / "manifest.json",
+        {
+            "format": SET_FORMAT,
+            "kind": "synthetic",
+            "config": config.to_dict(),
+            "seed": config.seed,
+            "versions": _versions(),
+            "frames": frames,
+            "scenes": [
+                {"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+                for p, s in scenes
+            ],
+            "failed_views": sorted(
+                p.name[: -len(".failed.json")] for p in (out / "frames").glob("*.failed.json")
+            ),
+        },
+    )
 
 
 def _versions() -> dict:

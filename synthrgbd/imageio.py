@@ -67,10 +67,12 @@ def read_png(path: str | os.PathLike) -> np.ndarray:
 
 
 def read_depth_png(path: str | os.PathLike, depth_scale: float = 1000.0) -> np.ndarray:
-    """A single-channel 16-bit depth PNG -> float32 metres (0 = missing). ``depth_scale`` = units per metre."""
+    """A single-channel 16-bit depth PNG -> float32 metres (0 = missing); ``depth_scale``: units per metre."""
     img = read_png(path)
     if img.ndim != 2 or img.dtype != np.uint16:
-        raise InputError(f"{path}: expected a single-channel 16-bit depth PNG, got {img.dtype} with shape {img.shape}")
+        raise InputError(
+            f"{path}: expected a single-channel 16-bit depth PNG, got {img.dtype} with shape {img.shape}"
+        )
     if not depth_scale > 0:
         raise InputError(f"depth scale must be > 0, got {depth_scale}")
     return (img.astype(np.float64) / depth_scale).astype(np.float32)

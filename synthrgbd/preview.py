@@ -39,17 +39,24 @@ def set_preview(set_dir, out, *, n_frames: int = 4, seed: int = 0) -> int:
         sensor = read_png(fdir / "sensor_depth.png").astype(np.float32) / 1000
         hha = read_png(fdir / "hha.png")
         valid = depth[depth > 0]
-        lo, hi = (np.percentile(valid, [1, 99]) if valid.size else (0, 1))
+        lo, hi = np.percentile(valid, [1, 99]) if valid.size else (0, 1)
         anns = by_image.get(img["id"], [])
-        boxed = draw_boxes(hha, [a["bbox"] for a in anns], [names[a["category_id"]] for a in anns],
-                           [CATEGORY_COLORS[a["category_id"] - 1] for a in anns])
+        boxed = draw_boxes(
+            hha,
+            [a["bbox"] for a in anns],
+            [names[a["category_id"]] for a in anns],
+            [CATEGORY_COLORS[a["category_id"] - 1] for a in anns],
+        )
         row = []
         if has_rgb:
             rgb_path = fdir / "rgb.png"
             row.append(titled(read_png(rgb_path) if rgb_path.exists() else np.zeros_like(hha), "rgb"))
-        row += [titled(colorize_depth(depth, lo, hi), f"{img['frame_dir'].split('/')[-1]}: clean depth"),
-                titled(colorize_depth(sensor, lo, hi), "sensor depth"),
-                titled(hha, "HHA"), titled(boxed, f"{len(anns)} boxes")]
+        row += [
+            titled(colorize_depth(depth, lo, hi), f"{img['frame_dir'].split('/')[-1]}: clean depth"),
+            titled(colorize_depth(sensor, lo, hi), "sensor depth"),
+            titled(hha, "HHA"),
+            titled(boxed, f"{len(anns)} boxes"),
+        ]
         tiles += row
     write_png(out, grid(tiles, columns=5 if has_rgb else 4))
     return len(picked)

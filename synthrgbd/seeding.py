@@ -20,4 +20,6 @@ def stable_hash(text: str) -> int:
 
 def rng_for(seed: int, scene_id: str, view_index: int, stream: int = STREAM_VIEWPOINT) -> np.random.Generator:
     """The Generator of one (seed, scene, view, stream)."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), stable_hash(scene_id), int(view_index), int(stream)]))
+    return np.random.default_rng(
+        np.random.SeedSequence([int(seed), stable_hash(scene_id), int(view_index), int(stream)])
+    )

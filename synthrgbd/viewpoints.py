@@ -5,7 +5,8 @@ Defaults follow NYUD2's capture: camera 1.0 to 1.7 m above the floor, pitch -35 
 least ``clearance`` from every wall, the ceiling and the footprint of every object's oriented
 bounding box (a person holds it, so it is never above furniture), and
 the rendered view shows at least ``min_instances`` detection instances (or all the scene has, when
-it has fewer) with ``min_pixels`` visible pixels each. Sampling is bounded rejection: at most ``max_tries`` candidates per view.
+it has fewer) with ``min_pixels`` visible pixels each. Sampling is bounded rejection: at most
+``max_tries`` candidates per view.
 """
 
 from __future__ import annotations
@@ -43,8 +44,10 @@ class ViewpointConfig:
         if self.height[0] <= 0:
             raise InputError(f"viewpoints.height: expected heights > 0, got {self.height}")
         if self.clearance < 0 or self.min_instances < 0 or self.min_pixels < 1 or self.max_tries < 1:
-            raise InputError("viewpoints: clearance >= 0, min_instances >= 0, min_pixels >= 1 and max_tries >= 1 "
-                             f"expected, got {self.clearance}, {self.min_instances}, {self.min_pixels}, {self.max_tries}")
+            raise InputError(
+                "viewpoints: clearance >= 0, min_instances >= 0, min_pixels >= 1 and max_tries >= 1 "
+                f"expected, got {self.clearance}, {self.min_instances}, {self.min_pixels}, {self.max_tries}"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -160,13 +163,24 @@ class ViewpointSampler:
         p = np.array([rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1]), rng.uniform(*cfg.height)])
         if not self.position_ok(p):
             return None
-        target = self.boxes[0][rng.choice(self.targets)] if len(self.targets) else np.r_[self.poly.mean(axis=0), 0.5]
-        yaw = np.degrees(np.arctan2(target[1] - p[1], target[0] - p[0])) + rng.uniform(-1, 1) * cfg.yaw_jitter_deg
+        target = (
+            self.boxes[0][rng.choice(self.targets)]
+            if len(self.targets)
+            else np.r_[self.poly.mean(axis=0), 0.5]
+        )
+        yaw = (
+            np.degrees(np.arctan2(target[1] - p[1], target[0] - p[0]))
+            + rng.uniform(-1, 1) * cfg.yaw_jitter_deg
+        )
         return pose_from_angles(p, yaw, rng.uniform(*cfg.pitch_deg), rng.uniform(*cfg.roll_deg))
 
     def visible_ok(self, frame: Frame) -> bool:
         counts = np.bincount(frame.instance.ravel(), minlength=len(frame.instances) + 1)
-        n = sum(1 for info in frame.instances if info.category is not None and counts[info.instance_id] >= self.min_pixels)
+        n = sum(
+            1
+            for info in frame.instances
+            if info.category is not None and counts[info.instance_id] >= self.min_pixels
+        )
         return n >= self.min_instances
 
     def sample(self, rng: np.random.Generator) -> tuple[Camera, Frame, int] | None:

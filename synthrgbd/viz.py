@@ -26,8 +26,14 @@ def colorize_depth(depth: np.ndarray, vmin: float | None = None, vmax: float | N
 def label_colors(n: int, seed: int = 7) -> np.ndarray:
     """(n, 3) uint8 distinct-ish colours, fixed for a seed."""
     rng = np.random.default_rng(seed)
-    hsv = np.stack([rng.permutation(np.linspace(0, 179, n, endpoint=False)).astype(np.uint8),
-                    np.full(n, 200, np.uint8), np.full(n, 230, np.uint8)], axis=-1)[None]
+    hsv = np.stack(
+        [
+            rng.permutation(np.linspace(0, 179, n, endpoint=False)).astype(np.uint8),
+            np.full(n, 200, np.uint8),
+            np.full(n, 230, np.uint8),
+        ],
+        axis=-1,
+    )[None]
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0]
 
 
@@ -45,7 +51,7 @@ def normals_image(normals: np.ndarray) -> np.ndarray:
 def draw_boxes(image: np.ndarray, boxes, names, colors=None) -> np.ndarray:
     """Draw ``[x, y, w, h]`` boxes with their names on a copy of an RGB image."""
     out = np.ascontiguousarray(image.copy())
-    for k, (box, name) in enumerate(zip(boxes, names)):
+    for k, (box, name) in enumerate(zip(boxes, names, strict=True)):
         x, y, w, h = (int(round(v)) for v in box)
         color = tuple(int(c) for c in (colors[k] if colors is not None else (255, 255, 0)))
         cv2.rectangle(out, (x, y), (x + w - 1, y + h - 1), color, 2)
@@ -102,11 +108,15 @@ def class_map_image(class_id: np.ndarray) -> np.ndarray:
 
 
 def frame_preview(frame, annotations) -> np.ndarray:
-    """The sheet ``synthrgbd render`` writes: depth, classes with boxes and names, normals (and RGB if any)."""
-    tiles = [titled(colorize_depth(frame.depth), f"depth (m), {frame.renderer}"),
-             titled(category_overlay(class_map_image(frame.class_id), frame.instance, annotations),
-                    f"classes, {len(annotations)} detection instances"),
-             titled(normals_image(frame.normals), "normals (camera frame)")]
+    """The sheet ``synthrgbd render`` writes: depth, classes with boxes and names, normals [and RGB]."""
+    tiles = [
+        titled(colorize_depth(frame.depth), f"depth (m), {frame.renderer}"),
+        titled(
+            category_overlay(class_map_image(frame.class_id), frame.instance, annotations),
+            f"classes, {len(annotations)} detection instances",
+        ),
+        titled(normals_image(frame.normals), "normals (camera frame)"),
+    ]
     if frame.rgb is not None:
         tiles.insert(0, titled(frame.rgb, "rgb"))
     return grid(tiles, columns=2 if len(tiles) == 4 else 3)

@@ -7,11 +7,22 @@ from synthrgbd.scene.geometry import InstanceInfo
 
 
 def frame_from(instance):
-    infos = [InstanceInfo(1, "c1", "chair", 5, "chair", "object"), InstanceInfo(2, "w", "wall", 1, None, "layout"),
-             InstanceInfo(3, "m", "monitor", 40, "monitor", "object"), InstanceInfo(4, "b", "box", 29, "box", "object")]
+    infos = [
+        InstanceInfo(1, "c1", "chair", 5, "chair", "object"),
+        InstanceInfo(2, "w", "wall", 1, None, "layout"),
+        InstanceInfo(3, "m", "monitor", 40, "monitor", "object"),
+        InstanceInfo(4, "b", "box", 29, "box", "object"),
+    ]
     H, W = instance.shape
-    return Frame(np.ones((H, W), np.float32), instance, np.zeros_like(instance), np.zeros((H, W, 3), np.float32),
-                 infos, Camera(Intrinsics(width=W, height=H, cx=W / 2, cy=H / 2), np.eye(4)), "test")
+    return Frame(
+        np.ones((H, W), np.float32),
+        instance,
+        np.zeros_like(instance),
+        np.zeros((H, W, 3), np.float32),
+        infos,
+        Camera(Intrinsics(width=W, height=H, cx=W / 2, cy=H / 2), np.eye(4)),
+        "test",
+    )
 
 
 def test_boxes_areas_truncation_and_min_area():

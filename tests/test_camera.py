@@ -7,7 +7,13 @@ from synthrgbd.camera import Camera, Intrinsics, invert_pose, look_at, pose_from
 def test_default_is_nyu_colour_camera():
     K = Intrinsics()
     assert (K.fx, K.fy, K.cx, K.cy, K.width, K.height) == (
-        518.85790117450188, 519.46961112127485, 325.58244941119034, 253.73616633400465, 640, 480)
+        518.85790117450188,
+        519.46961112127485,
+        325.58244941119034,
+        253.73616633400465,
+        640,
+        480,
+    )
 
 
 def test_project_backproject_roundtrip():

@@ -1,7 +1,11 @@
 import pytest
 
 from synthrgbd.classes import (
-    DETECTION_CLASSES, NYU40_CLASSES, coco_category_id, detection_category, nyu40_id,
+    DETECTION_CLASSES,
+    NYU40_CLASSES,
+    coco_category_id,
+    detection_category,
+    nyu40_id,
 )
 from tests.conftest import shared_path
 

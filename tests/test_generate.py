@@ -21,8 +21,11 @@ CONFIG = GenerateConfig(ratio=3, seed=5, size=(160, 120))
 
 
 def tree_hashes(root: Path) -> dict:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +37,8 @@ def reference(tmp_path_factory):
 
 
 def test_set_layout_and_coco(reference):
-    from pycocotools.coco import COCO
     from pycocotools import mask as mask_utils
+    from pycocotools.coco import COCO
 
     coco = COCO(str(reference / "annotations.json"))
     assert len(coco.getImgIds()) == 6
@@ -81,8 +84,18 @@ def test_killed_run_resumes_to_the_same_set(tmp_path):
     config = tmp_path / "config.json"
     config.write_text(json.dumps({"ratio": 8, "seed": 5, "size": [320, 240]}))
     out = tmp_path / "set"
-    cmd = [sys.executable, "-m", "synthrgbd.cli", "generate", *map(str, SCENES), "--config", str(config),
-           "--out", str(out), "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "synthrgbd.cli",
+        "generate",
+        *map(str, SCENES),
+        "--config",
+        str(config),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     frames = out / "frames"
@@ -100,7 +113,10 @@ def test_killed_run_resumes_to_the_same_set(tmp_path):
     assert not (out / "annotations.json").exists()
     assert subprocess.run(cmd, cwd=REPO).returncode == 0
     full = tmp_path / "full"
-    assert main(["generate", *map(str, SCENES), "--config", str(config), "--out", str(full), "--no-progress"]) == 0
+    assert (
+        main(["generate", *map(str, SCENES), "--config", str(config), "--out", str(full), "--no-progress"])
+        == 0
+    )
     resumed = tree_hashes(out)
     complete = tree_hashes(full)
     assert resumed == complete and len(complete) == 16 * 7 + 3
@@ -113,11 +129,36 @@ def test_other_config_is_refused(reference):
 
 def test_bad_scene_is_skipped_and_reported(tmp_path, capsys):
     bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"format": "synthrgbd.scene/1", "id": "bad", "objects": [
-        {"id": "x", "class": "chair", "shape": {"type": "cuboid", "center": [0, 0, 0], "size": [1, -1, 1]}}]}))
+    bad.write_text(
+        json.dumps(
+            {
+                "format": "synthrgbd.scene/1",
+                "id": "bad",
+                "objects": [
+                    {
+                        "id": "x",
+                        "class": "chair",
+                        "shape": {"type": "cuboid", "center": [0, 0, 0], "size": [1, -1, 1]},
+                    }
+                ],
+            }
+        )
+    )
     out = tmp_path / "set"
-    code = main(["generate", str(SCENES[0]), str(bad), "--ratio", "2", "--size", "160x120", "--out", str(out),
-                 "--no-progress"])
+    code = main(
+        [
+            "generate",
+            str(SCENES[0]),
+            str(bad),
+            "--ratio",
+            "2",
+            "--size",
+            "160x120",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 1
     assert str(bad) in captured.err and "$.objects[0].shape.size[1]" in captured.err
@@ -133,7 +174,8 @@ def test_cuboids_option_keeps_classes(tmp_path):
 
     names = [o.class_name for o in load_scene(SCENES[0]).objects]
     assert [i["class"] for i in meta["instances"] if i["kind"] == "object"] == [
-        __import__("synthrgbd.classes", fromlist=["x"]).canonical_name(n) for n in names]
+        __import__("synthrgbd.classes", fromlist=["x"]).canonical_name(n) for n in names
+    ]
 
 
 def test_bad_options_are_clear(tmp_path):
@@ -168,14 +210,40 @@ def test_ray_address_of_a_running_cluster(reference, tmp_path):
         port = s.getsockname()[1]
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
     env["RAY_USAGE_STATS_ENABLED"] = "0"
-    start = subprocess.run([str(ray_bin), "start", "--head", f"--port={port}", "--num-cpus=2",
-                            "--node-ip-address=127.0.0.1", "--include-dashboard=false", "--disable-usage-stats"],
-                           env=env, capture_output=True, text=True, timeout=120)
+    start = subprocess.run(
+        [
+            str(ray_bin),
+            "start",
+            "--head",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--node-ip-address=127.0.0.1",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert start.returncode == 0, start.stderr[-2000:]
     try:
         out = tmp_path / "set"
-        code = main(["generate", *map(str, SCENES), "--config", str(_write_config(tmp_path)), "--out", str(out),
-                     "--executor", "ray", "--ray-address", f"127.0.0.1:{port}", "--no-progress"])
+        code = main(
+            [
+                "generate",
+                *map(str, SCENES),
+                "--config",
+                str(_write_config(tmp_path)),
+                "--out",
+                str(out),
+                "--executor",
+                "ray",
+                "--ray-address",
+                f"127.0.0.1:{port}",
+                "--no-progress",
+            ]
+        )
         assert code == 0
         assert tree_hashes(out) == tree_hashes(reference)
     finally:

@@ -127,7 +127,8 @@ def make_frames() -> tuple[list[dict], list]:
                 if info.kind == "object"
                 else ("wall" if info.object_id.startswith("wall") else info.object_id)
             )
-            name = {"night-stand": "night stand", "garbage-bin": "garbage bin", "otherprop": "stool"}.get(name, name)
+            renamed = {"night-stand": "night stand", "garbage-bin": "garbage bin", "otherprop": "stool"}
+            name = renamed.get(name, name)
             m = fr.instance == info.instance_id
             if not m.any():
                 continue

@@ -15,10 +15,17 @@ ROOM = Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6)
 
 def room_scene():
     objs = [
-        SceneObject("bed1", "bed", Cuboid(np.array([2.5, 2.2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20), 20.0)),
-        SceneObject("lamp1", "lamp", MeshShape(trimesh.creation.cylinder(radius=0.15, height=1.2),
-                                               transform=np.array([[1, 0, 0, 4.2], [0, 1, 0, 1.0], [0, 0, 1, 0.6],
-                                                                   [0, 0, 0, 1.0]]))),
+        SceneObject(
+            "bed1", "bed", Cuboid(np.array([2.5, 2.2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20), 20.0)
+        ),
+        SceneObject(
+            "lamp1",
+            "lamp",
+            MeshShape(
+                trimesh.creation.cylinder(radius=0.15, height=1.2),
+                transform=np.array([[1, 0, 0, 4.2], [0, 1, 0, 1.0], [0, 0, 1, 0.6], [0, 0, 0, 1.0]]),
+            ),
+        ),
     ]
     return Scene("room", ROOM, objs)
 
@@ -72,7 +79,9 @@ def test_normals_are_unit_and_face_the_camera(rendered):
     rays = cam.intrinsics.rays()[hit]
     assert ((n * rays).sum(axis=1) <= 1e-6).all()
     floor = frame.class_id == FLOOR
-    np.testing.assert_allclose(frame.normals[floor].astype(np.float64).mean(0), cam.gravity_in_camera(), atol=1e-5)
+    np.testing.assert_allclose(
+        frame.normals[floor].astype(np.float64).mean(0), cam.gravity_in_camera(), atol=1e-5
+    )
 
 
 def test_cuboid_head_on_has_analytic_depth_and_extent():

@@ -8,7 +8,7 @@ from synthrgbd.errors import InputError
 from synthrgbd.renderers import make_renderer
 from synthrgbd.scene import load_scene
 from synthrgbd.seeding import rng_for
-from synthrgbd.viewpoints import ViewpointConfig, ViewpointSampler, _footprint_distance, _distance_to_edges
+from synthrgbd.viewpoints import ViewpointConfig, ViewpointSampler, _distance_to_edges, _footprint_distance
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "living_room.json"
 K = Intrinsics().scaled(160, 120)
@@ -26,7 +26,7 @@ def sampled():
 
 def test_poses_follow_the_handheld_kinect_ranges(sampled):
     scene, cfg, sampler, views = sampled
-    for cam, frame, tries in views:
+    for cam, _frame, tries in views:
         p = cam.position
         assert cfg.height[0] <= p[2] <= cfg.height[1]
         fwd = cam.pose[:3, 2]
@@ -43,7 +43,7 @@ def test_poses_follow_the_handheld_kinect_ranges(sampled):
 def test_views_show_enough_instances(sampled):
     scene, cfg, sampler, views = sampled
     min_px = sampler.min_pixels
-    for cam, frame, _ in views:
+    for _cam, frame, _ in views:
         counts = np.bincount(frame.instance.ravel(), minlength=len(frame.instances) + 1)
         visible = [i for i in frame.instances if i.category and counts[i.instance_id] >= min_px]
         assert len(visible) >= cfg.min_instances
@@ -72,7 +72,9 @@ def test_near_original_stays_close():
 
 def test_impossible_rule_fails_cleanly():
     scene = load_scene(SCENE)
-    sampler = ViewpointSampler(scene, K, ViewpointConfig(min_pixels=10**7, max_tries=5), make_renderer("raycast"))
+    sampler = ViewpointSampler(
+        scene, K, ViewpointConfig(min_pixels=10**7, max_tries=5), make_renderer("raycast")
+    )
     assert sampler.sample(rng_for(0, scene.id, 0)) is None
 
 

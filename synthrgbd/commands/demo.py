@@ -43,7 +43,9 @@ def run(args: argparse.Namespace) -> int:
             target.parent.mkdir(parents=True, exist_ok=True)
             write_png(target, frame_preview(frame, anns))
             print(f"render {scene.id} camera {k}: {len(anns)} detection instances -> {target}")
-    summary = generate(paths, out / "set", GenerateConfig(ratio=args.ratio, seed=args.seed), workers=args.workers)
+    summary = generate(
+        paths, out / "set", GenerateConfig(ratio=args.ratio, seed=args.seed), workers=args.workers
+    )
     for line in summary.lines():
         print(line)
     n = set_preview(out / "set", out / "set" / "preview.png", n_frames=6)

@@ -8,30 +8,58 @@ import sys
 
 NAME = "generate"
 HELP = "render N novel views per scene with a sensor model, HHA and COCO annotations into a set folder"
-DESCRIPTION = (HELP + ". Re-running the same command resumes an interrupted run; a folder made with another "
-               "configuration is refused. Options given on the command line override those of --config.")
+DESCRIPTION = (
+    HELP + ". Re-running the same command resumes an interrupted run; a folder made with another "
+    "configuration is refused. Options given on the command line override those of --config."
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenes", nargs="+", help="scene files, folders of *.json or globs")
     p.add_argument("--out", required=True, help="the set's folder")
-    p.add_argument("--config", help="JSON file with any GenerateConfig fields (ratio, seed, renderer, sensor, "
-                                    "sensor_params, cuboids, size, hha_gravity, min_area, viewpoints)")
+    p.add_argument(
+        "--config",
+        help="JSON file with any GenerateConfig fields (ratio, seed, renderer, sensor, "
+        "sensor_params, cuboids, size, hha_gravity, min_area, viewpoints)",
+    )
     p.add_argument("--ratio", type=int, default=None, help="views per scene, the N of 'N x' (default 2)")
     p.add_argument("--seed", type=int, default=None, help="global seed (default 0)")
     p.add_argument("--renderer", default=None, help="raycast (default), pyrender, mitsuba or auto")
-    p.add_argument("--sensor", default=None, help="sensor preset (default gupta2014; see `synthrgbd noise --list`)")
-    p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one parameter of the sensor preset (repeatable; VALUE is JSON)")
-    p.add_argument("--cuboids", action="store_true", default=None,
-                   help="render every object as its oriented bounding cuboid (the paper's setup), classes kept")
-    p.add_argument("--size", default=None, metavar="WxH", help="image size (default: the scene camera's, 640x480)")
-    p.add_argument("--hha-gravity", choices=("pose", "estimate"), default=None,
-                   help="HHA with gravity/camera height from the pose (default) or estimated from depth")
+    p.add_argument(
+        "--sensor", default=None, help="sensor preset (default gupta2014; see `synthrgbd noise --list`)"
+    )
+    p.add_argument(
+        "--sensor-param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one parameter of the sensor preset (repeatable; VALUE is JSON)",
+    )
+    p.add_argument(
+        "--cuboids",
+        action="store_true",
+        default=None,
+        help="render every object as its oriented bounding cuboid (the paper's setup), classes kept",
+    )
+    p.add_argument(
+        "--size", default=None, metavar="WxH", help="image size (default: the scene camera's, 640x480)"
+    )
+    p.add_argument(
+        "--hha-gravity",
+        choices=("pose", "estimate"),
+        default=None,
+        help="HHA with gravity/camera height from the pose (default) or estimated from depth",
+    )
     p.add_argument("--workers", type=int, default=1, help="parallel workers")
-    p.add_argument("--executor", choices=("local", "ray"), default="local", help="local processes or Ray tasks")
-    p.add_argument("--ray-address", default=None, help="address of a running Ray cluster (default: start a local one)")
-    p.add_argument("--chunk-size", type=int, default=None, help="views per task (default 4 with several workers)")
+    p.add_argument(
+        "--executor", choices=("local", "ray"), default="local", help="local processes or Ray tasks"
+    )
+    p.add_argument(
+        "--ray-address", default=None, help="address of a running Ray cluster (default: start a local one)"
+    )
+    p.add_argument(
+        "--chunk-size", type=int, default=None, help="views per task (default 4 with several workers)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -79,8 +107,16 @@ def run(args: argparse.Namespace) -> int:
     paths = expand_scene_args(args.scenes)
     if not paths:
         raise InputError(f"no scene files match {' '.join(args.scenes)}")
-    summary = generate(paths, args.out, config, workers=args.workers, executor=args.executor,
-                       ray_address=args.ray_address, chunk_size=args.chunk_size, progress=not args.no_progress)
+    summary = generate(
+        paths,
+        args.out,
+        config,
+        workers=args.workers,
+        executor=args.executor,
+        ray_address=args.ray_address,
+        chunk_size=args.chunk_size,
+        progress=not args.no_progress,
+    )
     for line in summary.lines():
         print(line, file=sys.stderr if line.startswith("  bad") else sys.stdout)
     return 0 if summary.ok else 1

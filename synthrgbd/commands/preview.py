@@ -9,7 +9,9 @@ HELP = "write a contact sheet of random frames of a set: depth, sensor depth, HH
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("set_dir", metavar="DIR", help="a set made by `synthrgbd generate` (or an imported real set)")
+    p.add_argument(
+        "set_dir", metavar="DIR", help="a set made by `synthrgbd generate` (or an imported real set)"
+    )
     p.add_argument("--out", default=None, help="PNG to write (default DIR/preview.png)")
     p.add_argument("--frames", type=int, default=4, help="how many frames")
     p.add_argument("--seed", type=int, default=0, help="which frames (a seed for the draw)")

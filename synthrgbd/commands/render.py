@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 NAME = "render"
-HELP = "render a scene from one of its cameras; write depth, instance/class maps, normals, meta.json, preview.png"
+HELP = "render a scene from one of its cameras: depth, instance/class maps, normals, meta.json, preview.png"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -14,8 +14,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder (created)")
     p.add_argument("--camera-index", type=int, default=0, help="which of the scene's cameras to render from")
     p.add_argument("--renderer", default="raycast", help="backend: raycast, pyrender, mitsuba or auto")
-    p.add_argument("--allow-root", default=None,
-                   help="allow mesh paths inside this folder (default: the scene file's folder only)")
+    p.add_argument(
+        "--allow-root",
+        default=None,
+        help="allow mesh paths inside this folder (default: the scene file's folder only)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -33,7 +36,9 @@ def run(args: argparse.Namespace) -> int:
     if not scene.cameras:
         raise InputError(f"{args.scene}: $.cameras: the scene has no camera to render from")
     if not 0 <= args.camera_index < len(scene.cameras):
-        raise InputError(f"{args.scene}: --camera-index {args.camera_index}: expected 0..{len(scene.cameras) - 1}")
+        raise InputError(
+            f"{args.scene}: --camera-index {args.camera_index}: expected 0..{len(scene.cameras) - 1}"
+        )
     try:
         renderer = make_renderer(args.renderer)
     except (ValueError, RuntimeError) as exc:
@@ -50,13 +55,25 @@ def run(args: argparse.Namespace) -> int:
     if frame.rgb is not None:
         write_png(out / "rgb.png", frame.rgb)
     write_png(out / "preview.png", frame_preview(frame, anns))
-    write_json(out / "meta.json", {
-        "scene_id": scene.id, "scene_file": str(args.scene), "camera_index": args.camera_index,
-        "K": camera.intrinsics.K.tolist(), "width": camera.intrinsics.width, "height": camera.intrinsics.height,
-        "pose": camera.pose.tolist(), "renderer": frame.renderer, "synthrgbd_version": __version__,
-        "depth": "depth.png: uint16 millimetres, 0 = nothing hit", "normals": "normals.npy: float32 HxWx3 camera frame",
-        "instances": [i.to_dict() for i in frame.instances],
-        "annotations": [a.to_dict() for a in anns],
-    })
-    print(f"{scene.id}: camera {args.camera_index}, {frame.renderer}, {len(anns)} detection instances -> {out}")
+    write_json(
+        out / "meta.json",
+        {
+            "scene_id": scene.id,
+            "scene_file": str(args.scene),
+            "camera_index": args.camera_index,
+            "K": camera.intrinsics.K.tolist(),
+            "width": camera.intrinsics.width,
+            "height": camera.intrinsics.height,
+            "pose": camera.pose.tolist(),
+            "renderer": frame.renderer,
+            "synthrgbd_version": __version__,
+            "depth": "depth.png: uint16 millimetres, 0 = nothing hit",
+            "normals": "normals.npy: float32 HxWx3 camera frame",
+            "instances": [i.to_dict() for i in frame.instances],
+            "annotations": [a.to_dict() for a in anns],
+        },
+    )
+    print(
+        f"{scene.id}: camera {args.camera_index}, {frame.renderer}, {len(anns)} detection instances -> {out}"
+    )
     return 0

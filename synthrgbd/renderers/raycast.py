@@ -62,8 +62,15 @@ class RaycastRenderer:
         R, t = camera.pose[:3, :3], camera.pose[:3, 3]
         rays_cam, rx, ry = self._camera_rays(K)
         if prep.n_faces == 0:
-            return Frame(np.zeros((H, W), np.float32), np.zeros((H, W), np.int32), np.zeros((H, W), np.int32),
-                         np.zeros((H, W, 3), np.float32), list(prep.geometry.instances), camera, self.name)
+            return Frame(
+                np.zeros((H, W), np.float32),
+                np.zeros((H, W), np.int32),
+                np.zeros((H, W), np.int32),
+                np.zeros((H, W, 3), np.float32),
+                list(prep.geometry.instances),
+                camera,
+                self.name,
+            )
         dirs = rays_cam @ R.T.astype(np.float32)
         origins = self._origins
         origins[:] = t
@@ -91,6 +98,12 @@ class RaycastRenderer:
         for k, nk in enumerate((nx, ny, nz)):
             np.multiply(nk, sign, out=normals[:, k], casting="same_kind")
         inst = np.take(prep.face_instance, face).reshape(H, W)
-        return Frame(depth=depth.reshape(H, W), instance=inst, class_id=prep.class_lut[inst].astype(np.int32),
-                     normals=normals.reshape(H, W, 3), instances=list(prep.geometry.instances),
-                     camera=camera, renderer=self.name)
+        return Frame(
+            depth=depth.reshape(H, W),
+            instance=inst,
+            class_id=prep.class_lut[inst].astype(np.int32),
+            normals=normals.reshape(H, W, 3),
+            instances=list(prep.geometry.instances),
+            camera=camera,
+            renderer=self.name,
+        )

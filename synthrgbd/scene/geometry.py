@@ -30,8 +30,14 @@ class InstanceInfo:
     kind: str  # "object" or "layout"
 
     def to_dict(self) -> dict:
-        return {"instance_id": self.instance_id, "object_id": self.object_id, "class": self.class_name,
-                "nyu40": self.nyu40, "category": self.category, "kind": self.kind}
+        return {
+            "instance_id": self.instance_id,
+            "object_id": self.object_id,
+            "class": self.class_name,
+            "nyu40": self.nyu40,
+            "category": self.category,
+            "kind": self.kind,
+        }
 
 
 @dataclass
@@ -102,7 +108,9 @@ def layout_meshes(room: Room) -> list[tuple[str, int, np.ndarray, np.ndarray]]:
     if room.walls:
         for k in range(n):
             a, b = floor[k], floor[(k + 1) % n]
-            v = np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0], [b[0], b[1], room.height], [a[0], a[1], room.height]])
+            v = np.array(
+                [[a[0], a[1], 0.0], [b[0], b[1], 0.0], [b[0], b[1], room.height], [a[0], a[1], room.height]]
+            )
             # CCW polygon: the interior lies to the left of a->b; these windings face it.
             out.append((f"wall{k}", WALL, v, np.array([[0, 2, 1], [0, 3, 2]])))
     return out
@@ -123,12 +131,20 @@ def scene_geometry(scene: Scene) -> SceneGeometry:
 
     for obj in scene.objects:
         mesh = obj.world_mesh()
-        add(mesh.vertices, mesh.faces,
-            InstanceInfo(len(infos) + 1, obj.id, obj.canonical_class, obj.nyu40, obj.category, "object"))
+        add(
+            mesh.vertices,
+            mesh.faces,
+            InstanceInfo(len(infos) + 1, obj.id, obj.canonical_class, obj.nyu40, obj.category, "object"),
+        )
     if scene.room is not None:
         for name, nyu40, v, f in layout_meshes(scene.room):
-            add(v, f, InstanceInfo(len(infos) + 1, name, "wall" if name.startswith("wall") else name,
-                                   nyu40, None, "layout"))
+            add(
+                v,
+                f,
+                InstanceInfo(
+                    len(infos) + 1, name, "wall" if name.startswith("wall") else name, nyu40, None, "layout"
+                ),
+            )
     if not verts:
         return SceneGeometry(np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, np.int32), [])
     return SceneGeometry(np.concatenate(verts), np.concatenate(faces), np.concatenate(fids), infos)

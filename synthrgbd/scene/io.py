@@ -54,7 +54,10 @@ class _Ctx:
             arr = np.array(value, dtype=object)
         except Exception as exc:  # ragged nesting
             raise self.fail(path, f"expected an array of shape {_shape(shape)}: {exc}") from None
-        if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        wrong = arr.ndim != len(shape) or any(
+            s is not None and s != a for s, a in zip(shape, arr.shape, strict=True)
+        )
+        if wrong:
             raise self.fail(path, f"expected an array of shape {_shape(shape)}, got {_describe(value)}")
         flat = [self.number(v, f"{path}{_index(arr.shape, i)}", positive) for i, v in enumerate(arr.ravel())]
         return np.array(flat, dtype=np.float64).reshape(arr.shape)
@@ -64,8 +67,11 @@ class _Ctx:
         err = np.abs(R @ R.T - np.eye(3)).max()
         det = np.linalg.det(R)
         if err > 1e-5 or abs(det - 1.0) > 1e-5:
-            raise self.fail(path, f"expected a rotation matrix (orthonormal, det = +1); "
-                                  f"max |R R^T - I| = {err:.3g}, det = {det:.6g}")
+            raise self.fail(
+                path,
+                f"expected a rotation matrix (orthonormal, det = +1); "
+                f"max |R R^T - I| = {err:.3g}, det = {det:.6g}",
+            )
         return R
 
     def rigid(self, value: Any, path: str) -> np.ndarray:
@@ -129,8 +135,13 @@ def _reject_constant(ctx: _Ctx, constant: str):
     raise ctx.fail("$", f"malformed JSON: {constant} is not allowed (expected finite numbers)")
 
 
-def scene_from_dict(data: Any, *, file: str | None = None, base_dir: str | os.PathLike | None = None,
-                    allow_root: str | os.PathLike | None = None) -> Scene:
+def scene_from_dict(
+    data: Any,
+    *,
+    file: str | None = None,
+    base_dir: str | os.PathLike | None = None,
+    allow_root: str | os.PathLike | None = None,
+) -> Scene:
     """Validate a parsed scene document and build a :class:`Scene`. See :func:`load_scene`."""
     ctx = _Ctx(file)
     if not isinstance(data, dict):
@@ -163,9 +174,14 @@ def scene_from_dict(data: Any, *, file: str | None = None, base_dir: str | os.Pa
         seen.add(oid)
         cls = ctx.get(od, "class", p)
         if not isinstance(cls, str) or not is_known(cls):
-            raise ctx.fail(f"{p}.class", f"unknown class {cls!r}: expected one of the 19 detection "
-                                         "categories or an NYU-40 class name (see synthrgbd.classes)")
-        objects.append(SceneObject(oid, cls, _shape_from(ctx, ctx.get(od, "shape", p), f"{p}.shape", base, root)))
+            raise ctx.fail(
+                f"{p}.class",
+                f"unknown class {cls!r}: expected one of the 19 detection "
+                "categories or an NYU-40 class name (see synthrgbd.classes)",
+            )
+        objects.append(
+            SceneObject(oid, cls, _shape_from(ctx, ctx.get(od, "shape", p), f"{p}.shape", base, root))
+        )
 
     cameras, names = [], []
     cams_d = ctx.get(data, "cameras", "$", required=False, default=[])
@@ -173,8 +189,12 @@ def scene_from_dict(data: Any, *, file: str | None = None, base_dir: str | os.Pa
         raise ctx.fail("$.cameras", f"expected a list, got {type(cams_d).__name__}")
     for i, cd in enumerate(cams_d):
         p = f"$.cameras[{i}]"
-        cameras.append(Camera(_intrinsics(ctx, ctx.get(cd, "intrinsics", p), f"{p}.intrinsics"),
-                              ctx.rigid(ctx.get(cd, "pose", p), f"{p}.pose")))
+        cameras.append(
+            Camera(
+                _intrinsics(ctx, ctx.get(cd, "intrinsics", p), f"{p}.intrinsics"),
+                ctx.rigid(ctx.get(cd, "pose", p), f"{p}.pose"),
+            )
+        )
         name = ctx.get(cd, "name", p, required=False, default=f"camera{i}")
         names.append(str(name))
     metadata = ctx.get(data, "metadata", "$", required=False, default={})
@@ -192,7 +212,9 @@ def _room(ctx: _Ctx, d: Any) -> Room:
     if abs(area) < 1e-6:
         raise ctx.fail("$.room.floor", "expected a polygon with non-zero area")
     if area < 0:
-        raise ctx.fail("$.room.floor", "expected a counter-clockwise polygon (seen from above), got a clockwise one")
+        raise ctx.fail(
+            "$.room.floor", "expected a counter-clockwise polygon (seen from above), got a clockwise one"
+        )
     height = ctx.number(ctx.get(d, "height", "$.room"), "$.room.height", positive=True)
     walls = ctx.get(d, "walls", "$.room", required=False, default=True)
     ceiling = ctx.get(d, "ceiling", "$.room", required=False, default=True)
@@ -203,8 +225,10 @@ def _room(ctx: _Ctx, d: Any) -> Room:
 
 
 def _intrinsics(ctx: _Ctx, d: Any, p: str) -> Intrinsics:
-    vals = {k: ctx.number(ctx.get(d, k, p), f"{p}.{k}", positive=k in ("fx", "fy", "width", "height"))
-            for k in ("fx", "fy", "cx", "cy", "width", "height")}
+    vals = {
+        k: ctx.number(ctx.get(d, k, p), f"{p}.{k}", positive=k in ("fx", "fy", "width", "height"))
+        for k in ("fx", "fy", "cx", "cy", "width", "height")
+    }
     for k in ("width", "height"):
         if vals[k] != int(vals[k]):
             raise ctx.fail(f"{p}.{k}", f"expected a positive integer, got {vals[k]!r}")
@@ -232,13 +256,18 @@ def _shape_from(ctx: _Ctx, d: Any, p: str, base: Path, root: Path):
         full = (base / rel).resolve()
         root_r = root.resolve()
         if full != root_r and root_r not in full.parents:
-            raise ctx.fail(f"{p}.path", f"mesh path {rel!r} leads outside {root_r} (pass allow_root to permit another folder)")
+            raise ctx.fail(
+                f"{p}.path",
+                f"mesh path {rel!r} leads outside {root_r} (pass allow_root to permit another folder)",
+            )
         if not full.is_file():
             raise ctx.fail(f"{p}.path", f"mesh file not found: {full}")
         try:
             mesh = trimesh.load(full, force="mesh", process=False)
         except Exception as exc:
-            raise ctx.fail(f"{p}.path", f"mesh file {full} failed to load: {type(exc).__name__}: {exc}") from None
+            raise ctx.fail(
+                f"{p}.path", f"mesh file {full} failed to load: {type(exc).__name__}: {exc}"
+            ) from None
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
             raise ctx.fail(f"{p}.path", f"mesh file {full} holds no triangles")
         if not np.isfinite(mesh.vertices).all():
@@ -253,14 +282,21 @@ def scene_to_dict(scene: Scene) -> dict:
     out: dict[str, Any] = {"format": FORMAT, "id": scene.id}
     if scene.room is not None:
         r = scene.room
-        out["room"] = {"floor": np.asarray(r.floor).tolist(), "height": float(r.height),
-                       "walls": bool(r.walls), "ceiling": bool(r.ceiling)}
+        out["room"] = {
+            "floor": np.asarray(r.floor).tolist(),
+            "height": float(r.height),
+            "walls": bool(r.walls),
+            "ceiling": bool(r.ceiling),
+        }
     objs = []
     for obj in scene.objects:
         s = obj.shape
         if isinstance(s, Cuboid):
-            sd: dict[str, Any] = {"type": "cuboid", "center": np.asarray(s.center).tolist(),
-                                  "size": np.asarray(s.size).tolist()}
+            sd: dict[str, Any] = {
+                "type": "cuboid",
+                "center": np.asarray(s.center).tolist(),
+                "size": np.asarray(s.size).tolist(),
+            }
             if s.yaw_deg is not None:
                 sd["yaw_deg"] = float(s.yaw_deg)
             else:
@@ -268,8 +304,12 @@ def scene_to_dict(scene: Scene) -> dict:
         else:
             if s.path is None:
                 raise ValueError(f"object {obj.id!r}: an in-memory mesh needs a path before saving")
-            sd = {"type": "mesh", "path": s.path, "transform": np.asarray(s.transform).tolist(),
-                  "scale": float(s.scale)}
+            sd = {
+                "type": "mesh",
+                "path": s.path,
+                "transform": np.asarray(s.transform).tolist(),
+                "scale": float(s.scale),
+            }
         objs.append({"id": obj.id, "class": obj.class_name, "shape": sd})
     out["objects"] = objs
     if scene.cameras:
@@ -277,9 +317,20 @@ def scene_to_dict(scene: Scene) -> dict:
         for i, cam in enumerate(scene.cameras):
             k = cam.intrinsics
             name = scene.camera_names[i] if i < len(scene.camera_names) else f"camera{i}"
-            cams.append({"name": name, "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
-                                                      "width": k.width, "height": k.height},
-                         "pose": np.asarray(cam.pose).tolist()})
+            cams.append(
+                {
+                    "name": name,
+                    "intrinsics": {
+                        "fx": k.fx,
+                        "fy": k.fy,
+                        "cx": k.cx,
+                        "cy": k.cy,
+                        "width": k.width,
+                        "height": k.height,
+                    },
+                    "pose": np.asarray(cam.pose).tolist(),
+                }
+            )
         out["cameras"] = cams
     if scene.metadata:
         out["metadata"] = scene.metadata
@@ -296,8 +347,12 @@ def save_scene(scene: Scene, path: str | os.PathLike, *, mesh_dir: str = "meshes
         if isinstance(s, MeshShape) and s.path is None:
             rel = f"{mesh_dir}/{scene.id}__{obj.id}.obj"
             (path.parent / mesh_dir).mkdir(parents=True, exist_ok=True)
-            _atomic_write_bytes(path.parent / rel, trimesh.exchange.obj.export_obj(
-                s.mesh, include_normals=False, include_texture=False, digits=6).encode())
+            _atomic_write_bytes(
+                path.parent / rel,
+                trimesh.exchange.obj.export_obj(
+                    s.mesh, include_normals=False, include_texture=False, digits=6
+                ).encode(),
+            )
             s.path = rel
             s.mesh = trimesh.load(path.parent / rel, force="mesh", process=False)
     text = json.dumps(scene_to_dict(scene), indent=1, allow_nan=False)

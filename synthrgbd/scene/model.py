@@ -44,7 +44,9 @@ class Cuboid:
 
     def corners(self) -> np.ndarray:
         """(8, 3) world corners."""
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+        signs = np.array(
+            [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
+        )
         return (signs * (np.asarray(self.size) / 2.0)) @ np.asarray(self.rotation).T + self.center
 
 
@@ -135,6 +137,10 @@ class Scene:
         pts = [obj.world_mesh().bounds for obj in self.objects]
         if self.room is not None:
             f = np.asarray(self.room.floor)
-            pts.append(np.array([[f[:, 0].min(), f[:, 1].min(), 0.0], [f[:, 0].max(), f[:, 1].max(), self.room.height]]))
+            pts.append(
+                np.array(
+                    [[f[:, 0].min(), f[:, 1].min(), 0.0], [f[:, 0].max(), f[:, 1].max(), self.room.height]]
+                )
+            )
         allp = np.concatenate(pts, axis=0)
         return np.stack([allp.min(axis=0), allp.max(axis=0)])
