@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .classes import coco_category_id
+from .classes import DETECTION_CLASSES, coco_category_id
 from .renderers.base import Frame
 
 DEFAULT_MIN_AREA = 200  # pixels at 640x480
@@ -36,6 +36,18 @@ class Annotation:
     area: int
     truncated: bool
     mask: np.ndarray  # (H, W) bool
+
+    def to_coco(self) -> dict:
+        """The COCO annotation (without ``id`` / ``image_id``), RLE mask included."""
+        return {
+            "category_id": self.category_id,
+            "bbox": list(self.bbox),
+            "area": self.area,
+            "iscrowd": 0,
+            "segmentation": encode_rle(self.mask),
+            "instance_id": self.instance_id,
+            "truncated": self.truncated,
+        }
 
     def to_dict(self) -> dict:
         return {
@@ -68,17 +80,24 @@ def annotate(frame: Frame, *, min_area: int | None = None) -> list[Annotation]:
     -------
     list of Annotation, in increasing instance id.
     """
-    inst = frame.instance
-    H, W = inst.shape
     if min_area is None:
-        min_area = scaled_min_area((H, W))
-    counts = np.bincount(inst.ravel(), minlength=len(frame.instances) + 1)
+        min_area = scaled_min_area(frame.instance.shape)
+    return annotate_instances(frame.instance, frame.instances, min_area=min_area)
+
+
+def annotate_instances(instance: np.ndarray, infos, *, min_area: int = 1) -> list[Annotation]:
+    """Annotations from an instance map and its instance table (``infos[i - 1]`` describes id i).
+
+    The same rules as :func:`annotate`; real ground truth uses ``min_area=1`` (every visible instance).
+    """
+    H, W = instance.shape
+    counts = np.bincount(instance.ravel(), minlength=len(infos) + 1)
     out = []
-    for info in frame.instances:
+    for info in infos:
         iid = info.instance_id
-        if info.category is None or counts[iid] < min_area:
+        if info.category is None or counts[iid] < max(min_area, 1):
             continue
-        mask = inst == iid
+        mask = instance == iid
         rows = np.flatnonzero(mask.any(axis=1))
         cols = np.flatnonzero(mask.any(axis=0))
         y0, y1, x0, x1 = int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
@@ -96,3 +115,16 @@ def annotate(frame: Frame, *, min_area: int | None = None) -> list[Annotation]:
             )
         )
     return out
+
+
+def encode_rle(mask: np.ndarray) -> dict:
+    """COCO RLE of a boolean mask (pycocotools), with ``counts`` as a str for JSON."""
+    from pycocotools import mask as mask_utils
+
+    rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
+    return {"size": [int(x) for x in rle["size"]], "counts": rle["counts"].decode("ascii")}
+
+
+def coco_categories() -> list[dict]:
+    """The 19 COCO categories, ids 1..19 in :data:`~synthrgbd.classes.DETECTION_CLASSES` order."""
+    return [{"id": i + 1, "name": c, "supercategory": "furniture"} for i, c in enumerate(DETECTION_CLASSES)]

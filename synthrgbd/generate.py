@@ -26,9 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .annotate import annotate
+from .annotate import annotate, coco_categories, encode_rle, scaled_min_area
 from .camera import Intrinsics
-from .classes import DETECTION_CLASSES
 from .errors import InputError
 from .imageio import depth_to_mm, encode_png, write_json
 from .scene import Scene, load_scene
@@ -199,8 +198,6 @@ def intrinsics_for(scene: Scene, config: GenerateConfig) -> Intrinsics:
 def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list[dict]:
     """Compute the frames of ``views`` of ``scene``: a list of {"name", "files": {name: bytes}} or
     {"name", "failed": reason}. Pure: writes nothing."""
-    from pycocotools import mask as mask_utils
-
     from .hha import encode_disparity, encode_hha
 
     renderer, sensor = _worker_tools(config)
@@ -240,14 +237,8 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         if frame.rgb is not None:
             files["rgb.png"] = encode_png(frame.rgb)
         anns = []
-        for a in annotate(frame, min_area=None if config.min_area == 200 else _scaled(config.min_area, K)):
-            rle = mask_utils.encode(np.asfortranarray(a.mask.astype(np.uint8)))
-            d = a.to_dict()
-            d["segmentation"] = {
-                "size": [int(x) for x in rle["size"]],
-                "counts": rle["counts"].decode("ascii"),
-            }
-            anns.append(d)
+        for a in annotate(frame, min_area=scaled_min_area(K.shape, config.min_area)):
+            anns.append({**a.to_dict(), "segmentation": encode_rle(a.mask)})
         meta = {
             "frame": name,
             "scene_id": scene.id,
@@ -267,12 +258,6 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         files["frame.json"] = (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode()
         results.append({"name": name, "files": files})
     return results
-
-
-def _scaled(min_area: int, K: Intrinsics) -> int:
-    from .annotate import scaled_min_area
-
-    return scaled_min_area(K.shape, min_area)
 
 
 def _chunk_job(args):
@@ -586,9 +571,7 @@ def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> No
         "info": {"description": "synthrgbd augmentation set", "version": __version__},
         "images": images,
         "annotations": annotations,
-        "categories": [
-            {"id": i + 1, "name": c, "supercategory": "furniture"} for i, c in enumerate(DETECTION_CLASSES)
-        ],
+        "categories": coco_categories(),
     }
     write_json(out / "annotations.json", coco)
     write_json(

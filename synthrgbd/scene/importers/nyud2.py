@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ... import __version__
+from ...annotate import annotate_instances, coco_categories
 from ...camera import Intrinsics
 from ...classes import CEILING, DETECTION_CLASSES, FLOOR, WALL
 from ...errors import InputError
@@ -250,34 +251,9 @@ def instance_table(labels: np.ndarray, instances: np.ndarray) -> tuple[np.ndarra
 
 
 def coco_annotations(instance_map: np.ndarray, infos: list[InstanceInfo]) -> list[dict]:
-    """COCO annotations (without ``id`` / ``image_id``) of the instances that have a detection category."""
-    from pycocotools import mask as mask_utils
-
-    H, W = instance_map.shape
-    counts = np.bincount(instance_map.ravel(), minlength=len(infos) + 1)
-    out = []
-    for info in infos:
-        if info.category is None or counts[info.instance_id] == 0:
-            continue
-        mask = instance_map == info.instance_id
-        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-        y0, y1, x0, x1 = int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
-        rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
-        out.append(
-            {
-                "category_id": DETECTION_CLASSES.index(info.category) + 1,
-                "bbox": [x0, y0, x1 - x0 + 1, y1 - y0 + 1],
-                "area": int(counts[info.instance_id]),
-                "iscrowd": 0,
-                "segmentation": {
-                    "size": [int(s) for s in rle["size"]],
-                    "counts": rle["counts"].decode("ascii"),
-                },
-                "instance_id": int(info.instance_id),
-                "truncated": bool(y0 == 0 or x0 == 0 or y1 == H - 1 or x1 == W - 1),
-            }
-        )
-    return out
+    """COCO annotations (without ``id`` / ``image_id``) of every instance that has a detection category:
+    real ground truth, so no minimum area."""
+    return [a.to_coco() for a in annotate_instances(instance_map, infos, min_area=1)]
 
 
 def frame_files(
@@ -494,9 +470,7 @@ def import_nyud2(
         },
         "images": images,
         "annotations": annotations,
-        "categories": [
-            {"id": i + 1, "name": c, "supercategory": "furniture"} for i, c in enumerate(DETECTION_CLASSES)
-        ],
+        "categories": coco_categories(),
     }
     write_json(out / "annotations.json", coco)
     write_json(
