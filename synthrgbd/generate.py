@@ -420,7 +420,8 @@ def generate(
     frames_dir = out / "frames"
 
     todo: list[tuple[Scene, list[int]]] = []
-    size = chunk_size or (4 if workers > 1 or executor == "ray" else config.ratio)
+    # in-process: one view a chunk, so each frame is written (and safe) as soon as it is made
+    size = chunk_size or (4 if workers > 1 or executor == "ray" else 1)
     n_todo = 0
     for _, scene in scenes:
         views = [

@@ -205,28 +205,23 @@ def test_ray_address_of_a_running_cluster(reference, tmp_path):
     import socket
 
     ray_bin = Path(sys.executable).parent / "ray"
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
     env["RAY_USAGE_STATS_ENABLED"] = "0"
-    start = subprocess.run(
-        [
-            str(ray_bin),
-            "start",
-            "--head",
-            f"--port={port}",
-            "--num-cpus=2",
-            "--node-ip-address=127.0.0.1",
-            "--include-dashboard=false",
-            "--disable-usage-stats",
-        ],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert start.returncode == 0, start.stderr[-2000:]
+    # `ray start` can fail on a busy machine (a port taken between our probe and its bind, a slow
+    # GCS start): try a fresh port a few times, stopping what a failed start left behind
+    for _attempt in range(3):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        start = subprocess.run(
+            [str(ray_bin), "start", "--head", f"--port={port}", "--num-cpus=2", "--node-ip-address=127.0.0.1",
+             "--include-dashboard=false", "--disable-usage-stats"],
+            env=env, capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+        if start.returncode == 0:
+            break
+        subprocess.run([str(ray_bin), "stop", "--force"], env=env, capture_output=True, timeout=120)
+    assert start.returncode == 0, (start.stdout + start.stderr)[-3000:]
     try:
         out = tmp_path / "set"
         code = main(
