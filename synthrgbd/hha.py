@@ -24,6 +24,8 @@ starts from the camera's +y, which points down in an upright image); ``yDir = -g
 
 from __future__ import annotations
 
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -183,30 +185,83 @@ def _check_height(camera_height) -> float | None:
 # the algorithm
 
 
-_BAND_ROWS = 16  # rows per block of the per-pixel solve: the temporaries stay in cache
+_BAND_ROWS = 32  # rows per block of the per-pixel solve: the temporaries stay in cache
 
 
-def _moments(xr: np.ndarray, yr: np.ndarray, inv_z: np.ndarray, valid: np.ndarray) -> list[np.ndarray]:
+def _moments(xr: np.ndarray, yr: np.ndarray, valid: np.ndarray, terms: np.ndarray) -> np.ndarray:
     """The nine per-pixel terms of the plane fit: AtA = [x2, xy, x, y2, y, 1] w, Atb = [x, y, 1] / Z.
 
     ``xr = (u - cx) / fx`` is a (1, W) row and ``yr = (v - cy) / fy`` an (H, 1) column (X/Z and Y/Z do
     not depend on depth); ``w`` is 1 at valid pixels and ``inv_z`` is 0 elsewhere, so missing pixels
     drop out of every sum as MATLAB's NaN -> 0 makes them. (Summing rows first and scaling by yr
     before the column pass needs fewer passes on paper but measured slower with cv2 here.)
+    ``terms`` is (9, H, W) with ``inv_z`` already in ``terms[8]``; the other eight are written.
     """
-    w = valid.astype(np.float64)
-    wx = xr * w
-    wy = yr * w
-    return [wx * xr, wx * yr, wx, wy * yr, wy, w, xr * inv_z, yr * inv_z, inv_z]
+    x2, xy, wx, y2, wy, w, xz, yz, inv_z = terms
+    np.copyto(w, valid)
+    np.multiply(xr, w, out=wx)
+    np.multiply(yr, w, out=wy)
+    np.multiply(wx, xr, out=x2)
+    np.multiply(wx, yr, out=xy)
+    np.multiply(wy, yr, out=y2)
+    np.multiply(xr, inv_z, out=xz)
+    np.multiply(yr, inv_z, out=yz)
+    return terms
 
 
-def _box(terms: list[np.ndarray], radius: int) -> list[np.ndarray]:
-    """Unnormalised (2r+1)^2 box sums with zero padding: MATLAB ``filter2(ones(2r+1), f)``."""
+def _box(terms, radius: int, out: np.ndarray) -> np.ndarray:
+    """Unnormalised (2r+1)^2 box sums with zero padding: MATLAB ``filter2(ones(2r+1), f)``, into ``out``."""
     import cv2
 
     k = 2 * radius + 1
     # One 2-D call per term: faster than one interleaved multi-channel image here.
-    return [cv2.boxFilter(t, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT) for t in terms]
+    for t, o in zip(terms, out, strict=True):
+        cv2.boxFilter(t, -1, (k, k), dst=o, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    return out
+
+
+class _Workspace:
+    """Float64 scratch arrays kept for the next frame of the same size.
+
+    A frame needs a dozen full-frame temporaries (up to 15 MB each at 640x480: about 60 MB in all,
+    100 MB with a missing mask); allocating them afresh costs page faults and cold caches on every
+    frame. ``ws(name, shape)`` returns the array kept under ``name`` (contents undefined), making a
+    new one when the shape differs. The arrays never leave the module unless a caller asks for it
+    (:func:`encode_hha` keeps nothing; :func:`geocentric` returns fresh arrays).
+    """
+
+    def __init__(self) -> None:
+        self.bufs: dict[str, np.ndarray] = {}
+
+    def __call__(self, name: str, shape: tuple) -> np.ndarray:
+        a = self.bufs.get(name)
+        if a is None or a.shape != shape:
+            self.bufs.pop(name, None)
+            a = self.bufs[name] = _aligned(shape)
+        return a
+
+
+_POOL: list[_Workspace] = []  # idle workspaces; one per concurrently encoding thread is made
+_POOL_LOCK = threading.Lock()
+_POOL_KEEP = 2  # idle workspaces kept at most
+
+
+@contextmanager
+def _workspace():
+    """A workspace for one frame, taken from the pool and given back to it afterwards."""
+    with _POOL_LOCK:
+        ws = _POOL.pop() if _POOL else _Workspace()
+    try:
+        yield ws
+    finally:
+        with _POOL_LOCK:
+            if len(_POOL) < _POOL_KEEP:
+                _POOL.append(ws)
+
+
+def _fresh(name: str, shape: tuple) -> np.ndarray:
+    """A :class:`_Workspace` look-alike that allocates: for arrays that are returned to the caller."""
+    return np.empty(shape)
 
 
 def _axis_sums(coord: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -216,54 +271,116 @@ def _axis_sums(coord: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray, 
             np.convolve(coord * coord, k, "same"))
 
 
-def _finish(x, y, z, pts, out, sl) -> None:
+def _aligned(shape) -> np.ndarray:
+    """An uninitialised float64 array whose data starts on a 64-byte boundary.
+
+    ``cv2.magnitude`` (IPP) treats the first elements of a misaligned buffer apart from the rest, and
+    they can come out one ulp different; aligned scratch buffers make the normals independent of
+    where the allocator happened to put them.
+    """
+    n = int(np.prod(shape))
+    buf = np.empty(n + 8)
+    start = (-buf.ctypes.data % 64) // 8
+    return buf[start:start + n].reshape(shape)
+
+
+def _finish(x, y, z, pts, out, sl, scratch, prods=None, angle=None, down=None, first=None) -> None:
     """Normalise the unnormalised normals of one band and orient them as MATLAB does.
 
     Orientation: Nz > 0 first, then N.P >= 0 with P the unmasked point; a zero or NaN sign counts as
-    +1. Without ``pts`` the normals stay unoriented (gravity uses only n n^T and |n.y|).
+    +1. Without ``pts`` the normals stay unoriented (gravity uses only n n^T and |n.y|); ``prods``
+    (6, H*W) then receives the six distinct entries of every n n^T. ``scratch`` holds three arrays
+    of the band's shape (they are overwritten). With ``angle`` (H, W) and ``down`` (3,), the band's
+    angles with ``down`` in degrees are written too. ``first`` = (weights, near), (H*W,) arrays,
+    receives :func:`_first_pass` of the band's |ny|.
     """
     import cv2
 
-    inv = 1.0 / cv2.magnitude(cv2.magnitude(x, y), z)
+    inv, dot, tmp = scratch
+    cv2.magnitude(x, y, inv)
+    cv2.magnitude(inv, z, inv)
+    np.divide(1.0, inv, out=inv)
     if pts is not None:
         # Flipping to Nz > 0 and then to N.P >= 0 multiplies by sign(N.P) alone, except where N.P is
         # exactly 0: there only the first flip acts.
-        dot = x * pts[0][sl] + y * pts[1][sl] + z * pts[2][sl]
+        np.multiply(x, pts[0][sl], out=dot)
+        np.multiply(y, pts[1][sl], out=tmp)
+        dot += tmp
+        np.multiply(z, pts[2][sl], out=tmp)
+        dot += tmp
         flip = dot < 0
         tie = dot == 0
         if tie.any():
             flip |= tie & (z < 0)
-        inv = np.where(flip, -inv, inv)
-    np.multiply(x, inv, out=out[0][sl])
-    np.multiply(y, inv, out=out[1][sl])
-    np.multiply(z, inv, out=out[2][sl])
+        np.negative(inv, out=inv, where=flip)
+    nx, ny, nz = out[0][sl], out[1][sl], out[2][sl]
+    np.multiply(x, inv, out=nx)
+    np.multiply(y, inv, out=ny)
+    np.multiply(z, inv, out=nz)
+    if prods is not None:
+        w = nx.shape[1]
+        ps = slice(sl.start * w, sl.start * w + nx.size)
+        for row, (a, b) in enumerate(((nx, nx), (nx, ny), (nx, nz), (ny, ny), (ny, nz), (nz, nz))):
+            np.multiply(a, b, out=prods[row, ps].reshape(nx.shape))
+        if first is not None:
+            sim = np.abs(ny, out=tmp)
+            _first_pass(sim, first[0][ps].reshape(nx.shape), first[1][ps].reshape(nx.shape))
+    if angle is not None:
+        cos_a = angle[sl]
+        np.multiply(nx, down[0], out=cos_a)
+        np.multiply(ny, down[1], out=tmp)
+        cos_a += tmp
+        np.multiply(nz, down[2], out=tmp)
+        cos_a += tmp
+        # MATLAB's max(-1, NaN) is -1 (max ignores NaN), and so is np.fmax: an undefined normal ends
+        # up at 180 degrees.
+        np.fmax(cos_a, -1.0, out=cos_a)
+        np.minimum(cos_a, 1.0, out=cos_a)
+        np.arccos(cos_a, out=cos_a)
+        cos_a *= 180.0 / np.pi
 
 
-def _solve(sums: list[np.ndarray], pts=None) -> np.ndarray:
+def _band_scratch(n: int, width: int) -> list[np.ndarray]:
+    """``n`` aligned (_BAND_ROWS, width) scratch arrays for the per-band solves."""
+    return list(_aligned((n, _BAND_ROWS, width)))
+
+
+def _solve(sums, pts=None, prods=None, out=None, angle=None, down=None) -> np.ndarray:
     """Unit plane normals from the nine box sums (the closed-form 3x3 solve of the MATLAB code).
 
     The unnormalised solution adj(AtA) Atb has the direction of inv(AtA) Atb up to the sign of
     det(AtA), which the orientation fixes, so no division by the determinant is needed. A window
     with fewer than two valid pixels gives NaN, as in MATLAB. Returns (3, H, W): nx, ny, nz.
+    ``prods``, if given, receives the six n n^T terms (see :func:`_finish`); ``out``, if given, the
+    normals; ``angle`` and ``down``, if given, are passed on to :func:`_finish`.
     """
     shape = sums[0].shape
-    out = np.empty((3,) + shape)
+    if out is None:
+        out = np.empty((3,) + shape)
+    bufs = _band_scratch(13, shape[1])
     with np.errstate(invalid="ignore", divide="ignore"):
         for r0 in range(0, shape[0], _BAND_ROWS):
             sl = slice(r0, r0 + _BAND_ROWS)
             a1, a2, a3, a4, a5, a6, b1, b2, b3 = (t[sl] for t in sums)
-            A = a4 * a6 - a5 * a5
-            D = a3 * a5 - a2 * a6
-            G = a2 * a5 - a3 * a4
-            E = a1 * a6 - a3 * a3
-            Hh = a2 * a3 - a1 * a5
-            K = a1 * a4 - a2 * a2
-            x = A * b1 + D * b2 + G * b3
+            rows = a1.shape[0]
+            A, D, G, E, Hh, K, x, y, z, t, s0, s1, s2 = (b[:rows] for b in bufs)
+            for res, (p, q), (u, v) in ((A, (a4, a6), (a5, a5)), (D, (a3, a5), (a2, a6)),
+                                        (G, (a2, a5), (a3, a4)), (E, (a1, a6), (a3, a3)),
+                                        (Hh, (a2, a3), (a1, a5)), (K, (a1, a4), (a2, a2))):
+                np.multiply(p, q, out=res)
+                np.multiply(u, v, out=t)
+                res -= t
+            for res, (p, q, r) in ((x, (A, D, G)), (y, (D, E, Hh)), (z, (G, Hh, K))):
+                np.multiply(p, b1, out=res)
+                np.multiply(q, b2, out=t)
+                res += t
+                np.multiply(r, b3, out=t)
+                res += t
             # a6 counts the window's valid pixels (exact: sums of 0/1). With 0 or 1 of them MATLAB's
             # direct sums make adj(AtA) exactly 0 and N = 0/0 = NaN; cv2's running sums can leave a
             # 1e-17 residue there instead, so the NaN is set explicitly.
-            x[a6 < 1.5] = np.nan
-            _finish(x, D * b1 + E * b2 + Hh * b3, G * b1 + Hh * b2 + K * b3, pts, out, sl)
+            np.copyto(x, np.nan, where=a6 < 1.5)
+            _finish(x, y, z, pts, out, sl, (s0[:rows], s1[:rows], s2[:rows]), prods, angle, down)
     return out
 
 
@@ -298,8 +415,8 @@ def _separable_planes(xr: np.ndarray, yr: np.ndarray, radius: int) -> tuple:
     return planes
 
 
-def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums: list[np.ndarray], radius: int,
-                     pts=None) -> np.ndarray:
+def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums, radius: int, pts=None, prods=None,
+                     out=None, angle=None, down=None, first=None) -> np.ndarray:
     """:func:`_solve` for a frame without holes: AtA's six sums factor into row and column sums.
 
     With every pixel valid, the window sum of f(u) g(v) is (sum of f over the columns) x (sum of g
@@ -309,22 +426,30 @@ def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums: list[np.ndarray], ra
     """
     su0, su1, sv0, sv1, cx, cy, k, c1, c2 = _separable_planes(xr, yr, radius)
     shape = bsums[0].shape
-    out = np.empty((3,) + shape)
+    if out is None:
+        out = np.empty((3,) + shape)
+    bufs = _band_scratch(7, shape[1])
     with np.errstate(invalid="ignore", divide="ignore"):
         for r0 in range(0, shape[0], _BAND_ROWS):
             sl = slice(r0, r0 + _BAND_ROWS)
             b1, b2, b3 = (t[sl] for t in bsums)
+            rows = b1.shape[0]
+            x, y, z, t, s0, s1, s2 = (b[:rows] for b in bufs)
             v0, v1 = sv0[sl], sv1[sl]
-            x = su0 * b1
-            x -= su1 * b3
+            np.multiply(su0, b1, out=x)
+            np.multiply(su1, b3, out=t)
+            x -= t
             x *= cx[sl]
-            y = v0 * b2
-            y -= v1 * b3
+            np.multiply(v0, b2, out=y)
+            np.multiply(v1, b3, out=t)
+            y -= t
             y *= cy[sl]
-            z = k[sl] * b3
-            z -= c1[sl] * b1
-            z -= c2[sl] * b2
-            _finish(x, y, z, pts, out, sl)
+            np.multiply(k[sl], b3, out=z)
+            np.multiply(c1[sl], b1, out=t)
+            z -= t
+            np.multiply(c2[sl], b2, out=t)
+            z -= t
+            _finish(x, y, z, pts, out, sl, (s0[:rows], s1[:rows], s2[:rows]), prods, angle, down, first)
     return out
 
 
@@ -334,24 +459,58 @@ def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums: list[np.ndarray], ra
 _BAND_MARGINS = (0.06, 0.03)
 
 
-def _within(sim: np.ndarray, centres, margin: float) -> np.ndarray:
-    """|sim - t| < margin for any t in ``centres``, for 0 <= sim <= 1 (bounds outside it are skipped)."""
-    out = None
+def _spans(centres, margin: float) -> list[list[float]]:
+    """The open intervals |sim - t| < margin for t in ``centres``, for 0 <= sim <= 1: bounds outside
+    it become infinite (they are skipped) and overlapping spans are merged (cos 45 and sin 45 differ
+    by one ulp), which leaves the union unchanged."""
+    spans: list[list[float]] = []
     for t in sorted(centres):
         lo, hi = t - margin, t + margin
-        if lo <= 0 and hi > 1 + 1e-9:
+        lo = -np.inf if lo <= 0 else lo
+        hi = np.inf if hi > 1 + 1e-9 else hi
+        if spans and lo < spans[-1][1]:
+            spans[-1][1] = max(spans[-1][1], hi)
+        else:
+            spans.append([lo, hi])
+    return spans
+
+
+def _within(sim: np.ndarray, centres, margin: float, out: np.ndarray | None = None) -> np.ndarray:
+    """|sim - t| < margin for any t in ``centres``, for 0 <= sim <= 1 (see :func:`_spans`)."""
+    first = True
+    for lo, hi in _spans(centres, margin):
+        if lo == -np.inf and hi == np.inf:
             m = np.ones(sim.shape, bool)
-        elif hi > 1 + 1e-9:
+        elif hi == np.inf:
             m = sim > lo
-        elif lo <= 0:
+        elif lo == -np.inf:
             m = sim < hi
         else:
-            m = (sim > lo) & (sim < hi)
-        out = m if out is None else out | m
+            m = sim > lo
+            m &= sim < hi
+        if first:
+            if out is None:
+                out = m
+            else:
+                np.copyto(out, m)
+            first = False
+        else:
+            out |= m
     return out
 
 
-def _estimate_down(normals: np.ndarray) -> np.ndarray:
+def _first_pass(sim: np.ndarray, weights: np.ndarray, near: np.ndarray) -> None:
+    """The weights and the near set of :func:`_estimate_down`'s first full pass, from sim = |n.y|
+    for y = e_y (written into ``weights`` and the bool ``near``)."""
+    (thresh, _), margin = _GRAVITY_STAGES[0], _BAND_MARGINS[0]
+    cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
+    np.less(sim, sin_t, out=weights)
+    np.subtract(weights, sim > cos_t, out=weights)
+    _within(sim, {cos_t, sin_t}, margin, out=near)
+
+
+def _estimate_down(normals: np.ndarray, prods: np.ndarray | None = None, ws=_fresh,
+                   first: np.ndarray | None = None) -> np.ndarray:
     """getYDir.m: the downward direction from the normals, starting from the camera's +y.
 
     Exactly the MATLAB iteration (every valid normal, 2 stages x 5 iterations), made cheap by a
@@ -360,31 +519,51 @@ def _estimate_down(normals: np.ndarray) -> np.ndarray:
     margin no other normal can change set, so later iterations re-test only those and update A by
     the normals that moved. A full pass is made again whenever the bound no longer holds.
 
-    ``normals`` is (3, H, W) (NaN = no normal).
+    ``normals`` is (3, H, W) (NaN = no normal). ``prods``, optional, is the (6, H*W) array of the six
+    distinct entries of every n n^T (as :func:`_finish` writes it); it is computed when absent.
+    ``ws`` provides the scratch arrays (a :class:`_Workspace`). ``first``, with ``prods``, is the
+    bool (H*W,) near set of the first full pass, whose weights :func:`_first_pass` has then written
+    into ``ws("weights", (H*W,))`` already (as :func:`_finish` does).
     """
+    if ws is _fresh:
+        first = None  # its weights live in the workspace
     nn = normals.reshape(3, -1)
+    size = nn.shape[1]
     ok = ~np.isnan(nn[0])
-    if not ok.all():
-        nn = nn[:, ok]
+    n_ok = int(np.count_nonzero(ok))
+    if n_ok < size:
+        nn = np.compress(ok, nn, axis=1, out=ws("nn", (3 * size,))[:3 * n_ok].reshape(3, n_ok))
+        prods = first = None
     y = np.array([0.0, 1.0, 0.0])
     if nn.shape[1] == 0:
         return y
     # The six distinct entries of every n n^T, so that a full pass's A is one matrix-vector product.
-    prods = np.empty((6, nn.shape[1]))
-    for row, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-        np.multiply(nn[i], nn[j], out=prods[row])
+    if prods is None:
+        first = None
+        prods = ws("prods", (6 * size,))[:6 * n_ok].reshape(6, n_ok)
+        for row, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+            np.multiply(nn[i], nn[j], out=prods[row])
+    weights = ws("weights", (size,))[:n_ok]
     for (thresh, iters), margin in zip(_GRAVITY_STAGES, _BAND_MARGINS, strict=True):
         cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
         drift = np.inf
         for _ in range(iters):
             if drift + 1e-9 >= margin:
-                sim = np.abs(y @ nn)
                 # +1 perpendicular set, -1 parallel set, 0 neither: A = sum_i w_i n_i n_i^T
-                weights = (sim < sin_t).astype(np.float64) - (sim > cos_t)
+                if first is not None:  # the first pass (y = e_y), done band by band by _finish
+                    near_mask, first = first, None
+                else:
+                    if y[0] == 0.0 and y[1] == 1.0 and y[2] == 0.0:
+                        sim = np.abs(nn[1])  # = |y @ nn| exactly: the other terms are (+-)0
+                    else:
+                        sim = np.abs(y @ nn)
+                    np.less(sim, sin_t, out=weights)
+                    np.subtract(weights, sim > cos_t, out=weights)
+                    near_mask = _within(sim, {cos_t, sin_t}, margin)
                 a = prods @ weights
                 A = np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
-                near = np.flatnonzero(_within(sim, {cos_t, sin_t}, margin))
-                band_n, band_w = nn[:, near], weights[near]
+                near = np.flatnonzero(near_mask)
+                band_n, band_w = np.take(nn, near, axis=1), np.take(weights, near)
                 drift = 0.0
             else:
                 sim = np.abs(y @ band_n)
@@ -419,14 +598,29 @@ def _rotation_to(y_dir: np.ndarray) -> np.ndarray:
 
 
 def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
-             _force_general: bool = False) -> dict:
-    """processDepthImage.m in centimetres; returns the arrays the encoder and :func:`geocentric` use."""
+             _force_general: bool = False, _ws: _Workspace | None = None) -> dict:
+    """processDepthImage.m in centimetres; returns the arrays the encoder and :func:`geocentric` use.
+
+    Given a workspace ``_ws``, the returned arrays are its scratch arrays too (valid while the
+    caller holds it): for :func:`encode_hha`, which keeps none of them. Otherwise they are fresh.
+    """
+    if _ws is None:
+        with _workspace() as ws:
+            return _process_in(ws, _fresh, depth, intrinsics, missing, gravity, camera_height,
+                               _force_general)
+    return _process_in(_ws, _ws, depth, intrinsics, missing, gravity, camera_height, _force_general)
+
+
+def _process_in(ws: _Workspace, new, depth, intrinsics: Intrinsics, missing, gravity, camera_height,
+                force_general: bool) -> dict:
+    """:func:`_process` with scratch arrays from ``ws`` and returned arrays from ``new``."""
     d = _check_depth(depth, intrinsics)
     mask = _check_mask(missing, d.shape)
     up = _check_gravity(gravity)
     cam_h = _check_height(camera_height)
 
-    z = d * 100.0  # centimetres, as the MATLAB code wants
+    shape = d.shape
+    z = np.multiply(d, 100.0, out=new("z", shape))  # centimetres, as the MATLAB code wants
     with np.errstate(invalid="ignore"):
         if np.isfinite(z.max()):  # NaN and inf propagate to the max: one pass rules them out
             has_depth = z > 0
@@ -438,34 +632,53 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
 
     xr = ((np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx)[None, :]
     yr = ((np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None]
-    px, py = xr * z, yr * z
+    px = np.multiply(xr, z, out=new("px", shape))
+    py = np.multiply(yr, z, out=new("py", shape))
     all_valid = bool(valid.all())
+    separable = all_valid and not force_general
+    terms = ws("terms", ((3,) if separable else (9,)) + shape)
+    inv_z = terms[-1]
     if all_valid:
-        inv_z = 1.0 / z
+        np.divide(1.0, z, out=inv_z)
     else:
-        inv_z = np.divide(1.0, z, out=np.zeros_like(z), where=valid)
+        inv_z.fill(0.0)
+        np.divide(1.0, z, out=inv_z, where=valid)
 
     pts = (px, py, z)
-    if all_valid and not _force_general:
-        bterms = [xr * inv_z, yr * inv_z, inv_z]
-        nx, ny, nz = _solve_separable(xr, yr, _box(bterms, _ANGLE_WINDOW_RADIUS), _ANGLE_WINDOW_RADIUS, pts)
+    normals = new("normals", (3,) + shape)
+    angle = new("angle", shape)
+    sums = ws("sums", terms.shape)
+    # The gravity estimate comes first, so that the angles are computed band by band with the normals.
+    if separable:
+        np.multiply(xr, inv_z, out=terms[0])
+        np.multiply(yr, inv_z, out=terms[1])
         if up is None:
-            down = _estimate_down(_solve_separable(xr, yr, _box(bterms, _GRAVITY_WINDOW_RADIUS),
-                                                   _GRAVITY_WINDOW_RADIUS))
+            prods = ws("prods", (6 * z.size,)).reshape(6, z.size)
+            near = np.empty(z.size, bool)
+            wide = _solve_separable(xr, yr, _box(terms, _GRAVITY_WINDOW_RADIUS, sums), _GRAVITY_WINDOW_RADIUS,
+                                    prods=prods, out=ws("wide", (3,) + shape),
+                                    first=(ws("weights", (z.size,)), near))
+            down = _estimate_down(wide, prods, ws, near)
+        else:
+            down = -up
+        nx, ny, nz = _solve_separable(xr, yr, _box(terms, _ANGLE_WINDOW_RADIUS, sums), _ANGLE_WINDOW_RADIUS,
+                                      pts, out=normals, angle=angle, down=down)
     else:
-        terms = _moments(xr, yr, inv_z, valid)
-        nx, ny, nz = _solve(_box(terms, _ANGLE_WINDOW_RADIUS), pts)
+        _moments(xr, yr, valid, terms)
         if up is None:
-            down = _estimate_down(_solve(_box(terms, _GRAVITY_WINDOW_RADIUS)))
-    if up is not None:
-        down = -up
+            down = _estimate_down(_solve(_box(terms, _GRAVITY_WINDOW_RADIUS, sums),
+                                         out=ws("wide", (3,) + shape)), ws=ws)
+        else:
+            down = -up
+        nx, ny, nz = _solve(_box(terms, _ANGLE_WINDOW_RADIUS, sums), pts, out=normals, angle=angle, down=down)
 
     # h = -(R' P)_y = -(R e_y).P with P = Z (xr, yr, 1): only R's second column is needed, and the
     # bracket is an outer sum of a row and a column. getRMatrix.m's R takes e_y to the estimate
     # except within 0.1 degrees of e_y (then R = I) or past 90 degrees (it uses |cos|); the estimate
     # keeps those quirks to match MATLAB, a given gravity is used exactly.
     col = _rotation_to(down)[:, 1] if up is None else down
-    h = (xr * -col[0] + (yr * -col[1] - col[2])) * z
+    h = np.add(xr * -col[0], yr * -col[1] - col[2], out=new("h", shape))
+    h *= z
     if cam_h is None:
         # prctile(h(:), 0) over every pixel, holes (P = 0, h = 0) included, as in the MATLAB code.
         y_min = float(h.min())
@@ -475,14 +688,8 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
         y_min = -100.0 * cam_h
     h -= y_min
 
-    cos_a = nx * down[0] + ny * down[1] + nz * down[2]
-    # MATLAB's max(-1, NaN) is -1 (max ignores NaN), and so is np.fmax: an undefined normal ends up
-    # at 180 degrees.
-    np.fmax(cos_a, -1.0, out=cos_a)
-    np.minimum(cos_a, 1.0, out=cos_a)
-    angle = np.arccos(cos_a, out=cos_a)
-    angle *= 180.0 / np.pi
-    disparity = DISPARITY_CONSTANT / np.maximum(z, MIN_DEPTH_CM)
+    disparity = np.maximum(z, MIN_DEPTH_CM, out=new("disparity", shape))
+    np.divide(DISPARITY_CONSTANT, disparity, out=disparity)
     return {
         "px": px, "py": py, "z": z, "normals": (nx, ny, nz), "down": down, "h": h, "angle": angle,
         "disparity": disparity, "has_depth": has_depth, "y_min": y_min, "estimated": up is None,
@@ -492,14 +699,15 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
 _HALF_DOWN = 0.49999999999999994  # the largest double below 0.5
 
 
-def _to_uint8(x: np.ndarray) -> np.ndarray:
+def _to_uint8(x: np.ndarray, overwrite: bool = False) -> np.ndarray:
     """MATLAB ``uint8`` of a NaN-free array: round half away from zero, saturate to 0..255.
 
     For x >= 0, ``floor(x + 0.49999999999999994)`` is exactly MATLAB's ``round``: ``floor(x + 0.5)``
     would round 0.49999999999999994 up (the sum rounds to 1.0), and for every other x the two agree
     (x = k + 0.5 still rounds up because the sum rounds to k + 1). Negative values clip to 0 either way.
+    ``overwrite`` lets it use ``x`` as its scratch space.
     """
-    t = x + _HALF_DOWN
+    t = np.add(x, _HALF_DOWN, out=x if overwrite else None)
     np.clip(t, 0.0, 255.0, out=t)
     return t.astype(np.uint8)  # truncation = floor for t >= 0
 
@@ -517,10 +725,12 @@ def _check_holes(holes: str) -> str:
 def tune_malloc(trim_threshold: int = 256 << 20, mmap_threshold: int = 32 << 20) -> bool:
     """Make glibc keep freed memory for reuse instead of returning it to the OS, process-wide.
 
-    An HHA frame allocates and frees a few dozen full-frame float64 temporaries (2.4-15 MB each at
-    640x480). With glibc's default, adaptive thresholds much of that memory goes back to the OS
-    and is faulted in again on the next frame: measured here, 5000-9000 page faults per hole-free
-    frame and 21000 per frame with a missing mask, 20-35% of the time. This raises
+    An HHA frame needs a few dozen full-frame float64 temporaries (2.4-15 MB each at 640x480).
+    :func:`encode_hha` keeps them in a reused workspace (:class:`_Workspace`), so it no longer pays
+    for fresh memory on every frame, but :func:`geocentric` returns fresh arrays, and the rest of a
+    program allocates too. With glibc's default, adaptive thresholds much freed memory goes back to
+    the OS and is faulted in again on the next frame (before the workspace, measured here: 5000-9000
+    page faults per hole-free frame and 21000 per frame with a missing mask, 20-35% of the time). This raises
     ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` (``mallopt``), as the ``MALLOC_MMAP_THRESHOLD_`` /
     ``MALLOC_TRIM_THRESHOLD_`` environment variables would; the cost is that the process keeps its
     peak heap (about 0.2 GB for 640x480 frames). It is not done on import because it affects the
@@ -618,12 +828,17 @@ def encode_hha(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
         Channels in the authors' order (R, G, B) = (disparity, height in cm, angle + 38 degrees).
     """
     holes = _check_holes(holes)
-    r = _process(depth, intrinsics, missing, gravity, camera_height)
     import cv2
 
-    out = cv2.merge([_to_uint8(r["disparity"]), _to_uint8(r["h"]), _to_uint8(r["angle"] + ANGLE_OFFSET)])
+    with _workspace() as ws:
+        r = _process(depth, intrinsics, missing, gravity, camera_height, _ws=ws)
+        angle = r["angle"]
+        angle += ANGLE_OFFSET  # the workspace's array, free to overwrite
+        out = cv2.merge([_to_uint8(r["disparity"], True), _to_uint8(r["h"], True), _to_uint8(angle, True)])
     if holes == "zero":
-        out[~r["has_depth"]] = 0
+        has_depth = r["has_depth"]
+        if not has_depth.all():
+            out[~has_depth] = 0
     return out
 
 
