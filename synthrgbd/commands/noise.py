@@ -66,20 +66,6 @@ def _params(items: list[str]) -> dict:
     return out
 
 
-def _write_atomic(path, data: bytes) -> None:
-    import os
-    from pathlib import Path
-
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def run(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
@@ -88,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..errors import InputError
+    from ..imageio import atomic_write_bytes
     from ..sensor import describe, get_model, list_presets
 
     if args.list:
@@ -123,13 +110,13 @@ def run(args: argparse.Namespace) -> int:
     dst = Path(args.out)
     if not dst.parent.is_dir():
         raise InputError(f"{dst}: the output folder {dst.parent} does not exist")
-    _write_atomic(dst, buf.tobytes())
+    atomic_write_bytes(dst, buf.tobytes())
     if not args.no_sidecar:
         meta = {"input": str(src), "seed": args.seed, "depth_scale": args.depth_scale,
                 "camera": {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
                            "width": camera.width, "height": camera.height},
                 "sensor": model.to_dict()}
-        _write_atomic(dst.with_name(dst.name + ".json"), (json.dumps(meta, indent=1) + "\n").encode())
+        atomic_write_bytes(dst.with_name(dst.name + ".json"), (json.dumps(meta, indent=1) + "\n").encode())
     valid_in = int((raw > 0).sum())
     valid_out = int((units > 0).sum())
     print(f"{dst}: model {model.name}, seed {args.seed}, valid pixels {valid_in} -> {valid_out}")

@@ -17,6 +17,7 @@ import trimesh
 
 from ..camera import Camera, Intrinsics
 from ..classes import is_known
+from ..imageio import atomic_write_bytes
 from .errors import SceneError
 from .model import Cuboid, MeshShape, Room, Scene, SceneObject, yaw_matrix
 
@@ -347,7 +348,7 @@ def save_scene(scene: Scene, path: str | os.PathLike, *, mesh_dir: str = "meshes
         if isinstance(s, MeshShape) and s.path is None:
             rel = f"{mesh_dir}/{scene.id}__{obj.id}.obj"
             (path.parent / mesh_dir).mkdir(parents=True, exist_ok=True)
-            _atomic_write_bytes(
+            atomic_write_bytes(
                 path.parent / rel,
                 trimesh.exchange.obj.export_obj(
                     s.mesh, include_normals=False, include_texture=False, digits=6
@@ -356,11 +357,5 @@ def save_scene(scene: Scene, path: str | os.PathLike, *, mesh_dir: str = "meshes
             s.path = rel
             s.mesh = trimesh.load(path.parent / rel, force="mesh", process=False)
     text = json.dumps(scene_to_dict(scene), indent=1, allow_nan=False)
-    _atomic_write_bytes(path, (text + "\n").encode())
+    atomic_write_bytes(path, (text + "\n").encode())
     return path
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)

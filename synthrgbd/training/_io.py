@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..imageio import atomic_write_bytes
+from ..imageio import atomic_write_bytes, atomic_write_text
 
 __all__ = [
     "atomic_save_npz",
@@ -17,10 +17,6 @@ __all__ = [
     "atomic_write_json",
     "atomic_write_text",
 ]
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def atomic_write_json(path: str | Path, obj) -> Path:

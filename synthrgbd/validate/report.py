@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
-import tempfile
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from ..imageio import atomic_write_bytes, atomic_write_text
 from .compare import ValidationResult
 from .distances import STATISTICS
 
@@ -42,35 +43,6 @@ def _jsonable(x):
     if isinstance(x, np.bool_):
         return bool(x)
     return x
-
-
-def _umask_mode() -> int:
-    # mkstemp creates 0600 files; a report should get the usual permissions.
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write a text file through a temporary file in the same folder and ``os.replace``.
-
-    Parameters
-    ----------
-    path : Path
-    text : str
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.chmod(tmp, _umask_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def report_dict(result: ValidationResult) -> dict:
@@ -257,17 +229,12 @@ def write_plots(result: ValidationResult, out_dir: Path) -> list[str]:
         axes.ravel()[0].legend(fontsize=7)
         fig.suptitle(which)
         fig.tight_layout()
-        path = plot_dir / f"{which}.png"
-        fd, tmp = tempfile.mkstemp(prefix=f".{which}.", suffix=".png", dir=plot_dir)
-        os.close(fd)
+        buf = io.BytesIO()
         try:
-            fig.savefig(tmp, dpi=80)
-            os.chmod(tmp, _umask_mode())
-            os.replace(tmp, path)
+            fig.savefig(buf, format="png", dpi=80)
         finally:
             plt.close(fig)
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        atomic_write_bytes(plot_dir / f"{which}.png", buf.getvalue())
         written.append(f"plots/{which}.png")
     return written
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from ...classes import DETECTION_CLASSES, NYU40_CLASSES, canonical_name
 from ...errors import InputError
+from ...imageio import atomic_write_text
 
 REPORT_NAME = "import_report.json"
 
@@ -90,14 +91,6 @@ class ImportReport:
         path = Path(out_dir) / REPORT_NAME
         atomic_write_text(path, json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n")
         return path
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 _CATEGORY_OF_NAME = {c.replace("-", " "): c for c in DETECTION_CLASSES}

@@ -1,0 +1,31 @@
+import os
+
+import numpy as np
+import pytest
+
+from synthrgbd.errors import InputError
+from synthrgbd.imageio import atomic_write_bytes, read_depth_png, read_png, write_depth_png, write_png
+
+
+def test_atomic_write_gives_usual_permissions_and_no_leftovers(tmp_path):
+    old = os.umask(0o022)
+    try:
+        path = atomic_write_bytes(tmp_path / "sub" / "a.bin", b"abc")
+    finally:
+        os.umask(old)
+    assert path.read_bytes() == b"abc"
+    assert (path.stat().st_mode & 0o777) == 0o644  # not mkstemp's 0600
+    assert [p.name for p in path.parent.iterdir()] == ["a.bin"]
+
+
+def test_png_roundtrips_in_the_file_conventions(tmp_path):
+    rgb = np.random.default_rng(0).integers(0, 255, (5, 7, 3), dtype=np.uint8)
+    write_png(tmp_path / "rgb.png", rgb)
+    np.testing.assert_array_equal(read_png(tmp_path / "rgb.png"), rgb)  # RGB order on disk and back
+    depth = np.array([[0.0, 1.2344, np.nan], [65.6, 2.0, 0.0004]], np.float32)
+    write_depth_png(tmp_path / "d.png", depth)
+    assert read_png(tmp_path / "d.png").tolist() == [[0, 1234, 0], [65535, 2000, 0]]
+    expected = [[0, 1.234, 0], [65.535, 2.0, 0]]
+    np.testing.assert_allclose(read_depth_png(tmp_path / "d.png"), expected, atol=1e-6)
+    with pytest.raises(InputError, match="16-bit"):
+        read_depth_png(tmp_path / "rgb.png")
