@@ -44,7 +44,7 @@ def main() -> None:
         cam = scene.cameras[0]
         r = make_renderer("raycast")
         ms = median_ms(lambda r=r, scene=scene, cam=cam: r.render(scene, cam))
-        prep = r._cache._value
+        prep = r._cache.value
         dirs = r._rays @ cam.pose[:3, :3].T.astype(np.float32)
         orig = np.empty_like(dirs)
         orig[:] = cam.pose[:3, 3]

@@ -20,7 +20,7 @@ import shutil
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -605,8 +605,3 @@ def _versions() -> dict:
         except PackageNotFoundError:
             out[pkg] = None
     return out
-
-
-def with_overrides(config: GenerateConfig, **changes) -> GenerateConfig:
-    """A copy of ``config`` with some fields changed (None values ignored)."""
-    return replace(config, **{k: v for k, v in changes.items() if v is not None})

@@ -13,7 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from ..camera import Camera
-from ..scene.geometry import InstanceInfo, SceneGeometry, scene_geometry
+from ..scene.geometry import InstanceInfo, scene_geometry
 from ..scene.model import Scene
 
 
@@ -67,19 +67,13 @@ class GeometryCache:
         self._value = None
 
     def get(self, scene: Scene, build):
+        """The prepared value for ``scene``: ``build(scene_geometry(scene))``, made once per scene."""
         if self._scene is not scene:
             self._value = build(scene_geometry(scene))
             self._scene = scene
         return self._value
 
-
-def orient_normals(normals_cam: np.ndarray, rays_cam: np.ndarray) -> np.ndarray:
-    """Flip normals so that they face the camera (n . ray <= 0), normalised, float32."""
-    flip = np.einsum("...i,...i->...", normals_cam, rays_cam) > 0
-    n = np.where(flip[..., None], -normals_cam, normals_cam)
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    return (n / np.maximum(norm, 1e-12)).astype(np.float32)
-
-
-def labels_from_ids(instance: np.ndarray, geometry: SceneGeometry) -> np.ndarray:
-    return geometry.class_lut()[instance].astype(np.int32)
+    @property
+    def value(self):
+        """The last prepared value (None before the first render)."""
+        return self._value

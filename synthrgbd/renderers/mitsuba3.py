@@ -34,7 +34,7 @@ import numpy as np
 from ..camera import Camera, Intrinsics
 from ..errors import InputError
 from ..scene.model import Scene
-from .base import Frame
+from .base import Frame, GeometryCache
 from .materials import Lighting, instance_albedo, linear_to_srgb8
 from .pyrender_gl import camera_face_normals
 
@@ -272,18 +272,12 @@ class MitsubaRenderer:
         self.rgb = bool(rgb)
         self.lighting = lighting or Lighting()
         self.near_clip = float(near_clip)
-        self._scene_key = None
-        self._prep: _Prepared | None = None
+        self._cache = GeometryCache()
 
     def _prepare(self, scene: Scene) -> _Prepared:
         # mi.set_variant is process-wide: set it on every call in case another user switched it.
         self.mi.set_variant(self.variant)
-        if self._scene_key is not scene or self._prep is None:
-            from ..scene.geometry import scene_geometry
-
-            self._prep = _Prepared(scene_geometry(scene), self.mi)
-            self._scene_key = scene
-        return self._prep
+        return self._cache.get(scene, lambda geometry: _Prepared(geometry, self.mi))
 
     def _load(self, prep: _Prepared, K: Intrinsics, integrator: dict, *, centre: bool, emitters=None):
         return self.mi.load_dict({"type": "scene", "mesh": prep.mesh, **(emitters or {}),

@@ -31,7 +31,7 @@ import numpy as np
 from ..camera import Camera, Intrinsics
 from ..errors import InputError
 from ..scene.model import Scene
-from .base import Frame
+from .base import Frame, GeometryCache
 from .materials import Lighting, instance_albedo
 
 PLATFORMS = ("egl", "osmesa")
@@ -150,7 +150,7 @@ def camera_face_normals(normals: np.ndarray, plane_d: np.ndarray, camera: Camera
 
     A face is planar, so whether its normal faces the camera is one sign per face (the side of its
     plane the camera centre lies on), the same for every pixel that sees it: a per-face table
-    replaces the per-pixel test of ``orient_normals``.
+    replaces a per-pixel test.
 
     Parameters
     ----------
@@ -330,8 +330,7 @@ class PyrenderRenderer:
         self._size = None
         self._gl_name: str | None = None
         self._labels: _LabelPass | None = None
-        self._scene_key = None
-        self._prep: _Prepared | None = None
+        self._cache = GeometryCache()
 
     def _context(self, W: int, H: int):
         if self._renderer is not None and self._size == (W, H):
@@ -382,13 +381,7 @@ class PyrenderRenderer:
         H, W = K.shape
         self._context(W, H)
         self._renderer._platform.make_current()
-        if self._scene_key is not scene or self._prep is None:
-            from ..scene.geometry import scene_geometry
-
-            self._prep = _Prepared(scene_geometry(scene), self.pyrender, self.lighting)
-            self._scene_key = scene
-            self._prep.uploaded = False
-        prep = self._prep
+        prep = self._cache.get(scene, lambda geometry: _Prepared(geometry, self.pyrender, self.lighting))
         if not prep.uploaded:
             self._labels.upload(prep.geometry.vertices, prep.geometry.faces)
             prep.uploaded = True
@@ -437,9 +430,9 @@ class PyrenderRenderer:
         """
         self.render(scene, camera)
         pr = self.pyrender
-        self._place_camera(self._prep, camera)
+        self._place_camera(self._cache.value, camera)
         flags = pr.RenderFlags.DEPTH_ONLY | pr.RenderFlags.SKIP_CULL_FACES
-        return np.asarray(self._renderer.render(self._prep.pscene, flags=flags), dtype=np.float32)
+        return np.asarray(self._renderer.render(self._cache.value.pscene, flags=flags), dtype=np.float32)
 
     def close(self) -> None:
         """Release the GL context (other renderers in the process keep theirs)."""
@@ -450,8 +443,8 @@ class PyrenderRenderer:
         self._labels = None
         self._size = None
         self._gl_name = None
-        if self._prep is not None:
-            self._prep.uploaded = False
+        if self._cache.value is not None:
+            self._cache.value.uploaded = False
         plat = r._platform
         plat.make_current()
         r._renderer.delete()
