@@ -155,7 +155,10 @@ def main() -> int:
     none = np.zeros(depth.shape, bool)
 
     load0 = os.getloadavg()
-    encode_hha(depth, NYU_MATLAB)  # warm-up (imports, allocator, the per-camera factor cache)
+    t0 = time.perf_counter()
+    encode_hha(depth, NYU_MATLAB)  # warm-up: loads (or, the first time, compiles) the numba kernels
+    encode_hha(depth, NYU_MATLAB, raw == 0)
+    t_warm = time.perf_counter() - t0
     fast, t_fast, c_fast = _times(lambda: encode_hha(depth, NYU_MATLAB), args.repeats)
     base, t_base, c_base = _times(lambda: straightforward_hha(depth, none, C), args.baseline_repeats)
     # encode_hha again after the baseline, so that both see the same machine
@@ -178,6 +181,7 @@ def main() -> int:
     print(f"frame: {DEPTH.name} {depth.shape[1]}x{depth.shape[0]}, cv2 threads {cv2.getNumThreads()}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, {os.cpu_count()} cores, load average "
           f"{load0[0]:.1f} at start, {os.getloadavg()[0]:.1f} at end (other processes share the cores)")
+    print(f"first calls (numba kernels loaded from the cache, or compiled once): {t_warm:.2f} s")
     print(f"pixels differing from the MATLAB oracle: encode_hha {agree(fast)}, "
           f"straightforward {agree(base)}, between them {int((fast != base).any(axis=2).sum())}")
     row("straightforward (scipy.signal.convolve2d)", t_base, c_base)

@@ -183,30 +183,9 @@ def _check_height(camera_height) -> float | None:
 
 # ----------------------------------------------------------------------------------------------
 # the algorithm
-
-
-_BAND_ROWS = 32  # rows per block of the per-pixel solve: the temporaries stay in cache
-
-
-def _moments(xr: np.ndarray, yr: np.ndarray, valid: np.ndarray, terms: np.ndarray) -> np.ndarray:
-    """The nine per-pixel terms of the plane fit: AtA = [x2, xy, x, y2, y, 1] w, Atb = [x, y, 1] / Z.
-
-    ``xr = (u - cx) / fx`` is a (1, W) row and ``yr = (v - cy) / fy`` an (H, 1) column (X/Z and Y/Z do
-    not depend on depth); ``w`` is 1 at valid pixels and ``inv_z`` is 0 elsewhere, so missing pixels
-    drop out of every sum as MATLAB's NaN -> 0 makes them. (Summing rows first and scaling by yr
-    before the column pass needs fewer passes on paper but measured slower with cv2 here.)
-    ``terms`` is (9, H, W) with ``inv_z`` already in ``terms[8]``; the other eight are written.
-    """
-    x2, xy, wx, y2, wy, w, xz, yz, inv_z = terms
-    np.copyto(w, valid)
-    np.multiply(xr, w, out=wx)
-    np.multiply(yr, w, out=wy)
-    np.multiply(wx, xr, out=x2)
-    np.multiply(wx, yr, out=xy)
-    np.multiply(wy, yr, out=y2)
-    np.multiply(xr, inv_z, out=xz)
-    np.multiply(yr, inv_z, out=yz)
-    return terms
+#
+# The per-pixel work is done by the compiled kernels of _hha_kernels (one fused pass each); numpy and
+# cv2 do the rest: the box sums, the 3x3 eigen-solves of the gravity estimate, the bookkeeping.
 
 
 def _box(terms, radius: int, out: np.ndarray) -> np.ndarray:
@@ -221,23 +200,23 @@ def _box(terms, radius: int, out: np.ndarray) -> np.ndarray:
 
 
 class _Workspace:
-    """Float64 scratch arrays kept for the next frame of the same size.
+    """Scratch arrays kept for the next frame of the same size.
 
-    A frame needs a dozen full-frame temporaries (up to 15 MB each at 640x480: about 60 MB in all,
-    100 MB with a missing mask); allocating them afresh costs page faults and cold caches on every
-    frame. ``ws(name, shape)`` returns the array kept under ``name`` (contents undefined), making a
-    new one when the shape differs. The arrays never leave the module unless a caller asks for it
-    (:func:`encode_hha` keeps nothing; :func:`geocentric` returns fresh arrays).
+    A frame needs several full-frame temporaries (up to 22 MB each at 640x480); allocating them
+    afresh costs page faults and cold caches on every frame. ``ws(name, shape)`` returns the array
+    kept under ``name`` (contents undefined), making a new one when the shape or dtype differs. The
+    arrays never leave the module unless a caller asks for it (:func:`encode_hha` keeps nothing;
+    :func:`geocentric` returns fresh arrays).
     """
 
     def __init__(self) -> None:
         self.bufs: dict[str, np.ndarray] = {}
 
-    def __call__(self, name: str, shape: tuple) -> np.ndarray:
+    def __call__(self, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
         a = self.bufs.get(name)
-        if a is None or a.shape != shape:
+        if a is None or a.shape != shape or a.dtype != dtype:
             self.bufs.pop(name, None)
-            a = self.bufs[name] = _aligned(shape)
+            a = self.bufs[name] = np.empty(shape, dtype)
         return a
 
 
@@ -259,198 +238,33 @@ def _workspace():
                 _POOL.append(ws)
 
 
-def _fresh(name: str, shape: tuple) -> np.ndarray:
+def _fresh(name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
     """A :class:`_Workspace` look-alike that allocates: for arrays that are returned to the caller."""
-    return np.empty(shape)
+    return np.empty(shape, dtype)
 
 
-def _axis_sums(coord: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Window sums of 1, c and c^2 along one axis (zero padding), for the separable no-hole path."""
-    k = np.ones(2 * radius + 1)
-    return (np.convolve(np.ones_like(coord), k, "same"), np.convolve(coord, k, "same"),
-            np.convolve(coord * coord, k, "same"))
+_NO_FACTORS = (np.zeros(1),) * 8  # what the kernels get for the separable factors on the general path
 
 
-def _aligned(shape) -> np.ndarray:
-    """An uninitialised float64 array whose data starts on a 64-byte boundary.
+def _separable_factors(xr: np.ndarray, yr: np.ndarray, radius: int) -> tuple:
+    """Row and column window sums for a frame without holes: AtA's six sums factor into them.
 
-    ``cv2.magnitude`` (IPP) treats the first elements of a misaligned buffer apart from the rest, and
-    they can come out one ulp different; aligned scratch buffers make the normals independent of
-    where the allocator happened to put them.
-    """
-    n = int(np.prod(shape))
-    buf = np.empty(n + 8)
-    start = (-buf.ctypes.data % 64) // 8
-    return buf[start:start + n].reshape(shape)
-
-
-def _finish(x, y, z, pts, out, sl, scratch, prods=None, angle=None, down=None, first=None) -> None:
-    """Normalise the unnormalised normals of one band and orient them as MATLAB does.
-
-    Orientation: Nz > 0 first, then N.P >= 0 with P the unmasked point; a zero or NaN sign counts as
-    +1. Without ``pts`` the normals stay unoriented (gravity uses only n n^T and |n.y|); ``prods``
-    (6, H*W) then receives the six distinct entries of every n n^T. ``scratch`` holds three arrays
-    of the band's shape (they are overwritten). With ``angle`` (H, W) and ``down`` (3,), the band's
-    angles with ``down`` in degrees are written too. ``first`` = (weights, near), (H*W,) arrays,
-    receives :func:`_first_pass` of the band's |ny|.
-    """
-    import cv2
-
-    inv, dot, tmp = scratch
-    cv2.magnitude(x, y, inv)
-    cv2.magnitude(inv, z, inv)
-    np.divide(1.0, inv, out=inv)
-    if pts is not None:
-        # Flipping to Nz > 0 and then to N.P >= 0 multiplies by sign(N.P) alone, except where N.P is
-        # exactly 0: there only the first flip acts.
-        np.multiply(x, pts[0][sl], out=dot)
-        np.multiply(y, pts[1][sl], out=tmp)
-        dot += tmp
-        np.multiply(z, pts[2][sl], out=tmp)
-        dot += tmp
-        flip = dot < 0
-        tie = dot == 0
-        if tie.any():
-            flip |= tie & (z < 0)
-        np.negative(inv, out=inv, where=flip)
-    nx, ny, nz = out[0][sl], out[1][sl], out[2][sl]
-    np.multiply(x, inv, out=nx)
-    np.multiply(y, inv, out=ny)
-    np.multiply(z, inv, out=nz)
-    if prods is not None:
-        w = nx.shape[1]
-        ps = slice(sl.start * w, sl.start * w + nx.size)
-        for row, (a, b) in enumerate(((nx, nx), (nx, ny), (nx, nz), (ny, ny), (ny, nz), (nz, nz))):
-            np.multiply(a, b, out=prods[row, ps].reshape(nx.shape))
-        if first is not None:
-            sim = np.abs(ny, out=tmp)
-            _first_pass(sim, first[0][ps].reshape(nx.shape), first[1][ps].reshape(nx.shape))
-    if angle is not None:
-        cos_a = angle[sl]
-        np.multiply(nx, down[0], out=cos_a)
-        np.multiply(ny, down[1], out=tmp)
-        cos_a += tmp
-        np.multiply(nz, down[2], out=tmp)
-        cos_a += tmp
-        # MATLAB's max(-1, NaN) is -1 (max ignores NaN), and so is np.fmax: an undefined normal ends
-        # up at 180 degrees.
-        np.fmax(cos_a, -1.0, out=cos_a)
-        np.minimum(cos_a, 1.0, out=cos_a)
-        np.arccos(cos_a, out=cos_a)
-        cos_a *= 180.0 / np.pi
-
-
-def _band_scratch(n: int, width: int) -> list[np.ndarray]:
-    """``n`` aligned (_BAND_ROWS, width) scratch arrays for the per-band solves."""
-    return list(_aligned((n, _BAND_ROWS, width)))
-
-
-def _solve(sums, pts=None, prods=None, out=None, angle=None, down=None) -> np.ndarray:
-    """Unit plane normals from the nine box sums (the closed-form 3x3 solve of the MATLAB code).
-
-    The unnormalised solution adj(AtA) Atb has the direction of inv(AtA) Atb up to the sign of
-    det(AtA), which the orientation fixes, so no division by the determinant is needed. A window
-    with fewer than two valid pixels gives NaN, as in MATLAB. Returns (3, H, W): nx, ny, nz.
-    ``prods``, if given, receives the six n n^T terms (see :func:`_finish`); ``out``, if given, the
-    normals; ``angle`` and ``down``, if given, are passed on to :func:`_finish`.
-    """
-    shape = sums[0].shape
-    if out is None:
-        out = np.empty((3,) + shape)
-    bufs = _band_scratch(13, shape[1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for r0 in range(0, shape[0], _BAND_ROWS):
-            sl = slice(r0, r0 + _BAND_ROWS)
-            a1, a2, a3, a4, a5, a6, b1, b2, b3 = (t[sl] for t in sums)
-            rows = a1.shape[0]
-            A, D, G, E, Hh, K, x, y, z, t, s0, s1, s2 = (b[:rows] for b in bufs)
-            for res, (p, q), (u, v) in ((A, (a4, a6), (a5, a5)), (D, (a3, a5), (a2, a6)),
-                                        (G, (a2, a5), (a3, a4)), (E, (a1, a6), (a3, a3)),
-                                        (Hh, (a2, a3), (a1, a5)), (K, (a1, a4), (a2, a2))):
-                np.multiply(p, q, out=res)
-                np.multiply(u, v, out=t)
-                res -= t
-            for res, (p, q, r) in ((x, (A, D, G)), (y, (D, E, Hh)), (z, (G, Hh, K))):
-                np.multiply(p, b1, out=res)
-                np.multiply(q, b2, out=t)
-                res += t
-                np.multiply(r, b3, out=t)
-                res += t
-            # a6 counts the window's valid pixels (exact: sums of 0/1). With 0 or 1 of them MATLAB's
-            # direct sums make adj(AtA) exactly 0 and N = 0/0 = NaN; cv2's running sums can leave a
-            # 1e-17 residue there instead, so the NaN is set explicitly.
-            np.copyto(x, np.nan, where=a6 < 1.5)
-            _finish(x, y, z, pts, out, sl, (s0[:rows], s1[:rows], s2[:rows]), prods, angle, down)
-    return out
-
-
-_PLANE_CACHE: dict = {}
-
-
-def _separable_planes(xr: np.ndarray, yr: np.ndarray, radius: int) -> tuple:
-    """The depth-independent factors of :func:`_solve_separable` for one camera and window.
-
-    They depend only on the intrinsics and the window, so the last camera's are kept: encoding a
-    sequence of frames from one camera computes them once. They are never written to.
-    """
-    key = (xr.tobytes(), yr.tobytes(), radius)
-    hit = _PLANE_CACHE.get(key)
-    if hit is not None:
-        return hit
-    su0, su1, su2 = (t[None, :] for t in _axis_sums(xr.ravel(), radius))
-    sv0, sv1, sv2 = (t[:, None] for t in _axis_sums(yr.ravel(), radius))
-    vu = su0 * su2 - su1 * su1
-    vv = sv0 * sv2 - sv1 * sv1
-    planes = (
-        su0, su1, sv0, sv1,
-        su0 * vv,  # x = su0 vv (su0 b1 - su1 b3)
-        sv0 * vu,  # y = sv0 vu (sv0 b2 - sv1 b3)
-        (su0 * su2) * (sv0 * sv2) - (su1 * su1) * (sv1 * sv1),  # z = K b3 - su0 su1 vv b1 - sv0 sv1 vu b2
-        (su0 * su1) * vv,
-        (sv0 * sv1) * vu,
-    )
-    if len(_PLANE_CACHE) >= 2:  # the last camera's two windows: 24 MB at 640x480
-        _PLANE_CACHE.clear()
-    _PLANE_CACHE[key] = planes
-    return planes
-
-
-def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums, radius: int, pts=None, prods=None,
-                     out=None, angle=None, down=None, first=None) -> np.ndarray:
-    """:func:`_solve` for a frame without holes: AtA's six sums factor into row and column sums.
-
-    With every pixel valid, the window sum of f(u) g(v) is (sum of f over the columns) x (sum of g
+    With every pixel valid the window sum of f(u) g(v) is (sum of f over the columns) x (sum of g
     over the rows), so AtA needs no 2-D filtering and its adjugate simplifies (its (1, 2) entry is
-    exactly 0; the others are products of row and column factors, see :func:`_separable_planes`).
-    Only the three Atb terms, which carry 1/Z, are box-filtered.
+    exactly 0; the other entries are products of these factors; see ``_hha_kernels._raw_normal``).
+    Only the three Atb terms, which carry 1/Z, are box-filtered. Returns
+    (su0, su1, su2, sv0, sv1, sv2, vu, vv): window sums of 1, c, c^2 over the columns (u) and the
+    rows (v), and ``vu = su0 su2 - su1^2``, ``vv = sv0 sv2 - sv1^2``.
     """
-    su0, su1, sv0, sv1, cx, cy, k, c1, c2 = _separable_planes(xr, yr, radius)
-    shape = bsums[0].shape
-    if out is None:
-        out = np.empty((3,) + shape)
-    bufs = _band_scratch(7, shape[1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for r0 in range(0, shape[0], _BAND_ROWS):
-            sl = slice(r0, r0 + _BAND_ROWS)
-            b1, b2, b3 = (t[sl] for t in bsums)
-            rows = b1.shape[0]
-            x, y, z, t, s0, s1, s2 = (b[:rows] for b in bufs)
-            v0, v1 = sv0[sl], sv1[sl]
-            np.multiply(su0, b1, out=x)
-            np.multiply(su1, b3, out=t)
-            x -= t
-            x *= cx[sl]
-            np.multiply(v0, b2, out=y)
-            np.multiply(v1, b3, out=t)
-            y -= t
-            y *= cy[sl]
-            np.multiply(k[sl], b3, out=z)
-            np.multiply(c1[sl], b1, out=t)
-            z -= t
-            np.multiply(c2[sl], b2, out=t)
-            z -= t
-            _finish(x, y, z, pts, out, sl, (s0[:rows], s1[:rows], s2[:rows]), prods, angle, down, first)
-    return out
+    k = np.ones(2 * radius + 1)
+
+    def sums(c):
+        return (np.convolve(np.ones_like(c), k, "same"), np.convolve(c, k, "same"),
+                np.convolve(c * c, k, "same"))
+
+    su0, su1, su2 = sums(xr)
+    sv0, sv1, sv2 = sums(yr)
+    return su0, su1, su2, sv0, sv1, sv2, su0 * su2 - su1 * su1, sv0 * sv2 - sv1 * sv1
 
 
 # |n.y| margins of the normals re-examined between full passes of getYDir, per stage: wide enough
@@ -459,10 +273,10 @@ def _solve_separable(xr: np.ndarray, yr: np.ndarray, bsums, radius: int, pts=Non
 _BAND_MARGINS = (0.06, 0.03)
 
 
-def _spans(centres, margin: float) -> list[list[float]]:
-    """The open intervals |sim - t| < margin for t in ``centres``, for 0 <= sim <= 1: bounds outside
-    it become infinite (they are skipped) and overlapping spans are merged (cos 45 and sin 45 differ
-    by one ulp), which leaves the union unchanged."""
+def _spans(centres, margin: float) -> np.ndarray:
+    """The open intervals |sim - t| < margin for t in ``centres``, for 0 <= sim <= 1, as a (K, 2)
+    array: bounds outside [0, 1] become infinite and overlapping spans are merged (cos 45 and
+    sin 45 differ by one ulp), which leaves the union unchanged."""
     spans: list[list[float]] = []
     for t in sorted(centres):
         lo, hi = t - margin, t + margin
@@ -472,97 +286,45 @@ def _spans(centres, margin: float) -> list[list[float]]:
             spans[-1][1] = max(spans[-1][1], hi)
         else:
             spans.append([lo, hi])
-    return spans
+    return np.array(spans, dtype=np.float64).reshape(-1, 2)
 
 
-def _within(sim: np.ndarray, centres, margin: float, out: np.ndarray | None = None) -> np.ndarray:
-    """|sim - t| < margin for any t in ``centres``, for 0 <= sim <= 1 (see :func:`_spans`)."""
-    first = True
-    for lo, hi in _spans(centres, margin):
-        if lo == -np.inf and hi == np.inf:
-            m = np.ones(sim.shape, bool)
-        elif hi == np.inf:
-            m = sim > lo
-        elif lo == -np.inf:
-            m = sim < hi
-        else:
-            m = sim > lo
-            m &= sim < hi
-        if first:
-            if out is None:
-                out = m
-            else:
-                np.copyto(out, m)
-            first = False
-        else:
-            out |= m
-    return out
-
-
-def _first_pass(sim: np.ndarray, weights: np.ndarray, near: np.ndarray) -> None:
-    """The weights and the near set of :func:`_estimate_down`'s first full pass, from sim = |n.y|
-    for y = e_y (written into ``weights`` and the bool ``near``)."""
-    (thresh, _), margin = _GRAVITY_STAGES[0], _BAND_MARGINS[0]
-    cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
-    np.less(sim, sin_t, out=weights)
-    np.subtract(weights, sim > cos_t, out=weights)
-    _within(sim, {cos_t, sin_t}, margin, out=near)
-
-
-def _estimate_down(normals: np.ndarray, prods: np.ndarray | None = None, ws=_fresh,
-                   first: np.ndarray | None = None) -> np.ndarray:
-    """getYDir.m: the downward direction from the normals, starting from the camera's +y.
-
-    Exactly the MATLAB iteration (every valid normal, 2 stages x 5 iterations), made cheap by a
-    bound: a step of y by d changes every |n.y| by at most |d|. After a full pass the normals whose
-    |n.y| lies within a margin of a threshold are kept aside; while the summed steps stay under the
-    margin no other normal can change set, so later iterations re-test only those and update A by
-    the normals that moved. A full pass is made again whenever the bound no longer holds.
-
-    ``normals`` is (3, H, W) (NaN = no normal). ``prods``, optional, is the (6, H*W) array of the six
-    distinct entries of every n n^T (as :func:`_finish` writes it); it is computed when absent.
-    ``ws`` provides the scratch arrays (a :class:`_Workspace`). ``first``, with ``prods``, is the
-    bool (H*W,) near set of the first full pass, whose weights :func:`_first_pass` has then written
-    into ``ws("weights", (H*W,))`` already (as :func:`_finish` does).
-    """
-    if ws is _fresh:
-        first = None  # its weights live in the workspace
+def _estimate_down(normals: np.ndarray, ws=_fresh) -> np.ndarray:
+    """getYDir.m on a (3, ...) array of normals (NaN = no normal): the downward direction."""
     nn = normals.reshape(3, -1)
-    size = nn.shape[1]
-    ok = ~np.isnan(nn[0])
-    n_ok = int(np.count_nonzero(ok))
-    if n_ok < size:
-        nn = np.compress(ok, nn, axis=1, out=ws("nn", (3 * size,))[:3 * n_ok].reshape(3, n_ok))
-        prods = first = None
+    ok = ~np.isnan(nn).any(axis=0)
+    packed = np.ascontiguousarray(nn[:, ok])
+    return _gravity_iterations(packed, packed.shape[1], ws)
+
+
+def _gravity_iterations(nn: np.ndarray, n: int, ws=_fresh) -> np.ndarray:
+    """getYDir.m: the downward direction from the packed unit normals ``nn[:, :n]`` (no NaN).
+
+    Exactly the MATLAB iteration (every valid normal, 2 stages x 5 iterations, starting from the
+    camera's +y), made cheap by a bound: a step of y by d changes every |n.y| by at most |d|. After a
+    full pass the normals whose |n.y| lies within a margin of a threshold are kept aside; while the
+    summed steps stay under the margin no other normal can change set, so later iterations re-test
+    only those and update A by the normals that moved. A full pass is made again whenever the bound
+    no longer holds.
+    """
+    from ._hha_kernels import gravity_pass
+
     y = np.array([0.0, 1.0, 0.0])
-    if nn.shape[1] == 0:
+    if n == 0:
         return y
-    # The six distinct entries of every n n^T, so that a full pass's A is one matrix-vector product.
-    if prods is None:
-        first = None
-        prods = ws("prods", (6 * size,))[:6 * n_ok].reshape(6, n_ok)
-        for row, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-            np.multiply(nn[i], nn[j], out=prods[row])
-    weights = ws("weights", (size,))[:n_ok]
+    cap = nn.shape[1]
+    weights = ws("weights", (cap,))
+    near_idx = ws("near", (cap,), np.intp)
     for (thresh, iters), margin in zip(_GRAVITY_STAGES, _BAND_MARGINS, strict=True):
         cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
+        spans = _spans({cos_t, sin_t}, margin)
         drift = np.inf
         for _ in range(iters):
             if drift + 1e-9 >= margin:
                 # +1 perpendicular set, -1 parallel set, 0 neither: A = sum_i w_i n_i n_i^T
-                if first is not None:  # the first pass (y = e_y), done band by band by _finish
-                    near_mask, first = first, None
-                else:
-                    if y[0] == 0.0 and y[1] == 1.0 and y[2] == 0.0:
-                        sim = np.abs(nn[1])  # = |y @ nn| exactly: the other terms are (+-)0
-                    else:
-                        sim = np.abs(y @ nn)
-                    np.less(sim, sin_t, out=weights)
-                    np.subtract(weights, sim > cos_t, out=weights)
-                    near_mask = _within(sim, {cos_t, sin_t}, margin)
-                a = prods @ weights
+                a, m = gravity_pass(nn, n, y, cos_t, sin_t, spans, weights, near_idx)
                 A = np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
-                near = np.flatnonzero(near_mask)
+                near = near_idx[:m]
                 band_n, band_w = np.take(nn, near, axis=1), np.take(weights, near)
                 drift = 0.0
             else:
@@ -570,8 +332,8 @@ def _estimate_down(normals: np.ndarray, prods: np.ndarray | None = None, ws=_fre
                 new_w = (sim < sin_t).astype(np.float64) - (sim > cos_t)
                 moved = np.flatnonzero(new_w != band_w)
                 if moved.size:
-                    m = band_n[:, moved]
-                    A = A + (m * (new_w[moved] - band_w[moved])) @ m.T
+                    mv = band_n[:, moved]
+                    A = A + (mv * (new_w[moved] - band_w[moved])) @ mv.T
                 band_w = new_w
             vals, vecs = np.linalg.eigh(A)
             new = vecs[:, int(np.argmin(vals))]
@@ -597,102 +359,77 @@ def _rotation_to(y_dir: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(phi) * S + (1 - np.cos(phi)) * (S @ S)
 
 
-def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height,
-             _force_general: bool = False, _ws: _Workspace | None = None) -> dict:
-    """processDepthImage.m in centimetres; returns the arrays the encoder and :func:`geocentric` use.
+_NO_NORMALS = np.empty((3, 1, 1))  # the kernel's normals argument when they are not kept
 
-    Given a workspace ``_ws``, the returned arrays are its scratch arrays too (valid while the
-    caller holds it): for :func:`encode_hha`, which keeps none of them. Otherwise they are fresh.
+
+def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, ws: _Workspace,
+             new=None, keep_normals: bool = False, force_general: bool = False) -> dict:
+    """processDepthImage.m in centimetres: the arrays the encoder and :func:`geocentric` use.
+
+    Scratch arrays come from the workspace ``ws``; the returned ones from ``new`` (``ws`` itself
+    for :func:`encode_hha`, which keeps none of them; :func:`_fresh` for :func:`geocentric`).
+    ``force_general`` takes the path for frames with holes even without any (for tests).
     """
-    if _ws is None:
-        with _workspace() as ws:
-            return _process_in(ws, _fresh, depth, intrinsics, missing, gravity, camera_height,
-                               _force_general)
-    return _process_in(_ws, _ws, depth, intrinsics, missing, gravity, camera_height, _force_general)
+    from . import _hha_kernels as kern
 
-
-def _process_in(ws: _Workspace, new, depth, intrinsics: Intrinsics, missing, gravity, camera_height,
-                force_general: bool) -> dict:
-    """:func:`_process` with scratch arrays from ``ws`` and returned arrays from ``new``."""
+    new = ws if new is None else new
     d = _check_depth(depth, intrinsics)
     mask = _check_mask(missing, d.shape)
     up = _check_gravity(gravity)
     cam_h = _check_height(camera_height)
 
     shape = d.shape
-    z = np.multiply(d, 100.0, out=new("z", shape))  # centimetres, as the MATLAB code wants
-    with np.errstate(invalid="ignore"):
-        if np.isfinite(z.max()):  # NaN and inf propagate to the max: one pass rules them out
-            has_depth = z > 0
-        else:
-            has_depth = np.isfinite(z) & (z > 0)
-    if not has_depth.all():
-        z[~has_depth] = 0.0
-    valid = has_depth if mask is None else has_depth & ~mask
-
-    xr = ((np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx)[None, :]
-    yr = ((np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy)[:, None]
-    px = np.multiply(xr, z, out=new("px", shape))
-    py = np.multiply(yr, z, out=new("py", shape))
-    all_valid = bool(valid.all())
-    separable = all_valid and not force_general
-    terms = ws("terms", ((3,) if separable else (9,)) + shape)
-    inv_z = terms[-1]
-    if all_valid:
-        np.divide(1.0, z, out=inv_z)
-    else:
-        inv_z.fill(0.0)
-        np.divide(1.0, z, out=inv_z, where=valid)
-
-    pts = (px, py, z)
-    normals = new("normals", (3,) + shape)
-    angle = new("angle", shape)
+    d = np.ascontiguousarray(d)
+    xr = (np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx
+    yr = (np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy
+    use_mask = mask is not None
+    mask_arg = np.ascontiguousarray(mask) if use_mask else np.zeros((1, 1), bool)
+    z = new("z", shape)  # centimetres, as the MATLAB code wants; 0 at holes
+    general = force_general
+    terms = ws("terms", ((9,) if general else (3,)) + shape)
+    n_depth, n_valid = kern.depth_terms(d, xr, yr, mask_arg, use_mask, general, z, terms)
+    if n_valid < d.size and not general:  # holes: AtA needs the 2-D sums too
+        general = True
+        terms = ws("terms", (9,) + shape)
+        kern.depth_terms(d, xr, yr, mask_arg, use_mask, general, z, terms)
     sums = ws("sums", terms.shape)
-    # The gravity estimate comes first, so that the angles are computed band by band with the normals.
-    if separable:
-        np.multiply(xr, inv_z, out=terms[0])
-        np.multiply(yr, inv_z, out=terms[1])
-        if up is None:
-            prods = ws("prods", (6 * z.size,)).reshape(6, z.size)
-            near = np.empty(z.size, bool)
-            wide = _solve_separable(xr, yr, _box(terms, _GRAVITY_WINDOW_RADIUS, sums), _GRAVITY_WINDOW_RADIUS,
-                                    prods=prods, out=ws("wide", (3,) + shape),
-                                    first=(ws("weights", (z.size,)), near))
-            down = _estimate_down(wide, prods, ws, near)
-        else:
-            down = -up
-        nx, ny, nz = _solve_separable(xr, yr, _box(terms, _ANGLE_WINDOW_RADIUS, sums), _ANGLE_WINDOW_RADIUS,
-                                      pts, out=normals, angle=angle, down=down)
-    else:
-        _moments(xr, yr, valid, terms)
-        if up is None:
-            down = _estimate_down(_solve(_box(terms, _GRAVITY_WINDOW_RADIUS, sums),
-                                         out=ws("wide", (3,) + shape)), ws=ws)
-        else:
-            down = -up
-        nx, ny, nz = _solve(_box(terms, _ANGLE_WINDOW_RADIUS, sums), pts, out=normals, angle=angle, down=down)
 
-    # h = -(R' P)_y = -(R e_y).P with P = Z (xr, yr, 1): only R's second column is needed, and the
-    # bracket is an outer sum of a row and a column. getRMatrix.m's R takes e_y to the estimate
-    # except within 0.1 degrees of e_y (then R = I) or past 90 degrees (it uses |cos|); the estimate
-    # keeps those quirks to match MATLAB, a given gravity is used exactly.
+    def factors(radius):
+        return _NO_FACTORS if general else _separable_factors(xr, yr, radius)
+
+    # The gravity estimate comes first, so that the angles are computed in one pass with the normals.
+    if up is None:
+        packed = ws("packed", (3, d.size))
+        n = kern.unit_normals(_box(terms, _GRAVITY_WINDOW_RADIUS, sums), general,
+                              *factors(_GRAVITY_WINDOW_RADIUS), packed)
+        down = _gravity_iterations(packed, n, ws)
+    else:
+        down = -up
+    normals = new("normals", (3,) + shape) if keep_normals else _NO_NORMALS
+    angle = new("angle", shape)
+    kern.oriented_angles(_box(terms, _ANGLE_WINDOW_RADIUS, sums), general,
+                         *factors(_ANGLE_WINDOW_RADIUS), z, xr, yr,
+                         np.ascontiguousarray(down, dtype=np.float64), keep_normals, normals, angle)
+    np.arccos(angle, out=angle)  # numpy's vectorised arccos: 10x the kernel's scalar libm call here
+    angle *= 180.0 / np.pi
+
+    # h = -(R' P)_y = -(R e_y).P with P = Z (xr, yr, 1): only R's second column is needed.
+    # getRMatrix.m's R takes e_y to the estimate except within 0.1 degrees of e_y (then R = I) or
+    # past 90 degrees (it uses |cos|); the estimate keeps those quirks to match MATLAB, a given
+    # gravity is used exactly.
     col = _rotation_to(down)[:, 1] if up is None else down
-    h = np.add(xr * -col[0], yr * -col[1] - col[2], out=new("h", shape))
-    h *= z
+    h = new("h", shape)
+    lowest = kern.heights(z, xr, yr, np.ascontiguousarray(col, dtype=np.float64), h)
     if cam_h is None:
         # prctile(h(:), 0) over every pixel, holes (P = 0, h = 0) included, as in the MATLAB code.
-        y_min = float(h.min())
+        y_min = float(lowest)
         if y_min > FLOOR_DROP_THRESHOLD_CM:
             y_min = DEFAULT_FLOOR_DROP_CM
     else:
         y_min = -100.0 * cam_h
-    h -= y_min
-
-    disparity = np.maximum(z, MIN_DEPTH_CM, out=new("disparity", shape))
-    np.divide(DISPARITY_CONSTANT, disparity, out=disparity)
     return {
-        "px": px, "py": py, "z": z, "normals": (nx, ny, nz), "down": down, "h": h, "angle": angle,
-        "disparity": disparity, "has_depth": has_depth, "y_min": y_min, "estimated": up is None,
+        "xr": xr, "yr": yr, "z": z, "normals": normals, "down": down, "h": h, "angle": angle,
+        "all_depth": n_depth == d.size, "y_min": y_min, "estimated": up is None,
     }
 
 
@@ -784,15 +521,21 @@ def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
     Geocentric
         See the class for the fields and their units.
     """
-    r = _process(depth, intrinsics, missing, gravity, camera_height)
+    with _workspace() as ws:
+        r = _process(depth, intrinsics, missing, gravity, camera_height, ws=ws, new=_fresh,
+                     keep_normals=True)
+    z, xr, yr = r["z"], r["xr"], r["yr"]
+    height = r["h"]
+    height -= r["y_min"]
+    height /= 100.0
     return Geocentric(
-        points=np.stack([r["px"], r["py"], r["z"]], axis=-1) / 100.0,
-        normals=np.stack(r["normals"], axis=-1),
+        points=np.stack([xr[None, :] * z, yr[:, None] * z, z], axis=-1) / 100.0,
+        normals=np.moveaxis(r["normals"], 0, -1),
         gravity=-r["down"],
-        height=r["h"] / 100.0,
+        height=height,
         angle=r["angle"],
-        disparity=r["disparity"],
-        valid=r["has_depth"],
+        disparity=DISPARITY_CONSTANT / np.maximum(z, MIN_DEPTH_CM),
+        valid=z > 0,
         floor_offset=-r["y_min"] / 100.0,
         estimated_gravity=r["estimated"],
     )
@@ -828,17 +571,14 @@ def encode_hha(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
         Channels in the authors' order (R, G, B) = (disparity, height in cm, angle + 38 degrees).
     """
     holes = _check_holes(holes)
-    import cv2
+    from ._hha_kernels import hha_bytes
 
     with _workspace() as ws:
-        r = _process(depth, intrinsics, missing, gravity, camera_height, _ws=ws)
-        angle = r["angle"]
-        angle += ANGLE_OFFSET  # the workspace's array, free to overwrite
-        out = cv2.merge([_to_uint8(r["disparity"], True), _to_uint8(r["h"], True), _to_uint8(angle, True)])
-    if holes == "zero":
-        has_depth = r["has_depth"]
-        if not has_depth.all():
-            out[~has_depth] = 0
+        r = _process(depth, intrinsics, missing, gravity, camera_height, ws=ws)
+        z = r["z"]
+        out = np.empty(z.shape + (3,), np.uint8)
+        hha_bytes(z, r["h"], r["y_min"], r["angle"], ANGLE_OFFSET, DISPARITY_CONSTANT, MIN_DEPTH_CM,
+                  holes == "zero" and not r["all_depth"], out)
     return out
 
 

@@ -76,8 +76,11 @@ def test_zero_based_convention_is_the_documented_one_pixel_shift(oracle):
 
 def test_general_path_equals_separable_path(oracle):
     depth, _ = oracle
-    fast = hha._process(depth, NYU_MATLAB, None, None, None)
-    slow = hha._process(depth, NYU_MATLAB, None, None, None, _force_general=True)
+    def run(general):
+        return hha._process(depth, NYU_MATLAB, None, None, None, ws=hha._Workspace(), new=hha._fresh,
+                            keep_normals=True, force_general=general)
+
+    fast, slow = run(False), run(True)
     np.testing.assert_allclose(fast["down"], slow["down"], atol=1e-10)
     for a, b in zip(fast["normals"], slow["normals"], strict=True):
         np.testing.assert_allclose(a, b, atol=1e-5)

@@ -1,0 +1,255 @@
+"""Compiled per-pixel kernels of :mod:`synthrgbd.hha` (numba, ``nopython``, no fast-math).
+
+Each kernel is one pass over the frame that fuses what would otherwise be a dozen whole-frame numpy
+operations, so that a pixel's temporaries stay in registers. They do the same IEEE operations in the
+same order as the numpy expressions written beside them (no fast-math, so no reassociation or fused
+multiply-adds): the encoder stays exact to the authors' MATLAB output. ``nogil`` lets threads encode
+frames in parallel; ``cache`` keeps the machine code in ``__pycache__`` between processes.
+
+Arrays are C-contiguous float64 unless said otherwise; ``xr = (u - cx) / fx`` (W,) and
+``yr = (v - cy) / fy`` (H,) are the ray slopes of the columns and rows.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_HALF_DOWN = 0.49999999999999994  # the largest double below 0.5: see hha._to_uint8
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _u8(x):
+    """MATLAB uint8 of one value: round half away from zero, saturate (NaN -> 0)."""
+    t = x + _HALF_DOWN
+    if t > 255.0:
+        return np.uint8(255)
+    if not t >= 0.0:
+        return np.uint8(0)
+    return np.uint8(t)  # truncation = floor for t >= 0
+
+
+@_jit
+def depth_terms(depth, xr, yr, missing, use_missing, general, z, terms):
+    """Centimetre depth and the per-pixel terms of the plane fits, in one pass.
+
+    ``z`` (H, W) receives ``100 * depth`` (0 where the depth is not a finite positive number).
+    ``terms`` is (3, H, W) for a hole-free frame (``general`` False: x/Z, y/Z, 1/Z with x = xr,
+    y = yr) or (9, H, W) otherwise: ``x2, xy, x, y2, y, 1, x/Z, y/Z, 1/Z``, each times the valid
+    weight (0 at holes and masked pixels, which so drop out of every box sum). ``missing`` (H, W)
+    bool is read only when ``use_missing``. Returns (pixels with depth, pixels valid).
+    """
+    H, W = depth.shape
+    n_depth = 0
+    n_valid = 0
+    for i in range(H):
+        y = yr[i]
+        for j in range(W):
+            v = depth[i, j] * 100.0
+            has = v > 0.0 and v < np.inf
+            if not has:
+                v = 0.0
+            z[i, j] = v
+            ok = has and not (use_missing and missing[i, j])
+            n_depth += has
+            n_valid += ok
+            x = xr[j]
+            inv = 1.0 / v if ok else 0.0
+            if general:
+                w = 1.0 if ok else 0.0
+                wx = x * w
+                wy = y * w
+                terms[0, i, j] = wx * x
+                terms[1, i, j] = wx * y
+                terms[2, i, j] = wx
+                terms[3, i, j] = wy * y
+                terms[4, i, j] = wy
+                terms[5, i, j] = w
+                terms[6, i, j] = x * inv
+                terms[7, i, j] = y * inv
+                terms[8, i, j] = inv
+            else:
+                terms[0, i, j] = x * inv
+                terms[1, i, j] = y * inv
+                terms[2, i, j] = inv
+    return n_depth, n_valid
+
+
+@_jit
+def _raw_normal(sums, general, i, j, su0, su1, su2, sv0, sv1, sv2, vu, vv):
+    """The unnormalised plane normal adj(AtA) Atb of one pixel (see hha._solve / _solve_separable)."""
+    if general:
+        a1 = sums[0, i, j]
+        a2 = sums[1, i, j]
+        a3 = sums[2, i, j]
+        a4 = sums[3, i, j]
+        a5 = sums[4, i, j]
+        a6 = sums[5, i, j]
+        b1 = sums[6, i, j]
+        b2 = sums[7, i, j]
+        b3 = sums[8, i, j]
+        A = a4 * a6 - a5 * a5
+        D = a3 * a5 - a2 * a6
+        G = a2 * a5 - a3 * a4
+        E = a1 * a6 - a3 * a3
+        Hh = a2 * a3 - a1 * a5
+        K = a1 * a4 - a2 * a2
+        x = A * b1 + D * b2 + G * b3
+        y = D * b1 + E * b2 + Hh * b3
+        z = G * b1 + Hh * b2 + K * b3
+        # a6 counts the window's valid pixels exactly; with fewer than two MATLAB gets 0 / 0 (cv2's
+        # running sums may leave a 1e-17 residue instead of the exact 0).
+        if a6 < 1.5:
+            x = np.nan
+        return x, y, z
+    b1 = sums[0, i, j]
+    b2 = sums[1, i, j]
+    b3 = sums[2, i, j]
+    # Hole-free: AtA factors into row and column sums (hha._separable_planes).
+    x = (su0[j] * b1 - su1[j] * b3) * (su0[j] * vv[i])
+    y = (sv0[i] * b2 - sv1[i] * b3) * (sv0[i] * vu[j])
+    k = (su0[j] * su2[j]) * (sv0[i] * sv2[i]) - (su1[j] * su1[j]) * (sv1[i] * sv1[i])
+    z = k * b3 - ((su0[j] * su1[j]) * vv[i]) * b1 - ((sv0[i] * sv1[i]) * vu[j]) * b2
+    return x, y, z
+
+
+@_jit
+def unit_normals(sums, general, su0, su1, su2, sv0, sv1, sv2, vu, vv, out):
+    """Unoriented unit normals of every pixel, NaN ones left out, packed into ``out`` (3, H*W).
+
+    Returns the number written (the gravity estimate needs only n n^T and |n.y|, not the sign).
+    """
+    H = sums.shape[1]
+    W = sums.shape[2]
+    n = 0
+    for i in range(H):
+        for j in range(W):
+            x, y, z = _raw_normal(sums, general, i, j, su0, su1, su2, sv0, sv1, sv2, vu, vv)
+            inv = 1.0 / math.sqrt(x * x + y * y + z * z)
+            nx = x * inv
+            if nx != nx:  # NaN: no plane
+                continue
+            out[0, n] = nx
+            out[1, n] = y * inv
+            out[2, n] = z * inv
+            n += 1
+    return n
+
+
+@_jit
+def oriented_angles(sums, general, su0, su1, su2, sv0, sv1, sv2, vu, vv, z, xr, yr, down,
+                    write_normals, normals, cosine):
+    """Unit normals oriented as MATLAB does and the cosine of their angle with ``down``.
+
+    Orientation: Nz > 0 first, then N.P >= 0 (P = (xr Z, yr Z, Z)); a zero or NaN sign counts as +1.
+    ``cosine`` (H, W) receives clip(N.down, -1, 1), -1 for a NaN normal (MATLAB's max(-1, NaN) is -1,
+    so that normal ends at 180 degrees); the caller takes the arccos with numpy, which vectorises it.
+    ``normals`` (3, H, W) is written only when ``write_normals``.
+    """
+    H = sums.shape[1]
+    W = sums.shape[2]
+    d0 = down[0]
+    d1 = down[1]
+    d2 = down[2]
+    for i in range(H):
+        for j in range(W):
+            x, y, nz = _raw_normal(sums, general, i, j, su0, su1, su2, sv0, sv1, sv2, vu, vv)
+            inv = 1.0 / math.sqrt(x * x + y * y + nz * nz)
+            zz = z[i, j]
+            # Flipping to Nz > 0 and then to N.P >= 0 multiplies by sign(N.P) alone, except where
+            # N.P is exactly 0: there only the first flip acts.
+            dot = x * (xr[j] * zz) + y * (yr[i] * zz) + nz * zz
+            if dot < 0.0 or (dot == 0.0 and nz < 0.0):
+                inv = -inv
+            a = x * inv
+            b = y * inv
+            c = nz * inv
+            if write_normals:
+                normals[0, i, j] = a
+                normals[1, i, j] = b
+                normals[2, i, j] = c
+            cos_a = a * d0 + b * d1 + c * d2
+            if not cos_a >= -1.0:
+                cos_a = -1.0
+            elif cos_a > 1.0:
+                cos_a = 1.0
+            cosine[i, j] = cos_a
+
+
+@_jit
+def gravity_pass(nn, n, y, cos_t, sin_t, spans, weights, near):
+    """One full pass of getYDir.m over the packed normals ``nn[:, :n]`` for the direction ``y``.
+
+    ``weights[k]`` = +1 if |n.y| < sin t (perpendicular set), -1 if |n.y| > cos t (parallel), else 0;
+    returns (the six distinct entries of A = sum_k weights[k] n n^T, the number of near normals),
+    their indices written to ``near``: those with |n.y| inside one of the open ``spans`` (K, 2).
+    """
+    a = np.zeros(6)
+    m = 0
+    n_spans = spans.shape[0]
+    for k in range(n):
+        x0 = nn[0, k]
+        x1 = nn[1, k]
+        x2 = nn[2, k]
+        s = abs(y[0] * x0 + y[1] * x1 + y[2] * x2)
+        w = 0.0
+        if s < sin_t:
+            w = 1.0
+        elif s > cos_t:
+            w = -1.0
+        weights[k] = w
+        if w != 0.0:
+            a[0] += w * x0 * x0
+            a[1] += w * x0 * x1
+            a[2] += w * x0 * x2
+            a[3] += w * x1 * x1
+            a[4] += w * x1 * x2
+            a[5] += w * x2 * x2
+        for q in range(n_spans):
+            if spans[q, 0] < s < spans[q, 1]:
+                near[m] = k
+                m += 1
+                break
+    return a, m
+
+
+@_jit
+def heights(z, xr, yr, col, h):
+    """h = -(col . P) = (xr (-c0) + (yr (-c1) - c2)) Z for every pixel, into ``h``; returns min(h)."""
+    H, W = z.shape
+    c0 = -col[0]
+    c1 = -col[1]
+    c2 = col[2]
+    lo = np.inf
+    for i in range(H):
+        ry = yr[i] * c1 - c2
+        for j in range(W):
+            v = (xr[j] * c0 + ry) * z[i, j]
+            h[i, j] = v
+            if v < lo:
+                lo = v
+    return lo
+
+
+@_jit
+def hha_bytes(z, h, y_min, angle, angle_offset, disparity_constant, min_depth, zero_holes, out):
+    """The three uint8 channels into ``out`` (H, W, 3): 31000 / max(Z, 100), h - y_min, angle + 38.
+
+    With ``zero_holes`` a pixel without depth (Z = 0) becomes (0, 0, 0).
+    """
+    H, W = z.shape
+    for i in range(H):
+        for j in range(W):
+            zz = z[i, j]
+            if zero_holes and zz == 0.0:
+                out[i, j, 0] = 0
+                out[i, j, 1] = 0
+                out[i, j, 2] = 0
+                continue
+            out[i, j, 0] = _u8(disparity_constant / max(zz, min_depth))
+            out[i, j, 1] = _u8(h[i, j] - y_min)
+            out[i, j, 2] = _u8(angle[i, j] + angle_offset)
