@@ -8,10 +8,49 @@ frame), so it is exact to float32 rounding, independent of Embree's intersection
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ..camera import Camera, Intrinsics
 from ..scene.model import Scene
 from .base import Frame, GeometryCache
+
+_F32 = np.float32
+_TOL, _ONE = _F32(1e-3), _F32(1.0)
+
+
+@njit(cache=True, nogil=True)
+def _shade(face, tfar, n_cam, offset, rx, ry, face_instance, class_lut, depth, inst, class_id, normals):
+    """Per pixel, from the hit face: exact depth, instance, class and camera-facing normal.
+
+    The depth solves the face's plane along the pixel's ray, ``n . (x, y, 1) z = n . (v0 - eye)``,
+    in float32; a grazing hit, where that solve is ill-conditioned (it disagrees with Embree's
+    distance by more than 1e-3 relative), keeps Embree's distance. ``face`` < 0 is a miss: depth 0,
+    instance 0, normal 0. One pass, so that no per-pixel temporary reaches memory.
+    """
+    for p in range(face.shape[0]):
+        f = face[p]
+        if f < 0:
+            depth[p] = 0.0
+            inst[p] = 0
+            class_id[p] = class_lut[0]
+            normals[p, 0] = 0.0
+            normals[p, 1] = 0.0
+            normals[p, 2] = 0.0
+            continue
+        nx, ny, nz = n_cam[f, 0], n_cam[f, 1], n_cam[f, 2]
+        denom = nx * rx[p] + ny * ry[p] + nz  # n . (x, y, 1): the pixel's ray in the camera frame
+        t_exact = offset[f] / denom
+        t_e = tfar[p]
+        ok = abs(t_exact - t_e) < _TOL * max(t_e, _ONE)
+        depth[p] = t_exact if ok else t_e
+        # face normals are unit length; flip those facing away from the camera (n . ray > 0)
+        sign = _F32(-1.0) if denom > 0 else _ONE
+        normals[p, 0] = nx * sign
+        normals[p, 1] = ny * sign
+        normals[p, 2] = nz * sign
+        k = face_instance[f]
+        inst[p] = k
+        class_id[p] = class_lut[k]
 
 
 class _Prepared:
@@ -76,32 +115,20 @@ class RaycastRenderer:
         origins[:] = t
         res = prep.scene.run(origins, dirs, output=1)
         face = res["primID"]
-        hit = face >= 0
-        face[~hit] = prep.n_faces  # the sentinel row
         # per face, for this camera: the normal in the camera frame and the plane offset n.(v0 - eye)
         # float32 from here: relative error ~1e-7 (under a micrometre at 8 m), half the memory traffic
-        n_cam = (prep.normals @ R).astype(np.float32)
+        n_cam = np.ascontiguousarray((prep.normals @ R).astype(np.float32))
         offset = (prep.plane_d - prep.normals @ t).astype(np.float32)
-        nx, ny, nz = (np.take(n_cam[:, k], face) for k in range(3))
-        denom = nx * rx
-        denom += ny * ry
-        denom += nz  # n . (x, y, 1): the pixel's ray in the camera frame
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_exact = np.take(offset, face) / denom
-        t_f32 = res["tfar"]
-        # grazing hits make the plane solve ill-conditioned: keep Embree's distance there
-        ok = np.abs(t_exact - t_f32) < 1e-3 * np.maximum(t_f32, 1.0)
-        depth = np.where(hit & ok, t_exact, np.where(hit, t_f32, np.float32(0)))
-        # face normals are unit length; flip those facing away from the camera (n . ray > 0)
-        sign = np.where(denom > 0, np.float32(-1), np.float32(1))
+        depth = np.empty(H * W, np.float32)
+        inst = np.empty(H * W, np.int32)
+        class_id = np.empty(H * W, np.int32)
         normals = np.empty((H * W, 3), np.float32)
-        for k, nk in enumerate((nx, ny, nz)):
-            np.multiply(nk, sign, out=normals[:, k], casting="same_kind")
-        inst = np.take(prep.face_instance, face).reshape(H, W)
+        _shade(face, res["tfar"], n_cam, offset, rx, ry, prep.face_instance, prep.class_lut,
+               depth, inst, class_id, normals)
         return Frame(
             depth=depth.reshape(H, W),
-            instance=inst,
-            class_id=prep.class_lut[inst].astype(np.int32),
+            instance=inst.reshape(H, W),
+            class_id=class_id.reshape(H, W),
             normals=normals.reshape(H, W, 3),
             instances=list(prep.geometry.instances),
             camera=camera,
