@@ -56,9 +56,10 @@ class GenerateConfig:
         Render the cuboidified scene (every object replaced by its oriented box; the paper's setup).
     size : (width, height) or None
         Image size; the intrinsics (the scene's first camera, else NYUD2's) are rescaled to it.
-    hha_gravity : "pose" or "estimate"
-        HHA with the gravity and camera height known from the pose, or estimated from depth as the
-        authors do for real frames.
+    hha_gravity : "pose", "estimate" or "floor"
+        HHA with the gravity and camera height known from the pose, estimated from depth as the
+        authors do for real frames (``estimate``), or that estimate refined by a floor-plane fit
+        (``floor``; :func:`synthrgbd.hha.encode_hha`'s ``estimator``).
     """
 
     ratio: int = 2
@@ -75,8 +76,10 @@ class GenerateConfig:
     def __post_init__(self) -> None:
         if int(self.ratio) != self.ratio or self.ratio < 1:
             raise InputError(f"ratio: expected a positive integer, got {self.ratio!r}")
-        if self.hha_gravity not in ("pose", "estimate"):
-            raise InputError(f"hha_gravity: expected 'pose' or 'estimate', got {self.hha_gravity!r}")
+        if self.hha_gravity not in ("pose", "estimate", "floor"):
+            raise InputError(
+                f"hha_gravity: expected 'pose', 'estimate' or 'floor', got {self.hha_gravity!r}"
+            )
         if self.size is not None:
             w, h = self.size
             if int(w) != w or int(h) != h or w < 16 or h < 16:
@@ -224,8 +227,9 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             hha = encode_hha(
                 noisy, K, missing, gravity=cam.gravity_in_camera(), camera_height=float(cam.pose[2, 3])
             )
-        else:
-            hha = encode_hha(noisy, K, missing)
+        else:  # what a real frame without a pose gets: the authors' estimate, or its floor-plane fit
+            hha = encode_hha(noisy, K, missing,
+                             estimator="floor" if config.hha_gravity == "floor" else "gupta2014")
         files = {
             "depth.png": encode_png(depth_to_mm(frame.depth)),
             "sensor_depth.png": encode_png(depth_to_mm(noisy)),

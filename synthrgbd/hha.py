@@ -32,6 +32,7 @@ import numpy as np
 
 from .camera import Intrinsics
 from .errors import InputError
+from .floorfit import FloorPlane, fit_floor
 
 __all__ = [
     "tune_malloc",
@@ -46,6 +47,7 @@ __all__ = [
     "ANGLE_OFFSET",
     "DEFAULT_FLOOR_DROP_CM",
     "FLOOR_DROP_THRESHOLD_CM",
+    "ESTIMATORS",
 ]
 
 # The constants of saveHHA.m / processDepthImage.m.
@@ -59,6 +61,7 @@ _ANGLE_WINDOW_RADIUS = 3  # 7x7 normals for the angle channel
 _GRAVITY_WINDOW_RADIUS = 10  # 21x21 normals for the gravity estimate
 _GRAVITY_STAGES = ((45.0, 5), (15.0, 5))  # (threshold in degrees, iterations)
 _HOLE_MODES = ("zero", "matlab")
+ESTIMATORS = ("gupta2014", "floor")  # see encode_hha's ``estimator``
 
 
 def matlab_intrinsics(fx: float, fy: float, cx: float, cy: float, width: int = 640,
@@ -107,6 +110,8 @@ class Geocentric:
     valid : (H, W) bool, True where the depth held a measurement.
     floor_offset : float, the camera height above the floor in metres that was used.
     estimated_gravity : bool, whether ``gravity`` was estimated.
+    floor : the fitted floor plane (:class:`synthrgbd.floorfit.FloorPlane`) when
+        ``estimator="floor"`` found one and it was used, else None.
     """
 
     points: np.ndarray
@@ -118,6 +123,7 @@ class Geocentric:
     valid: np.ndarray
     floor_offset: float
     estimated_gravity: bool
+    floor: FloorPlane | None = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -363,7 +369,8 @@ _NO_NORMALS = np.empty((3, 1, 1))  # the kernel's normals argument when they are
 
 
 def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, ws: _Workspace,
-             new=None, keep_normals: bool = False, force_general: bool = False) -> dict:
+             new=None, keep_normals: bool = False, force_general: bool = False,
+             estimator: str = "gupta2014") -> dict:
     """processDepthImage.m in centimetres: the arrays the encoder and :func:`geocentric` use.
 
     Scratch arrays come from the workspace ``ws``; the returned ones from ``new`` (``ws`` itself
@@ -373,6 +380,7 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
     from . import _hha_kernels as kern
 
     new = ws if new is None else new
+    estimator = _check_estimator(estimator)
     d = _check_depth(depth, intrinsics)
     mask = _check_mask(missing, d.shape)
     up = _check_gravity(gravity)
@@ -405,19 +413,41 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
         down = _gravity_iterations(packed, n, ws)
     else:
         down = -up
-    normals = new("normals", (3,) + shape) if keep_normals else _NO_NORMALS
+    fit_wanted = estimator == "floor" and (up is None or cam_h is None)
+    keep = keep_normals or fit_wanted
+    normals = new("normals", (3,) + shape) if keep else _NO_NORMALS
     angle = new("angle", shape)
-    kern.oriented_angles(_box(terms, _ANGLE_WINDOW_RADIUS, sums), general,
-                         *factors(_ANGLE_WINDOW_RADIUS), z, xr, yr,
-                         np.ascontiguousarray(down, dtype=np.float64), keep_normals, normals, angle)
+    sums7 = _box(terms, _ANGLE_WINDOW_RADIUS, sums)
+
+    def angles(direction):
+        kern.oriented_angles(sums7, general, *factors(_ANGLE_WINDOW_RADIUS), z, xr, yr,
+                             np.ascontiguousarray(direction, dtype=np.float64), keep, normals, angle)
+
+    angles(down)
+    floor = None
+    if fit_wanted:
+        # The floor plane through the points (see synthrgbd.floorfit), seeded with the estimate;
+        # masked pixels (filled depth) stay out of it as they stay out of the normal fits.
+        valid = z > 0
+        if use_mask:
+            valid &= ~mask
+        points = np.stack([xr[None, :] * z, yr[:, None] * z, z], axis=-1)
+        points /= 100.0
+        floor = fit_floor(points, valid, -down, np.moveaxis(normals, 0, -1))
+        if floor is not None:
+            if up is None:
+                down = -floor.up
+                angles(down)
+            if cam_h is None:
+                cam_h = floor.camera_height
     np.arccos(angle, out=angle)  # numpy's vectorised arccos: 10x the kernel's scalar libm call here
     angle *= 180.0 / np.pi
 
     # h = -(R' P)_y = -(R e_y).P with P = Z (xr, yr, 1): only R's second column is needed.
     # getRMatrix.m's R takes e_y to the estimate except within 0.1 degrees of e_y (then R = I) or
-    # past 90 degrees (it uses |cos|); the estimate keeps those quirks to match MATLAB, a given
-    # gravity is used exactly.
-    col = _rotation_to(down)[:, 1] if up is None else down
+    # past 90 degrees (it uses |cos|); the estimate keeps those quirks to match MATLAB, a given or
+    # floor-fitted gravity is used exactly.
+    col = _rotation_to(down)[:, 1] if up is None and floor is None else down
     h = new("h", shape)
     lowest = kern.heights(z, xr, yr, np.ascontiguousarray(col, dtype=np.float64), h)
     if cam_h is None:
@@ -429,7 +459,7 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
         y_min = -100.0 * cam_h
     return {
         "xr": xr, "yr": yr, "z": z, "normals": normals, "down": down, "h": h, "angle": angle,
-        "all_depth": n_depth == d.size, "y_min": y_min, "estimated": up is None,
+        "all_depth": n_depth == d.size, "y_min": y_min, "estimated": up is None, "floor": floor,
     }
 
 
@@ -447,6 +477,12 @@ def _to_uint8(x: np.ndarray, overwrite: bool = False) -> np.ndarray:
     t = np.add(x, _HALF_DOWN, out=x if overwrite else None)
     np.clip(t, 0.0, 255.0, out=t)
     return t.astype(np.uint8)  # truncation = floor for t >= 0
+
+
+def _check_estimator(estimator: str) -> str:
+    if estimator not in ESTIMATORS:
+        raise InputError(f"estimator: expected one of {list(ESTIMATORS)}, got {estimator!r}")
+    return estimator
 
 
 def _check_holes(holes: str) -> str:
@@ -497,7 +533,8 @@ def tune_malloc(trim_threshold: int = 256 << 20, mmap_threshold: int = 32 << 20)
 
 
 def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | None = None, *,
-               gravity: np.ndarray | None = None, camera_height: float | None = None) -> Geocentric:
+               gravity: np.ndarray | None = None, camera_height: float | None = None,
+               estimator: str = "gupta2014") -> Geocentric:
     """Points, normals, gravity, height and angle of a depth map, as the HHA encoder computes them.
 
     Parameters
@@ -515,6 +552,13 @@ def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
     camera_height : float, optional
         The camera's height above the floor in metres; when absent the floor is the lowest point of
         the frame, or 1.3 m below the camera when that point is less than 0.9 m below it.
+    estimator : {"gupta2014", "floor"}
+        How what is not given is estimated. ``"gupta2014"``: the authors' getYDir and lowest-point
+        rule (what reproduces their HHA). ``"floor"``: those first, then a least-squares plane
+        through the floor pixels (:func:`synthrgbd.floorfit.fit_floor`, seeded with the estimate)
+        gives the up direction and the camera height; where no floor is found (fewer than about 2000
+        floor pixels at 640x480) the authors' estimates stay. See ``docs/hha.md`` for the accuracy
+        of each.
 
     Returns
     -------
@@ -523,7 +567,7 @@ def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
     """
     with _workspace() as ws:
         r = _process(depth, intrinsics, missing, gravity, camera_height, ws=ws, new=_fresh,
-                     keep_normals=True)
+                     keep_normals=True, estimator=estimator)
     z, xr, yr = r["z"], r["xr"], r["yr"]
     height = r["h"]
     height -= r["y_min"]
@@ -538,12 +582,13 @@ def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
         valid=z > 0,
         floor_offset=-r["y_min"] / 100.0,
         estimated_gravity=r["estimated"],
+        floor=r["floor"],
     )
 
 
 def encode_hha(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | None = None, *,
                gravity: np.ndarray | None = None, camera_height: float | None = None,
-               holes: str = "zero") -> np.ndarray:
+               estimator: str = "gupta2014", holes: str = "zero") -> np.ndarray:
     """HHA image of a depth map: R = disparity, G = height above the floor, B = angle with gravity.
 
     Parameters
@@ -560,6 +605,9 @@ def encode_hha(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
         World up in the camera frame; estimated as the authors do when absent.
     camera_height : float, optional
         Camera height above the floor in metres; estimated as the authors do when absent.
+    estimator : {"gupta2014", "floor"}
+        ``"gupta2014"`` (the authors' estimates, default) or ``"floor"`` (refined by a floor-plane
+        fit where a floor is visible); see :func:`geocentric`.
     holes : {"zero", "matlab"}
         What pixels without depth become: ``"zero"`` writes (0, 0, 0); ``"matlab"`` writes what the
         MATLAB code would for a zero depth (disparity 255, the height of the camera, the angle of the
@@ -574,7 +622,7 @@ def encode_hha(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
     from ._hha_kernels import hha_bytes
 
     with _workspace() as ws:
-        r = _process(depth, intrinsics, missing, gravity, camera_height, ws=ws)
+        r = _process(depth, intrinsics, missing, gravity, camera_height, ws=ws, estimator=estimator)
         z = r["z"]
         out = np.empty(z.shape + (3,), np.uint8)
         hha_bytes(z, r["h"], r["y_min"], r["angle"], ANGLE_OFFSET, DISPARITY_CONSTANT, MIN_DEPTH_CM,

@@ -375,17 +375,26 @@ def test_every_real_frame_encodes_without_nan_or_warnings():
     need(SHARED / "real_depth")
     frames = real_frames()
     assert len(frames) >= 13
+    moved = []
     for name, depth, K in frames:
         holes = ~(depth > 0)
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             g = geocentric(depth, K)
             out = encode_hha(depth, K)
+            fit = geocentric(depth, K, estimator="floor")
+            out_fit = encode_hha(depth, K, estimator="floor")
         for field in ("height", "angle", "disparity", "gravity"):
             assert np.isfinite(getattr(g, field)).all(), (name, field)
+            assert np.isfinite(getattr(fit, field)).all(), (name, field)
         assert out.dtype == np.uint8 and (out[holes] == 0).all(), name
+        assert out_fit.dtype == np.uint8 and (out_fit[holes] == 0).all(), name
         # upright handheld / tripod frames: gravity points mostly along -y of the camera
         assert g.gravity[1] < -0.7, (name, g.gravity)
+        # where a floor is found, the fit moves gravity by a few degrees at most
+        if fit.floor is not None:
+            moved.append(float(np.degrees(np.arccos(np.clip(fit.gravity @ g.gravity, -1, 1)))))
+            assert moved[-1] < 5.0, (name, moved[-1])
         if name != "0.png":
             assert 0.05 < holes.mean() < 0.30, (name, holes.mean())
 
@@ -412,8 +421,9 @@ ANGLES = ((-15.0, 15.0), (-5.0, -15.0), (-15.0, -10.0))  # (pitch, roll) in degr
 
 
 def check_view(scene, position, yaw, pitch, roll):
-    """Render one view; return (gravity error in degrees, floor |h| with the estimate) after checking
-    the exact case (true gravity and camera height), or None when the floor is hardly visible."""
+    """Render one view; after checking the exact case (true gravity and camera height), return
+    {estimator: (gravity error in degrees, floor |h| in metres)} for both estimators, or None when
+    the floor is hardly visible."""
     from synthrgbd.renderers import make_renderer
 
     cam = Camera(Intrinsics(), pose_from_angles(position, yaw, pitch, roll))
@@ -426,51 +436,133 @@ def check_view(scene, position, yaw, pitch, roll):
     assert np.abs(known.height[floor]).max() < 1e-4  # exact up to the float32 render
     assert not known.estimated_gravity and known.floor_offset == pytest.approx(height)
     assert (encode_hha(frame.depth, cam.intrinsics, gravity=up, camera_height=height)[floor][:, 1] == 0).all()
-    est = geocentric(frame.depth, cam.intrinsics)
-    assert est.estimated_gravity
-    err = float(np.degrees(np.arccos(np.clip(est.gravity @ up, -1, 1))))
-    return err, np.abs(est.height[floor])
+    got = {}
+    for estimator in hha.ESTIMATORS:
+        est = geocentric(frame.depth, cam.intrinsics, estimator=estimator)
+        assert est.estimated_gravity
+        assert (est.floor is not None) == (estimator == "floor")
+        err = float(np.degrees(np.arccos(np.clip(est.gravity @ up, -1, 1))))
+        got[estimator] = err, np.abs(est.height[floor])
+    return got
 
 
 def test_code_room_gravity_and_floor_height():
-    # Measured: gravity off by 0.11, 0.20, 0.24 deg; floor |h| median 0.17-0.29 cm, all within 1.5 cm.
+    # Measured: the authors' estimate off by 0.11, 0.20, 0.24 deg, floor |h| median 0.17-0.29 cm, all
+    # within 1.5 cm; the floor fit within 0.001 deg and 0.1 mm.
     for pitch, roll in ANGLES:
         got = check_view(code_room(), np.array([0.5, 0.5, 1.4]), 35.0, pitch, roll)
         assert got is not None
-        err, h = got
-        assert err < 1.0, f"pitch {pitch} roll {roll}: gravity off by {err:.3f} deg"
-        assert np.median(h) < 0.01 and (h < 0.02).all()
+        for estimator, (err, h) in got.items():
+            assert err < 1.0, f"{estimator}, pitch {pitch} roll {roll}: gravity off by {err:.3f} deg"
+            assert np.median(h) < 0.01 and (h < 0.02).all(), estimator
+        err, h = got["floor"]
+        assert err < 0.01 and h.max() < 0.002
+
+
+SCENE_ANGLES = ANGLES + ((0.0, 0.0), (-10.0, 5.0))
 
 
 def test_shipped_scenes_gravity_and_floor_height():
-    """Every shipped scene, from its first two cameras' positions and headings, at each of ANGLES.
+    """Every shipped scene, from its first two cameras' positions and headings, at (pitch, roll)
+    (-15, 15), (-5, -15), (-15, -10), (0, 0), (-10, 5) degrees: the issue's oracle (gravity within
+    1 degree, floor pixels within 2 cm of height 0).
 
-    Measured on the 7 scenes of 21:36 UTC (42 views): 39 views within 0.10-0.58 deg; bathroom camera
-    0 at 1.31-2.01 deg. That is the authors' estimator, not its port: started from the true
-    gravity, its 15 deg iteration settles at the same 1.92 deg, because 72k normals of non-layout surfaces
-    fall in its "perpendicular" set. Floor median |h| with the estimate: 0.1-2.7 cm (5.4 cm for the
-    biased views); with the true gravity and camera height every floor pixel is exact.
+    Measured on the 7 scenes of 2026-12-13 (68 views with at least 2000 floor pixels):
+    - ``estimator="floor"``: every view within 0.0006 deg, every floor pixel within 0.012 mm.
+    - ``estimator="gupta2014"`` (the authors' estimator, what reproduces their HHA): 64 of 68 views
+      within 1 deg (0.03-0.49 deg); bathroom camera 0 at 1.31-2.01 deg in all four of its views. That
+      is the authors' estimator, not its port: started from the true gravity, its 15 deg iteration
+      settles at the same 1.92 deg, because 72k normals of non-layout surfaces fall in its
+      "perpendicular" set. Every floor pixel within 2 cm in 55 of 68 views; worst 9.5 cm (bathroom).
     """
     from synthrgbd.scene import load_scene
 
     paths = sorted(glob.glob(str(REPO / "scenes" / "*.json")))
     if not paths:
         pytest.skip(f"needs shipped scenes under {REPO / 'scenes'}")
-    errors, medians = [], []
+    views = []
     for path in paths:
         scene = load_scene(path)
         for cam in scene.cameras[:2]:
             fwd = cam.pose[:3, 2]
             yaw = float(np.degrees(np.arctan2(fwd[1], fwd[0])))
-            for pitch, roll in ANGLES:
+            for pitch, roll in SCENE_ANGLES:
                 got = check_view(scene, cam.position, yaw, pitch, roll)
                 if got is not None:
-                    errors.append((got[0], Path(path).stem, pitch, roll))
-                    medians.append(float(np.median(got[1])))
-    assert len(errors) >= 10
-    errs = np.array([e[0] for e in errors])
-    worst = max(errors)
+                    views.append((Path(path).stem, pitch, roll, got))
+    assert len(views) >= 60
+    # The floor fit meets the oracle in every view, with a wide margin.
+    for name, pitch, roll, got in views:
+        err, h = got["floor"]
+        assert err < 1.0 and h.max() < 0.02, (name, pitch, roll, err, h.max())
+        assert err < 0.01 and h.max() < 0.002, (name, pitch, roll, err, h.max())
+    # The authors' estimator: as measured above, biased in one room.
+    errs = np.array([got["gupta2014"][0] for *_, got in views])
+    worst = max((got["gupta2014"][0], name, pitch, roll) for name, pitch, roll, got in views)
     assert (errs < 1.0).mean() >= 0.9, f"{(errs < 1.0).mean():.2f} of views within 1 deg; worst {worst}"
     assert worst[0] < 2.5, worst
-    good = errs < 1.0
-    assert np.median(np.array(medians)[good]) < 0.01
+    biased = {name for name, *_, got in views if got["gupta2014"][0] >= 1.0}
+    assert biased <= {"bathroom"}, biased
+    medians = np.array([np.median(got["gupta2014"][1]) for *_, got in views])
+    assert np.median(medians[errs < 1.0]) < 0.01
+
+
+def test_floor_estimator_on_simulated_kinect_depth():
+    """The gupta2014 Kinect model's depth (quantised, noisy, with holes) of four shipped-scene views.
+
+    Measured (28 views of the 7 scenes, 2 cameras, (pitch, roll) = (-15, 15), (-10, -5)): gravity
+    off by 0.006-0.30 deg (median 0.04) with the floor fit and 0.07-2.10 deg (median 0.32) with the
+    authors' estimator; floor |h| median 0.3-0.7 cm with the floor fit (95th percentile 0.9-2.5 cm)
+    against 2.5-9.2 cm with the authors' lowest-point rule, which takes a noisy point below the
+    floor for the floor.
+    """
+    from synthrgbd.renderers import make_renderer
+    from synthrgbd.scene import load_scene
+    from synthrgbd.sensor import get_model
+
+    sensor = get_model("gupta2014")
+    renderer = make_renderer("raycast")
+    for name, k in (("bathroom", 0), ("kitchen", 0), ("office_25", 1), ("bedroom", 1)):
+        path = REPO / "scenes" / f"{name}.json"
+        if not path.exists():
+            pytest.skip(f"needs {path}")
+        scene = load_scene(path)
+        cam0 = scene.cameras[k]
+        fwd = cam0.pose[:3, 2]
+        yaw = float(np.degrees(np.arctan2(fwd[1], fwd[0])))
+        cam = Camera(cam0.intrinsics, pose_from_angles(cam0.position, yaw, -10.0, -5.0))
+        frame = renderer.render(scene, cam)
+        noisy = sensor.apply(frame.depth, rng=np.random.default_rng(k), camera=cam.intrinsics,
+                             normals=frame.normals)
+        missing = ~(noisy > 0)
+        floor = (frame.class_id == FLOOR) & ~missing
+        up = cam.gravity_in_camera()
+        fit = geocentric(noisy, cam.intrinsics, missing, estimator="floor")
+        authors = geocentric(noisy, cam.intrinsics, missing)
+        assert fit.floor is not None and np.isfinite(fit.height).all() and np.isfinite(fit.angle).all()
+        err = np.degrees(np.arccos(np.clip(fit.gravity @ up, -1, 1)))
+        assert err < 0.5, (name, err)
+        h_fit, h_authors = np.abs(fit.height[floor]), np.abs(authors.height[floor])
+        assert np.median(h_fit) < 0.01 and np.percentile(h_fit, 95) < 0.03, (name, np.median(h_fit))
+        assert np.median(h_fit) < np.median(h_authors), name
+        assert fit.floor_offset == pytest.approx(fit.floor.camera_height)
+
+
+def test_floor_estimator_keeps_the_oracle_and_falls_back_without_floor(oracle):
+    depth, ref = oracle
+    # The default stays the authors' estimator: the oracle is unchanged.
+    assert (encode_hha(depth, NYU_MATLAB, estimator="gupta2014") == ref).all()
+    # A frame of wall only: no floor to fit, the authors' estimates are kept.
+    wall = np.full((120, 160), 2.5)
+    K = Intrinsics().scaled(160, 120)
+    a, b = geocentric(wall, K), geocentric(wall, K, estimator="floor")
+    assert b.floor is None
+    np.testing.assert_array_equal(a.gravity, b.gravity)
+    np.testing.assert_array_equal(encode_hha(wall, K), encode_hha(wall, K, estimator="floor"))
+    # A given gravity is kept exactly; the fit then gives the camera height only.
+    given = geocentric(depth, NYU_MATLAB).gravity
+    g = geocentric(depth, NYU_MATLAB, gravity=given, estimator="floor")
+    np.testing.assert_array_equal(g.gravity, given / np.linalg.norm(given))
+    assert g.floor is not None and g.floor_offset == pytest.approx(g.floor.camera_height)
+    with pytest.raises(InputError, match="estimator"):
+        encode_hha(depth, NYU_MATLAB, estimator="ransac")

@@ -65,6 +65,19 @@ def test_single_file_with_raw_matches_the_library(tmp_path):
     np.testing.assert_array_equal(read_rgb(out), encode_hha(depth, NYU_MATLAB, raw == 0))
 
 
+def test_floor_estimator_option(tmp_path):
+    src = need(ORACLE_DEPTH)
+    out = tmp_path / "floor.png"
+    assert main(["hha", str(src), "--out", str(out), "--depth-scale", "10000", "--camera", "nyu-matlab",
+                 "--estimator", "floor"]) == 0
+    depth = cv2.imread(str(src), cv2.IMREAD_UNCHANGED) / 10000.0
+    from synthrgbd.hha import NYU_MATLAB
+
+    got = read_rgb(out)
+    np.testing.assert_array_equal(got, encode_hha(depth, NYU_MATLAB, estimator="floor"))
+    assert (got != read_rgb(need(ORACLE_HHA))).any()  # the fit moved gravity (by 1.2 deg here)
+
+
 def test_camera_crop_gravity_and_disparity_options(tmp_path):
     depth = small_depth(1)
     src = tmp_path / "d.png"

@@ -46,9 +46,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--hha-gravity",
-        choices=("pose", "estimate"),
+        choices=("pose", "estimate", "floor"),
         default=None,
-        help="HHA with gravity/camera height from the pose (default) or estimated from depth",
+        help="HHA with gravity/camera height from the pose (default), estimated from depth as the "
+        "authors do (estimate), or that estimate refined by a floor-plane fit (floor)",
     )
     p.add_argument("--workers", type=int, default=1, help="parallel workers")
     p.add_argument(

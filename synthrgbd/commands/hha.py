@@ -47,6 +47,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="known world-up direction in the OpenCV camera frame (default: estimated)")
     p.add_argument("--camera-height", type=float, default=None,
                    help="known camera height above the floor in metres (default: estimated)")
+    p.add_argument("--estimator", choices=("gupta2014", "floor"), default="gupta2014",
+                   help="how gravity and camera height are estimated when not given: the authors' "
+                        "getYDir and lowest-point rule (gupta2014, reproduces their HHA), or those refined "
+                        "by a least-squares floor-plane fit where a floor is visible (floor)")
     p.add_argument("--holes", choices=("zero", "matlab"), default="zero",
                    help="pixels without depth: 0 in all channels, or what the MATLAB code gives a zero depth")
     p.add_argument("--disparity", action="store_true",
@@ -157,7 +161,8 @@ def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
             img = encode_disparity(depth, K, missing, holes=options["holes"])
         else:
             img = encode_hha(depth, K, missing, gravity=options["gravity"],
-                             camera_height=options["camera_height"], holes=options["holes"])
+                             camera_height=options["camera_height"], estimator=options["estimator"],
+                             holes=options["holes"])
     except InputError as exc:
         raise InputError(f"{src}: {exc}") from None
     atomic_write_bytes(dst, encode_png(img))
@@ -209,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
         "depth_scale": float(args.depth_scale), "camera": _camera_spec(args), "holes": args.holes,
         "disparity": bool(args.disparity),
         "gravity": None if args.gravity is None else _check_gravity(_floats(args.gravity, 3, "--gravity")),
-        "camera_height": _check_height(args.camera_height),
+        "camera_height": _check_height(args.camera_height), "estimator": args.estimator,
     }
     single = (len(args.inputs) == 1 and Path(args.inputs[0]).is_file() and not Path(args.out).is_dir()
               and Path(args.out).suffix.lower() == ".png")
