@@ -1,6 +1,8 @@
-"""The embedded default backend: one ray through each pixel centre, traced with Embree (embreex).
+"""The embedded default backend: one ray through each pixel centre, traced with Embree.
 
-Deterministic and free of system libraries. Embree reports which triangle each ray hits; the
+Deterministic and free of system libraries: Embree 4 comes inside the embreex wheel, and the rays
+go to it in coherent packets of 4x4 pixels (``rtcIntersect16``, see :mod:`.embree_packets`) with
+watertight (robust) traversal. Embree reports which triangle each ray hits; the
 depth is then recomputed from that triangle's plane (n . (x, y, 1) z = n . (v0 - eye) in the camera
 frame), so it is exact to float32 rounding, independent of Embree's intersection arithmetic.
 """
@@ -57,15 +59,16 @@ class _Prepared:
     """Embree scene plus per-face tables, each with a sentinel row (index F) for missed rays."""
 
     def __init__(self, geometry) -> None:
-        from embreex import rtcore_scene
-        from embreex.mesh_construction import TriangleMesh
+        from .embree_packets import RTC_SCENE_FLAG_ROBUST, PacketScene
 
         self.geometry = geometry
         tris = geometry.triangles
         F = len(tris)
-        self.scene = rtcore_scene.EmbreeScene()
-        if F:
-            TriangleMesh(self.scene, tris.astype(np.float32))
+        # ROBUST: watertight traversal, so that no ray slips between two triangles sharing an edge
+        # (without it a pixel on such an edge here and there saw the surface behind); ~25% slower.
+        # One build thread: a BVH built the same way every time (ties between coplanar triangles are
+        # resolved by traversal order), and for 10^3-10^4 triangles threads would not pay off.
+        self.scene = PacketScene(tris, flags=RTC_SCENE_FLAG_ROBUST, config="threads=1")
         v0 = tris[:, 0]
         n = np.cross(tris[:, 1] - v0, tris[:, 2] - v0)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
@@ -88,18 +91,16 @@ class RaycastRenderer:
     def _camera_rays(self, K: Intrinsics):
         if self._rays_key != K:
             rays = K.rays().reshape(-1, 3)  # z = 1: the hit distance along a ray is its z-depth
-            self._rays = rays.astype(np.float32)
             self._rx, self._ry = (np.ascontiguousarray(rays[:, k], dtype=np.float32) for k in (0, 1))
-            self._origins = np.empty(rays.shape, dtype=np.float32)
             self._rays_key = K
-        return self._rays, self._rx, self._ry
+        return self._rx, self._ry
 
     def render(self, scene: Scene, camera: Camera) -> Frame:
         prep: _Prepared = self._cache.get(scene, _Prepared)
         K = camera.intrinsics
         H, W = K.shape
         R, t = camera.pose[:3, :3], camera.pose[:3, 3]
-        rays_cam, rx, ry = self._camera_rays(K)
+        rx, ry = self._camera_rays(K)
         if prep.n_faces == 0:
             return Frame(
                 np.zeros((H, W), np.float32),
@@ -110,11 +111,7 @@ class RaycastRenderer:
                 camera,
                 self.name,
             )
-        dirs = rays_cam @ R.T.astype(np.float32)
-        origins = self._origins
-        origins[:] = t
-        res = prep.scene.run(origins, dirs, output=1)
-        face = res["primID"]
+        face, tfar = prep.scene.trace(R, t, rx, ry, W, H)  # 4x4-pixel packets of coherent rays
         # per face, for this camera: the normal in the camera frame and the plane offset n.(v0 - eye)
         # float32 from here: relative error ~1e-7 (under a micrometre at 8 m), half the memory traffic
         n_cam = np.ascontiguousarray((prep.normals @ R).astype(np.float32))
@@ -123,7 +120,7 @@ class RaycastRenderer:
         inst = np.empty(H * W, np.int32)
         class_id = np.empty(H * W, np.int32)
         normals = np.empty((H * W, 3), np.float32)
-        _shade(face, res["tfar"], n_cam, offset, rx, ry, prep.face_instance, prep.class_lut,
+        _shade(face, tfar, n_cam, offset, rx, ry, prep.face_instance, prep.class_lut,
                depth, inst, class_id, normals)
         return Frame(
             depth=depth.reshape(H, W),
