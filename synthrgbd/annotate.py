@@ -128,3 +128,39 @@ def encode_rle(mask: np.ndarray) -> dict:
 def coco_categories() -> list[dict]:
     """The 19 COCO categories, ids 1..19 in :data:`~synthrgbd.classes.DETECTION_CLASSES` order."""
     return [{"id": i + 1, "name": c, "supercategory": "furniture"} for i, c in enumerate(DETECTION_CLASSES)]
+
+
+SET_FORMAT = "synthrgbd.set/1"  # manifest.json's "format" of a set folder (docs/architecture.md)
+
+
+def write_set_index(out, *, kind: str, description: str, images: list, annotations: list,
+                    manifest: dict, info: dict | None = None) -> None:
+    """Write a set folder's ``annotations.json`` and ``manifest.json``, each atomically.
+
+    Parameters
+    ----------
+    out : path
+        The set folder.
+    kind : {"synthetic", "real"}
+        The manifest's ``kind``.
+    description : str
+        The COCO ``info.description``; ``info`` adds further fields to it.
+    images, annotations : list of dict
+        The COCO images and annotations; the categories are always :func:`coco_categories`.
+    manifest : dict
+        The manifest's other fields (``config``, ``frames``...), after ``format`` and ``kind``.
+    """
+    from pathlib import Path
+
+    from . import __version__
+    from .imageio import write_json
+
+    out = Path(out)
+    coco = {
+        "info": {"description": description, "version": __version__, **(info or {})},
+        "images": images,
+        "annotations": annotations,
+        "categories": coco_categories(),
+    }
+    write_json(out / "annotations.json", coco)
+    write_json(out / "manifest.json", {"format": SET_FORMAT, "kind": kind, **manifest})

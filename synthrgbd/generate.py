@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .annotate import annotate, coco_categories, encode_rle, scaled_min_area
+from .annotate import SET_FORMAT, annotate, encode_rle, scaled_min_area, write_set_index
 from .camera import Intrinsics
 from .errors import InputError
 from .imageio import depth_to_mm, encode_png, write_json
@@ -34,7 +34,6 @@ from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .viewpoints import ViewpointConfig, ViewpointSampler
 
-SET_FORMAT = "synthrgbd.set/1"
 EXECUTORS = ("local", "ray")
 
 
@@ -572,18 +571,13 @@ def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> No
                     "files": meta["hashes"],
                 }
             )
-    coco = {
-        "info": {"description": "synthrgbd augmentation set", "version": __version__},
-        "images": images,
-        "annotations": annotations,
-        "categories": coco_categories(),
-    }
-    write_json(out / "annotations.json", coco)
-    write_json(
-        out / "manifest.json",
-        {
-            "format": SET_FORMAT,
-            "kind": "synthetic",
+    write_set_index(
+        out,
+        kind="synthetic",
+        description="synthrgbd augmentation set",
+        images=images,
+        annotations=annotations,
+        manifest={
             "config": config.to_dict(),
             "seed": config.seed,
             "versions": _versions(),

@@ -21,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..annotate import SET_FORMAT
 from ..errors import InputError
 
-FORMAT = "synthrgbd.set/1"
+FORMAT = SET_FORMAT
 SPLITS = ("train", "val", "test")
 IMAGE_FILES = {
     "depth": "depth.png",

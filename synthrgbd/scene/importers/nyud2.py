@@ -29,12 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ... import __version__
-from ...annotate import annotate_instances, coco_categories
+from ...annotate import annotate_instances, write_set_index
 from ...camera import Intrinsics
 from ...classes import CEILING, DETECTION_CLASSES, FLOOR, WALL
 from ...errors import InputError
-from ...imageio import depth_to_mm, encode_png, write_json
+from ...imageio import depth_to_mm, encode_png
 from ..geometry import InstanceInfo
 from ._common import (
     ImportReport,
@@ -50,7 +49,6 @@ from ._common import (
     safe_id,
 )
 
-SET_FORMAT = "synthrgbd.set/1"
 SPLITS = ("train", "test", "all")
 
 # Gupta et al.'s ECCV 2014 crop of the 640x480 frames (nyu-hooks cropIt.m: I(46:470, 41:600)).
@@ -462,22 +460,14 @@ def import_nyud2(
             )
             for a in anns:
                 report.count("annotations per category", DETECTION_CLASSES[a["category_id"] - 1])
-    coco = {
-        "info": {
-            "description": "NYUD2 labeled set imported by synthrgbd",
-            "version": __version__,
-            "source": str(source),
-        },
-        "images": images,
-        "annotations": annotations,
-        "categories": coco_categories(),
-    }
-    write_json(out / "annotations.json", coco)
-    write_json(
-        out / "manifest.json",
-        {
-            "format": SET_FORMAT,
-            "kind": "real",
+    write_set_index(
+        out,
+        kind="real",
+        description="NYUD2 labeled set imported by synthrgbd",
+        info={"source": str(source)},
+        images=images,
+        annotations=annotations,
+        manifest={
             "config": {
                 "source": "nyud2",
                 "mat": str(source),
