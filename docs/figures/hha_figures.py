@@ -1,9 +1,11 @@
-"""Make docs/figures/hha_channels.png: the depth and the three HHA channels of the oracle frame.
+"""Make the HHA figures of docs/hha.md, beside this script (atomic writes):
+
+* hha_channels.png: the depth and the three HHA channels of the oracle frame (reads ../shared/data,
+  the NYUD2 frame the authors' MATLAB HHA was published for);
+* hha_estimators.png: floor heights on a rendered bathroom view, with the authors' gravity and floor
+  estimate and with estimator="floor", against the truth.
 
     .venv/bin/python docs/figures/hha_figures.py
-
-Reads ../shared/data (the NYUD2 frame the authors' MATLAB HHA was published for); writes the PNG
-beside this script, atomically.
 """
 
 from __future__ import annotations
@@ -63,12 +65,55 @@ def main() -> int:
     fig.suptitle(f"NYUD2 labeled frame (the oracle): up = ({g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f}) in the camera "
                  f"frame, floor {geo.floor_offset:.2f} m below the camera{same}", fontsize=10)
     fig.tight_layout()
-    out = HERE / "hha_channels.png"
+    _save(fig, HERE / "hha_channels.png")
+    estimator_figure()
+    return 0
+
+
+def _save(fig, out: Path) -> None:
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}.png")
     fig.savefig(tmp, dpi=80)
     os.replace(tmp, out)
     print(f"wrote {out}")
-    return 0
+
+
+def estimator_figure() -> None:
+    """Bathroom camera 0 at pitch -15, roll 15: where the authors' estimator is 1.9 degrees off."""
+    from synthrgbd.camera import Camera, pose_from_angles
+    from synthrgbd.classes import FLOOR
+    from synthrgbd.hha import encode_hha, geocentric
+    from synthrgbd.renderers import make_renderer
+    from synthrgbd.scene import load_scene
+
+    scene = load_scene(REPO / "scenes" / "bathroom.json")
+    cam0 = scene.cameras[0]
+    fwd = cam0.pose[:3, 2]
+    yaw = float(np.degrees(np.arctan2(fwd[1], fwd[0])))
+    cam = Camera(cam0.intrinsics, pose_from_angles(cam0.position, yaw, -15.0, 15.0))
+    frame = make_renderer("raycast").render(scene, cam)
+    floor = frame.class_id == FLOOR
+    up = cam.gravity_in_camera()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for ax, est in zip(axes[:2], ("gupta2014", "floor"), strict=True):
+        g = geocentric(frame.depth, cam.intrinsics, estimator=est)
+        err = np.degrees(np.arccos(np.clip(g.gravity @ up, -1, 1)))
+        h = np.where(floor, g.height * 100.0, np.nan)
+        cmap = plt.get_cmap("coolwarm").copy()
+        cmap.set_bad("0.35")  # not floor
+        shown = ax.imshow(np.ma.masked_invalid(h), cmap=cmap, vmin=-10, vmax=10)
+        ax.set_title(f'estimator="{est}": gravity off by {err:.3f} deg\nfloor height (cm), max |h| '
+                     f"{np.nanmax(np.abs(h)):.2f} cm", fontsize=10)
+        ax.set_axis_off()
+        fig.colorbar(shown, ax=ax, fraction=0.035, pad=0.02)
+    g = encode_hha(frame.depth, cam.intrinsics, estimator="floor")[..., 1]
+    shown = axes[2].imshow(g, cmap="gray", vmin=0, vmax=255)
+    axes[2].set_title('G channel with estimator="floor" (cm above the floor)', fontsize=10)
+    axes[2].set_axis_off()
+    fig.colorbar(shown, ax=axes[2], fraction=0.035, pad=0.02)
+    fig.suptitle("scenes/bathroom.json, camera 0's position and heading at pitch -15, roll 15 (raycast "
+                 "render); first two panels: floor pixels, the rest dark grey", fontsize=10)
+    fig.tight_layout()
+    _save(fig, HERE / "hha_estimators.png")
 
 
 if __name__ == "__main__":
