@@ -56,8 +56,12 @@ def encode_png(image: np.ndarray) -> bytes:
         raise ValueError(f"PNG images must be uint8 or uint16, got {img.dtype}")
     if img.ndim == 3 and img.shape[2] == 3:
         img = img[..., ::-1]
-    # level 1: about half the time of level 3 for ~10-20% larger files (bench/bench_generate.py)
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    # Level 1: about half the time of level 3 for ~10-20% larger files (bench/bench_generate.py).
+    # Paeth alone: libpng's adaptive filter choice tries every filter per row and picked Paeth on
+    # our depth, HHA and id maps anyway; fixing it halved the encode time at the same file sizes
+    # (640x480 depth 9.5 -> 4.9 ms, HHA 12.3 -> 6.9 ms, measured here).
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1,
+                                         cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH])
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
