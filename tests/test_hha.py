@@ -507,20 +507,24 @@ def test_shipped_scenes_gravity_and_floor_height():
     assert np.median(medians[errs < 1.0]) < 0.01
 
 
-def test_floor_estimator_on_simulated_kinect_depth():
-    """The gupta2014 Kinect model's depth (quantised, noisy, with holes) of four shipped-scene views.
+@pytest.mark.parametrize("model", ["gupta2014", "kinect_v1"])
+def test_floor_estimator_on_simulated_kinect_depth(model):
+    """Simulated Kinect depth of four shipped-scene views: ``gupta2014`` (quantised, low-resolution
+    noise, no dropout) and ``kinect_v1`` (that plus shadows, grazing and edge dropout: holes).
 
-    Measured (28 views of the 7 scenes, 2 cameras, (pitch, roll) = (-15, 15), (-10, -5)): gravity
-    off by 0.006-0.30 deg (median 0.04) with the floor fit and 0.07-2.10 deg (median 0.32) with the
-    authors' estimator; floor |h| median 0.3-0.7 cm with the floor fit (95th percentile 0.9-2.5 cm)
-    against 2.5-9.2 cm with the authors' lowest-point rule, which takes a noisy point below the
-    floor for the floor.
+    Measured (28 views: the 7 scenes, 2 cameras, (pitch, roll) = (-15, 15), (-10, -5)):
+    - gupta2014: gravity off by 0.006-0.30 deg (median 0.04) with the floor fit, 0.07-2.10 deg
+      (median 0.32) with the authors' estimator; floor |h| median 0.3-0.7 cm per view with the fit
+      (95th percentile 0.9-2.5 cm), 2.5-9.2 cm with the authors' lowest-point rule, which takes a
+      noisy point below the floor for the floor.
+    - kinect_v1: 0.008-0.38 deg (median 0.05) against 0.04-2.18 deg (median 0.34); floor |h| median
+      0.3-0.8 cm against 2.8-8.2 cm.
     """
     from synthrgbd.renderers import make_renderer
     from synthrgbd.scene import load_scene
     from synthrgbd.sensor import get_model
 
-    sensor = get_model("gupta2014")
+    sensor = get_model(model)
     renderer = make_renderer("raycast")
     for name, k in (("bathroom", 0), ("kitchen", 0), ("office_25", 1), ("bedroom", 1)):
         path = REPO / "scenes" / f"{name}.json"
@@ -535,6 +539,8 @@ def test_floor_estimator_on_simulated_kinect_depth():
         noisy = sensor.apply(frame.depth, rng=np.random.default_rng(k), camera=cam.intrinsics,
                              normals=frame.normals)
         missing = ~(noisy > 0)
+        if model == "kinect_v1":
+            assert missing.mean() > 0.01  # the case with holes
         floor = (frame.class_id == FLOOR) & ~missing
         up = cam.gravity_in_camera()
         fit = geocentric(noisy, cam.intrinsics, missing, estimator="floor")
