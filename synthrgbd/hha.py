@@ -393,7 +393,9 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
     use_mask = mask is not None
     mask_arg = np.ascontiguousarray(mask) if use_mask else np.zeros((1, 1), bool)
     z = new("z", shape)  # centimetres, as the MATLAB code wants; 0 at holes
-    general = force_general
+    # Holes or masked pixels need the 2-D sums of AtA (the general path); a quick look picks the
+    # layout up front (NaN fails d > 0) and the kernel's count catches the rest (inf).
+    general = force_general or (use_mask and bool(mask.any())) or not bool((d > 0).all())
     terms = ws("terms", ((9,) if general else (3,)) + shape)
     n_depth, n_valid = kern.depth_terms(d, xr, yr, mask_arg, use_mask, general, z, terms)
     if n_valid < d.size and not general:  # holes: AtA needs the 2-D sums too
