@@ -500,12 +500,13 @@ def _check_holes(holes: str) -> str:
 def tune_malloc(trim_threshold: int = 256 << 20, mmap_threshold: int = 32 << 20) -> bool:
     """Make glibc keep freed memory for reuse instead of returning it to the OS, process-wide.
 
-    An HHA frame needs a few dozen full-frame float64 temporaries (2.4-15 MB each at 640x480).
+    An HHA frame needs several full-frame float64 arrays (2.4-22 MB each at 640x480).
     :func:`encode_hha` keeps them in a reused workspace (:class:`_Workspace`), so it no longer pays
     for fresh memory on every frame, but :func:`geocentric` returns fresh arrays, and the rest of a
     program allocates too. With glibc's default, adaptive thresholds much freed memory goes back to
     the OS and is faulted in again on the next frame (before the workspace, measured here: 5000-9000
-    page faults per hole-free frame and 21000 per frame with a missing mask, 20-35% of the time). This raises
+    page faults per hole-free frame and 21000 per frame with a missing mask, 20-35% of the time; with
+    the workspace and the compiled kernels the gain is a few percent, see docs/hha.md). This raises
     ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` (``mallopt``), as the ``MALLOC_MMAP_THRESHOLD_`` /
     ``MALLOC_TRIM_THRESHOLD_`` environment variables would; the cost is that the process keeps its
     peak heap (about 0.2 GB for 640x480 frames). It is not done on import because it affects the
