@@ -228,6 +228,19 @@ def test_forest_beats_box_and_prior_baselines(rooms, forest):
     assert evaluate_detections(rooms.coco, box_dets, image_ids=ids).mean_ap == pytest.approx(1.0)
 
 
+def test_sensor_depth_features(rooms):
+    """depth_kind="sensor_depth": the depth features come from the set's sensor depth (in this
+    fixture the render quantised to 5 mm) instead of the clean render; the forest still beats the
+    filled box by more than 0.1 mean IoU."""
+    model = fit_mask_forest(rooms.split("train"), MaskConfig(depth_kind="sensor_depth", n_estimators=10))
+    ious, boxes = [], []
+    for f in rooms.split("test"):
+        gt = f.masks()
+        ious += list(_mean_iou(model.predict(f, f.boxes, f.labels), gt))
+        boxes += list(_mean_iou(_filled_boxes(f.boxes, f.height, f.width), gt))
+    assert np.mean(ious) > np.mean(boxes) + 0.1, (np.mean(ious), np.mean(boxes))
+
+
 def test_prior_is_the_mean_training_mask(rooms, forest):
     cfg = forest.config
     assert sorted(forest.priors) == forest.categories
