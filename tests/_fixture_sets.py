@@ -9,14 +9,14 @@ from :func:`synthrgbd.hha.encode_hha` when that module imports, from a simple st
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from synthrgbd.annotate import write_set_index
 from synthrgbd.camera import Camera, Intrinsics, look_at
-from synthrgbd.classes import DETECTION_CLASSES, coco_category_id
+from synthrgbd.classes import coco_category_id
 from synthrgbd.renderers import make_renderer
 from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, yaw_matrix
 
@@ -196,20 +196,12 @@ def write_fixture_set(
             }
             (fdir / "frame.json").write_text(json.dumps(meta))
             manifest_frames.append({"frame": name, "split": split})
-    coco = {
-        "info": {"description": "synthrgbd test fixture"},
-        "images": images,
-        "annotations": anns,
-        "categories": [{"id": k + 1, "name": n} for k, n in enumerate(DETECTION_CLASSES)],
-    }
-    (root / "annotations.json").write_text(json.dumps(coco))
-    manifest = {
-        "format": "synthrgbd.set/1",
-        "kind": kind,
-        "config": {"seed": seed, "size": list(size)},
-        "frames": manifest_frames,
-    }
-    tmp = root / ".manifest.json.tmp"
-    tmp.write_text(json.dumps(manifest))
-    os.replace(tmp, root / "manifest.json")
+    write_set_index(
+        root,
+        kind=kind,
+        description="synthrgbd test fixture",
+        images=images,
+        annotations=anns,
+        manifest={"config": {"seed": seed, "size": list(size)}, "frames": manifest_frames},
+    )
     return root
