@@ -331,6 +331,12 @@ def test_rgb_feature_when_the_set_has_it(tmp_path):
     assert m.predict(frames[0], frames[0].boxes, frames[0].labels).any()
 
 
+def _predict(model, root, detections, out, *extra) -> int:
+    """``synthrgbd masks predict`` through the CLI entry point; returns its exit code."""
+    return main(["masks", "predict", "--model", str(model), "--set", str(root), "--detections",
+                 str(detections), "--out", str(out), *extra])
+
+
 def test_cli_train_predict_evaluate(rooms, tmp_path, capsys):
     test = rooms.split("test")
     dets = [
@@ -340,66 +346,19 @@ def test_cli_train_predict_evaluate(rooms, tmp_path, capsys):
     ]
     (tmp_path / "dets.json").write_text(json.dumps(dets))
     model = tmp_path / "m.pkl"
-    assert (
-        main(
-            [
-                "masks",
-                "train",
-                "--set",
-                str(rooms.root),
-                "--out",
-                str(model),
-                "--grid",
-                "20",
-                "--trees",
-                "8",
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
+    argv = ["masks", "train", "--set", str(rooms.root), "--out", str(model), "--grid", "20", "--trees", "8",
+            "--no-progress"]
+    assert main(argv) == 0
     assert "trained on 80 instances" in capsys.readouterr().out
     segm = tmp_path / "segm.json"
-    assert (
-        main(
-            [
-                "masks",
-                "predict",
-                "--model",
-                str(model),
-                "--set",
-                str(rooms.root),
-                "--detections",
-                str(tmp_path / "dets.json"),
-                "--out",
-                str(segm),
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
+    assert _predict(model, rooms.root, tmp_path / "dets.json", segm, "--no-progress") == 0
     out = json.loads(segm.read_text())
     assert len(out) == len(dets) and all(d["segmentation"]["size"] == [120, 160] for d in out)
     assert [d["bbox"] for d in out] == [d["bbox"] for d in dets]
     ev_dir = tmp_path / "ev"
-    assert (
-        main(
-            [
-                "evaluate",
-                "--gt",
-                str(rooms.root / "annotations.json"),
-                "--detections",
-                str(segm),
-                "--split",
-                "test",
-                "--iou-type",
-                "segm",
-                "--out",
-                str(ev_dir),
-            ]
-        )
-        == 0
-    )
+    argv = ["evaluate", "--gt", str(rooms.root / "annotations.json"), "--detections", str(segm),
+            "--split", "test", "--iou-type", "segm", "--out", str(ev_dir)]
+    assert main(argv) == 0
     res = json.loads((ev_dir / "ap.json").read_text())
     ref = evaluate_detections(rooms.coco, out, image_ids=[f.image_id for f in test], iou_type="segm")
     assert res["iou_type"] == "segm" and res["mean_ap"] == pytest.approx(ref.mean_ap)
@@ -409,62 +368,14 @@ def test_cli_train_predict_evaluate(rooms, tmp_path, capsys):
     # bad inputs: exit 2, the message names the file and the field
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps([{"image_id": test[0].image_id, "category_id": 1, "score": 1.0}]))
-    assert (
-        main(
-            [
-                "masks",
-                "predict",
-                "--model",
-                str(model),
-                "--set",
-                str(rooms.root),
-                "--detections",
-                str(bad),
-                "--out",
-                str(tmp_path / "x.json"),
-            ]
-        )
-        == 2
-    )
+    assert _predict(model, rooms.root, bad, tmp_path / "x.json") == 2
     err = capsys.readouterr().err
     assert "bad.json" in err and "'bbox'" in err
     train_id = rooms.split("train")[0].image_id
     bad.write_text(json.dumps([{"image_id": train_id, "category_id": 1, "bbox": [0, 0, 5, 5], "score": 1.0}]))
-    assert (
-        main(
-            [
-                "masks",
-                "predict",
-                "--model",
-                str(model),
-                "--set",
-                str(rooms.root),
-                "--detections",
-                str(bad),
-                "--out",
-                str(tmp_path / "x.json"),
-            ]
-        )
-        == 2
-    )
+    assert _predict(model, rooms.root, bad, tmp_path / "x.json") == 2
     assert "'image_id'" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "masks",
-                "predict",
-                "--model",
-                str(bad),
-                "--set",
-                str(rooms.root),
-                "--detections",
-                str(bad),
-                "--out",
-                str(tmp_path / "x.json"),
-            ]
-        )
-        == 2
-    )
+    assert _predict(bad, rooms.root, bad, tmp_path / "x.json") == 2
     assert "not a mask model" in capsys.readouterr().err
     assert main(["masks", "train", "--set", str(rooms.root), "--out", str(model), "--grid", "1"]) == 2
     assert "field 'grid'" in capsys.readouterr().err
