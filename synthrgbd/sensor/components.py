@@ -191,8 +191,25 @@ class Quantize(Component):
 
 
 # -------------------------------------------------------------------------------------------- noise
+class DisparityField(Component):
+    """A component that adds a random field to the disparity: ``field(shape, rng)`` in disparity
+    pixels, with standard deviation ``sigma_px``, at ``focal_baseline``. Used alone it converts
+    depth -> disparity + field -> depth; :class:`Quantize` draws the same fields in its one pass."""
+
+    sigma_px: float
+    focal_baseline: float
+
+    def field(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        if self.sigma_px == 0:
+            return z
+        return _depth(_disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng), self.focal_baseline)
+
+
 @dataclass(frozen=True)
-class LowResDisparityNoise(Component):
+class LowResDisparityNoise(DisparityField):
     """Gupta et al. 2014: white Gaussian noise drawn on a grid ``factor`` times the frame size,
     upsampled bilinearly and added to the disparity (px). ``sigma_px`` is the standard deviation of
     the low-resolution samples; bilinear interpolation lowers the per-pixel standard deviation to about
@@ -217,15 +234,9 @@ class LowResDisparityNoise(Component):
             return low
         return cv2.resize(low, (W, H), interpolation=cv2.INTER_LINEAR)
 
-    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        if self.sigma_px == 0:
-            return z
-        d = _disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng)
-        return _depth(d, self.focal_baseline)
-
 
 @dataclass(frozen=True)
-class DisparityNoise(Component):
+class DisparityNoise(DisparityField):
     """Per-pixel white Gaussian noise on the disparity (px); Handa et al. 2014 use 1/6 of a 1/8-px
     step (``sigma_px = 1/48``)."""
 
@@ -241,14 +252,9 @@ class DisparityNoise(Component):
         """The white noise field (H, W) in disparity pixels."""
         return rng.standard_normal(shape, dtype=np.float32) * np.float32(self.sigma_px)
 
-    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        if self.sigma_px == 0:
-            return z
-        return _depth(_disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng), self.focal_baseline)
-
 
 @dataclass(frozen=True)
-class CorrelatedNoise(Component):
+class CorrelatedNoise(DisparityField):
     """Low-frequency noise: a Gaussian random field with correlation length ``length_px`` (the
     standard deviation of its Gaussian kernel, in pixels) and per-pixel standard deviation
     ``sigma_px``, added to the disparity (px). Computed on a grid ``length_px / 2`` times coarser and
@@ -281,12 +287,6 @@ class CorrelatedNoise(Component):
         # align the coarse grid's cells with blocks of `step` pixels
         up = cv2.resize(smooth, (int(round(w * step)), int(round(h * step))), interpolation=cv2.INTER_LINEAR)
         return np.ascontiguousarray(up[:H, :W])
-
-    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        if self.sigma_px == 0:
-            return z
-        d = _disparity(z, self.focal_baseline) + self.field(z.shape, ctx.rng)
-        return _depth(d, self.focal_baseline)
 
 
 @dataclass(frozen=True)
