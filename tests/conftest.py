@@ -14,12 +14,16 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
 
 
+def need(path: Path, what: str = "") -> Path:
+    """``path`` if it exists, else skip the test naming it (and ``what`` it is)."""
+    if not Path(path).exists():
+        pytest.skip(f"needs {path}{f' ({what})' if what else ''}")
+    return path
+
+
 def shared_path(*parts: str) -> Path:
     """A path under ../shared/data, or skip the test naming it."""
-    path = SHARED_DATA.joinpath(*parts)
-    if not path.exists():
-        pytest.skip(f"needs {path} (the project's shared real data)")
-    return path
+    return need(SHARED_DATA.joinpath(*parts), "the project's shared real data")
 
 
 @pytest.fixture

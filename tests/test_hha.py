@@ -21,18 +21,13 @@ from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
 from synthrgbd.classes import FLOOR
 from synthrgbd.errors import InputError
 from synthrgbd.hha import NYU_MATLAB, encode_disparity, encode_hha, geocentric, matlab_intrinsics
+from tests.conftest import need
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 ORACLE_DEPTH = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0.png"
 ORACLE_RAW = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0_raw.png"
 ORACLE_HHA = SHARED / "reference_hha" / "matlab_hha.png"
-
-
-def need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"needs {path}")
-    return path
 
 
 def read_u16(path: Path, scale: float) -> np.ndarray:

@@ -11,20 +11,15 @@ import pytest
 
 from synthrgbd.cli import main
 from synthrgbd.scene import load_scene
+from tests.conftest import need
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 FIXTURE = SHARED / "scene_annotations" / "sunrgbd_mmdet3d_fixture"
 META = SHARED / "nyud2_meta"
 
 
-def needs(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"needs {path}")
-    return path
-
-
 def test_sunrgbd_verb_converts_and_summarises(tmp_path, capsys):
-    src = needs(FIXTURE)
+    src = need(FIXTURE)
     assert main(["import", "sunrgbd", str(src), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "sunrgbd: converted 4, skipped 0" in out and "import_report.json" in out
@@ -33,7 +28,7 @@ def test_sunrgbd_verb_converts_and_summarises(tmp_path, capsys):
 
 def test_batch_with_bad_items_reports_them_and_exits_1(tmp_path, capsys):
     root = tmp_path / "export"
-    shutil.copytree(needs(FIXTURE), root)
+    shutil.copytree(need(FIXTURE), root)
     (root / "label" / "000004.txt").write_text("lamp 1 2 3 4 0 1 2 0.1 0.1 0.1 x 0\n")
     code = main(["import", "sunrgbd", str(root), "--out", str(tmp_path / "o"), "--labels", "label"])
     cap = capsys.readouterr()
@@ -63,7 +58,7 @@ def test_nyucad_and_nyud2_through_the_verb(tmp_path, capsys):
 
     from test_import_nyud2 import make_frames, write_labeled_mat, write_meta
 
-    needs(META / "classMapping40.mat")
+    need(META / "classMapping40.mat")
     frames, _ = make_frames()
     write_labeled_mat(tmp_path / "l.mat", frames[:2])
     splits, mapping = write_meta(tmp_path, train=(1,), test=(2,))
