@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-_HALF_DOWN = 0.49999999999999994  # the largest double below 0.5: see hha._to_uint8
+from .hha import _HALF_DOWN  # MATLAB's round for uint8: see hha._to_uint8 (hha imports us lazily)
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 

@@ -426,7 +426,7 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
                              np.ascontiguousarray(direction, dtype=np.float64), keep, normals, angle)
 
     angles(down)
-    floor = None
+    floor = points = None
     if fit_wanted:
         # The floor plane through the points (see synthrgbd.floorfit), seeded with the estimate;
         # masked pixels (filled depth) stay out of it as they stay out of the normal fits.
@@ -462,6 +462,7 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
     return {
         "xr": xr, "yr": yr, "z": z, "normals": normals, "down": down, "h": h, "angle": angle,
         "all_depth": n_depth == d.size, "y_min": y_min, "estimated": up is None, "floor": floor,
+        "points": points,  # metres, (H, W, 3), when the floor fit made them; else None
     }
 
 
@@ -575,8 +576,12 @@ def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
     height = r["h"]
     height -= r["y_min"]
     height /= 100.0
+    points = r["points"]
+    if points is None:
+        points = np.stack([xr[None, :] * z, yr[:, None] * z, z], axis=-1)
+        points /= 100.0
     return Geocentric(
-        points=np.stack([xr[None, :] * z, yr[:, None] * z, z], axis=-1) / 100.0,
+        points=points,
         normals=np.moveaxis(r["normals"], 0, -1),
         gravity=-r["down"],
         height=height,
