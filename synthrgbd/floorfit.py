@@ -39,7 +39,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, check_direction, check_mask
 
 __all__ = ["FloorPlane", "fit_floor"]
 
@@ -96,26 +96,11 @@ def _check_points(points) -> np.ndarray:
 
 
 def _check_valid(valid, shape: tuple[int, int]) -> np.ndarray:
-    m = np.asarray(valid)
-    if m.shape != shape:
-        raise InputError(
-            f"valid: expected a bool mask of shape {shape} (the points' H, W), got shape {m.shape}"
-        )
-    if m.dtype != bool:
-        if not (np.issubdtype(m.dtype, np.integer) or np.issubdtype(m.dtype, np.floating)):
-            raise InputError(f"valid: expected a bool mask, got dtype {m.dtype}")
-        m = m != 0
-    return m
+    return check_mask(valid, shape, "valid", " (the points' H, W)")
 
 
 def _check_up(up) -> np.ndarray:
-    try:
-        u = np.asarray(up, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"up: expected a finite non-zero 3-vector (camera frame), got {up!r}") from exc
-    if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) < 1e-12:
-        raise InputError(f"up: expected a finite non-zero 3-vector (camera frame), got {up!r}")
-    return u / np.linalg.norm(u)
+    return check_direction(up, "up", "camera frame", 1e-12)
 
 
 def _check_normals(normals, shape: tuple[int, ...]) -> np.ndarray | None:

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import Intrinsics
-from .errors import InputError
+from .errors import InputError, check_direction, check_mask
 from .floorfit import FloorPlane, fit_floor
 
 __all__ = [
@@ -154,25 +154,11 @@ def _check_depth(depth, intrinsics: Intrinsics | None) -> np.ndarray:
 
 
 def _check_mask(missing, shape) -> np.ndarray | None:
-    if missing is None:
-        return None
-    m = np.asarray(missing)
-    if m.shape != shape:
-        raise InputError(f"missing: expected a bool mask of shape {shape}, got shape {m.shape}")
-    if m.dtype != bool:
-        if not (np.issubdtype(m.dtype, np.integer) or np.issubdtype(m.dtype, np.floating)):
-            raise InputError(f"missing: expected a bool mask, got dtype {m.dtype}")
-        m = m != 0
-    return m
+    return None if missing is None else check_mask(missing, shape, "missing")
 
 
 def _check_gravity(gravity) -> np.ndarray | None:
-    if gravity is None:
-        return None
-    g = np.asarray(gravity, dtype=np.float64).reshape(-1)
-    if g.shape != (3,) or not np.all(np.isfinite(g)) or np.linalg.norm(g) < 1e-9:
-        raise InputError(f"gravity: expected a finite non-zero 3-vector (up, camera frame), got {gravity!r}")
-    return g / np.linalg.norm(g)
+    return None if gravity is None else check_direction(gravity, "gravity", "up, camera frame", 1e-9)
 
 
 def _check_height(camera_height) -> float | None:
