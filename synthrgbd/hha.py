@@ -10,8 +10,8 @@ HHA turns a depth map into three 8-bit channels a CNN can learn from:
   near 38, walls near 128, the ceiling near 218; a normal that cannot be estimated counts as 180.
 
 The steps follow rcnn-depth ``saveHHA.m`` / ``processDepthImage.m`` / ``computeNormalsSquareSupport.m``
-/ ``getYDir.m`` / ``getRMatrix.m`` (see ``docs/hha.md``), vectorised: box sums with ``cv2.boxFilter``
-and the 3x3 plane fits solved in closed form for every pixel at once.
+/ ``getYDir.m`` / ``getRMatrix.m`` (see ``docs/hha.md``): box sums with ``cv2.boxFilter``, the 3x3
+plane fits solved in closed form per pixel in compiled one-pass kernels (:mod:`._hha_kernels`).
 
 Pixel coordinates: the toolkit numbers pixel centres from 0 (:class:`synthrgbd.camera.Intrinsics`);
 the MATLAB code numbers them from 1. :func:`matlab_intrinsics` is the one place that converts a
