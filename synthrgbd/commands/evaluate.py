@@ -10,7 +10,9 @@ DESCRIPTION = (
     "Box AP as the VOC 2010+ devkit computes it: area under the monotone precision envelope over all "
     "points, IoU >= threshold, duplicates count as false positives, iscrowd boxes ignored. A class with "
     "no ground truth has no AP and is left out of the mean. --iou-type segm uses the mask IoU of the "
-    "detections' 'segmentation' (COCO RLE, as `synthrgbd masks predict` writes): the paper's region AP."
+    "detections' 'segmentation' (COCO RLE, as `synthrgbd masks predict` and `detect` with a mask-rcnn "
+    "write): the paper's region AP. Beside it, the COCO metrics of the same detections through "
+    "pycocotools' COCOeval (AP@[.5:.95], AP50, AP75, by object size; coco.json)."
 )
 
 
@@ -34,7 +36,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="evaluate only the images of this split (train/val/test, from the COCO images' 'split' field)",
     )
-    parser.add_argument("--out", default=None, help="folder for ap.json and ap.md (default: print only)")
+    parser.add_argument(
+        "--coco",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also compute the COCO metrics (COCOeval)",
+    )
+    parser.add_argument(
+        "--out", default=None, help="folder for ap.json, ap.md and coco.json (default: print only)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,8 +67,20 @@ def run(args: argparse.Namespace) -> int:
         args.gt, args.detections, iou_threshold=args.iou, image_ids=image_ids, iou_type=args.iou_type
     )
     print(ev.to_markdown(skip_empty=True), end="")
+    coco = None
+    if args.coco:
+        from ..training.coco_metrics import coco_markdown, coco_metrics
+
+        coco = coco_metrics(args.gt, args.detections, iou_type=args.iou_type, image_ids=image_ids)
+        print()
+        print(coco_markdown(coco), end="")
     if args.out:
+        from ..training._io import atomic_write_json
+
         out = Path(args.out)
         write_evaluation(ev, out / "ap.json", out / "ap.md")
-        print(f"wrote {out / 'ap.json'} and {out / 'ap.md'}")
+        written = [out / "ap.json", out / "ap.md"]
+        if coco is not None:
+            written.append(atomic_write_json(out / "coco.json", coco))
+        print(f"wrote {', '.join(str(p) for p in written)}")
     return 0

@@ -5,12 +5,18 @@ from __future__ import annotations
 import argparse
 
 NAME = "train"
-HELP = "finetune CNNs on HHA / disparity / RGB windows, train fc6 SVMs with hard negatives (RGB-D R-CNN)"
+HELP = (
+    "train a detector: the paper's RGB-D R-CNN (CNN finetuning on windows, fc6 SVMs) or a torchvision "
+    "Faster / Mask R-CNN"
+)
 DESCRIPTION = (
-    "Trains the paper's detector: proposals for every training image, CNN finetuning per input mode "
-    "(R-CNN windows, SGD), fc6 features, one linear SVM per class with hard-negative mining. "
-    "--synthetic DIR --ratio N adds N x |real train| synthetic images drawn deterministically by --seed. "
-    "Options given here override the config file; writes <out>/model.pt for `synthrgbd detect`."
+    "--detector rcnn (default) trains the paper's detector: proposals for every training image, CNN "
+    "finetuning per input mode (R-CNN windows, SGD), fc6 features, one linear SVM per class with "
+    "hard-negative mining. --detector faster-rcnn|mask-rcnn trains torchvision's FPN detectors "
+    "(--backbone resnet50|mobilenet_v3) end to end on whole images of the same frames; two --modes are "
+    "fused by --fusion early|late. --synthetic DIR --ratio N adds N x |real train| synthetic images "
+    "drawn deterministically by --seed. Options given here override the config file; writes "
+    "<out>/model.pt for `synthrgbd detect`."
 )
 
 
@@ -31,9 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", default=None, help="output folder (checkpoints, curves, model.pt)")
     parser.add_argument(
+        "--detector",
+        default=None,
+        choices=["rcnn", "faster-rcnn", "mask-rcnn"],
+        help="rcnn: the paper's R-CNN (default); faster-rcnn / mask-rcnn: torchvision's, FPN",
+    )
+    parser.add_argument(
         "--modes",
         default=None,
-        help="comma-separated input modes: hha, disparity, rgb (rgb,hha = the paper's two-stream model)",
+        help="input modes: hha, disparity, rgb, or two joined by , or + (rgb,hha = the paper's two streams)",
     )
     parser.add_argument(
         "--classes", default=None, help="comma-separated categories (default: all with boxes)"
@@ -44,7 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--weights",
         default=None,
-        help="alexnet weights: auto (torchvision's local ImageNet cache), a state-dict path, or none",
+        help="ImageNet weights of alexnet or the --backbone: auto (torch's local hub cache, never "
+        "downloaded), a state-dict path, or none",
     )
     parser.add_argument("--iters", type=int, default=None, help="finetuning iterations (default 40000)")
     parser.add_argument("--lr", type=float, default=None, help="base learning rate (default 0.001)")
@@ -64,13 +77,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--layer", default=None, choices=["pool5", "fc6", "fc7"], help="SVM features (default fc6)"
     )
-    parser.add_argument("--device", default=None, help="torch device for finetuning (cpu, cuda)")
-    parser.add_argument("--resume", action="store_true", help="continue finetuning from <out>/<mode>/last.pt")
+    parser.add_argument("--device", default=None, help="torch device for training (cpu, cuda)")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the last checkpoint (<out>/<mode>/last.pt; <out>/<detector>/last.pt)",
+    )
+    tv = parser.add_argument_group("faster-rcnn / mask-rcnn (see docs/training.md)")
+    tv.add_argument(
+        "--backbone",
+        default=None,
+        choices=["resnet50", "mobilenet_v3"],
+        help="resnet50 (default) or mobilenet_v3 (MobileNetV3-Large, for CPUs)",
+    )
+    tv.add_argument(
+        "--fusion",
+        default=None,
+        choices=["early", "late"],
+        help="two modes: early (6-channel first conv) or late (two backbones, FPN maps concatenated)",
+    )
+    tv.add_argument(
+        "--min-size", type=int, default=None, help="resize the short image side to this (default 480)"
+    )
+    tv.add_argument("--max-size", type=int, default=None, help="cap on the long image side (default 640)")
+    tv.add_argument(
+        "--amp",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="mixed precision (default: on with --device cuda, off on the CPU)",
+    )
+    tv.add_argument("--workers", type=int, default=None, help="data-loading worker processes (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def build_config(args: argparse.Namespace):
-    from ..training.pipeline import TrainConfig
+    from ..training.pipeline import TrainConfig, split_modes
 
     cfg = TrainConfig.load(args.config) if args.config else TrainConfig()
     for flag, attr in (
@@ -84,22 +125,49 @@ def build_config(args: argparse.Namespace):
     ):
         if getattr(args, flag) is not None:
             setattr(cfg, attr, getattr(args, flag))
+    if args.detector is not None:
+        cfg.detector = args.detector
     if args.modes:
-        cfg.modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
+        cfg.modes = split_modes(args.modes)
     if args.classes:
         cfg.classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
-    ft = cfg.finetune
-    for flag, attr in (
-        ("arch", "arch"),
-        ("weights", "weights"),
-        ("iters", "max_iter"),
-        ("lr", "lr"),
-        ("lr_step", "lr_step"),
-        ("batch_size", "batch_size"),
-        ("fg_per_batch", "fg_per_batch"),
-        ("input_size", "input_size"),
-        ("device", "device"),
-    ):
+    from ..errors import InputError
+
+    if cfg.detector == "rcnn":
+        ft = cfg.finetune
+        pairs = [
+            ("arch", "arch"),
+            ("weights", "weights"),
+            ("iters", "max_iter"),
+            ("lr", "lr"),
+            ("lr_step", "lr_step"),
+            ("batch_size", "batch_size"),
+            ("fg_per_batch", "fg_per_batch"),
+            ("input_size", "input_size"),
+            ("device", "device"),
+        ]
+        wrong = ("backbone", "fusion", "min_size", "max_size", "amp", "workers")
+    else:
+        ft = cfg.torchvision
+        pairs = [
+            ("backbone", "backbone"),
+            ("fusion", "fusion"),
+            ("weights", "weights"),
+            ("iters", "iters"),
+            ("lr", "lr"),
+            ("lr_step", "lr_step"),
+            ("batch_size", "batch_size"),
+            ("min_size", "min_size"),
+            ("max_size", "max_size"),
+            ("amp", "amp"),
+            ("workers", "workers"),
+            ("device", "device"),
+        ]
+        wrong = ("arch", "fg_per_batch", "input_size", "layer")
+    given = [f"--{w.replace('_', '-')}" for w in wrong if getattr(args, w) is not None]
+    if given:
+        raise InputError(f"{', '.join(given)}: not an option of --detector {cfg.detector}")
+    for flag, attr in pairs:
         if getattr(args, flag) is not None:
             setattr(ft, attr, getattr(args, flag))
     if args.resume:
@@ -115,7 +183,10 @@ def run(args: argparse.Namespace) -> int:
     from ..training.pipeline import train
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    from ..training.detectors import resolve_device
+
     cfg = build_config(args)
+    resolve_device(cfg.finetune.device if cfg.detector == "rcnn" else cfg.torchvision.device)
     path = train(cfg)
     print(f"wrote {path}")
     return 0

@@ -17,6 +17,7 @@ from ..datasets import RGBDSet, mix_frames
 from ..errors import InputError
 from ._io import atomic_torch_save, atomic_write_json
 from .boxes import nms, xyxy_to_xywh
+from .detectors import DETECTORS, DetectorConfig
 from .finetune import FinetuneConfig, finetune
 from .proposals import ProposalCache, ProposalConfig
 from .svm import SVMConfig, train_svms
@@ -44,28 +45,43 @@ class TrainConfig:
     nms_iou: float = 0.3
     max_per_class: int = 100
     resume: bool = False
+    detector: str = "rcnn"  # the paper's R-CNN, or a torchvision detector (DETECTORS)
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     svm: SVMConfig = field(default_factory=SVMConfig)
     proposals: ProposalConfig = field(default_factory=ProposalConfig)
+    torchvision: DetectorConfig = field(default_factory=DetectorConfig)  # faster-rcnn / mask-rcnn
 
     def validate(self) -> None:
         if not self.real:
             raise InputError("train: field 'real' (the real set folder, --real) is required")
-        bad = [m for m in self.modes if m not in INPUT_MODES]
-        if bad or not self.modes:
+        if self.detector not in ("rcnn", *DETECTORS):
             raise InputError(
-                f"field 'modes' must list input modes among {', '.join(INPUT_MODES)}, got {list(self.modes)}"
+                f"field 'detector' must be one of rcnn, {', '.join(DETECTORS)}, got {self.detector!r}"
+            )
+        bad = [m for m in self.modes if m not in INPUT_MODES]
+        if bad or not self.modes or len(set(self.modes)) != len(self.modes):
+            raise InputError(
+                f"field 'modes' must list distinct input modes among {', '.join(INPUT_MODES)} "
+                f"(rgb,hha or rgb+hha for two), got {list(self.modes)}"
             )
         for c in self.classes:
             if coco_category_id(c) is None:
                 raise InputError(
                     f"field 'classes': {c!r} is not one of the 19 categories {', '.join(DETECTION_CLASSES)}"
                 )
-        self.finetune.validate()
+        if self.detector == "rcnn":
+            self.finetune.validate()
+        else:
+            self.torchvision.validate()
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "<config>") -> TrainConfig:
-        subs = {"finetune": FinetuneConfig, "svm": SVMConfig, "proposals": ProposalConfig}
+        subs = {
+            "finetune": FinetuneConfig,
+            "svm": SVMConfig,
+            "proposals": ProposalConfig,
+            "torchvision": DetectorConfig,
+        }
         known = {f.name for f in fields(cls)}
         kwargs = {}
         for k, v in data.items():
@@ -85,8 +101,8 @@ class TrainConfig:
                         v[tk] = tuple(v[tk])
                 v = subs[k](**v)
             elif k in ("modes", "classes"):
-                # "rgb,hha" and ["rgb", "hha"] both mean two streams
-                v = tuple(x.strip() for x in v.split(",") if x.strip()) if isinstance(v, str) else tuple(v)
+                # "rgb,hha", "rgb+hha" and ["rgb", "hha"] all mean two streams
+                v = split_modes(v) if isinstance(v, str) else tuple(v)
             kwargs[k] = v
         return cls(**kwargs)
 
@@ -100,6 +116,11 @@ class TrainConfig:
         except json.JSONDecodeError as exc:
             raise InputError(f"{p}: not valid JSON ({exc})") from exc
         return cls.from_dict(data, str(p))
+
+
+def split_modes(text: str) -> tuple[str, ...]:
+    """``"rgb,hha"`` or ``"rgb+hha"`` -> ``("rgb", "hha")``."""
+    return tuple(x.strip() for x in text.replace("+", ",").split(",") if x.strip())
 
 
 @dataclass
@@ -242,22 +263,9 @@ def detect_frames(model: RCNNModel, frames, cache: ProposalCache, progress: bool
     return dets
 
 
-def train(cfg: TrainConfig) -> Path:
-    """Run the whole training; returns the path of ``<out>/model.pt``.
-
-    Writes under ``cfg.out``: ``config.json``, ``train_frames.json`` (the frames used, real and
-    synthetic), ``proposals/`` (cache), ``<mode>/`` (checkpoints, ``curve.csv``, ``curve.png``),
-    ``svm.json`` (per-class statistics) and ``model.pt``.
-    """
-    import torch
-    from tqdm import tqdm
-
-    from .features import Stream, frame_features, norm_scale
-
-    cfg.validate()
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "config.json", asdict(cfg))
+def training_frames(cfg: TrainConfig, out: Path) -> tuple[list, int]:
+    """The real train frames + ``ratio`` x as many synthetic ones (seeded draw, :func:`mix_frames`),
+    listed in ``<out>/train_frames.json``; returns ``(frames, n_real)``. Every detector trains on these."""
     real = RGBDSet(cfg.real, cfg.split_file)
     synth = RGBDSet(cfg.synthetic) if cfg.synthetic else None
     frames = mix_frames(real, synth, cfg.ratio, cfg.seed)
@@ -273,7 +281,11 @@ def train(cfg: TrainConfig) -> Path:
         },
     )
     log.info("training on %d real + %d synthetic frames", n_real, len(frames) - n_real)
+    return frames, n_real
 
+
+def training_categories(cfg: TrainConfig, frames) -> list[int]:
+    """COCO ids of the trained classes: ``cfg.classes``, or every category with a non-crowd box."""
     if cfg.classes:
         cats = [coco_category_id(c) for c in cfg.classes]
     else:
@@ -282,6 +294,34 @@ def train(cfg: TrainConfig) -> Path:
         )
     if not cats:
         raise InputError(f"{cfg.real}: the training frames hold no ground-truth box")
+    return cats
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run the whole training; returns the path of ``<out>/model.pt``.
+
+    ``cfg.detector`` other than ``rcnn`` trains a torchvision detector instead
+    (:func:`synthrgbd.training.detectors.train_detector`).
+
+    Writes under ``cfg.out``: ``config.json``, ``train_frames.json`` (the frames used, real and
+    synthetic), ``proposals/`` (cache), ``<mode>/`` (checkpoints, ``curve.csv``, ``curve.png``),
+    ``svm.json`` (per-class statistics) and ``model.pt``.
+    """
+    import torch
+    from tqdm import tqdm
+
+    from .features import Stream, frame_features, norm_scale
+
+    if cfg.detector != "rcnn":
+        from .detectors import train_detector
+
+        return train_detector(cfg)
+    cfg.validate()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "config.json", asdict(cfg))
+    frames, n_real = training_frames(cfg, out)
+    cats = training_categories(cfg, frames)
     label_map = {c: k + 1 for k, c in enumerate(cats)}
 
     cache = ProposalCache(
