@@ -1,8 +1,11 @@
 """Training-stack throughput on this machine: finetuning images/s (small network and AlexNet at
 227 x 227), fc6 feature extraction windows/s, SVM training seconds per class (with hard-negative
-mining) and proposal seconds per image. Prints figures and ratios measured side by side.
+mining), proposal seconds per image, and the torchvision detectors (Faster / Mask R-CNN, MobileNetV3
+and ResNet-50 FPN): training and inference images/s on whole 320x240 frames. Prints figures and
+ratios measured side by side.
 
-Usage: ``python bench/bench_training.py [--device cuda] [--threads N] [--alexnet-iters K]``
+Usage: ``python bench/bench_training.py [--device cuda] [--threads N] [--alexnet-iters K]
+[--detector-iters K] [--only detectors]``
 """
 
 from __future__ import annotations
@@ -76,12 +79,90 @@ def svm_seconds(n_images: int, per_image: int, dim: int, n_pos: int) -> tuple[fl
     return time.perf_counter() - t, m.retrains, m.n_neg
 
 
+def detector_rates(detector: str, backbone: str, modes, device: str, frames, iters: int, size: int):
+    """(training images/s, inference images/s) of a torchvision detector on ``frames``, batch 2,
+    random initialisation, the short side at ``size``; one warm-up step is not counted."""
+    import torch
+
+    from synthrgbd.training.detectors import DetectionData, DetectorConfig, Schedule, build_detector
+
+    cfg = DetectorConfig(backbone=backbone, weights="none", min_size=size, max_size=size * 4 // 3)
+    cats = sorted({int(c) for f in frames for c in f.labels})
+    label_map = {c: k + 1 for k, c in enumerate(cats)}
+    torch.manual_seed(0)
+    model = build_detector(detector, len(cats), modes, cfg, [120.0] * (3 * len(modes))).to(device)
+    data = DetectionData(frames, modes, label_map, masks=detector == "mask-rcnn")
+    opt = torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.001, momentum=0.9)
+    batches = [[data[i] for i in b] for b in Schedule(len(frames), 2, 0, True, 0, iters + 1)]
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    amp = device.startswith("cuda")
+    model.train()
+    t = None
+    for k, batch in enumerate(batches):
+        if k == 1:
+            sync()
+            t = time.perf_counter()
+        images = [im.to(device) for im, _ in batch]
+        targets = [{kk: v.to(device) for kk, v in tg.items()} for _, tg in batch]
+        with torch.autocast(device.split(":")[0], enabled=amp):
+            loss = sum(model(images, targets).values())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    sync()
+    train_ips = 2 * iters / (time.perf_counter() - t)
+    model.eval()
+    imgs = [data.image(f).to(device) for f in frames[: max(2, iters)]]
+    with torch.inference_mode(), torch.autocast(device.split(":")[0], enabled=amp):
+        model(imgs[:1])
+        sync()
+        t = time.perf_counter()
+        for im in imgs:
+            model([im])
+        sync()
+    return train_ips, len(imgs) / (time.perf_counter() - t)
+
+
+def bench_detectors(frames, device: str, iters: int, rcnn_s_per_image: float | None = None) -> None:
+    """Print training and inference images/s of each torchvision detector, side by side."""
+    rows = []
+    for detector, backbone, modes in (
+        ("faster-rcnn", "mobilenet_v3", ("hha",)),
+        ("mask-rcnn", "mobilenet_v3", ("hha",)),
+        ("faster-rcnn", "resnet50", ("hha",)),
+        ("mask-rcnn", "resnet50", ("hha",)),
+        ("faster-rcnn", "resnet50", ("rgb", "hha")),  # early fusion: only the first conv is wider
+    ):
+        tr, inf = detector_rates(detector, backbone, modes, device, frames, iters, 240)
+        rows.append((detector, backbone, "+".join(modes), tr, inf))
+        print(
+            f"{detector} {backbone} {'+'.join(modes)}, 320x240, batch 2: training {tr:.2f} images/s, "
+            f"inference {inf:.2f} images/s"
+        )
+    base = rows[2]
+    for r in rows:
+        print(
+            f"  {r[0]} {r[1]} {r[2]}: {r[3] / base[3]:.2f}x training, {r[4] / base[4]:.2f}x inference "
+            "of faster-rcnn resnet50 hha (same run)"
+        )
+    if rcnn_s_per_image is not None:
+        print(
+            f"  detection per image: R-CNN AlexNet (2000 proposals' fc6) {rcnn_s_per_image:.1f} s, "
+            f"faster-rcnn resnet50 {1 / base[4]:.2f} s ({rcnn_s_per_image * base[4]:.0f}x faster), "
+            f"mobilenet_v3 {1 / rows[0][4]:.2f} s"
+        )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--device", default="cpu", help="torch device")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     ap.add_argument("--alexnet-iters", type=int, default=2, help="timed AlexNet iterations (batch 128)")
     ap.add_argument("--small-iters", type=int, default=20, help="timed small-network iterations (batch 128)")
+    ap.add_argument(
+        "--detector-iters", type=int, default=3, help="timed Faster / Mask R-CNN iterations (batch 2)"
+    )
+    ap.add_argument("--only", choices=["detectors"], default=None, help="run only this part")
     args = ap.parse_args()
 
     import torch
@@ -93,9 +174,20 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     dev = args.device
     name = torch.cuda.get_device_name(0) if dev.startswith("cuda") else f"CPU, {args.threads} torch thread(s)"
-    print(f"device: {name}; torch {torch.__version__}")
+    import platform
+
+    print(f"device: {name}; torch {torch.__version__}; {platform.processor() or platform.machine()}")
+    if args.only == "detectors":
+        with tempfile.TemporaryDirectory() as tmp:
+            s = RGBDSet(
+                write_fixture_set(Path(tmp) / "set", n_scenes=2, views=2, seed=0, size=(320, 240), rgb=True)
+            )
+            bench_detectors(s.frames, dev, args.detector_iters)
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
-        s = RGBDSet(write_fixture_set(Path(tmp) / "set", n_scenes=2, views=2, seed=0, size=(320, 240)))
+        s = RGBDSet(
+            write_fixture_set(Path(tmp) / "set", n_scenes=2, views=2, seed=0, size=(320, 240), rgb=True)
+        )
         cache = ProposalCache(Path(tmp) / "props")
         t = time.perf_counter()
         props = [cache.get(f) for f in s.frames]
@@ -128,6 +220,7 @@ def main() -> int:
             f"(ratio {fs / fa:.1f}x)"
         )
         print(f"  AlexNet: {2000 / fa:.1f} s per image of 2000 proposals")
+        bench_detectors(s.frames, dev, args.detector_iters, rcnn_s_per_image=2000 / fa)
     for n_img, per, dim, npos in ((10, 2000, 4096, 300), (10, 2000, 256, 300)):
         sec, retrains, n_neg = svm_seconds(n_img, per, dim, npos)
         print(

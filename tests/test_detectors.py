@@ -37,8 +37,17 @@ from synthrgbd.training.evaluate import evaluate_detections  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _fixture_sets import write_fixture_set  # noqa: E402
 
-# small and fast: the CPU test settings (see docs/training.md, "Modern detectors")
+# small and fast: the CPU test settings (see docs/training.md, "Modern detectors"); fewer RPN
+# proposals and sampled RoIs than torchvision's 2000 / 512 keep an iteration cheap on 160x120 frames
 TINY = ["--backbone", "mobilenet_v3", "--weights", "none", "--min-size", "120", "--max-size", "160"]
+TINY_CONFIG = {
+    "torchvision": {
+        "proposals_train": 300,
+        "proposals_test": 300,
+        "rois_per_image": 64,
+        "detections_per_img": 50,
+    }
+}
 
 
 @pytest.fixture(scope="module")
@@ -227,25 +236,32 @@ def _initial_model(path: Path) -> TorchvisionDetector:
 
 
 def _train(tiny_set, out, detector, *extra):
-    args = ["train", "--real", str(tiny_set), "--out", str(out), "--detector", detector, *TINY]
+    cfg = Path(out).parent / f"{Path(out).name}_config.json"
+    cfg.write_text(json.dumps(TINY_CONFIG))
+    args = ["train", "--config", str(cfg), "--real", str(tiny_set), "--out", str(out), "--detector", detector]
+    args += TINY
     args += ["--classes", "bed,table,chair", "--no-progress", *extra]
     assert main(args) == 0
 
 
-def _detect_evaluate(tiny_set, model, tmp_path, iou_type="bbox"):
-    dets = tmp_path / f"dets_{iou_type}.json"
+def _detect(tiny_set, model, tmp_path) -> Path:
+    dets = tmp_path / "dets.json"
     rc = main(
         ["detect", "--model", str(model), "--set", str(tiny_set), "--split", "train", "--out", str(dets)]
         + ["--score-thresh", "0", "--no-progress"]
     )
     assert rc == 0
+    return dets
+
+
+def _evaluate(tiny_set, dets, tmp_path, iou_type="bbox"):
     ev_dir = tmp_path / f"ev_{iou_type}"
     rc = main(
         ["evaluate", "--gt", str(tiny_set / "annotations.json"), "--detections", str(dets)]
         + ["--iou-type", iou_type, "--out", str(ev_dir)]
     )
     assert rc == 0
-    return json.loads((ev_dir / "ap.json").read_text()), json.loads((ev_dir / "coco.json").read_text()), dets
+    return json.loads((ev_dir / "ap.json").read_text()), json.loads((ev_dir / "coco.json").read_text())
 
 
 @pytest.mark.slow
@@ -259,7 +275,8 @@ def test_detector_learns_saves_loads_detects(detector, tiny_set, tmp_path):
     assert (run / "curve.png").is_file() and (run / "last.pt").is_file()
     curve = (run / "curve.csv").read_text().splitlines()
     assert curve[0].startswith("iter,loss,loss_classifier") and "images_per_s" in curve[0]
-    ap, coco, dets = _detect_evaluate(tiny_set, out / "model.pt", tmp_path)
+    dets = _detect(tiny_set, out / "model.pt", tmp_path)
+    ap, coco = _evaluate(tiny_set, dets, tmp_path)
     loaded = TorchvisionDetector.load(out / "model.pt", score_thresh=0.0)
     frames = RGBDSet(tiny_set).split("train")
     # the model file alone reproduces the detections
@@ -279,7 +296,7 @@ def test_detector_learns_saves_loads_detects(detector, tiny_set, tmp_path):
     }
     if detector == "mask-rcnn":
         assert all("segmentation" in d for d in json.loads(dets.read_text()))
-        ap_r, coco_r, _ = _detect_evaluate(tiny_set, out / "model.pt", tmp_path, "segm")
+        ap_r, coco_r = _evaluate(tiny_set, dets, tmp_path, "segm")
         assert ap_r["iou_type"] == "segm" and ap_r["mean_ap"] > init.mean_ap
         assert coco_r["iou_type"] == "segm"
 

@@ -87,7 +87,7 @@ class DetectorConfig:
     lr_gamma: float = 0.1
     momentum: float = 0.9
     weight_decay: float = 1e-4
-    warmup_iters: int = 500
+    warmup_iters: int = 1000  # torchvision's; at most the first epoch
     min_size: int = 480  # ours: Kinect frames at their own 640x480 (torchvision's 800 upsamples)
     max_size: int = 640
     flip: bool = True  # horizontal, probability 0.5 (the paper's)
@@ -496,11 +496,12 @@ def training_mean(frames: Sequence, modes: Sequence[str], seed: int) -> np.ndarr
 # -------------------------------------------------------------------------------------------- training
 
 
-def lr_at(it: int, config: DetectorConfig) -> float:
-    """Learning rate of iteration ``it``: linear warm-up from lr / 1000, then / 10 every lr_step."""
-    warm = 1.0
-    if it < config.warmup_iters:
-        warm = 1e-3 + (1 - 1e-3) * it / config.warmup_iters
+def lr_at(it: int, config: DetectorConfig, per_epoch: int) -> float:
+    """Learning rate of iteration ``it``: torchvision's linear warm-up from lr / 1000 over
+    ``min(warmup_iters, per_epoch - 1)`` iterations (at most the first epoch), then / 10 every
+    ``lr_step`` iterations."""
+    warmup = min(config.warmup_iters, per_epoch - 1)
+    warm = 1e-3 + (1 - 1e-3) * it / warmup if it < warmup else 1.0
     return config.lr * warm * config.lr_gamma ** (it // config.lr_step)
 
 
@@ -600,7 +601,10 @@ def train_detector(cfg) -> Path:
     )
     model.to(dev)
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.SGD(params, lr=lr_at(0, dc), momentum=dc.momentum, weight_decay=dc.weight_decay)
+    per_epoch = math.ceil(len(frames) / dc.batch_size)
+    opt = torch.optim.SGD(
+        params, lr=lr_at(0, dc, per_epoch), momentum=dc.momentum, weight_decay=dc.weight_decay
+    )
     scaler = torch.amp.GradScaler(dev.type, enabled=amp)
     start = 0
     if ck is not None:
@@ -638,7 +642,15 @@ def train_detector(cfg) -> Path:
 
     data = DetectionData(frames, modes, label_map, masks=cfg.detector == "mask-rcnn")
     schedule = Schedule(len(frames), dc.batch_size, cfg.seed, dc.flip, start, dc.iters)
-    loader = DataLoader(data, batch_sampler=schedule, collate_fn=_collate, num_workers=dc.workers)
+    # its own generator: a DataLoader seeds its workers from the global torch RNG otherwise, which
+    # would shift the RPN's and RoI sampler's draws after a resume
+    loader = DataLoader(
+        data,
+        batch_sampler=schedule,
+        collate_fn=_collate,
+        num_workers=dc.workers,
+        generator=torch.Generator().manual_seed(cfg.seed),
+    )
     curve = run_dir / "curve.csv"
     fieldnames = None
     if resume and curve.is_file():
@@ -651,7 +663,7 @@ def train_detector(cfg) -> Path:
     seen, t0, running, n_run = 0, time.perf_counter(), {}, 0
     for it, (images, targets) in enumerate(loader, start):
         for g in opt.param_groups:
-            g["lr"] = lr_at(it, dc)
+            g["lr"] = lr_at(it, dc, per_epoch)
         images = [im.to(dev, non_blocking=True) for im in images]
         targets = [{k: v.to(dev, non_blocking=True) for k, v in t.items()} for t in targets]
         with torch.autocast(dev.type, enabled=amp):
