@@ -35,6 +35,7 @@ from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .viewpoints import ViewpointConfig, ViewpointSampler
 
 EXECUTORS = ("local", "ray")
+SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,9 @@ class GenerateConfig:
         HHA with the gravity and camera height known from the pose, estimated from depth as the
         authors do for real frames (``estimate``), or that estimate refined by a floor-plane fit
         (``floor``; :func:`synthrgbd.hha.encode_hha`'s ``estimator``).
+    split : "train", "val" or "test"
+        The split written into every frame's ``frame.json`` and the COCO index (what
+        :class:`synthrgbd.datasets.RGBDSet` reads).
     """
 
     ratio: int = 2
@@ -71,8 +75,11 @@ class GenerateConfig:
     hha_gravity: str = "pose"
     min_area: int = 200
     viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
+    split: str = "train"
 
     def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise InputError(f"split: expected one of {', '.join(SPLITS)}, got {self.split!r}")
         if int(self.ratio) != self.ratio or self.ratio < 1:
             raise InputError(f"ratio: expected a positive integer, got {self.ratio!r}")
         if self.hha_gravity not in ("pose", "estimate", "floor"):
@@ -246,7 +253,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "frame": name,
             "scene_id": scene.id,
             "view_index": view,
-            "split": "train",
+            "split": config.split,
             "width": K.width,
             "height": K.height,
             "K": K.K.tolist(),

@@ -17,6 +17,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", required=True, help="detections file to write (COCO results JSON)")
     parser.add_argument("--cache", default=None, help="proposal cache folder (default: beside --out)")
+    parser.add_argument(
+        "--feature-cache", default=None, help="fc6 feature cache folder (as train --feature-cache)"
+    )
     parser.add_argument("--device", default="cpu", help="torch device for the networks (cpu, cuda)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -37,9 +40,20 @@ def run(args: argparse.Namespace) -> int:
     frames = s.frames if args.split == "all" else s.split(args.split)
     if not frames:
         raise InputError(f"{s.root}: no frame in split {args.split!r}")
+    from ..training.pipeline import check_inputs
+
+    check_inputs(frames, [st.mode for st in model.streams])
+    if args.feature_cache:
+        from ..training.features import FeatureCache
+
+        fcache = FeatureCache(Path(args.feature_cache))
+        for st in model.streams:
+            st.cache = fcache
     out = Path(args.out)
     cache = ProposalCache(
-        Path(args.cache) if args.cache else out.parent / "proposals", model.proposals, model.seed
+        Path(args.cache) if args.cache else out.parent / "proposals",
+        model.proposals,
+        model.meta.get("proposal_seed", model.seed),
     )
     with torch.no_grad():
         dets = detect_frames(model, frames, cache, progress=not args.no_progress)

@@ -34,6 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="evaluate only the images of this split (train/val/test, from the COCO images' 'split' field)",
     )
+    parser.add_argument(
+        "--split-file",
+        default=None,
+        help="JSON {train|val|test: [frame names or image ids]} overriding the images' splits, as for "
+        "train and detect (with no --split: the test split)",
+    )
     parser.add_argument("--out", default=None, help="folder for ap.json and ap.md (default: print only)")
 
 
@@ -45,14 +51,26 @@ def run(args: argparse.Namespace) -> int:
     from ..training.evaluate import evaluate_detections, write_evaluation
 
     image_ids = None
-    if args.split:
+    split = args.split or ("test" if args.split_file else None)
+    if split:
         try:
             gt = json.loads(Path(args.gt).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise InputError(f"{args.gt}: cannot read COCO ground truth ({exc})") from exc
-        image_ids = [im["id"] for im in gt.get("images", []) if im.get("split") == args.split]
+        overrides = {}
+        if args.split_file:
+            from ..datasets.reader import RGBDSet
+
+            overrides = RGBDSet._read_split_file(Path(args.split_file))
+
+        def split_of(im: dict):
+            name = Path(im.get("frame_dir") or Path(im.get("file_name", "")).parent).name
+            return overrides.get(name) or overrides.get(str(im.get("id"))) or im.get("split")
+
+        image_ids = [im["id"] for im in gt.get("images", []) if split_of(im) == split]
         if not image_ids:
-            raise InputError(f"{args.gt}: no image has field 'split' == {args.split!r}")
+            where = f"{args.split_file} with {args.gt}" if args.split_file else args.gt
+            raise InputError(f"{where}: no image is in split {split!r}")
     ev = evaluate_detections(
         args.gt, args.detections, iou_threshold=args.iou, image_ids=image_ids, iou_type=args.iou_type
     )

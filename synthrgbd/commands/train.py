@@ -31,6 +31,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", default=None, help="output folder (checkpoints, curves, model.pt)")
     parser.add_argument(
+        "--cache",
+        default=None,
+        help="proposal cache folder shared between runs (default <out>/proposals); "
+        "`synthrgbd detect --cache` takes the same folder",
+    )
+    parser.add_argument(
+        "--feature-cache",
+        default=None,
+        help="fc6 feature cache folder, keyed by image, proposals and network weights (default: none)",
+    )
+    parser.add_argument(
         "--modes",
         default=None,
         help="comma-separated input modes: hha, disparity, rgb (rgb,hha = the paper's two-stream model)",
@@ -81,6 +92,8 @@ def build_config(args: argparse.Namespace):
         ("split_file", "split_file"),
         ("out", "out"),
         ("layer", "layer"),
+        ("cache", "proposal_cache"),
+        ("feature_cache", "feature_cache"),
     ):
         if getattr(args, flag) is not None:
             setattr(cfg, attr, getattr(args, flag))

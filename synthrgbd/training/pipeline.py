@@ -41,6 +41,8 @@ class TrainConfig:
     layer: str = "fc6"
     svm_on_synthetic: bool = True
     proposal_cache: str | None = None  # default: <out>/proposals
+    feature_cache: str | None = None  # default: no feature cache
+    proposal_seed: int | None = None  # default: seed (a study fixes one so its cells share proposals)
     nms_iou: float = 0.3
     max_per_class: int = 100
     resume: bool = False
@@ -229,6 +231,30 @@ def detections_from_scores(
     return out
 
 
+RGB_RENDERERS = ("pyrender", "mitsuba")
+
+
+def check_inputs(frames, modes) -> None:
+    """Refuse, before any work, frames that lack the image an input mode reads; for RGB, name
+    the renderers that write one."""
+    for mode in modes:
+        missing = [f for f in frames if not f.has(mode)]
+        if not missing:
+            continue
+        f = missing[0]
+        hint = ""
+        if mode == "rgb":
+            hint = (
+                ": the raycast renderer writes no rgb.png; regenerate the set with "
+                f"`synthrgbd generate --renderer {RGB_RENDERERS[0]}` (or {RGB_RENDERERS[1]}), "
+                "or drop rgb from --modes"
+            )
+        raise InputError(
+            f"input mode {mode!r} needs {f.path(mode).name} in every frame; {len(missing)} of "
+            f"{len(frames)} frames lack it, e.g. {f.path(mode)}{hint}"
+        )
+
+
 def detect_frames(model: RCNNModel, frames, cache: ProposalCache, progress: bool = True) -> list[dict]:
     """Score every proposal of every frame, per-class NMS, COCO results."""
     from tqdm import tqdm
@@ -252,7 +278,7 @@ def train(cfg: TrainConfig) -> Path:
     import torch
     from tqdm import tqdm
 
-    from .features import Stream, frame_features, norm_scale
+    from .features import FeatureCache, Stream, frame_features, norm_scale
 
     cfg.validate()
     out = Path(cfg.out)
@@ -273,6 +299,7 @@ def train(cfg: TrainConfig) -> Path:
         },
     )
     log.info("training on %d real + %d synthetic frames", n_real, len(frames) - n_real)
+    check_inputs(frames, cfg.modes)
 
     if cfg.classes:
         cats = [coco_category_id(c) for c in cfg.classes]
@@ -284,8 +311,9 @@ def train(cfg: TrainConfig) -> Path:
         raise InputError(f"{cfg.real}: the training frames hold no ground-truth box")
     label_map = {c: k + 1 for k, c in enumerate(cats)}
 
+    proposal_seed = cfg.seed if cfg.proposal_seed is None else cfg.proposal_seed
     cache = ProposalCache(
-        Path(cfg.proposal_cache) if cfg.proposal_cache else out / "proposals", cfg.proposals, cfg.seed
+        Path(cfg.proposal_cache) if cfg.proposal_cache else out / "proposals", cfg.proposals, proposal_seed
     )
     show = cfg.finetune.progress
     proposals = [cache.get(f) for f in tqdm(frames, desc="proposals", unit="img", disable=not show)]
@@ -310,6 +338,10 @@ def train(cfg: TrainConfig) -> Path:
         )
         timings[f"finetune_{mode}_images_per_s"] = res.images_per_s
 
+    if cfg.feature_cache:
+        fcache = FeatureCache(Path(cfg.feature_cache))
+        for st in streams:
+            st.cache = fcache
     torch.set_grad_enabled(False)
     try:
         svm_frames = frames if cfg.svm_on_synthetic else frames[:n_real]
@@ -345,6 +377,9 @@ def train(cfg: TrainConfig) -> Path:
         svms = train_svms(cats, positives, images(), cfg.svm, progress=lambda: bar.update())
         bar.close()
         timings["svm_and_features_s"] = time.perf_counter() - t0
+        if cfg.feature_cache:
+            timings["feature_cache_hits"] = fcache.hits
+            timings["feature_cache_misses"] = fcache.misses
     finally:
         torch.set_grad_enabled(True)
     cats = [c for c in cats if c in svms]
@@ -379,6 +414,7 @@ def train(cfg: TrainConfig) -> Path:
             "n_real": n_real,
             "n_synthetic": len(frames) - n_real,
             "modes": list(cfg.modes),
+            "proposal_seed": proposal_seed,
         },
     )
     return model.save(out / "model.pt")

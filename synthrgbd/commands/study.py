@@ -1,0 +1,48 @@
+"""``synthrgbd study``: the augmentation-ratio study as one command."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "study"
+HELP = "run a ratio study (modes x ratios x seeds): rooms, sets, training, study.json/study.md/plots"
+DESCRIPTION = (
+    "Builds train and test rooms from disjoint seeds, renders the 'real' sets and the synthetic pool, "
+    "shares proposals and fc6 features between cells, trains and evaluates one cell per (detector, "
+    "mode, ratio, seed) and writes study.json, study.md and plots with seed statistics and bootstrap "
+    "intervals over test images. Re-running the same command resumes (kill -9 safe). See docs/study.md; "
+    "studies/smoke.json is the CPU recipe, studies/full.json is sized for one GPU."
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="study config JSON (e.g. studies/smoke.json)")
+    p.add_argument("--out", required=True, help="the study's folder")
+    p.add_argument("--workers", type=int, default=None, help="parallel cells (default: the config's)")
+    p.add_argument("--executor", choices=("local", "ray"), default=None, help="local processes or Ray tasks")
+    p.add_argument(
+        "--device", default=None, help="torch device for training (overrides train.finetune.device)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+
+    from ..study import StudyConfig, run_study
+
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    cfg = StudyConfig.load(args.config)
+    if args.workers is not None:
+        cfg.workers = args.workers
+    if args.executor is not None:
+        cfg.executor = args.executor
+    if args.device is not None:
+        cfg.train = {**cfg.train, "finetune": {**cfg.train.get("finetune", {}), "device": args.device}}
+    cfg.validate(args.config)
+    study = run_study(cfg, args.out, progress=not args.no_progress)
+    print(
+        f"wrote {args.out}/study.json, study.md, study_map.png, study_classes.png "
+        f"({len(study['cells'])} cells, classes: {', '.join(study['classes'])})"
+    )
+    return 0

@@ -1,0 +1,227 @@
+"""The configuration of a ratio study (``synthrgbd study CONFIG``): rooms, the sets made from them,
+the grid of cells and the training settings shared by every cell. See docs/study.md."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from ..errors import InputError
+from ..scene.room_sets import RoomBatch
+from ..training.windows import INPUT_MODES
+
+MODES = ("hha", "disparity", "rgb", "rgb+hha")
+EXECUTORS = ("local", "ray")
+# set fields a study sets itself (per set) and so refuses in the config
+_SET_OWNED = ("ratio", "split", "cuboids")
+
+
+def mode_streams(mode: str) -> tuple[str, ...]:
+    """``"rgb+hha"`` -> ("rgb", "hha"): the streams of a study mode, in feature order."""
+    streams = tuple(m for m in mode.split("+") if m)
+    if mode not in MODES or any(s not in INPUT_MODES for s in streams):
+        raise InputError(f"grid.modes: unknown mode {mode!r}; expected among {', '.join(MODES)}")
+    return streams
+
+
+@dataclass
+class Grid:
+    """The axes of the study; every combination is one cell."""
+
+    modes: tuple[str, ...] = ("hha", "disparity")
+    ratios: tuple[float, ...] = (0.0, 2.0, 5.0)
+    seeds: tuple[int, ...] = (0, 1, 2)
+    detectors: tuple[str, ...] = ("rcnn",)
+
+    def validate(self, where: str) -> None:
+        for m in self.modes:
+            mode_streams(m)
+        if not self.modes:
+            raise InputError(f"{where}: grid.modes: expected at least one of {', '.join(MODES)}")
+        if not self.ratios or any(not (math.isfinite(r) and r >= 0) for r in self.ratios):
+            raise InputError(f"{where}: grid.ratios: expected numbers >= 0, got {list(self.ratios)}")
+        if 0 not in self.ratios:
+            raise InputError(f"{where}: grid.ratios must hold 0 (real only): the changes are against it")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise InputError(f"{where}: grid.seeds: expected distinct integers, got {list(self.seeds)}")
+        from .detectors import DETECTORS
+
+        bad = [d for d in self.detectors if d not in DETECTORS]
+        if not self.detectors or bad:
+            raise InputError(
+                f"{where}: grid.detectors: unknown detector(s) {bad}; expected among {', '.join(DETECTORS)}"
+            )
+
+
+@dataclass
+class StudyConfig:
+    """Everything a study is made of (JSON: these fields; ``train`` holds TrainConfig fields).
+
+    Parameters
+    ----------
+    name : str
+    rooms_train, rooms_test : dict
+        :class:`synthrgbd.scene.room_sets.RoomBatch` fields; their seed ranges must not overlap.
+    real : dict
+        :class:`synthrgbd.generate.GenerateConfig` fields for the "real" sets (train and test
+        rooms), e.g. ``{"sensor": "kinect_v1"}``.
+    synthetic : dict
+        GenerateConfig fields for the synthetic set (the train rooms, ``cuboids`` by default).
+    views_train, views_test : int
+        Views per room of the real train and test sets.
+    size : [w, h]
+        Image size of every set.
+    grid : Grid
+    train : dict
+        TrainConfig fields shared by every cell (``finetune``, ``svm``, ``proposals``, ``layer``...).
+    proposal_seed : int
+        One proposal seed for every cell, so that the cells share one proposal cache.
+    min_test_boxes : int
+        A class is trained and reported only with at least this many test boxes.
+    n_boot : int
+        Bootstrap resamples of the test images.
+    workers, executor :
+        Cells (and proposals) run on ``workers`` local processes, or Ray tasks.
+    paper : bool
+        Show the paper's NYUD2 figures beside the table (labelled as such).
+    """
+
+    name: str = "study"
+    rooms_train: dict = field(default_factory=lambda: {"n": 12, "seed": 0})
+    rooms_test: dict = field(default_factory=lambda: {"n": 8, "seed": 100000})
+    real: dict = field(default_factory=lambda: {"sensor": "kinect_v1"})
+    synthetic: dict = field(default_factory=lambda: {"sensor": "gupta2014", "cuboids": True})
+    views_train: int = 3
+    views_test: int = 6
+    size: tuple[int, int] | None = None
+    grid: Grid = field(default_factory=Grid)
+    train: dict = field(default_factory=dict)
+    proposal_seed: int = 0
+    min_test_boxes: int = 40
+    n_boot: int = 1000
+    workers: int = 1
+    executor: str = "local"
+    paper: bool = True
+
+    def validate(self, where: str = "<study>") -> None:
+        self.batches()
+        self.grid.validate(where)
+        for name in ("views_train", "views_test", "min_test_boxes", "n_boot", "workers"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise InputError(f"{where}: field {name!r}: expected an integer >= 1, got {v!r}")
+        if self.executor not in EXECUTORS:
+            raise InputError(f"{where}: field 'executor': expected one of {', '.join(EXECUTORS)}")
+        for key in ("real", "synthetic"):
+            bad = [
+                k
+                for k in getattr(self, key)
+                if k in _SET_OWNED and not (key == "synthetic" and k == "cuboids")
+            ]
+            if bad:
+                raise InputError(
+                    f"{where}: field {key!r}: {', '.join(bad)} are set by the study "
+                    "(views_train / views_test / the grid's ratios)"
+                )
+        from ..training.pipeline import TrainConfig
+
+        owned = {"real", "out", "synthetic", "ratio", "seed", "modes", "proposal_cache", "feature_cache"}
+        bad = sorted(owned & set(self.train))
+        if bad:
+            raise InputError(f"{where}: field 'train': {', '.join(bad)} are set by the study per cell")
+        TrainConfig.from_dict({"real": "x", **self.train}, f"{where}: field 'train'")
+        self.generate_configs()
+
+    def batches(self) -> tuple[RoomBatch, RoomBatch]:
+        out = []
+        for key in ("rooms_train", "rooms_test"):
+            d = dict(getattr(self, key))
+            if "kinds" in d:
+                d["kinds"] = tuple(d["kinds"])
+            if d.get("objects") is not None:
+                d["objects"] = tuple(d["objects"])
+            try:
+                out.append(RoomBatch(**d))
+            except TypeError as exc:
+                raise InputError(f"field {key!r}: {exc}") from None
+        tr, te = out
+        if set(tr.seeds()) & set(te.seeds()):
+            raise InputError(
+                f"rooms_train (seeds {tr.seed}..{tr.seed + tr.n - 1}) and rooms_test (seeds "
+                f"{te.seed}..{te.seed + te.n - 1}) overlap: train and test rooms need disjoint seeds"
+            )
+        return tr, te
+
+    def needs_rgb(self) -> bool:
+        return any("rgb" in mode_streams(m) for m in self.grid.modes)
+
+    def synthetic_views(self) -> int:
+        """Views per train room of the synthetic pool: enough for the largest ratio."""
+        return max(1, math.ceil(max(self.grid.ratios) * self.views_train))
+
+    def generate_configs(self) -> dict:
+        """GenerateConfig of each set: ``{"real_train", "real_test", "synthetic"}``."""
+        from ..generate import GenerateConfig
+
+        renderer = "pyrender" if self.needs_rgb() else "raycast"
+        size = list(self.size) if self.size else None
+        base_real = {"renderer": renderer, "size": size, **self.real}
+        base_syn = {"renderer": renderer, "size": size, "cuboids": True, "seed": 1, **self.synthetic}
+        cfgs = {
+            "real_train": {**base_real, "ratio": self.views_train, "split": "train"},
+            "real_test": {**base_real, "ratio": self.views_test, "split": "test"},
+            "synthetic": {**base_syn, "ratio": self.synthetic_views(), "split": "train"},
+        }
+        out = {}
+        for k, d in cfgs.items():
+            gc = GenerateConfig.from_dict(d, source=f"study {k}")
+            if self.needs_rgb() and gc.renderer not in ("pyrender", "mitsuba"):
+                raise InputError(
+                    f"study {k}: the grid's rgb modes need rgb.png, which the {gc.renderer} renderer "
+                    "does not write: set renderer to pyrender (or mitsuba)"
+                )
+            out[k] = gc
+        return out
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["size"] = list(self.size) if self.size else None
+        return json.loads(json.dumps(d))
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "<study>") -> StudyConfig:
+        if not isinstance(data, dict):
+            raise InputError(f"{where}: expected a JSON object of study fields")
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - known - {"description"})
+        if unknown:
+            raise InputError(
+                f"{where}: unknown field(s) {', '.join(unknown)}; expected among {', '.join(sorted(known))}"
+            )
+        d = {k: v for k, v in data.items() if k != "description"}
+        if "grid" in d:
+            g = d["grid"]
+            gknown = set(Grid.__dataclass_fields__)
+            if not isinstance(g, dict) or not set(g) <= gknown:
+                raise InputError(
+                    f"{where}: field 'grid': expected an object with fields among {', '.join(sorted(gknown))}"
+                )
+            d["grid"] = Grid(**{k: tuple(v) for k, v in g.items()})
+        if d.get("size") is not None:
+            d["size"] = tuple(d["size"])
+        cfg = cls(**d)
+        cfg.validate(where)
+        return cfg
+
+    @classmethod
+    def load(cls, path: str | Path) -> StudyConfig:
+        p = Path(path)
+        try:
+            data = json.loads(p.read_text())
+        except FileNotFoundError:
+            raise InputError(f"study config {p} does not exist") from None
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{p}: not valid JSON ({exc})") from None
+        return cls.from_dict(data, str(p))

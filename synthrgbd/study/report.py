@@ -1,0 +1,283 @@
+"""The study's outputs: ``study.json`` (every cell and seed), ``study.md`` (mode x ratio tables with
+seed statistics and bootstrap intervals, per-class changes against 0x, the paper's NYUD2 figures
+beside them) and two plots."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..classes import DETECTION_CLASSES
+from ..training._io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from .stats import bootstrap_weights, map_samples, match_detections, percentile_interval, seed_stats
+
+# Gupta et al., ECCV 2014, NYUD2 test set, mean box AP (%) over 19 classes, as quoted in issue #16.
+# They are NYUD2 figures: real Kinect frames, AlexNet, 40k iterations, MCG proposals; not
+# comparable with a proxy study's numbers.
+PAPER_NYUD2 = {
+    ("hha", 0): 25.2,
+    ("hha", 2): 26.1,
+    ("hha", 15): 25.6,
+    ("disparity", 0): 20.1,
+    ("rgb", 0): 19.7,
+    ("rgb+hha", 0): 32.5,
+}
+LEVEL = 0.95
+
+
+def _fmt(v: float | None, pct: bool = True) -> str:
+    if v is None or not np.isfinite(v):
+        return "-"
+    return f"{100 * v:.1f}" if pct else f"{v:.3g}"
+
+
+def _rk(r: float) -> str:
+    return f"{r:g}x"
+
+
+def analyse(cfg, out: Path, results: list[dict], test_set, classes: list[str]) -> dict:
+    """Seed statistics and bootstrap intervals of every (detector, mode, ratio) group."""
+    frames = test_set.split("test")
+    image_ids = [f.image_id for f in frames]
+    gt = {f.image_id: (f.boxes, f.labels, f.crowd) for f in frames}
+    cids = [DETECTION_CLASSES.index(c) + 1 for c in classes]
+    W = bootstrap_weights(len(image_ids), cfg.n_boot, seed=0)  # one set of resamples: paired throughout
+    ones = np.ones((1, len(image_ids)))
+    per_cell = {}
+    for r in results:
+        dets = json.loads((out / "cells" / r["name"] / "dets.json").read_text())
+        m = match_detections(image_ids, gt, dets, cids)
+        samples, per = map_samples(m, cids, W)
+        full, full_per = map_samples(m, cids, ones)
+        per_cell[r["name"]] = {"samples": samples, "per": per, "map": float(full[0]), "per_full": full_per[0]}
+        lo, hi = percentile_interval(samples, LEVEL)
+        r["map_voc_check"] = float(full[0])
+        r["map_interval"] = [lo, hi]
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        groups.setdefault((r["detector"], r["mode"], r["ratio"]), []).append(r)
+    summary = []
+    for (det, mode, ratio), rs in groups.items():
+        rs = sorted(rs, key=lambda r: r["seed"])
+        maps = [per_cell[r["name"]]["map"] for r in rs]
+        mean_samples = np.mean([per_cell[r["name"]]["samples"] for r in rs], axis=0)
+        per_mean = np.mean([per_cell[r["name"]]["per_full"] for r in rs], axis=0)
+        per_samples = np.mean([per_cell[r["name"]]["per"] for r in rs], axis=0)
+        entry = {
+            "detector": det,
+            "mode": mode,
+            "ratio": ratio,
+            "seeds": [r["seed"] for r in rs],
+            "map_per_seed": maps,
+            "map": seed_stats(maps),
+            "map_interval": list(percentile_interval(mean_samples, LEVEL)),
+            "per_class_ap": dict(zip(classes, map(float, per_mean), strict=True)),
+        }
+        base = groups.get((det, mode, 0.0)) or groups.get((det, mode, 0))
+        if ratio != 0 and base:
+            base = sorted(base, key=lambda r: r["seed"])
+            b_samples = np.mean([per_cell[r["name"]]["samples"] for r in base], axis=0)
+            b_per = np.mean([per_cell[r["name"]]["per_full"] for r in base], axis=0)
+            b_per_samples = np.mean([per_cell[r["name"]]["per"] for r in base], axis=0)
+            b_maps = [per_cell[r["name"]]["map"] for r in base]
+            d_lo, d_hi = percentile_interval(mean_samples - b_samples, LEVEL)
+            entry["change_vs_0x"] = {
+                "map": float(np.mean(maps) - np.mean(b_maps)),
+                "interval": [d_lo, d_hi],
+                "outside": bool(d_lo > 0 or d_hi < 0),
+                "per_class": {
+                    c: {
+                        "change": float(per_mean[k] - b_per[k]),
+                        "interval": list(percentile_interval(per_samples[:, k] - b_per_samples[:, k], LEVEL)),
+                    }
+                    for k, c in enumerate(classes)
+                },
+            }
+        summary.append(entry)
+    return {"groups": summary}
+
+
+def write_report(cfg, out: Path, results, test_set, classes, counts, timings, summaries) -> dict:
+    t0 = time.perf_counter()
+    an = analyse(cfg, out, results, test_set, classes)
+    study = {
+        "format": "synthrgbd.study/1",
+        "name": cfg.name,
+        "config": cfg.to_dict(),
+        "classes": classes,
+        "test_boxes_per_class": counts,
+        "n_test_images": len(test_set.split("test")),
+        "bootstrap": {"resamples": cfg.n_boot, "level": LEVEL, "over": "test images", "paired": True},
+        "groups": an["groups"],
+        "cells": results,
+        "sets": summaries,
+        "timings": timings,
+        "paper_nyud2_map_percent": [{"mode": m, "ratio": r, "map": v} for (m, r), v in PAPER_NYUD2.items()],
+    }
+    atomic_write_json(out / "study.json", study)
+    _plots(out, study)
+    timings["report_analysis_s"] = time.perf_counter() - t0
+    atomic_write_text(out / "study.md", to_markdown(study))
+    return study
+
+
+def to_markdown(study: dict) -> str:
+    cfg = study["config"]
+    groups = study["groups"]
+    ratios = sorted({g["ratio"] for g in groups})
+    dets = list(dict.fromkeys(g["detector"] for g in groups))
+    modes = list(dict.fromkeys(g["mode"] for g in groups))
+    by = {(g["detector"], g["mode"], g["ratio"]): g for g in groups}
+    n_seeds = max(len(g["seeds"]) for g in groups)
+    L = [f"# Ratio study `{study['name']}`", ""]
+    L.append(
+        f"Test: {study['n_test_images']} images of {cfg['rooms_test']['n']} held-out rooms; classes "
+        f"reported (>= {cfg['min_test_boxes']} test boxes each): "
+        + ", ".join(f"{c} ({study['test_boxes_per_class'][c]})" for c in study["classes"])
+        + ". Box AP at IoU 0.5 (VOC), in %."
+    )
+    L.append("")
+    L.append(
+        f"Each entry: mean +- standard deviation over {n_seeds} seeds (each seed its own synthetic draw, "
+        f"network init and sampling), then [the {int(100 * study['bootstrap']['level'])} % percentile "
+        f"bootstrap interval of that seed mean over the test images, {study['bootstrap']['resamples']} "
+        "resamples]. The interval shows how much the test images alone move the figure; the seed "
+        "spread is separate."
+    )
+    for det in dets:
+        L += ["", f"## Mean AP, detector `{det}`", ""]
+        L.append("| mode | " + " | ".join(_rk(r) for r in ratios) + " |")
+        L.append("|---|" + "---:|" * len(ratios))
+        for m in modes:
+            row = [m]
+            for r in ratios:
+                g = by.get((det, m, r))
+                if g is None:
+                    row.append("")
+                    continue
+                lo, hi = g["map_interval"]
+                row.append(f"{_fmt(g['map']['mean'])} +- {_fmt(g['map']['std'])} [{_fmt(lo)}, {_fmt(hi)}]")
+            L.append("| " + " | ".join(row) + " |")
+        L += ["", f"### Change against 0x (paired bootstrap over the same test images), `{det}`", ""]
+        L.append("| mode | ratio | change | 95 % interval | outside the interval of no change? |")
+        L.append("|---|---:|---:|---|---|")
+        for m in modes:
+            for r in ratios:
+                g = by.get((det, m, r))
+                if not g or "change_vs_0x" not in g:
+                    continue
+                c = g["change_vs_0x"]
+                lo, hi = c["interval"]
+                verdict = ("yes: better" if lo > 0 else "yes: worse") if c["outside"] else "no"
+                L.append(f"| {m} | {_rk(r)} | {_fmt(c['map'])} | [{_fmt(lo)}, {_fmt(hi)}] | {verdict} |")
+        cols = [(m, r) for m in modes for r in ratios if r != 0 and by.get((det, m, r))]
+        if cols:
+            L += ["", f"### Per-class change of AP against 0x (seed mean), `{det}`", ""]
+            L.append("| class | " + " | ".join(f"{m} {_rk(r)}" for m, r in cols) + " |")
+            L.append("|---|" + "---:|" * len(cols))
+            for cl in study["classes"]:
+                row = [cl]
+                for m, r in cols:
+                    pc = by[(det, m, r)]["change_vs_0x"]["per_class"][cl]
+                    lo, hi = pc["interval"]
+                    star = "*" if (lo > 0 or hi < 0) else ""
+                    row.append(f"{_fmt(pc['change'])}{star}")
+                L.append("| " + " | ".join(row) + " |")
+            L.append("")
+            L.append("`*`: the paired 95 % bootstrap interval of the change excludes 0.")
+    L += ["", "![mean AP against ratio](study_map.png)", "", "![per-class change](study_classes.png)", ""]
+    if cfg.get("paper", True):
+        L += ["## For orientation only: the paper's NYUD2 figures", ""]
+        L.append(
+            "Gupta et al. ECCV 2014, mean box AP (%) on the **NYUD2** test set (real Kinect frames, "
+            "AlexNet finetuned 40k iterations, MCG proposals), as quoted in issue #16. These are "
+            "**NYUD2 figures, not comparable numbers**: the table above is a proxy on procedural rooms."
+        )
+        L += ["", "| mode | ratio | NYUD2 mAP (paper) |", "|---|---:|---:|"]
+        for p in study["paper_nyud2_map_percent"]:
+            L.append(f"| {p['mode']} | {p['ratio']}x | {p['map']} |")
+    t = study["timings"]
+    L += ["", "## Wall time per stage (this run)", "", "| stage | s |", "|---|---:|"]
+    for k, v in t.items():
+        if k.endswith("_s"):
+            L.append(f"| {k[:-2]} | {v:.1f} |")
+    L.append("")
+    return "\n".join(L)
+
+
+def _plots(out: Path, study: dict) -> None:
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = study["groups"]
+    dets = list(dict.fromkeys(g["detector"] for g in groups))
+    modes = list(dict.fromkeys(g["mode"] for g in groups))
+    fig, axes = plt.subplots(1, len(dets), figsize=(6 * len(dets), 4.2), squeeze=False)
+    for ax, det in zip(axes[0], dets, strict=True):
+        for k, m in enumerate(modes):
+            gs = sorted(
+                (g for g in groups if g["detector"] == det and g["mode"] == m), key=lambda g: g["ratio"]
+            )
+            x = np.array([g["ratio"] for g in gs]) + (k - (len(modes) - 1) / 2) * 0.08
+            y = np.array([g["map"]["mean"] for g in gs]) * 100
+            lo = np.array([g["map_interval"][0] for g in gs]) * 100
+            hi = np.array([g["map_interval"][1] for g in gs]) * 100
+            line = ax.errorbar(
+                x, y, yerr=[y - lo, hi - y], marker="o", capsize=4, label=f"{m} (seed mean, 95 % CI)"
+            )
+            for g, xx in zip(gs, x, strict=True):
+                ax.scatter(
+                    [xx] * len(g["map_per_seed"]),
+                    np.array(g["map_per_seed"]) * 100,
+                    s=10,
+                    color=line[0].get_color(),
+                    alpha=0.5,
+                )
+        ax.set_xlabel("synthetic images per real training image (ratio)")
+        ax.set_ylabel("mean box AP (%)")
+        ax.set_title(f"{study['name']}: {det} (dots: single seeds)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(out / "study_map.png", buf.getvalue())
+
+    cols = [g for g in groups if "change_vs_0x" in g]
+    if not cols:
+        return
+    classes = study["classes"]
+    M = np.array([[g["change_vs_0x"]["per_class"][c]["change"] * 100 for g in cols] for c in classes])
+    v = max(1.0, float(np.nanmax(np.abs(M))))
+    fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(cols), 1.0 + 0.4 * len(classes)))
+    im = ax.imshow(M, cmap="RdBu", vmin=-v, vmax=v, aspect="auto")
+    ax.set_xticks(range(len(cols)))
+    ax.set_xticklabels([f"{g['detector']}\n{g['mode']} {g['ratio']:g}x" for g in cols], fontsize=8)
+    ax.set_yticks(range(len(classes)))
+    ax.set_yticklabels(classes, fontsize=8)
+    for i in range(len(classes)):
+        for j, g in enumerate(cols):
+            lo, hi = g["change_vs_0x"]["per_class"][classes[i]]["interval"]
+            ax.text(
+                j,
+                i,
+                f"{M[i, j]:+.1f}" + ("*" if lo > 0 or hi < 0 else ""),
+                ha="center",
+                va="center",
+                fontsize=7,
+            )
+    fig.colorbar(im, ax=ax, label="AP change against 0x (points)")
+    ax.set_title("per-class AP change vs 0x (* = 95 % CI excludes 0)", fontsize=9)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(out / "study_classes.png", buf.getvalue())

@@ -1,0 +1,421 @@
+"""Run a ratio study: rooms -> sets -> shared proposals -> one folder per cell -> report.
+
+Layout of ``OUT``::
+
+    study_config.json          the config the study was started with
+    rooms/train, rooms/test    `synthrgbd rooms` folders (disjoint seeds)
+    sets/real_train            train rooms, mesh furniture, the "real" sensor, split train
+    sets/real_test             test rooms, the same, split test
+    sets/synthetic             train rooms as cuboids, the synthetic sensor, novel viewpoints
+    cache/proposals            one proposal cache for every cell (one proposal seed)
+    cache/features             fc6 features keyed by image, boxes and network weights
+    cells/<detector>_<mode>_<ratio>x_s<seed>/
+        cell.json              what the cell is (its result is valid only for this)
+        train/                 the training run (model.pt, curves, train_frames.json, ...)
+        dets.json              COCO results on the test split
+        result.json            per-class AP, mAP, timings, the frames used (written last)
+    study.json, study.md, study_map.png, study_classes.png, timings.json
+
+Every stage resumes: rooms and sets are made by commands that resume themselves, proposals and
+features are cached per frame, and a cell is done when its ``result.json`` matches its
+``cell.json``; a killed cell continues from its finetuning checkpoint. Each cell seeds everything
+from its seed and runs torch on one thread, so results are the same bytes whatever the number of
+workers, the executor or the kills along the way.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+from ..errors import InputError
+from ..training._io import atomic_write_json
+from .config import StudyConfig, mode_streams
+
+log = logging.getLogger("synthrgbd.study")
+
+SETS = ("real_train", "real_test", "synthetic")
+
+
+def cell_name(detector: str, mode: str, ratio: float, seed: int) -> str:
+    return f"{detector}_{mode.replace('+', '-')}_{ratio:g}x_s{seed}"
+
+
+def _identity_of_set(path: Path) -> dict:
+    return json.loads((path / "config.json").read_text())
+
+
+def plan_cells(cfg: StudyConfig, out: Path, classes: list[str]) -> list[dict]:
+    """One spec per cell: everything :func:`run_cell` needs, JSON-safe."""
+    from ..training.pipeline import TrainConfig
+
+    sets = out / "sets"
+    specs = []
+    for det in cfg.grid.detectors:
+        for mode in cfg.grid.modes:
+            for ratio in cfg.grid.ratios:
+                for seed in cfg.grid.seeds:
+                    name = cell_name(det, mode, ratio, seed)
+                    cdir = out / "cells" / name
+                    tc = TrainConfig.from_dict(
+                        {
+                            **cfg.train,
+                            "real": str(sets / "real_train"),
+                            "synthetic": str(sets / "synthetic"),
+                            "ratio": float(ratio),
+                            "seed": int(seed),
+                            "modes": list(mode_streams(mode)),
+                            "classes": list(classes),
+                            "out": str(cdir / "train"),
+                            "proposal_cache": str(out / "cache" / "proposals"),
+                            "feature_cache": str(out / "cache" / "features"),
+                            "proposal_seed": int(cfg.proposal_seed),
+                        }
+                    )
+                    tc.finetune.progress = False
+                    from dataclasses import asdict
+
+                    specs.append(
+                        {
+                            "name": name,
+                            "dir": str(cdir),
+                            "detector": det,
+                            "mode": mode,
+                            "ratio": float(ratio),
+                            "seed": int(seed),
+                            "train": json.loads(json.dumps(asdict(tc))),
+                            "test_set": str(sets / "real_test"),
+                            # the sets' identities: a cell made from other sets is stale
+                            "sets": {k: _identity_of_set(sets / k) for k in SETS},
+                        }
+                    )
+    return specs
+
+
+def cell_done(spec: dict) -> dict | None:
+    """The cell's result when it is complete and made from exactly ``spec``."""
+    d = Path(spec["dir"])
+    try:
+        if json.loads((d / "cell.json").read_text()) != spec:
+            return None
+        return json.loads((d / "result.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def run_cell(spec: dict) -> dict:
+    """Train, detect and evaluate one cell (in a worker process or in-process); returns its result."""
+    import torch
+
+    from ..datasets import RGBDSet
+    from ..training.evaluate import evaluate_detections
+    from ..training.pipeline import TrainConfig
+    from .detectors import run_detector
+
+    torch.set_num_threads(1)  # the same bytes whatever the worker count
+    d = Path(spec["dir"])
+    done = cell_done(spec)
+    if done is not None:
+        return done
+    try:
+        old = json.loads((d / "cell.json").read_text())
+    except (OSError, ValueError):
+        old = None
+    if old is not None and old != spec:  # made with other settings: start the cell again
+        shutil.rmtree(d, ignore_errors=True)
+    d.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(d / "cell.json", spec)
+    t0 = time.perf_counter()
+    cfg = TrainConfig.from_dict(spec["train"], f"{d}/cell.json")
+    test = RGBDSet(spec["test_set"]).split("test")
+    dets_path = d / "dets.json"
+    t_train = time.perf_counter()
+    if dets_path.is_file():
+        dets = json.loads(dets_path.read_text())
+    else:
+        dets = run_detector(spec["detector"], cfg, test, d)
+        atomic_write_json(dets_path, dets)
+    t_det = time.perf_counter()
+    ev = evaluate_detections(
+        Path(spec["test_set"]) / "annotations.json", dets, image_ids=[f.image_id for f in test]
+    )
+    wanted = set(cfg.classes)
+    per_class = {c.name: c.ap for c in ev.classes if c.name in wanted}
+    aps = [v for v in per_class.values() if v is not None]
+    tf = json.loads((Path(cfg.out) / "train_frames.json").read_text())
+    meta = {}
+    mp = Path(cfg.out) / "model.pt"
+    if mp.is_file():
+        try:
+            from ..training.pipeline import RCNNModel
+
+            meta = RCNNModel.load(mp).meta
+        except Exception:  # another detector's model file: no R-CNN meta
+            meta = {}
+    result = {
+        "name": spec["name"],
+        "detector": spec["detector"],
+        "mode": spec["mode"],
+        "ratio": spec["ratio"],
+        "seed": spec["seed"],
+        "per_class_ap": per_class,
+        "map": sum(aps) / len(aps) if aps else None,
+        "n_test_images": len(test),
+        "n_detections": len(dets),
+        "train_frames": tf,
+        "timings": {
+            "cell_s": time.perf_counter() - t0,
+            "train_and_detect_s": t_det - t_train,
+            **meta.get("timings", {}),
+        },
+        "pid": os.getpid(),
+    }
+    atomic_write_json(d / "result.json", result)
+    return result
+
+
+def _cell_weight(spec: dict, n_real: int, n_test: int) -> float:
+    """Rough relative cost of a cell, for the one progress bar's ETA."""
+    n_streams = len(mode_streams(spec["mode"]))
+    return n_streams * (30.0 + n_real * (1.0 + spec["ratio"]) * 0.5 + n_test * 0.3)
+
+
+def _proposals_job(args) -> int:
+    set_dir, names, cache_root, prop, seed = args
+    from ..datasets import RGBDSet
+    from ..training.proposals import ProposalCache, ProposalConfig
+
+    s = RGBDSet(set_dir)
+    cfg = ProposalConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in prop.items()})
+    cache = ProposalCache(Path(cache_root), cfg, seed)
+    want = set(names)
+    n = 0
+    for f in s.frames:
+        if f.name in want:
+            cache.get(f)
+            n += 1
+    return n
+
+
+def _pool(workers: int):
+    import multiprocessing as mp
+
+    # spawn: a forked child would inherit the driver's threads (torch, OpenCV, Embree) in unknown states
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+
+
+def _map_unordered(fn, jobs: list, workers: int, executor: str):
+    """Yield ``fn(job)`` for every job, in completion order."""
+    if executor == "ray":
+        try:
+            import ray
+        except ModuleNotFoundError:
+            raise InputError("executor 'ray' needs Ray: pip install 'synthrgbd[ray]'") from None
+        started = not ray.is_initialized()
+        if started:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        try:
+            task = ray.remote(num_cpus=1)(fn)
+            pending = [task.remote(j) for j in jobs]
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                yield ray.get(done[0])
+        finally:
+            if started:
+                ray.shutdown()
+    elif workers == 1:
+        for j in jobs:
+            yield fn(j)
+    else:
+        with _pool(workers) as pool:
+            pending = {pool.submit(fn, j) for j in jobs}
+            try:
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        yield fut.result()
+            except BaseException:
+                for fut in pending:
+                    fut.cancel()
+                raise
+
+
+def _claim(out: Path, cfg: StudyConfig) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    p = out / "study_config.json"
+    mine = cfg.to_dict()
+    if p.is_file():
+        old = json.loads(p.read_text())
+        # workers and executor change how, not what: a study may resume with others
+        strip = ("workers", "executor")
+        if {k: v for k, v in old.items() if k not in strip} != {
+            k: v for k, v in mine.items() if k not in strip
+        }:
+            diff = sorted(k for k in set(old) | set(mine) if k not in strip and old.get(k) != mine.get(k))
+            raise InputError(
+                f"{out}: this study folder was made with another config (differs in: {', '.join(diff)}); "
+                "use another --out or delete it"
+            )
+    elif out.exists() and any(x for x in out.iterdir()):
+        raise InputError(
+            f"{out}: not empty and holds no study_config.json: not a study folder; use another --out"
+        )
+    atomic_write_json(p, mine)
+
+
+def run_study(cfg: StudyConfig, out: str | Path, progress: bool = True) -> dict:
+    """Run (or resume) the study ``cfg`` into ``out``; returns the ``study.json`` content."""
+    from tqdm import tqdm
+
+    from ..datasets import RGBDSet
+    from ..generate import generate
+    from ..scene.room_sets import make_rooms
+    from ..training.pipeline import TrainConfig
+    from .report import write_report
+
+    out = Path(out)
+    _claim(out, cfg)
+    timings: dict[str, float] = {}
+    t_all = time.perf_counter()
+    tr_batch, te_batch = cfg.batches()
+    gcfgs = cfg.generate_configs()
+    n_real = tr_batch.n * cfg.views_train
+    n_test = te_batch.n * cfg.views_test
+    n_syn = tr_batch.n * cfg.synthetic_views()
+    n_frames = n_real + n_test + n_syn
+    prep = {
+        "rooms": 0.3 * (tr_batch.n + te_batch.n),
+        "sets": 0.15 * n_frames,
+        "proposals": 0.15 * n_frames,
+    }
+    n_cells = len(cfg.grid.detectors) * len(cfg.grid.modes) * len(cfg.grid.ratios) * len(cfg.grid.seeds)
+    # the bar's total is a cost estimate; the cells' share is fixed once they are planned
+    bar = tqdm(
+        total=round(sum(prep.values()) + n_cells * 60),
+        desc=f"study {cfg.name}",
+        unit="work",
+        disable=not progress,
+        file=sys.stderr,
+        dynamic_ncols=True,
+        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} [{elapsed}<{remaining}]{postfix}",
+    )
+    try:
+        t = time.perf_counter()
+        bar.set_postfix_str("rooms")
+        make_rooms(tr_batch, out / "rooms" / "train")
+        make_rooms(te_batch, out / "rooms" / "test")
+        timings["rooms_s"] = time.perf_counter() - t
+        bar.update(prep["rooms"])
+
+        t = time.perf_counter()
+        summaries = {}
+        for name, rooms in (("real_train", "train"), ("real_test", "test"), ("synthetic", "train")):
+            bar.set_postfix_str(f"set {name}")
+            scenes = sorted((out / "rooms" / rooms / "scenes").glob("*.json"))
+            s = generate(
+                scenes,
+                out / "sets" / name,
+                gcfgs[name],
+                workers=cfg.workers,
+                executor=cfg.executor,
+                progress=False,
+            )
+            summaries[name] = {
+                "written": s.written,
+                "resumed": s.resumed,
+                "failed_views": len(s.failed_views),
+            }
+            if s.bad_scenes:
+                raise InputError(f"study: bad scenes in {out / 'rooms' / rooms}: {s.bad_scenes}")
+        timings["sets_s"] = time.perf_counter() - t
+        bar.update(prep["sets"])
+
+        real_test = RGBDSet(out / "sets" / "real_test")
+        real_train = RGBDSet(out / "sets" / "real_train")
+        counts = box_counts(real_test, "test")
+        train_counts = box_counts(real_train, "train")
+        classes = [c for c, n in counts.items() if n >= cfg.min_test_boxes and train_counts.get(c, 0) > 0]
+        if not classes:
+            raise InputError(
+                f"study: no class has {cfg.min_test_boxes} test boxes (min_test_boxes); test boxes per "
+                f"class: {counts}. Make more test rooms or views (rooms_test.n, views_test)"
+            )
+
+        t = time.perf_counter()
+        bar.set_postfix_str("proposals")
+        prop = TrainConfig.from_dict({"real": "x", **cfg.train}).proposals
+        from dataclasses import asdict
+
+        jobs = []
+        for name in SETS:
+            s = RGBDSet(out / "sets" / name)
+            names = [f.name for f in s.frames]
+            k = max(1, cfg.workers)
+            for i in range(k):
+                if names[i::k]:
+                    jobs.append(
+                        (
+                            str(s.root),
+                            names[i::k],
+                            str(out / "cache" / "proposals"),
+                            asdict(prop),
+                            cfg.proposal_seed,
+                        )
+                    )
+        for _ in _map_unordered(_proposals_job, jobs, cfg.workers, cfg.executor):
+            pass
+        timings["proposals_s"] = time.perf_counter() - t
+        bar.update(prep["proposals"])
+
+        specs = plan_cells(cfg, out, classes)
+        n_real_frames = len(real_train.split("train"))
+        weights = {s["name"]: _cell_weight(s, n_real_frames, len(real_test.split("test"))) for s in specs}
+        scale = n_cells * 60 / sum(weights.values())
+        results = {}
+        todo = []
+        for s in specs:
+            r = cell_done(s)
+            if r is not None:
+                results[s["name"]] = r
+                bar.update(weights[s["name"]] * scale)
+            else:
+                todo.append(s)
+        t = time.perf_counter()
+        bar.set_postfix_str(f"cells ({len(results)}/{len(specs)} done)")
+        # the costliest first: the last worker to finish then holds a short cell
+        todo.sort(key=lambda s: -weights[s["name"]])
+        for r in _map_unordered(run_cell, todo, cfg.workers, cfg.executor):
+            results[r["name"]] = r
+            bar.update(weights[r["name"]] * scale)
+            bar.set_postfix_str(f"cells ({len(results)}/{len(specs)} done)")
+        timings["cells_s"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        bar.set_postfix_str("report")
+        ordered = [results[s["name"]] for s in specs]
+        timings["total_s_this_run"] = time.perf_counter() - t_all
+        study = write_report(cfg, out, ordered, real_test, classes, counts, timings, summaries)
+        timings["report_s"] = time.perf_counter() - t
+        atomic_write_json(out / "timings.json", timings)
+    finally:
+        bar.close()
+    return study
+
+
+def box_counts(s, split: str) -> dict[str, int]:
+    """Non-crowd boxes per class name in ``split`` of set ``s``, most first."""
+    from ..classes import DETECTION_CLASSES
+
+    counts: dict[str, int] = {}
+    for f in s.split(split):
+        for lab, crowd in zip(f.labels, f.crowd, strict=True):
+            if not crowd:
+                n = DETECTION_CLASSES[int(lab) - 1]
+                counts[n] = counts.get(n, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))

@@ -1,0 +1,83 @@
+"""The fc6 feature cache: keyed by the image's content, the boxes and the network's weights; a hit
+returns exactly what computing gives."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from synthrgbd.datasets import RGBDSet  # noqa: E402
+from synthrgbd.training.features import FeatureCache, Stream, frame_features  # noqa: E402
+from synthrgbd.training.nets import build_network  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _fixture_sets import write_fixture_set  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+def _stream(seed: int, cache=None) -> Stream:
+    torch.manual_seed(seed)
+    return Stream(
+        "hha", build_network("small", 3).eval(), np.array([100.0, 60, 80]), 64, 16, 1 / 57.6, cache=cache
+    )
+
+
+@pytest.mark.slow
+def test_hits_equal_computed_features_and_keys_follow_content(tmp_path):
+    root = write_fixture_set(tmp_path / "set", n_scenes=1, views=2, seed=5)
+    f0, f1 = RGBDSet(root).frames[:2]
+    boxes = np.array([[10, 10, 60, 50], [0, 0, 159, 119], [40, 30, 90, 100.5]])
+    cache = FeatureCache(tmp_path / "fc")
+    plain = frame_features([_stream(0)], f0, boxes)
+    s = _stream(0, cache)
+    first = frame_features([s], f0, boxes)
+    assert (cache.hits, cache.misses) == (0, 1)
+    again = frame_features([_stream(0, cache)], f0, boxes)  # a new stream object, same weights
+    assert (cache.hits, cache.misses) == (1, 1)
+    assert np.array_equal(first, plain) and np.array_equal(again, plain)
+    assert again.dtype == np.float32
+    # other boxes, other weights, another image: misses
+    frame_features([s], f0, boxes[:2])
+    frame_features([_stream(1, cache)], f0, boxes)
+    frame_features([s], f1, boxes)
+    assert (cache.hits, cache.misses) == (1, 4)
+    # the key is the image's content, not its path: a copy of the set hits
+    shutil.copytree(root, tmp_path / "copy")
+    g0 = RGBDSet(tmp_path / "copy").frames[0]
+    assert np.array_equal(frame_features([s], g0, boxes), plain)
+    assert cache.hits == 2
+    # a changed image is a miss, even at the same path
+    hha = g0.path("hha")
+    img = g0.hha().copy()
+    img[5:20, 5:40] = 255 - img[5:20, 5:40]
+    import cv2
+
+    cv2.imwrite(str(hha), img[..., ::-1])
+    changed = frame_features([_stream(0, cache)], g0, boxes)
+    assert cache.misses == 5 and not np.array_equal(changed, plain)
+    # a torn entry (crash outside the atomic rename) is recomputed
+    entries = sorted((tmp_path / "fc").rglob("*.npy"))
+    assert len(entries) == 5
+    for e in entries:
+        e.write_bytes(b"\x93NUMPY")
+    assert np.array_equal(frame_features([_stream(0, cache)], f0, boxes), plain)
+
+
+def test_train_cache_flags():
+    import argparse
+
+    from synthrgbd.commands import train as train_cmd
+
+    p = argparse.ArgumentParser()
+    train_cmd.add_arguments(p)
+    cfg = train_cmd.build_config(
+        p.parse_args(["--real", "r", "--cache", "/tmp/props", "--feature-cache", "/tmp/feats"])
+    )
+    assert cfg.proposal_cache == "/tmp/props" and cfg.feature_cache == "/tmp/feats"
