@@ -28,10 +28,11 @@ def run(args: argparse.Namespace) -> int:
 
     from ..datasets import RGBDSet
     from ..errors import InputError
-    from ..training._io import atomic_write_json
+    from ..training._io import atomic_write_json, check_device
     from ..training.pipeline import RCNNModel, detect_frames
     from ..training.proposals import ProposalCache
 
+    check_device(args.device)
     model = RCNNModel.load(args.model, device=args.device)
     s = RGBDSet(args.set, args.split_file)
     frames = s.frames if args.split == "all" else s.split(args.split)

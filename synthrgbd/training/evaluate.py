@@ -22,6 +22,7 @@ above, not scored with COCO's intersection-over-detection rule).
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .boxes import box_iou, xywh_to_xyxy
+from .boxes import xywh_to_xyxy
 
 
 def voc_ap(recall: np.ndarray, precision: np.ndarray) -> float:
@@ -250,74 +251,212 @@ def evaluate_detections(
         )
 
     required = ("image_id", "category_id", "segmentation" if segm else "bbox", "score")
-    det_by_cat: dict[int, list] = {cid: [] for cid in cat_ids}
-    for k, d in enumerate(dets):
-        where = f"{det_name}: [{k}]"
-        if not isinstance(d, dict):
-            raise InputError(f"{where}: expected an object with {', '.join(required)}")
-        for key in required:
-            if key not in d:
-                raise InputError(f"{where}: field '{key}' is missing")
-        iid, cid = int(d["image_id"]), int(d["category_id"])
-        if iid not in known_images:
-            raise InputError(f"{where}: field 'image_id' {iid} is not an image of {gt_name}")
-        if cid not in cat_ids:
-            raise InputError(f"{where}: field 'category_id' {cid} is not a category of {gt_name}")
-        score = float(d["score"])
-        if not math.isfinite(score):
-            raise InputError(f"{where}: field 'score' must be finite, got {d['score']!r}")
-        box = _check_box(d["bbox"], where) if "bbox" in d or not segm else None
-        rle = _check_rle(d["segmentation"], *sizes[iid], where) if segm else None
-        if iid in selected:
-            det_by_cat[cid].append((iid, box, score, rle))
+    det_img, det_cat, det_box, det_score, det_rle = _parse_detections(
+        dets, det_name, gt_name, required, known_images, cat_ids, segm, sizes
+    )
+    keep = np.isin(det_img, np.fromiter(selected, np.int64, len(selected)))
+    if not keep.all():
+        det_img, det_cat, det_box, det_score = det_img[keep], det_cat[keep], det_box[keep], det_score[keep]
+        if segm:
+            det_rle = [r for r, k in zip(det_rle, keep, strict=True) if k]
 
-    if segm:
-        from pycocotools import mask as mask_utils
-
-        def iou_of(d, entries) -> np.ndarray:
-            # iscrowd all 0: plain IoU; crowd instances are then ignored by the matching below
-            return np.asarray(mask_utils.iou([d[3]], [e[2] for e in entries], [0] * len(entries))).reshape(-1)
-    else:
-
-        def iou_of(d, entries) -> np.ndarray:
-            return box_iou(xywh_to_xyxy(np.array(d[1])), xywh_to_xyxy(np.array([e[0] for e in entries])))[0]
-
+    gt_of_cat: dict[int, dict[int, list]] = {cid: {} for cid in cat_ids}
+    for (c, iid), v in gt_boxes.items():
+        gt_of_cat[c][iid] = v
     results = []
     for cid, name in cats:
-        n_gt = sum(sum(1 for e in v if not e[1]) for (c, _), v in gt_boxes.items() if c == cid)
-        cdets = det_by_cat[cid]
+        in_cat = np.nonzero(det_cat == cid)[0]  # in the order of the detections list
+        entries_of = gt_of_cat[cid]
+        n_gt = sum(1 for v in entries_of.values() for e in v if not e[1])
         if n_gt == 0:
-            results.append(ClassResult(name, cid, None, 0, len(cdets)))
+            results.append(ClassResult(name, cid, None, 0, len(in_cat)))
             continue
-        scores = np.array([d[2] for d in cdets], dtype=np.float64)
-        order = np.argsort(-scores, kind="stable")
-        taken = {key: np.zeros(len(v), bool) for key, v in gt_boxes.items() if key[0] == cid}
-        tp = np.zeros(len(cdets))
-        fp = np.zeros(len(cdets))
-        for rank, j in enumerate(order):
-            iid = cdets[j][0]
-            entries = gt_boxes.get((cid, iid))
-            if not entries:
-                fp[rank] = 1
-                continue
-            ious = iou_of(cdets[j], entries)
-            best = int(np.argmax(ious))
-            if ious[best] >= iou_threshold:
-                if entries[best][1]:
-                    continue  # matched a crowd / difficult box: ignored
-                if not taken[(cid, iid)][best]:
-                    taken[(cid, iid)][best] = True
-                    tp[rank] = 1
-                else:
-                    fp[rank] = 1
-            else:
-                fp[rank] = 1
+        order = in_cat[np.argsort(-det_score[in_cat], kind="stable")]
+        tp, fp = _match_ranked(order, det_img, det_box, det_rle, entries_of, iou_threshold, segm)
         counted = (tp + fp) > 0
         ctp, cfp = np.cumsum(tp[counted]), np.cumsum(fp[counted])
         recall = ctp / n_gt
         precision = ctp / np.maximum(ctp + cfp, np.finfo(np.float64).tiny)
-        results.append(ClassResult(name, cid, voc_ap(recall, precision), n_gt, len(cdets), recall, precision))
+        results.append(
+            ClassResult(name, cid, voc_ap(recall, precision), n_gt, len(in_cat), recall, precision)
+        )
     return Evaluation(results, iou_threshold, iou_type)
+
+
+_NUMBER_TYPES = frozenset({int, float, np.int64, np.int32, np.float64, np.float32})
+_CHUNK = 1 << 22  # detections x padded boxes per IoU block: bounds the temporaries (~32 MB each)
+
+
+def _best_box_iou(det_xyxy: np.ndarray, gt_xyxy: np.ndarray, gt_valid: np.ndarray) -> tuple:
+    """Best IoU and its box index of each detection against its own image's padded boxes.
+
+    ``det_xyxy`` (n, 4), ``gt_xyxy`` (n, m, 4) and ``gt_valid`` (n, m). The arithmetic is
+    :func:`.boxes.box_iou`'s, operation for operation, so the values are the same bits.
+    """
+    a, b = det_xyxy[:, None, :], gt_xyxy
+    iw = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]), 0, None)
+    ih = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]), 0, None)
+    inter = iw * ih
+    area_a = np.clip(a[..., 2] - a[..., 0], 0, None) * np.clip(a[..., 3] - a[..., 1], 0, None)
+    area_b = np.clip(b[..., 2] - b[..., 0], 0, None) * np.clip(b[..., 3] - b[..., 1], 0, None)
+    union = area_a + area_b - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = np.where(union > 0, inter / union, 0.0)
+    iou[~gt_valid] = -1.0  # padding: never the best (real IoUs are >= 0; ties keep the first box)
+    best = np.argmax(iou, axis=1)
+    return iou[np.arange(len(iou)), best], best
+
+
+def _match_ranked(order, det_img, det_box, det_rle, entries_of, iou_threshold, segm):
+    """True / false positive flags (float, in rank order) of one class's ranked detections.
+
+    The devkit's greedy rule, vectorised: each detection's best ground truth (first largest IoU)
+    depends only on the boxes, and the matching order matters only among detections whose best
+    box is the same, so a detection is a true positive iff its best box is non-crowd with
+    IoU >= threshold and no better-ranked detection has that best box; crowd matches are neither.
+    Box IoU runs against each image's boxes padded to one array (all images of the class at once,
+    in bounded chunks); mask IoU per image (``pycocotools.mask.iou``).
+    """
+    n = len(order)
+    tp, fp = np.zeros(n), np.zeros(n)
+    best_iou = np.full(n, -1.0)
+    best_gt = np.full(n, -1, np.int64)  # index into the padded (image, box) grid
+    best_crowd = np.zeros(n, bool)
+    keys = sorted(entries_of)
+    g_imgs = np.array(keys, dtype=np.int64)
+    lens = np.array([len(entries_of[i]) for i in keys])
+    m = int(lens.max())
+    # the padded (image, box) grid: row = image of the class, column = its box index
+    row = np.repeat(np.arange(len(keys)), lens)
+    col = np.arange(len(row)) - np.repeat(np.cumsum(lens) - lens, lens)
+    flat = [e for i in keys for e in entries_of[i]]
+    crowd = np.zeros((len(keys), m), bool)
+    crowd[row, col] = [e[1] for e in flat]
+    imgs = det_img[order]
+    pos = np.minimum(np.searchsorted(g_imgs, imgs), len(g_imgs) - 1)
+    has = np.flatnonzero(g_imgs[pos] == imgs)  # rank positions on an image with boxes of the class
+    if segm:
+        from pycocotools import mask as mask_utils
+
+        by_img = has[np.argsort(imgs[has], kind="stable")]
+        for grp in np.split(by_img, np.flatnonzero(np.diff(imgs[by_img])) + 1) if by_img.size else []:
+            entries = entries_of[int(imgs[grp[0]])]
+            ious = np.asarray(
+                mask_utils.iou([det_rle[j] for j in order[grp]], [e[2] for e in entries], [0] * len(entries))
+            ).reshape(len(grp), len(entries))
+            best = np.argmax(ious, axis=1)
+            best_iou[grp] = ious[np.arange(len(grp)), best]
+            best_gt[grp] = pos[grp] * m + best
+    else:
+        gt = np.zeros((len(keys), m, 4))
+        gt[row, col] = xywh_to_xyxy(np.array([e[0] for e in flat]))
+        valid = np.zeros((len(keys), m), bool)
+        valid[row, col] = True
+        step = max(1, _CHUNK // m)
+        for s in range(0, len(has), step):
+            h = has[s : s + step]
+            iou, best = _best_box_iou(xywh_to_xyxy(det_box[order[h]]), gt[pos[h]], valid[pos[h]])
+            best_iou[h] = iou
+            best_gt[h] = pos[h] * m + best
+    best_crowd[has] = crowd.reshape(-1)[best_gt[has]]
+    hit = best_iou >= iou_threshold
+    candidate = hit & ~best_crowd
+    # the first (best-ranked) candidate on each box takes it; later ones are duplicates
+    first = np.zeros(n, bool)
+    if candidate.any():
+        cand = np.flatnonzero(candidate)
+        _, idx = np.unique(best_gt[cand], return_index=True)
+        first[cand[idx]] = True
+    tp[first] = 1
+    fp[~hit | (candidate & ~first)] = 1
+    return tp, fp
+
+
+def _bad_number(values) -> int:
+    """Index of the first value that is not a real number (bool and strings excluded), else -1."""
+    if set(map(type, values)) <= _NUMBER_TYPES:
+        return -1
+    for k, v in enumerate(values):
+        if type(v) not in _NUMBER_TYPES:
+            return k
+    return -1
+
+
+def _number_column(values: list, field_name: str, det_name: str, dtype, integral: bool = False) -> np.ndarray:
+    k = _bad_number(values)
+    if k >= 0:
+        raise InputError(f"{det_name}: [{k}]: field '{field_name}' must be a number, got {values[k]!r}")
+    arr = np.asarray(values, dtype=np.float64)
+    if integral:
+        bad = np.flatnonzero(arr != np.round(arr))
+        if bad.size:
+            k = int(bad[0])
+            raise InputError(f"{det_name}: [{k}]: field '{field_name}' must be an integer, got {values[k]!r}")
+    return arr.astype(dtype)
+
+
+def _parse_detections(dets, det_name, gt_name, required, known_images, cat_ids, segm, sizes):
+    """The detections as columns (image, category, xywh box, score, RLEs), each field checked,
+    vectorised; the first bad entry is named by its index."""
+    for k, d in enumerate(dets):
+        if not isinstance(d, dict):
+            raise InputError(f"{det_name}: [{k}]: expected an object with {', '.join(required)}")
+    for key in required:
+        missing = [k for k, d in enumerate(dets) if key not in d]
+        if missing:
+            raise InputError(f"{det_name}: [{missing[0]}]: field '{key}' is missing")
+    n = len(dets)
+    img = _number_column([d["image_id"] for d in dets], "image_id", det_name, np.int64, integral=True)
+    cat = _number_column([d["category_id"] for d in dets], "category_id", det_name, np.int64, integral=True)
+    known = np.fromiter(known_images, np.int64, len(known_images))
+    bad = np.flatnonzero(~np.isin(img, known))
+    if bad.size:
+        raise InputError(
+            f"{det_name}: [{bad[0]}]: field 'image_id' {img[bad[0]]} is not an image of {gt_name}"
+        )
+    cids = np.fromiter(cat_ids, np.int64, len(cat_ids))
+    bad = np.flatnonzero(~np.isin(cat, cids))
+    if bad.size:
+        raise InputError(
+            f"{det_name}: [{bad[0]}]: field 'category_id' {cat[bad[0]]} is not a category of {gt_name}"
+        )
+    score = _number_column([d["score"] for d in dets], "score", det_name, np.float64)
+    bad = np.flatnonzero(~np.isfinite(score))
+    if bad.size:
+        raise InputError(
+            f"{det_name}: [{bad[0]}]: field 'score' must be finite, got {dets[bad[0]]['score']!r}"
+        )
+    box = np.zeros((n, 4))
+    has_box = np.array([("bbox" in d) for d in dets], bool) if segm else np.ones(n, bool)
+    if has_box.any():
+        idx = np.flatnonzero(has_box)
+        raw = [dets[k]["bbox"] for k in idx]
+        arr = None
+        if set(map(type, raw)) <= {list, tuple} and set(map(len, raw)) == {4}:
+            if _bad_number(list(itertools.chain.from_iterable(raw))) < 0:
+                arr = np.asarray(raw, dtype=np.float64)
+        if arr is None:
+            for j, b in zip(idx, raw, strict=True):  # find and name the first bad one
+                _check_box_strict(b, f"{det_name}: [{j}]")
+        bad = np.flatnonzero(~np.isfinite(arr).all(1) | (arr[:, 2] < 0) | (arr[:, 3] < 0))
+        if bad.size:
+            _check_box(raw[bad[0]], f"{det_name}: [{idx[bad[0]]}]")
+        box[idx] = arr
+    rle = (
+        [
+            _check_rle(d["segmentation"], *sizes[int(i)], f"{det_name}: [{k}]")
+            for k, (d, i) in enumerate(zip(dets, img, strict=True))
+        ]
+        if segm
+        else None
+    )
+    return img, cat, box, score, rle
+
+
+def _check_box_strict(box, where: str) -> list[float]:
+    if not isinstance(box, (list, tuple)) or len(box) != 4 or _bad_number(box) >= 0:
+        raise InputError(f"{where}: field 'bbox' must be [x, y, w, h] of 4 numbers, got {box!r}")
+    return _check_box(box, where)
 
 
 def write_evaluation(evaluation: Evaluation, out_json: str | Path, out_md: str | Path | None = None) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import logging
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -18,10 +19,16 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ._io import atomic_torch_save, atomic_write_bytes
+from ._io import atomic_write_bytes, check_device, check_finite_state, load_model, save_model
 from .windows import ImageStore, WindowPool, build_window_pool, channel_mean, warp_windows
 
 log = logging.getLogger("synthrgbd.training")
+
+CHECKPOINT_FORMAT = "synthrgbd.checkpoint/2"
+
+
+class TrainingDiverged(InputError):
+    """The loss became NaN or inf: the message names the mode and the iteration."""
 
 
 @dataclass
@@ -56,9 +63,11 @@ class FinetuneConfig:
             raise InputError(
                 f"fg_per_batch must lie in 1..batch_size ({self.batch_size}), got {self.fg_per_batch}"
             )
-        for name in ("lr", "momentum", "weight_decay", "lr_gamma"):
-            if getattr(self, name) < 0:
-                raise InputError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("lr", "momentum", "weight_decay", "lr_gamma", "input_scale"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0:  # NaN passes a plain `< 0` test
+                raise InputError(f"{name} must be a finite number >= 0, got {v}")
+        check_device(self.device)
         for name in ("max_iter", "lr_step", "snapshot_every", "log_every", "batch_size"):
             if int(getattr(self, name)) < 1:
                 raise InputError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -204,16 +213,17 @@ def finetune(
     mean = None
     last = out / "last.pt" if out else None
     if resume and last is not None and last.is_file():
-        ck = torch.load(last, map_location=dev, weights_only=False)
+        ck, tensors = load_model(last, CHECKPOINT_FORMAT, map_location=dev, what="checkpoint")
         if ck["arch"] != config.arch or ck["mode"] != mode:
             raise InputError(
                 f"{last}: checkpoint is {ck['arch']}/{ck['mode']}, asked for {config.arch}/{mode}"
             )
-        net.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
+        check_finite_state(tensors["model"], str(last))
+        net.load_state_dict(tensors["model"])
+        opt.load_state_dict(tensors["optimizer"])
+        sched.load_state_dict(tensors["scheduler"])
         rng.bit_generator.state = ck["rng"]
-        torch.set_rng_state(ck["torch_rng"])
+        torch.set_rng_state(tensors["torch_rng"].cpu())
         mean, start = np.asarray(ck["mean"]), int(ck["iter"])
         log.info("resumed %s from %s at iteration %d", mode, last, start)
     if mean is None:
@@ -238,22 +248,25 @@ def finetune(
     def checkpoint(it: int) -> None:
         if out is None:
             return
-        state = {
+        header = {
+            "format": CHECKPOINT_FORMAT,
             "arch": config.arch,
             "mode": mode,
             "iter": it,
+            "rng": rng.bit_generator.state,
+            "mean": np.asarray(mean, dtype=np.float64).tolist(),
+            "config": asdict(config),
+            "label_map": {str(k): int(v) for k, v in label_map.items()},
+            "input_size": size,
+        }
+        tensors = {
             "model": net.state_dict(),
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(),
-            "rng": rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
-            "mean": mean.tolist(),
-            "config": asdict(config),
-            "label_map": label_map,
-            "input_size": size,
         }
-        atomic_torch_save(out / f"ckpt_{it:06d}.pt", state)
-        atomic_torch_save(last, state)
+        save_model(out / f"ckpt_{it:06d}.pt", tensors, header)
+        save_model(last, tensors, header)
         for old in sorted(out.glob("ckpt_*.pt"))[: -max(config.keep_checkpoints, 1)]:
             old.unlink()
 
@@ -275,6 +288,12 @@ def finetune(
         xt, yt = torch.from_numpy(x).to(dev), torch.from_numpy(y).to(dev)
         logits = net(xt)
         loss = loss_fn(logits, yt)
+        if not bool(torch.isfinite(loss)):
+            # a diverged run must not go on to write a model of NaN weights with rc 0
+            raise TrainingDiverged(
+                f"finetune {mode}: the loss is {loss.item()} at iteration {it + 1} "
+                f"(lr {opt.param_groups[0]['lr']:.3g}); training diverged: lower --lr or check the inputs"
+            )
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -119,6 +119,12 @@ def build_network(arch: str, num_classes: int, weights: str | None = "auto", dro
     if num_classes < 1:
         raise InputError(f"num_classes must be >= 1, got {num_classes}")
     if arch == "small":
+        if weights not in (None, "none", "random", "auto"):
+            # the small network has no pretrained weights: a weights file given with it would be ignored
+            raise InputError(
+                f"--weights {weights!r}: the 'small' network takes no pretrained weights "
+                "(expected none or auto; use --arch alexnet for an AlexNet state dict)"
+            )
         body, dim = _small_body()
         net = RCNNNet(body, dim, 256, num_classes, arch, ARCHS[arch], dropout)
         log.info("network small: random initialisation")

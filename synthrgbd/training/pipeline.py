@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -15,7 +16,7 @@ import numpy as np
 from ..classes import DETECTION_CLASSES, coco_category_id
 from ..datasets import RGBDSet, mix_frames
 from ..errors import InputError
-from ._io import atomic_torch_save, atomic_write_json
+from ._io import atomic_write_json, check_finite_state, load_model, save_model
 from .boxes import nms, xyxy_to_xywh
 from .finetune import FinetuneConfig, finetune
 from .proposals import ProposalCache, ProposalConfig
@@ -118,39 +119,51 @@ class RCNNModel:
     max_per_class: int = 100
     meta: dict = field(default_factory=dict)
 
+    FORMAT = "synthrgbd.rcnn/2"
+
     def save(self, path: str | Path) -> Path:
-        state = {
-            "format": "synthrgbd.rcnn/1",
+        """Write the model as data only (JSON header + tensors, see :func:`._io.save_model`)."""
+        header = {
+            "format": self.FORMAT,
             "layer": self.layer,
-            "feat_scale": self.feat_scale,
-            "category_ids": self.category_ids,
-            "W": self.W,
-            "b": self.b,
+            "feat_scale": float(self.feat_scale),
+            "category_ids": [int(c) for c in self.category_ids],
+            "classes": [DETECTION_CLASSES[int(c) - 1] for c in self.category_ids],
             "proposals": asdict(self.proposals),
-            "seed": self.seed,
-            "nms_iou": self.nms_iou,
-            "max_per_class": self.max_per_class,
+            "seed": int(self.seed),
+            "nms_iou": float(self.nms_iou),
+            "max_per_class": int(self.max_per_class),
             "meta": self.meta,
             "streams": [
                 {
                     "mode": s.mode,
                     "arch": s.net.arch,
-                    "num_classes": s.net.num_classes,
-                    "state": s.net.state_dict(),
-                    "mean": np.asarray(s.mean).tolist(),
-                    "input_size": s.input_size,
-                    "context": s.context,
-                    "input_scale": s.input_scale,
+                    "num_classes": int(s.net.num_classes),
+                    "mean": np.asarray(s.mean, dtype=np.float64).tolist(),
+                    "input_size": int(s.input_size),
+                    "context": int(s.context),
+                    "input_scale": float(s.input_scale),
                 }
                 for s in self.streams
             ],
         }
-        return atomic_torch_save(path, state)
+        tensors = {
+            "W": np.asarray(self.W),
+            "b": np.asarray(self.b),
+            "streams": [s.net.state_dict() for s in self.streams],
+        }
+        return save_model(path, tensors, header)
 
     @classmethod
     def load(cls, path: str | Path, device: str = "cpu") -> RCNNModel:
-        import torch
+        """Read a model written by :meth:`save`; nothing in the file is executed.
 
+        Raises
+        ------
+        InputError
+            The file is missing, forged or of another format (see :func:`._io.load_model`), or its
+            weights hold NaN or inf (a diverged training run).
+        """
         from .features import Stream
         from .nets import build_network
 
@@ -159,13 +172,14 @@ class RCNNModel:
             raise InputError(
                 f"model file {p} does not exist (written by `synthrgbd train` as <out>/model.pt)"
             )
-        st = torch.load(p, map_location="cpu", weights_only=False)
-        if not isinstance(st, dict) or st.get("format") != "synthrgbd.rcnn/1":
-            raise InputError(f"{p}: field 'format' is not 'synthrgbd.rcnn/1': not a synthrgbd detector")
+        st, tensors = load_model(p, cls.FORMAT, what="detector model file")
+        check_finite_state(tensors, str(p))
+        if not math.isfinite(st["feat_scale"]):
+            raise InputError(f"{p}: field 'feat_scale' is {st['feat_scale']}; expected a finite number")
         streams = []
-        for s in st["streams"]:
+        for s, state in zip(st["streams"], tensors["streams"], strict=True):
             net = build_network(s["arch"], s["num_classes"], weights="none")
-            net.load_state_dict(s["state"])
+            net.load_state_dict(state)
             net.eval()
             net.to(device)
             streams.append(
@@ -187,8 +201,8 @@ class RCNNModel:
             st["layer"],
             st["feat_scale"],
             list(st["category_ids"]),
-            np.asarray(st["W"]),
-            np.asarray(st["b"]),
+            tensors["W"].numpy(),
+            tensors["b"].numpy(),
             ProposalConfig(**pc),
             st["seed"],
             st["nms_iou"],
@@ -350,6 +364,8 @@ def train(cfg: TrainConfig) -> Path:
     cats = [c for c in cats if c in svms]
     W = np.stack([svms[c].w for c in cats])
     b = np.array([svms[c].b for c in cats])
+    # a model of NaN weights would detect nothing but NaN scores: refuse to write it
+    check_finite_state({"svm W": W, "svm b": b, "feat_scale": float(scale)}, f"train {out}")
     atomic_write_json(
         out / "svm.json",
         {

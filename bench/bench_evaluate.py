@@ -1,0 +1,162 @@
+"""VOC box AP at scale: the vectorised matcher of ``training/evaluate.py`` against the previous
+one-detection-at-a-time loop (kept here as the reference), side by side in one process, on the
+same synthetic ground truth and detections; checks that both give the same AP for every class.
+
+Usage: ``python bench/bench_evaluate.py [--n 1000000] [--ref-n 100000] [--images 5000]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from synthrgbd.classes import DETECTION_CLASSES
+from synthrgbd.training.boxes import box_iou, xywh_to_xyxy
+from synthrgbd.training.evaluate import evaluate_detections, voc_ap
+
+
+def cpu_name() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def make_problem(n_det: int, n_images: int, seed: int = 0):
+    """COCO ground truth (about 8 boxes per image over 19 classes, 5% crowd) and ``n_det``
+    detections: half jittered copies of ground-truth boxes, half random boxes."""
+    rng = np.random.default_rng(seed)
+    cats = [{"id": k + 1, "name": n} for k, n in enumerate(DETECTION_CLASSES)]
+    images = [{"id": i, "width": 640, "height": 480} for i in range(n_images)]
+    n_gt = 8 * n_images
+    g_img = rng.integers(0, n_images, n_gt)
+    g_cat = rng.integers(1, len(cats) + 1, n_gt)
+    xy = rng.uniform(0, 500, (n_gt, 2))
+    wh = rng.uniform(20, 200, (n_gt, 2))
+    anns = [
+        {
+            "id": k + 1,
+            "image_id": int(g_img[k]),
+            "category_id": int(g_cat[k]),
+            "bbox": [*xy[k].round(1).tolist(), *wh[k].round(1).tolist()],
+            "iscrowd": int(rng.random() < 0.05),
+        }
+        for k in range(n_gt)
+    ]
+    gt = {"images": images, "annotations": anns, "categories": cats}
+    half = n_det // 2
+    src = rng.integers(0, n_gt, half)
+    jit = np.concatenate([xy[src], wh[src]], 1) + rng.normal(0, 8, (half, 4))
+    jit[:, 2:] = np.abs(jit[:, 2:])
+    rnd = np.concatenate([rng.uniform(0, 500, (n_det - half, 2)), rng.uniform(20, 200, (n_det - half, 2))], 1)
+    boxes = np.concatenate([jit, rnd]).round(1)
+    d_img = np.concatenate([g_img[src], rng.integers(0, n_images, n_det - half)])
+    d_cat = np.concatenate([g_cat[src], rng.integers(1, len(cats) + 1, n_det - half)])
+    scores = rng.random(n_det).round(4)  # rounded: ties happen, their order must be kept
+    dets = [
+        {"image_id": int(i), "category_id": int(c), "bbox": b, "score": float(s)}
+        for i, c, b, s in zip(d_img, d_cat, boxes.tolist(), scores, strict=True)
+    ]
+    return gt, dets
+
+
+def reference_ap(gt: dict, dets: list) -> dict:
+    """The previous matcher: IoU of one detection at a time against its image's boxes."""
+    gt_boxes: dict = {}
+    for a in gt["annotations"]:
+        gt_boxes.setdefault((a["category_id"], a["image_id"]), []).append((a["bbox"], bool(a["iscrowd"])))
+    by_cat: dict = {c["id"]: [] for c in gt["categories"]}
+    for d in dets:
+        by_cat[d["category_id"]].append((d["image_id"], d["bbox"], d["score"]))
+    out = {}
+    for c in gt["categories"]:
+        cid = c["id"]
+        n_gt = sum(sum(1 for e in v if not e[1]) for (k, _), v in gt_boxes.items() if k == cid)
+        cd = by_cat[cid]
+        if n_gt == 0:
+            out[c["name"]] = None
+            continue
+        order = np.argsort(-np.array([d[2] for d in cd]), kind="stable")
+        taken = {k: np.zeros(len(v), bool) for k, v in gt_boxes.items() if k[0] == cid}
+        tp, fp = np.zeros(len(cd)), np.zeros(len(cd))
+        for rank, j in enumerate(order):
+            entries = gt_boxes.get((cid, cd[j][0]))
+            if not entries:
+                fp[rank] = 1
+                continue
+            ious = box_iou(xywh_to_xyxy(np.array(cd[j][1])), xywh_to_xyxy(np.array([e[0] for e in entries])))[
+                0
+            ]
+            b = int(np.argmax(ious))
+            if ious[b] >= 0.5:
+                if entries[b][1]:
+                    continue
+                if not taken[(cid, cd[j][0])][b]:
+                    taken[(cid, cd[j][0])][b] = True
+                    tp[rank] = 1
+                else:
+                    fp[rank] = 1
+            else:
+                fp[rank] = 1
+        m = (tp + fp) > 0
+        ctp, cfp = np.cumsum(tp[m]), np.cumsum(fp[m])
+        out[c["name"]] = voc_ap(ctp / n_gt, ctp / np.maximum(ctp + cfp, np.finfo(np.float64).tiny))
+    return out
+
+
+def timed(fn, *a):
+    """Result, wall seconds and this process's CPU seconds (the CPU is shared: both are shown)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    r = fn(*a)
+    return r, time.perf_counter() - t0, time.process_time() - c0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--n", type=int, default=1_000_000, help="detections for the new matcher")
+    ap.add_argument("--ref-n", type=int, default=100_000, help="detections for the side-by-side comparison")
+    ap.add_argument("--images", type=int, default=5000)
+    args = ap.parse_args()
+    print(f"CPU: {cpu_name()} ({platform.machine()})")
+    gt, dets = make_problem(args.ref_n, args.images)
+    ref, t_ref, c_ref = timed(reference_ap, gt, dets)
+    new, t_new, c_new = timed(evaluate_detections, gt, dets)
+    for name, v in ref.items():
+        w = new.ap(name)
+        assert (v is None and w is None) or abs(v - w) < 1e-12, (name, v, w)
+    print(
+        f"{args.ref_n} detections, {args.images} images: reference loop {t_ref:.2f} s wall "
+        f"({c_ref:.2f} s CPU), vectorised {t_new:.2f} s wall ({c_new:.2f} s CPU): x{c_ref / c_new:.1f} "
+        f"in CPU time; APs identical, mean AP {new.mean_ap:.4f}"
+    )
+    gt, dets = make_problem(args.n, args.images)
+    with tempfile.TemporaryDirectory() as tmp:
+        gt_path, det_path = Path(tmp) / "gt.json", Path(tmp) / "dets.json"
+        gt_path.write_text(json.dumps(gt))
+        det_path.write_text(json.dumps(dets))
+        del dets
+        new, t_new, c_new = timed(evaluate_detections, gt, json.loads(det_path.read_text()))
+        print(
+            f"{args.n} detections, {args.images} images: evaluate_detections on the parsed list "
+            f"{t_new:.2f} s wall ({c_new:.2f} s CPU), mean AP {new.mean_ap:.4f}"
+        )
+        new, t_file, c_file = timed(evaluate_detections, gt_path, det_path)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(
+        f"  from the JSON files (as `synthrgbd evaluate` runs, JSON parsing included): {t_file:.2f} s wall "
+        f"({c_file:.2f} s CPU); peak RSS of this process {rss:.0f} MB"
+    )
+
+
+if __name__ == "__main__":
+    main()
