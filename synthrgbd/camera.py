@@ -10,9 +10,12 @@ Conventions (stated once, obeyed everywhere; see docs/architecture.md):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .portable import matmul, norm_last
 
 # NYUD2 Kinect colour camera (NYU Depth V2 toolbox camera_params.m), 640x480.
 NYU_FX = 518.85790117450188
@@ -177,14 +180,18 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     eye = np.asarray(eye, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
     up = np.asarray(up, dtype=np.float64)
+    # norms summed in a fixed order, not np.linalg.norm's BLAS ddot: poses are written to files
+    # and must not depend on the CPU (synthrgbd.portable)
     z = target - eye
-    if np.linalg.norm(z) < 1e-12:
+    nz = float(norm_last(z))
+    if nz < 1e-12:
         raise ValueError("look_at: eye and target coincide")
-    z /= np.linalg.norm(z)
+    z /= nz
     x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-9:
+    nx = float(norm_last(x))
+    if nx < 1e-9:
         raise ValueError("look_at: the view direction is parallel to up")
-    x /= np.linalg.norm(x)
+    x /= nx
     y = np.cross(z, x)
     pose = np.eye(4)
     pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, y, z, eye
@@ -198,10 +205,11 @@ def pose_from_angles(position, yaw_deg: float, pitch_deg: float, roll_deg: float
     elevation of the optical axis (negative = looking down), ``roll`` a rotation about the
     optical axis (positive = clockwise in the image).
     """
-    yaw, pitch, roll = np.radians([yaw_deg, pitch_deg, roll_deg])
-    forward = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
+    # libm trigonometry and an ordered product (synthrgbd.portable): the same pose on every CPU
+    yaw, pitch, roll = (math.radians(float(a)) for a in (yaw_deg, pitch_deg, roll_deg))
+    forward = np.array([math.cos(pitch) * math.cos(yaw), math.cos(pitch) * math.sin(yaw), math.sin(pitch)])
     pose = look_at(position, np.asarray(position, dtype=np.float64) + forward)
-    c, s = np.cos(roll), np.sin(roll)
+    c, s = math.cos(roll), math.sin(roll)
     roll_m = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    pose[:3, :3] = pose[:3, :3] @ roll_m
+    pose[:3, :3] = matmul(pose[:3, :3], roll_m)
     return pose

@@ -257,3 +257,62 @@ def test_release_on_close_and_gc():
     fin, ref = ps._finalizer, weakref.ref(ps)
     del ps
     assert ref() is None and not fin.alive
+
+
+# --- packet width from the CPU; frames identical at every width and ISA -------------------------
+
+# the ISAs a test forces through the device config: the machine's own, then AVX2 and SSE4.2 (Embree
+# uses no kernels above the one named; on a CPU without AVX2, "isa=avx2" is the machine's own)
+ISAS = [None, "avx2", "sse4.2"]
+
+
+def test_width_follows_the_device_isa():
+    for isa, widest in [("sse4.2", 4), ("sse2", 4)]:
+        ps = ep.PacketScene(QUAD, config=f"threads=1,isa={isa}")
+        assert ps.native_packet_support() == {4: True, 8: False, 16: False}
+        assert ps.native_width() == widest and ps.packet == ep.WIDTH_PACKET[widest] == (2, 2)
+    native = ep.PacketScene(QUAD)
+    support = native.native_packet_support()
+    assert native.native_width() == max(n for n in (4, 8, 16) if support[n])
+    assert native.packet == ep.WIDTH_PACKET[native.native_width()]
+    if support[8]:  # AVX or better: isa=avx2 caps at 8 lanes even on an AVX-512 CPU
+        capped = ep.PacketScene(QUAD, config="threads=1,isa=avx2")
+        assert capped.native_width() == 8 and capped.packet == (4, 2)
+
+
+def test_packet_override(monkeypatch):
+    assert ep.PacketScene(QUAD, packet=16).packet == (4, 4)
+    assert ep.PacketScene(QUAD, packet=(8, 1)).packet == (8, 1)
+    monkeypatch.setenv(ep.PACKET_ENV, "4x1")
+    assert ep.PacketScene(QUAD).packet == (4, 1)
+    monkeypatch.setenv(ep.PACKET_ENV, "8")
+    assert ep.PacketScene(QUAD).packet == (4, 2)
+    assert ep.PacketScene(QUAD, packet=4).packet == (2, 2)  # the argument wins over the variable
+    for bad in ("12", "3x3", "wide"):
+        monkeypatch.setenv(ep.PACKET_ENV, bad)
+        with pytest.raises(ValueError, match="SYNTHRGBD_EMBREE_PACKET"):
+            ep.PacketScene(QUAD)
+    monkeypatch.delenv(ep.PACKET_ENV)
+    with pytest.raises(ValueError, match="packet"):
+        ep.PacketScene(QUAD, packet=(3, 3))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["office_25", "kitchen"])
+def test_frames_are_identical_at_every_width_and_isa(name):
+    """Every packet shape, under the machine's ISA and forced AVX2 and SSE4.2, renders the same
+    bytes: packets of different widths (and ISAs) disagree only on rays through the shared edge of
+    two coplanar triangles of one object, whose planes (hence depth, normal, ids) are identical."""
+    from synthrgbd.renderers.raycast import RaycastRenderer
+
+    scene = load_scene(SCENES / f"{name}.json")
+    ref = {}
+    for isa in ISAS:
+        for packet in ep.PACKETS:
+            r = RaycastRenderer(packet=packet, embree_config=f"isa={isa}" if isa else None)
+            for k, cam in enumerate(scene.cameras):
+                f = r.render(scene, cam)
+                got = [a.tobytes() for a in (f.depth, f.instance, f.class_id, f.normals)]
+                if k not in ref:
+                    ref[k] = got
+                assert got == ref[k], (name, isa, packet, k)

@@ -92,6 +92,7 @@ def test_cuboidified_scene_keeps_classes_and_boxes(path, renderer):
     assert len(_visible(renderer.render(boxes, boxes.cameras[0]))) >= 3
 
 
+@pytest.mark.platform  # tests/test_portability.py reruns it with numpy's AVX-512 / AVX2 kernels off
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
 def test_scene_is_what_the_generator_makes(path, tmp_path):
     # the shipped files are random_room's output for the recorded seed: regenerate and compare bytes

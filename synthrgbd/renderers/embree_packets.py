@@ -97,7 +97,14 @@ RTC_FEATURE_FLAGS_ALL = 0xFFFFFFFF
 
 #: packet shapes (tile width, tile height) -> the rtcIntersectN that traces them
 PACKETS = {(4, 4): 16, (16, 1): 16, (4, 2): 8, (8, 1): 8, (2, 2): 4, (4, 1): 4}
+#: the shape used for each width: the squarest tile (the most coherent rays). On the AMD EPYC
+#: (AVX2) machine of issue 13, office_25 camera 0: (4, 2) 18.1 ms, (8, 1) 18.8 ms, (2, 2) 28.3 ms,
+#: and (4, 4) 50.7 ms, since rtcIntersect16 is emulated (two 8-wide passes) without AVX-512.
+WIDTH_PACKET = {16: (4, 4), 8: (4, 2), 4: (2, 2)}
+#: the widest packet, used where the CPU runs it natively (AVX-512); see PacketScene.packet
 DEFAULT_PACKET = (4, 4)
+#: environment override of the automatic choice: a width (4, 8, 16) or a shape "WxH" (e.g. "8x1")
+PACKET_ENV = "SYNTHRGBD_EMBREE_PACKET"
 
 _LIB: ctypes.CDLL | None = None
 _INTERSECT: dict[int, object] = {}
@@ -275,7 +282,14 @@ class PacketScene:
     quality : int
         ``RTC_BUILD_QUALITY_*`` for ``rtcSetSceneBuildQuality`` (default MEDIUM, Embree's default).
     config : str or None
-        ``rtcNewDevice`` configuration string, e.g. ``"threads=1"`` (None: Embree's defaults).
+        ``rtcNewDevice`` configuration string, e.g. ``"threads=1"`` or ``"threads=1,isa=sse4.2"``
+        (Embree then uses no kernels above that ISA; None: Embree's defaults).
+    packet : int, (int, int) or None
+        The packet :meth:`trace` uses by default: a width (4, 8 or 16, traced as
+        ``WIDTH_PACKET[width]``) or a shape from ``PACKETS``. None: the ``SYNTHRGBD_EMBREE_PACKET``
+        environment variable if set (``"8"`` or ``"8x1"``), else the widest packet this device
+        runs natively (:meth:`native_width`: 16 on AVX-512, 8 on AVX/AVX2, 4 on SSE and NEON).
+        Every width gives the same frames (``tests/test_embree_packets.py``); only speed differs.
 
     The scene and its device are released when the object is garbage-collected or :meth:`close`
     is called. Tracing is thread-safe: a committed Embree scene may be traced concurrently and
@@ -289,8 +303,10 @@ class PacketScene:
         flags: int = RTC_SCENE_FLAG_NONE,
         quality: int = RTC_BUILD_QUALITY_MEDIUM,
         config: str | None = None,
+        packet: int | tuple[int, int] | None = None,
     ) -> None:
         lib = _load()
+        chosen = _parse_packet(packet if packet is not None else os.environ.get(PACKET_ENV) or None)
         tris = np.asarray(triangles, dtype=np.float64)
         if tris.ndim != 3 or tris.shape[1:] != (3, 3):
             raise ValueError(f"triangles must have shape (F, 3, 3), got {tris.shape}")
@@ -335,6 +351,9 @@ class PacketScene:
         code = lib.rtcGetDeviceError(device)
         if code:
             self._raise("building the scene", code)
+        self.config = config
+        #: the (tile width, tile height) that :meth:`trace` uses when given no ``packet``
+        self.packet: tuple[int, int] = chosen if chosen is not None else WIDTH_PACKET[self.native_width()]
 
     def _raise(self, what: str, code: int | None = None) -> None:
         if code is None:
@@ -360,6 +379,18 @@ class PacketScene:
         }
         return {n: bool(get(self._device, p)) for n, p in props.items()}
 
+    def native_width(self) -> int:
+        """The widest packet (16, 8 or 4) this device traces natively; 4 if none is native."""
+        native = self.native_packet_support()
+        return next((n for n in (16, 8, 4) if native[n]), 4)
+
+    def isa(self) -> str:
+        """The widest SIMD kernels this device uses, as far as Embree tells: "avx512" (native
+        16-wide), "avx2" (8-wide; AVX without AVX2 also reads so), "sse" (4-wide) or
+        "sse/neon" elsewhere than x86-64."""
+        w = self.native_width()
+        return {16: "avx512", 8: "avx2", 4: "sse"}[w]
+
     def trace(
         self,
         R: np.ndarray,
@@ -369,7 +400,7 @@ class PacketScene:
         width: int,
         height: int,
         *,
-        packet: tuple[int, int] = DEFAULT_PACKET,
+        packet: tuple[int, int] | None = None,
         coherent: bool = True,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Trace the pinhole primary rays of a ``width x height`` image.
@@ -378,13 +409,16 @@ class PacketScene:
         ``_camera_rays``), the world direction ``R @ that`` (R the camera-to-world rotation,
         applied in float32) and the origin ``t``; tnear 0, tfar inf, mask 0xFFFFFFFF.
         ``packet`` is the (width, height) of the pixel block per packet: (4, 4) or (16, 1) use
-        rtcIntersect16, (4, 2) / (8, 1) rtcIntersect8, (2, 2) / (4, 1) rtcIntersect4.
+        rtcIntersect16, (4, 2) / (8, 1) rtcIntersect8, (2, 2) / (4, 1) rtcIntersect4; None:
+        :attr:`packet` (chosen from the CPU when the scene was built).
 
         Returns ``(prim, tfar)``: int32 (H*W,) primIDs, -1 for a miss; float32 (H*W,) hit
         distances along the (unnormalised, z = 1) ray, i.e. the z-depth; ``inf`` for a miss.
         """
         if self.closed:
             raise RuntimeError("PacketScene is closed")
+        if packet is None:
+            packet = self.packet
         if packet not in PACKETS:
             raise ValueError(f"packet must be one of {sorted(PACKETS)}, got {packet!r}")
         width, height = int(width), int(height)
@@ -405,6 +439,27 @@ class PacketScene:
             _INTERSECT[n], n, self._scene, flags, R, t, rx, ry, width, height, *packet, prim, tfar
         )
         return prim, tfar
+
+
+def _parse_packet(value) -> tuple[int, int] | None:
+    """A packet given as a width, a shape or a string ("8", "4x2") -> a shape of PACKETS."""
+    if value is None:
+        return None
+    orig = value
+    if isinstance(value, str):
+        text = value.strip().lower()
+        try:
+            value = tuple(int(v) for v in text.split("x")) if "x" in text else int(text)
+        except ValueError:
+            value = None
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool) and int(value) in WIDTH_PACKET:
+        return WIDTH_PACKET[int(value)]
+    if isinstance(value, (tuple, list)) and tuple(value) in PACKETS:
+        return tuple(int(v) for v in value)
+    raise ValueError(
+        f"packet: expected a width {sorted(WIDTH_PACKET)} or a shape {sorted(PACKETS)} "
+        f"(from the argument or ${PACKET_ENV}), got {orig!r}"
+    )
 
 
 def trace_packet_raw(scene: PacketScene, n: int, fill: np.ndarray, valid: np.ndarray) -> np.ndarray:

@@ -1,8 +1,13 @@
 """The embedded default backend: one ray through each pixel centre, traced with Embree.
 
 Deterministic and free of system libraries: Embree 4 comes inside the embreex wheel, and the rays
-go to it in coherent packets of 4x4 pixels (``rtcIntersect16``, see :mod:`.embree_packets`) with
-watertight (robust) traversal. Embree reports which triangle each ray hits; the
+go to it in coherent packets as wide as the CPU runs natively (4x4 pixels through
+``rtcIntersect16`` on AVX-512, 4x2 through ``rtcIntersect8`` on AVX2, 2x2 on SSE; see
+:mod:`.embree_packets`) with watertight (robust) traversal. The packet width changes only the speed:
+where packets of different widths report different triangles for a pixel (a ray through the shared
+edge of two triangles), the two are coplanar faces of one object with the same plane, so the depth,
+instance, class and normal written are the same bits (``tests/test_embree_packets.py``).
+Embree reports which triangle each ray hits; the
 depth is then recomputed from that triangle's plane (n . (x, y, 1) z = n . (v0 - eye) in the camera
 frame), so it is exact to float32 rounding, independent of Embree's intersection arithmetic.
 """
@@ -58,7 +63,7 @@ def _shade(face, tfar, n_cam, offset, rx, ry, face_instance, class_lut, depth, i
 class _Prepared:
     """Embree scene plus per-face tables, each with a sentinel row (index F) for missed rays."""
 
-    def __init__(self, geometry) -> None:
+    def __init__(self, geometry, packet=None, config: str | None = None) -> None:
         from .embree_packets import RTC_SCENE_FLAG_ROBUST, PacketScene
 
         self.geometry = geometry
@@ -68,7 +73,8 @@ class _Prepared:
         # (without it a pixel on such an edge here and there saw the surface behind); ~25% slower.
         # One build thread: a BVH built the same way every time (ties between coplanar triangles are
         # resolved by traversal order), and for 10^3-10^4 triangles threads would not pay off.
-        self.scene = PacketScene(tris, flags=RTC_SCENE_FLAG_ROBUST, config="threads=1")
+        cfg = "threads=1" if not config else f"threads=1,{config}"
+        self.scene = PacketScene(tris, flags=RTC_SCENE_FLAG_ROBUST, config=cfg, packet=packet)
         v0 = tris[:, 0]
         n = np.cross(tris[:, 1] - v0, tris[:, 2] - v0)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
@@ -80,11 +86,24 @@ class _Prepared:
 
 
 class RaycastRenderer:
-    """Embree ray caster. ``render(scene, camera) -> Frame``."""
+    """Embree ray caster. ``render(scene, camera) -> Frame``.
+
+    Parameters
+    ----------
+    packet : int, (int, int) or None
+        Packet width or shape (see :class:`.embree_packets.PacketScene`); None: from the CPU.
+    embree_config : str or None
+        Extra ``rtcNewDevice`` settings, e.g. ``"isa=sse4.2"`` to run Embree's SSE kernels on a
+        newer CPU (tests and benchmarks do, to check and time what other CPUs would do).
+    """
 
     name = "raycast"
 
-    def __init__(self) -> None:
+    def __init__(self, packet=None, embree_config: str | None = None) -> None:
+        from .embree_packets import _parse_packet
+
+        self.packet = _parse_packet(packet)
+        self.embree_config = embree_config
         self._cache = GeometryCache()
         self._rays_key: Intrinsics | None = None
 
@@ -96,7 +115,9 @@ class RaycastRenderer:
         return self._rx, self._ry
 
     def render(self, scene: Scene, camera: Camera) -> Frame:
-        prep: _Prepared = self._cache.get(scene, _Prepared)
+        prep: _Prepared = self._cache.get(
+            scene, lambda geometry: _Prepared(geometry, self.packet, self.embree_config)
+        )
         K = camera.intrinsics
         H, W = K.shape
         R, t = camera.pose[:3, :3], camera.pose[:3, 3]
@@ -111,7 +132,7 @@ class RaycastRenderer:
                 camera,
                 self.name,
             )
-        face, tfar = prep.scene.trace(R, t, rx, ry, W, H)  # 4x4-pixel packets of coherent rays
+        face, tfar = prep.scene.trace(R, t, rx, ry, W, H)  # packets of coherent rays, CPU-wide
         # per face, for this camera: the normal in the camera frame and the plane offset n.(v0 - eye)
         # float32 from here: relative error ~1e-7 (under a micrometre at 8 m), half the memory traffic
         n_cam = np.ascontiguousarray((prep.normals @ R).astype(np.float32))

@@ -16,6 +16,7 @@ sofa's seat between the arms).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -23,6 +24,7 @@ import trimesh
 
 from ..classes import DETECTION_CLASSES, canonical_name
 from ..errors import InputError
+from ..portable import matmul
 
 FURNITURE_CLASSES: tuple[str, ...] = DETECTION_CLASSES
 
@@ -293,7 +295,10 @@ def _cyl(
 ) -> trimesh.Trimesh:
     """A vertical (elliptic) cylinder or frustum: radius ``r`` along x, ``ry`` along y, and the top
     ring scaled by ``top_scale``."""
-    m = trimesh.creation.cylinder(radius=1.0, height=max(z1 - z0, 1e-4), sections=_SECTIONS)
+    height = max(z1 - z0, 1e-4)
+    m = trimesh.creation.cylinder(radius=1.0, height=height, sections=_SECTIONS)
+    half = abs(float(height)) / 2.0
+    _libm_revolution(m, [(0.0, -half), (1.0, -half), (1.0, half), (0.0, half)], _SECTIONS)
     v = m.vertices.copy()
     top = v[:, 2] > 0
     v[top, :2] *= top_scale
@@ -306,8 +311,36 @@ def _cyl(
     return m
 
 
+def _libm_revolution(m: trimesh.Trimesh, profile: list[tuple[float, float]], sections: int) -> None:
+    """Recompute, in place, the vertices of a ``trimesh.creation.revolve`` surface with libm's
+    cos/sin (synthrgbd.portable): revolve uses numpy's, whose last bit depends on the CPU, and the
+    furniture's extents (hence placements and scene files) depend on these vertices.
+
+    ``profile`` holds the revolved (radius, height) points, ``sections`` the number of slices.
+    Each vertex is matched to its profile point and slice; the expression is revolve's own
+    (``cos(k * step) * radius``, ``sin(k * step) * radius``, ``height``), so on a CPU where numpy's
+    trigonometry is libm's the vertices do not change.
+    """
+    v = np.array(m.vertices, dtype=np.float64)
+    prof = np.asarray(profile, dtype=np.float64)
+    step = (2.0 * math.pi) / sections  # np.linspace(0, 2 pi, sections + 1)'s step
+    rr = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+    which = np.argmin((rr[:, None] - prof[None, :, 0]) ** 2 + (v[:, 2:3] - prof[None, :, 1]) ** 2, axis=1)
+    for i in range(len(v)):
+        r, z = prof[which[i]]
+        if r == 0.0:  # an axis point: revolve wrote (+-0, +-0, height) exactly
+            continue
+        k = int(round(math.atan2(v[i, 1], v[i, 0]) / step)) % sections
+        v[i] = (math.cos(k * step) * r, math.sin(k * step) * r, z)
+    m.vertices = v
+
+
 def _ring(r_out: float, r_in: float, z0: float, z1: float) -> trimesh.Trimesh:
-    m = trimesh.creation.annulus(r_min=r_in, r_max=r_out, height=max(z1 - z0, 1e-4), sections=_SECTIONS)
+    height = max(z1 - z0, 1e-4)
+    m = trimesh.creation.annulus(r_min=r_in, r_max=r_out, height=height, sections=_SECTIONS)
+    half = abs(float(height)) / 2.0
+    r_in, r_out = abs(float(r_in)), abs(float(r_out))
+    _libm_revolution(m, [(r_in, -half), (r_out, -half), (r_out, half), (r_in, half)], _SECTIONS)
     m.apply_translation([0, 0, (z0 + z1) / 2])
     return m
 
@@ -354,9 +387,12 @@ def _chair(style, w, d, h, rng) -> _Parts:
         parts = []
         for k in range(5):
             spoke = _box(0.0, w / 2, -0.025, 0.025, 0.03, 0.07)
-            spoke.apply_transform(
-                trimesh.transformations.rotation_matrix(np.pi / 2 + k * 2 * np.pi / 5, [0, 0, 1])
-            )
+            # trimesh.transformations.rotation_matrix(a, +z) with libm's cos/sin, applied as an
+            # ordered product, not trimesh's np.dot (BLAS): see synthrgbd.portable
+            a = np.pi / 2 + k * 2 * np.pi / 5
+            c, sn = math.cos(a), math.sin(a)
+            R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, c + (1.0 - c)]])
+            spoke.vertices = matmul(spoke.vertices, R.T)
             parts.append(spoke)
         parts += [
             _cyl(0.03, 0.0, 0.03, *_polar(w / 2 - 0.03, np.pi / 2 + k * 2 * np.pi / 5)) for k in range(5)
@@ -395,7 +431,7 @@ def _chair(style, w, d, h, rng) -> _Parts:
 
 
 def _polar(r, a):
-    return r * np.cos(a), r * np.sin(a)
+    return r * math.cos(a), r * math.sin(a)
 
 
 def _table(style, w, d, h, rng) -> _Parts:
@@ -694,6 +730,9 @@ def _television(style, w, d, h, rng) -> _Parts:
 def _pillow(style, w, d, h, rng) -> _Parts:
     if style == "puffy":
         m = trimesh.creation.uv_sphere(radius=1.0, count=[6, 10])
+        # uv_sphere: a half circle of 6 points (theta = linspace(0, pi, 6)) revolved in 20 sections
+        theta = [i * (math.pi / 5) for i in range(5)] + [math.pi]
+        _libm_revolution(m, [(math.sin(t) * 1.0, -math.cos(t) * 1.0) for t in theta], 20)
         m.vertices = m.vertices * [w / 2, d / 2, h / 2] + [0, 0, h / 2]
         return [m], None
     return [_box(-w / 2, w / 2, -d / 2, d / 2, 0, h)], None

@@ -12,13 +12,13 @@ import trimesh
 
 from ..camera import Camera
 from ..classes import canonical_name, detection_category, nyu40_id
+from ..portable import rot_z
 
 
 def yaw_matrix(yaw_deg: float) -> np.ndarray:
     """Rotation by ``yaw_deg`` degrees about +z."""
-    a = np.radians(yaw_deg)
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    # libm, not numpy's per-CPU kernels: rotations are written to scene files (synthrgbd.portable)
+    return rot_z(yaw_deg)
 
 
 @dataclass

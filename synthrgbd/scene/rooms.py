@@ -25,6 +25,7 @@ import trimesh
 
 from ..camera import Camera, Intrinsics, pose_from_angles
 from ..errors import InputError
+from ..portable import dot_last, matmul, norm_last, transform_points
 from .furniture import make_furniture, size_range, styles, support_surface
 from .geometry import scene_geometry
 from .model import Cuboid, MeshShape, Room, Scene, SceneObject, yaw_matrix
@@ -213,7 +214,7 @@ class _Placed:
         if self.cls != "door":
             return self.corners(margin)
         R = yaw_matrix(self.yaw)[:2, :2]
-        cx, cy = R @ [0.0, _DOOR_SWING / 2] + [self.x, self.y]
+        cx, cy = matmul(R, [0.0, _DOOR_SWING / 2]) + [self.x, self.y]
         return _rect(cx, cy, self.size[0] / 2 + margin, self.size[1] / 2 + _DOOR_SWING / 2 + margin, self.yaw)
 
     def top(self) -> dict | None:
@@ -230,7 +231,7 @@ class _Placed:
 def _rect(x: float, y: float, a: float, b: float, yaw_deg: float) -> np.ndarray:
     """(4, 2) corners of a rectangle with half-sides a (local x) and b (local y)."""
     R = yaw_matrix(yaw_deg)[:2, :2]
-    return np.array([[-a, -b], [a, -b], [a, b], [-a, b]]) @ R.T + [x, y]
+    return matmul(np.array([[-a, -b], [a, -b], [a, b], [-a, b]]), R.T) + [x, y]
 
 
 def _rects_overlap(c1: np.ndarray, c2: np.ndarray) -> bool:
@@ -239,7 +240,7 @@ def _rects_overlap(c1: np.ndarray, c2: np.ndarray) -> bool:
         for k in range(4):
             e = c[(k + 1) % 4] - c[k]
             axis = np.array([-e[1], e[0]])
-            p1, p2 = c1 @ axis, c2 @ axis
+            p1, p2 = dot_last(c1, axis), dot_last(c2, axis)
             if p1.max() <= p2.min() + 1e-12 or p2.max() <= p1.min() + 1e-12:
                 return False
     return True
@@ -434,7 +435,7 @@ class _FloorPlan:
         self.a = self.poly
         self.b = np.roll(self.poly, -1, axis=0)
         e = self.b - self.a
-        self.length = np.linalg.norm(e, axis=1)
+        self.length = norm_last(e)
         self.u = e / self.length[:, None]
         self.n = np.column_stack([-self.u[:, 1], self.u[:, 0]])  # left of each edge: the inside (CCW)
         prev = np.roll(e, 1, axis=0)
@@ -448,8 +449,8 @@ class _FloorPlan:
         if not self.path.contains_points(corners).all():
             return False
         ap = corners[:, None, :] - self.a[None]  # (4, E, 2)
-        t = np.clip(np.einsum("cej,ej->ce", ap, self.u), 0.0, self.length)
-        d = np.linalg.norm(ap - t[..., None] * self.u[None], axis=-1)
+        t = np.clip(dot_last(ap, self.u[None]), 0.0, self.length)
+        d = norm_last(ap - t[..., None] * self.u[None])
         if d.min() < margin:
             return False
         # a reflex corner of the wall must not poke into the footprint
@@ -539,7 +540,7 @@ def _floor_pose(cls, size, floor, plan, rng) -> tuple[float, float, float] | Non
                 local = np.array([sgn * (q.size[0] / 2 + d / 2 + gap), slide * max(q.size[1] - w, 0.0)])
                 yaw = q.yaw + (90.0 if side == 1 else -90.0)
             yaw += rng.normal(0.0, 8.0)
-        xy = R @ local + [q.x, q.y]
+        xy = matmul(R, local) + [q.x, q.y]
         return float(xy[0]), float(xy[1]), float(yaw % 360.0)
     if cls in _WALL_CLASSES:
         wall = int(rng.integers(len(plan.poly)))
@@ -585,7 +586,7 @@ def _on_support(oid, cls, cuboid, spec, placed, supports, H, rng) -> _Placed | N
             dyaw = rng.uniform(0.0, 360.0)
             ly = rng.uniform(y0, y1)
         R = yaw_matrix(q.yaw)[:2, :2]
-        xy = R @ [lx, ly] + [q.x, q.y]
+        xy = matmul(R, [lx, ly]) + [q.x, q.y]
         p = _Placed(
             oid,
             cls,
@@ -601,7 +602,7 @@ def _on_support(oid, cls, cuboid, spec, placed, supports, H, rng) -> _Placed | N
         )
         if p.z + size[2] > H - 0.05:
             continue
-        local = (p.corners() - [q.x, q.y]) @ R  # into the support's frame
+        local = matmul(p.corners() - [q.x, q.y], R)  # into the support's frame
         m = 0.005
         if (
             local[:, 0].min() < x0 + m
@@ -662,7 +663,7 @@ def kinect_viewpoints(
     if footprints is None:
         footprints = []
         for obj in scene.objects:
-            lo, hi = obj.world_mesh().bounds
+            lo, hi = _world_bounds(obj)
             footprints.append(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]))
     polygon = _MplPath(floor)
     rects = np.asarray(footprints, dtype=np.float64).reshape(-1, 4, 2)
@@ -678,7 +679,7 @@ def kinect_viewpoints(
     min_px = _MIN_VISIBLE_PX * small.width * small.height / (K.width * K.height)
     rays = small.rays().reshape(-1, 3)
     centres = (
-        np.array([obj.world_mesh().bounds.mean(axis=0) for obj in scene.objects])
+        np.array([_world_bounds(obj).mean(axis=0) for obj in scene.objects])
         if scene.objects
         else floor.mean(axis=0)[None].repeat(1, 0)
     )
@@ -694,7 +695,7 @@ def kinect_viewpoints(
     scored = []
     for cam in cands:
         R, t = cam.pose[:3, :3], cam.pose[:3, 3]
-        dirs = rays @ R.T
+        dirs = matmul(rays, R.T)
         origins = np.ascontiguousarray(np.broadcast_to(t, dirs.shape), dtype=np.float32)
         res = tracer.run(origins, np.ascontiguousarray(dirs, dtype=np.float32), output=1)
         hit = res["primID"] >= 0
@@ -717,7 +718,7 @@ def kinect_viewpoints(
     for i in order:
         if len(chosen) >= n_cameras:
             break
-        if all(np.linalg.norm(scored[i][1].position[:2] - scored[j][1].position[:2]) >= 1.0 for j in chosen):
+        if all(norm_last(scored[i][1].position[:2] - scored[j][1].position[:2]) >= 1.0 for j in chosen):
             chosen.append(i)
     for i in order:  # fewer well-separated candidates than asked: take the next best
         if len(chosen) >= n_cameras:
@@ -754,14 +755,31 @@ def _candidates(rng, K, polygon, rects, lo, hi, centres, clearance, n_candidates
     return cands
 
 
+def _world_bounds(obj: SceneObject) -> np.ndarray:
+    """(2, 3) world bounds of an object's vertices, computed without BLAS (synthrgbd.portable):
+    camera targets come from them and camera poses are written to the scene file."""
+    s = obj.shape
+    if isinstance(s, Cuboid):
+        signs = np.array(
+            [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
+        )
+        v = matmul(signs * (np.asarray(s.size, dtype=np.float64) / 2.0), np.asarray(s.rotation).T) + s.center
+    else:
+        v = np.asarray(s.mesh.vertices, dtype=np.float64)
+        if s.scale != 1.0:
+            v = v * s.scale
+        v = transform_points(v, s.transform)
+    return np.stack([v.min(axis=0), v.max(axis=0)])
+
+
 def _near_any(p: np.ndarray, rects: np.ndarray, dist: float) -> bool:
     """Whether point p lies inside, or within ``dist`` of, any of the convex quadrilaterals (F, 4, 2)."""
     if len(rects) == 0:
         return False
     a, b = rects, np.roll(rects, -1, axis=1)
     e, ap = b - a, p - a
-    t = np.clip(np.sum(ap * e, axis=-1) / np.maximum(np.sum(e * e, axis=-1), 1e-12), 0.0, 1.0)
-    d = np.linalg.norm(ap - t[..., None] * e, axis=-1).min(axis=1)
+    t = np.clip(dot_last(ap, e) / np.maximum(dot_last(e, e), 1e-12), 0.0, 1.0)
+    d = norm_last(ap - t[..., None] * e).min(axis=1)
     cross = e[..., 0] * ap[..., 1] - e[..., 1] * ap[..., 0]
     inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)  # either winding
     return bool((inside | (d < dist)).any())
