@@ -52,7 +52,7 @@ def test_rooms_cli_is_seeded_and_follows_the_options(tmp_path):
 
 
 @pytest.mark.slow
-def test_generate_split_and_evaluate_split_file(tmp_path):
+def test_generate_split_and_evaluate_split_file(tmp_path, capsys):
     make_rooms(RoomBatch(n=2, seed=7, kinds=("bedroom",), objects=(6, 6)), tmp_path / "rooms")
     out = tmp_path / "set"
     rc = main(
@@ -101,6 +101,26 @@ def test_generate_split_and_evaluate_split_file(tmp_path):
     n_gt = sum(c["n_gt"] for c in ap["classes"].values())
     assert n_gt == sum(a["image_id"] == s.frames[3].image_id for a in coco["annotations"])  # test frame only
     assert ap["mean_ap"] == 1.0
+    # rgb on a raycast set: refused before any work, naming the renderers that write rgb.png
+    rc = main(
+        [
+            "train",
+            "--real",
+            str(out),
+            "--split-file",
+            str(tmp_path / "split.json"),
+            "--modes",
+            "rgb",
+            "--arch",
+            "small",
+            "--out",
+            str(tmp_path / "rgbrun"),
+        ]
+    )
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--renderer pyrender" in err and "mitsuba" in err and "rgb.png" in err
+    assert not (tmp_path / "rgbrun" / "rgb").exists()
     (tmp_path / "split2.json").write_text(json.dumps({"train": names}))
     rc = main(
         [

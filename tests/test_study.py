@@ -1,0 +1,119 @@
+"""`synthrgbd study` end to end on a miniature grid: outputs, kill -9 and resume, and the same
+numbers whatever the worker count; plus config validation."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from synthrgbd.cli import main
+from synthrgbd.errors import InputError
+from synthrgbd.study import StudyConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = {
+    "name": "tiny",
+    "rooms_train": {"n": 2, "seed": 0, "kinds": ["bedroom"], "objects": [8, 8], "cuboid_fraction": 0.0},
+    "rooms_test": {"n": 1, "seed": 1000, "kinds": ["bedroom"], "objects": [8, 8], "cuboid_fraction": 0.0},
+    "views_train": 1,
+    "views_test": 3,
+    "size": [96, 72],
+    "grid": {"modes": ["hha"], "ratios": [0, 1], "seeds": [0, 1]},
+    "train": {
+        "finetune": {"arch": "small", "max_iter": 6, "batch_size": 32, "fg_per_batch": 8, "lr": 0.01},
+        "proposals": {"max_proposals": 40},
+    },
+    "min_test_boxes": 2,
+    "n_boot": 100,
+    "workers": 1,
+}
+
+
+def _numbers(out: Path) -> dict:
+    s = json.loads((out / "study.json").read_text())
+    return {
+        "cells": {c["name"]: (c["per_class_ap"], c["map"], c["train_frames"]) for c in s["cells"]},
+        "groups": [{k: v for k, v in g.items()} for g in s["groups"]],
+    }
+
+
+@pytest.mark.slow
+def test_study_outputs_kill_resume_and_workers(tmp_path):
+    cfg = tmp_path / "tiny.json"
+    cfg.write_text(json.dumps(TINY))
+    a = tmp_path / "a"
+    assert main(["study", str(cfg), "--out", str(a), "--no-progress", "--workers", "2"]) == 0
+    for name in ("study.json", "study.md", "study_map.png", "study_classes.png", "timings.json"):
+        assert (a / name).stat().st_size > 0, name
+    study = json.loads((a / "study.json").read_text())
+    assert len(study["cells"]) == 4 and {g["ratio"] for g in study["groups"]} == {0, 1}
+    g0 = next(g for g in study["groups"] if g["ratio"] == 0)
+    assert g0["map"]["n"] == 2 and g0["map_interval"][0] <= g0["map"]["mean"] <= g0["map_interval"][1]
+    for c in study["cells"]:  # the report's own matcher agrees with the evaluator
+        assert c["map_voc_check"] == pytest.approx(c["map"], abs=1e-9)
+    md = (a / "study.md").read_text()
+    assert "NYUD2 figures, not comparable" in md and "| hha |" in md
+
+    # the same study, killed with SIGKILL once a cell is done, then resumed: the same numbers
+    b = tmp_path / "b"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "synthrgbd.cli", "study", str(cfg), "--out", str(b), "--no-progress"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 600
+    while time.time() < deadline and proc.poll() is None:
+        if list(b.glob("cells/*/result.json")):
+            break
+        time.sleep(0.2)
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (b / "study.json").exists()
+    assert main(["study", str(cfg), "--out", str(b), "--no-progress"]) == 0
+    assert _numbers(b) == _numbers(a)
+
+    # another config in the same folder is refused, naming the difference
+    other = dict(TINY, n_boot=50)
+    cfg2 = tmp_path / "other.json"
+    cfg2.write_text(json.dumps(other))
+    assert main(["study", str(cfg2), "--out", str(a), "--no-progress"]) == 2
+
+
+def test_config_validation():
+    StudyConfig.from_dict(TINY)
+    with pytest.raises(InputError, match="disjoint seeds"):
+        StudyConfig.from_dict({**TINY, "rooms_test": {"n": 2, "seed": 1}})
+    with pytest.raises(InputError, match="must hold 0"):
+        StudyConfig.from_dict({**TINY, "grid": {"ratios": [2, 5]}})
+    with pytest.raises(InputError, match="unknown mode"):
+        StudyConfig.from_dict({**TINY, "grid": {"modes": ["depth"]}})
+    with pytest.raises(InputError, match="unknown detector"):
+        StudyConfig.from_dict({**TINY, "grid": {"detectors": ["yolo"]}})
+    with pytest.raises(InputError, match="set by the study per cell"):
+        StudyConfig.from_dict({**TINY, "train": {"ratio": 3}})
+    with pytest.raises(InputError, match="unknown field"):
+        StudyConfig.from_dict({**TINY, "ratios": [0]})
+    # rgb modes render with pyrender; asking for raycast names the renderer that writes rgb.png
+    with pytest.raises(InputError, match="pyrender"):
+        StudyConfig.from_dict({**TINY, "grid": {"modes": ["rgb"]}, "real": {"renderer": "raycast"}})
+    cfg = StudyConfig.from_dict({**TINY, "grid": {"modes": ["rgb+hha"], "ratios": [0, 5]}})
+    assert cfg.generate_configs()["synthetic"].renderer == "pyrender"
+    assert cfg.synthetic_views() == 5  # 5 x 1 real view per room
+
+
+def test_shipped_configs_are_valid():
+    for name in ("smoke", "full"):
+        p = ROOT / "studies" / f"{name}.json"
+        if p.is_file():
+            StudyConfig.load(p)
