@@ -81,3 +81,33 @@ def test_train_cache_flags():
         p.parse_args(["--real", "r", "--cache", "/tmp/props", "--feature-cache", "/tmp/feats"])
     )
     assert cfg.proposal_cache == "/tmp/props" and cfg.feature_cache == "/tmp/feats"
+
+
+@pytest.mark.slow
+def test_two_stream_run_reuses_the_single_stream_network_and_features(tmp_path):
+    from synthrgbd.training.pipeline import RCNNModel, TrainConfig, train
+
+    root = write_fixture_set(tmp_path / "set", n_scenes=2, views=2, seed=8)
+    common = {
+        "real": str(root),
+        "finetune": {"arch": "small", "max_iter": 4, "batch_size": 16, "fg_per_batch": 4, "progress": False},
+        "proposals": {"max_proposals": 30},
+        "proposal_cache": str(tmp_path / "props"),
+        "feature_cache": str(tmp_path / "feats"),
+        "finetune_cache": str(tmp_path / "nets"),
+    }
+    one = RCNNModel.load(
+        train(TrainConfig.from_dict({**common, "modes": ["hha"], "out": str(tmp_path / "a")}))
+    )
+    nets = sorted(p.name for p in (tmp_path / "nets").iterdir() if p.is_dir())
+    assert len(nets) == 1 and nets[0].startswith("hha-")
+    misses_one = one.meta["timings"]["feature_cache_misses"]
+    two = RCNNModel.load(
+        train(TrainConfig.from_dict({**common, "modes": ["disparity", "hha"], "out": str(tmp_path / "b")}))
+    )
+    nets2 = sorted(p.name for p in (tmp_path / "nets").iterdir() if p.is_dir())
+    assert len(nets2) == 2 and nets[0] in nets2  # only the disparity network was finetuned
+    sa, sb = one.streams[0].net.state_dict(), two.streams[1].net.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    # the hha stream's features of the first run were hits in the second
+    assert two.meta["timings"]["feature_cache_hits"] >= misses_one

@@ -127,7 +127,18 @@ class StudyConfig:
                 )
         from ..training.pipeline import TrainConfig
 
-        owned = {"real", "out", "synthetic", "ratio", "seed", "modes", "proposal_cache", "feature_cache"}
+        owned = {
+            "real",
+            "out",
+            "synthetic",
+            "ratio",
+            "seed",
+            "modes",
+            "proposal_cache",
+            "feature_cache",
+            "finetune_cache",
+            "proposal_seed",
+        }
         bad = sorted(owned & set(self.train))
         if bad:
             raise InputError(f"{where}: field 'train': {', '.join(bad)} are set by the study per cell")

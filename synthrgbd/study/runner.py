@@ -75,6 +75,7 @@ def plan_cells(cfg: StudyConfig, out: Path, classes: list[str]) -> list[dict]:
                             "out": str(cdir / "train"),
                             "proposal_cache": str(out / "cache" / "proposals"),
                             "feature_cache": str(out / "cache" / "features"),
+                            "finetune_cache": str(out / "cache" / "networks"),
                             "proposal_seed": int(cfg.proposal_seed),
                         }
                     )
@@ -181,9 +182,9 @@ def run_cell(spec: dict) -> dict:
 
 
 def _cell_weight(spec: dict, n_real: int, n_test: int) -> float:
-    """Rough relative cost of a cell, for the one progress bar's ETA."""
-    n_streams = len(mode_streams(spec["mode"]))
-    return n_streams * (30.0 + n_real * (1.0 + spec["ratio"]) * 0.5 + n_test * 0.3)
+    """Rough relative cost of a cell, for the one progress bar's ETA (a two-stream cell reuses its
+    streams' networks and features, so it costs about one stream's SVM pass)."""
+    return 30.0 + n_real * (1.0 + spec["ratio"]) * 0.5 + n_test * 0.3
 
 
 def _proposals_job(args) -> int:
@@ -388,8 +389,9 @@ def run_study(cfg: StudyConfig, out: str | Path, progress: bool = True) -> dict:
                 todo.append(s)
         t = time.perf_counter()
         bar.set_postfix_str(f"cells ({len(results)}/{len(specs)} done)")
-        # the costliest first: the last worker to finish then holds a short cell
-        todo.sort(key=lambda s: -weights[s["name"]])
+        # single-stream cells first (a two-stream cell then reuses their networks), the costliest
+        # first among them: the last worker to finish then holds a short cell
+        todo.sort(key=lambda s: (len(mode_streams(s["mode"])), -weights[s["name"]]))
         for r in _map_unordered(run_cell, todo, cfg.workers, cfg.executor):
             results[r["name"]] = r
             bar.update(weights[r["name"]] * scale)

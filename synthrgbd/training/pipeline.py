@@ -44,6 +44,7 @@ class TrainConfig:
     proposal_cache: str | None = None  # default: <out>/proposals
     feature_cache: str | None = None  # default: no feature cache
     proposal_seed: int | None = None  # default: seed (a study fixes one so its cells share proposals)
+    finetune_cache: str | None = None  # default: none; finetuned networks keyed by their inputs' content
     nms_iou: float = 0.3
     max_per_class: int = 100
     resume: bool = False
@@ -246,6 +247,49 @@ def detections_from_scores(
 
 
 RGB_RENDERERS = ("pyrender", "mitsuba")
+# finetuning settings that change how a run looks, not the network it makes
+_FINETUNE_COSMETIC = ("progress", "log_every", "image_cache_mb", "snapshot_every", "keep_checkpoints")
+
+
+def finetune_key(frames, proposals, mode: str, label_map: dict, ft: FinetuneConfig, seed: int) -> str:
+    """SHA-256 of everything a finetuned network depends on: the mode's input images (their bytes),
+    the proposals, the labels, the settings and the seed."""
+    import hashlib
+
+    from .features import file_digest
+
+    h = hashlib.sha256()
+    cfg = {k: v for k, v in asdict(ft).items() if k not in _FINETUNE_COSMETIC}
+    head = [mode, int(seed), sorted(label_map.items()), cfg]
+    h.update(json.dumps(head, sort_keys=True, default=str).encode())
+    for f, p in zip(frames, proposals, strict=True):
+        h.update(file_digest(f.path(mode)).encode())
+        h.update(json.dumps([f.boxes.tolist(), f.labels.tolist(), f.crowd.tolist()]).encode())
+        b = np.ascontiguousarray(p, dtype=np.float32)
+        h.update(f"{b.shape}".encode() + b.tobytes())
+    return h.hexdigest()
+
+
+class _dir_lock:
+    """An exclusive ``flock`` on ``<dir>.lock``: two processes finetuning the same network wait for
+    each other (the second then resumes at the last iteration); the OS drops it if one is killed."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(str(path) + ".lock")
+
+    def __enter__(self):
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fh = open(self.path, "a")
+        fcntl.flock(self.fh, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import fcntl
+
+        fcntl.flock(self.fh, fcntl.LOCK_UN)
+        self.fh.close()
 
 
 def check_inputs(frames, modes) -> None:
@@ -335,9 +379,19 @@ def train(cfg: TrainConfig) -> Path:
     streams = []
     timings = {}
     for mode in cfg.modes:
-        res = finetune(
-            frames, proposals, mode, label_map, cfg.finetune, out / mode, seed=cfg.seed, resume=cfg.resume
-        )
+        if cfg.finetune_cache:
+            # one finetuning per content: a two-stream run reuses the single-stream runs' networks
+            key = finetune_key(frames, proposals, mode, label_map, cfg.finetune, cfg.seed)
+            mode_dir = Path(cfg.finetune_cache) / f"{mode}-{key[:24]}"
+            with _dir_lock(mode_dir):
+                res = finetune(
+                    frames, proposals, mode, label_map, cfg.finetune, mode_dir, seed=cfg.seed, resume=True
+                )
+            atomic_write_json(out / f"{mode}.network.json", {"finetune_dir": str(mode_dir), "key": key})
+        else:
+            res = finetune(
+                frames, proposals, mode, label_map, cfg.finetune, out / mode, seed=cfg.seed, resume=cfg.resume
+            )
         # features are extracted where the network was finetuned (a GPU when one was used)
         streams.append(
             Stream(
