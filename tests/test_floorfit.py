@@ -1,4 +1,4 @@
-"""synthrgbd.floorfit against an analytic room (floor, wall, table top) and rendered scenes.
+"""synthrgbd.hha.floorfit against an analytic room (floor, wall, table top) and rendered scenes.
 
 Figures are the ones measured when the tests were written (this machine); the assertions leave a
 margin of roughly 10x on the analytic cases.
@@ -14,7 +14,7 @@ import pytest
 from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
 from synthrgbd.classes import FLOOR
 from synthrgbd.errors import InputError
-from synthrgbd.floorfit import FloorPlane, fit_floor
+from synthrgbd.hha.floorfit import FloorPlane, fit_floor
 
 REPO = Path(__file__).resolve().parents[1]
 BATHROOM = REPO / "scenes" / "bathroom.json"

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
-from synthrgbd import hha
+from synthrgbd.hha import encode as hha
 from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
 from synthrgbd.classes import FLOOR
 from synthrgbd.errors import InputError

@@ -202,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..errors import InputError
-    from ..hha import _check_gravity, _check_height, tune_malloc
+    from ..hha.encode import _check_gravity, _check_height, tune_malloc
 
     tune_malloc()  # this process only encodes: keep freed heap for the next frame (see its docstring)
 

@@ -39,7 +39,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from .errors import InputError, check_direction, check_mask
+from ..errors import InputError, check_direction, check_mask
 
 __all__ = ["FloorPlane", "fit_floor"]
 

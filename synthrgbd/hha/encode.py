@@ -11,7 +11,7 @@ HHA turns a depth map into three 8-bit channels a CNN can learn from:
 
 The steps follow rcnn-depth ``saveHHA.m`` / ``processDepthImage.m`` / ``computeNormalsSquareSupport.m``
 / ``getYDir.m`` / ``getRMatrix.m`` (see ``docs/hha.md``): box sums with ``cv2.boxFilter``, the 3x3
-plane fits solved in closed form per pixel in compiled one-pass kernels (:mod:`._hha_kernels`).
+plane fits solved in closed form per pixel in compiled one-pass kernels (:mod:`synthrgbd.hha.kernels`).
 
 Pixel coordinates: the toolkit numbers pixel centres from 0 (:class:`synthrgbd.camera.Intrinsics`);
 the MATLAB code numbers them from 1. :func:`matlab_intrinsics` is the one place that converts a
@@ -30,9 +30,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import Intrinsics
-from .errors import InputError, check_direction, check_mask
+from ..camera import Intrinsics
+from ..errors import InputError, check_direction, check_mask
 from .floorfit import FloorPlane, fit_floor
+from .rounding import to_uint8 as _to_uint8
 
 __all__ = [
     "tune_malloc",
@@ -110,7 +111,7 @@ class Geocentric:
     valid : (H, W) bool, True where the depth held a measurement.
     floor_offset : float, the camera height above the floor in metres that was used.
     estimated_gravity : bool, whether ``gravity`` was estimated.
-    floor : the fitted floor plane (:class:`synthrgbd.floorfit.FloorPlane`) when
+    floor : the fitted floor plane (:class:`synthrgbd.hha.floorfit.FloorPlane`) when
         ``estimator="floor"`` found one and it was used, else None.
     """
 
@@ -176,7 +177,7 @@ def _check_height(camera_height) -> float | None:
 # ----------------------------------------------------------------------------------------------
 # the algorithm
 #
-# The per-pixel work is done by the compiled kernels of _hha_kernels (one fused pass each); numpy and
+# The per-pixel work is done by the compiled kernels of hha.kernels (one fused pass each); numpy and
 # cv2 do the rest: the box sums, the 3x3 eigen-solves of the gravity estimate, the bookkeeping.
 
 
@@ -243,7 +244,7 @@ def _separable_factors(xr: np.ndarray, yr: np.ndarray, radius: int) -> tuple:
 
     With every pixel valid the window sum of f(u) g(v) is (sum of f over the columns) x (sum of g
     over the rows), so AtA needs no 2-D filtering and its adjugate simplifies (its (1, 2) entry is
-    exactly 0; the other entries are products of these factors; see ``_hha_kernels._raw_normal``).
+    exactly 0; the other entries are products of these factors; see ``kernels._raw_normal``).
     Only the three Atb terms, which carry 1/Z, are box-filtered. Returns
     (su0, su1, su2, sv0, sv1, sv2, vu, vv): window sums of 1, c, c^2 over the columns (u) and the
     rows (v), and ``vu = su0 su2 - su1^2``, ``vv = sv0 sv2 - sv1^2``.
@@ -299,7 +300,7 @@ def _gravity_iterations(nn: np.ndarray, n: int, ws=_fresh) -> np.ndarray:
     only those and update A by the normals that moved. A full pass is made again whenever the bound
     no longer holds.
     """
-    from ._hha_kernels import gravity_pass
+    from .kernels import gravity_pass
 
     y = np.array([0.0, 1.0, 0.0])
     if n == 0:
@@ -363,7 +364,7 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
     for :func:`encode_hha`, which keeps none of them; :func:`_fresh` for :func:`geocentric`).
     ``force_general`` takes the path for frames with holes even without any (for tests).
     """
-    from . import _hha_kernels as kern
+    from . import kernels as kern
 
     new = ws if new is None else new
     estimator = _check_estimator(estimator)
@@ -414,7 +415,7 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
     angles(down)
     floor = points = None
     if fit_wanted:
-        # The floor plane through the points (see synthrgbd.floorfit), seeded with the estimate;
+        # The floor plane through the points (see synthrgbd.hha.floorfit), seeded with the estimate;
         # masked pixels (filled depth) stay out of it as they stay out of the normal fits.
         valid = z > 0
         if use_mask:
@@ -450,22 +451,6 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
         "all_depth": n_depth == d.size, "y_min": y_min, "estimated": up is None, "floor": floor,
         "points": points,  # metres, (H, W, 3), when the floor fit made them; else None
     }
-
-
-_HALF_DOWN = 0.49999999999999994  # the largest double below 0.5
-
-
-def _to_uint8(x: np.ndarray) -> np.ndarray:
-    """MATLAB ``uint8`` of a NaN-free array: round half away from zero, saturate to 0..255.
-
-    For x >= 0, ``floor(x + 0.49999999999999994)`` is exactly MATLAB's ``round``: ``floor(x + 0.5)``
-    would round 0.49999999999999994 up (the sum rounds to 1.0), and for every other x the two agree
-    (x = k + 0.5 still rounds up because the sum rounds to k + 1). Negative values clip to 0 either way.
-    The kernels' ``_u8`` does the same per value.
-    """
-    t = np.add(x, _HALF_DOWN)
-    np.clip(t, 0.0, 255.0, out=t)
-    return t.astype(np.uint8)  # truncation = floor for t >= 0
 
 
 def _check_estimator(estimator: str) -> str:
@@ -545,7 +530,7 @@ def geocentric(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
     estimator : {"gupta2014", "floor"}
         How what is not given is estimated. ``"gupta2014"``: the authors' getYDir and lowest-point
         rule (what reproduces their HHA). ``"floor"``: those first, then a least-squares plane
-        through the floor pixels (:func:`synthrgbd.floorfit.fit_floor`, seeded with the estimate)
+        through the floor pixels (:func:`synthrgbd.hha.floorfit.fit_floor`, seeded with the estimate)
         gives the up direction and the camera height; where no floor is found (fewer than about 2000
         floor pixels at 640x480) the authors' estimates stay. See ``docs/hha.md`` for the accuracy
         of each.
@@ -613,7 +598,7 @@ def encode_hha(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
         Channels in the authors' order (R, G, B) = (disparity, height in cm, angle + 38 degrees).
     """
     holes = _check_holes(holes)
-    from ._hha_kernels import hha_bytes
+    from .kernels import hha_bytes
 
     with _workspace() as ws:
         r = _process(depth, intrinsics, missing, gravity, camera_height, ws=ws, estimator=estimator)

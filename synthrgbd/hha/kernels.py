@@ -1,4 +1,4 @@
-"""Compiled per-pixel kernels of :mod:`synthrgbd.hha` (numba, ``nopython``, no fast-math).
+"""Compiled per-pixel kernels of :mod:`synthrgbd.hha.encode` (numba, ``nopython``, no fast-math).
 
 Each kernel is one pass over the frame that fuses what would otherwise be a dozen whole-frame numpy
 operations, so that a pixel's temporaries stay in registers. They do the same IEEE operations in the
@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .hha import _HALF_DOWN  # MATLAB's round for uint8: see hha._to_uint8 (hha imports us lazily)
+from .rounding import HALF_DOWN as _HALF_DOWN  # MATLAB's round for uint8 (rounding.to_uint8)
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
