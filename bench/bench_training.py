@@ -87,7 +87,7 @@ def main() -> int:
     import torch
     from _fixture_sets import write_fixture_set
 
-    from synthrgbd.datasets import RGBDSet
+    from synthrgbd.sets import RGBDSet
     from synthrgbd.training.proposals import ProposalCache, propose
 
     torch.set_num_threads(args.threads)

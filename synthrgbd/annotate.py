@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .classes import DETECTION_CLASSES, coco_category_id
+from .classes import coco_category_id
 from .renderers.base import Frame
 
 DEFAULT_MIN_AREA = 200  # pixels at 640x480
@@ -36,18 +36,6 @@ class Annotation:
     area: int
     truncated: bool
     mask: np.ndarray  # (H, W) bool
-
-    def to_coco(self) -> dict:
-        """The COCO annotation (without ``id`` / ``image_id``), RLE mask included."""
-        return {
-            "category_id": self.category_id,
-            "bbox": list(self.bbox),
-            "area": self.area,
-            "iscrowd": 0,
-            "segmentation": encode_rle(self.mask),
-            "instance_id": self.instance_id,
-            "truncated": self.truncated,
-        }
 
     def to_dict(self) -> dict:
         return {
@@ -115,52 +103,3 @@ def annotate_instances(instance: np.ndarray, infos, *, min_area: int = 1) -> lis
             )
         )
     return out
-
-
-def encode_rle(mask: np.ndarray) -> dict:
-    """COCO RLE of a boolean mask (pycocotools), with ``counts`` as a str for JSON."""
-    from pycocotools import mask as mask_utils
-
-    rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
-    return {"size": [int(x) for x in rle["size"]], "counts": rle["counts"].decode("ascii")}
-
-
-def coco_categories() -> list[dict]:
-    """The 19 COCO categories, ids 1..19 in :data:`~synthrgbd.classes.DETECTION_CLASSES` order."""
-    return [{"id": i + 1, "name": c, "supercategory": "furniture"} for i, c in enumerate(DETECTION_CLASSES)]
-
-
-SET_FORMAT = "synthrgbd.set/1"  # manifest.json's "format" of a set folder (docs/architecture.md)
-
-
-def write_set_index(out, *, kind: str, description: str, images: list, annotations: list,
-                    manifest: dict, info: dict | None = None) -> None:
-    """Write a set folder's ``annotations.json`` and ``manifest.json``, each atomically.
-
-    Parameters
-    ----------
-    out : path
-        The set folder.
-    kind : {"synthetic", "real"}
-        The manifest's ``kind``.
-    description : str
-        The COCO ``info.description``; ``info`` adds further fields to it.
-    images, annotations : list of dict
-        The COCO images and annotations; the categories are always :func:`coco_categories`.
-    manifest : dict
-        The manifest's other fields (``config``, ``frames``...), after ``format`` and ``kind``.
-    """
-    from pathlib import Path
-
-    from . import __version__
-    from .imageio import write_json
-
-    out = Path(out)
-    coco = {
-        "info": {"description": description, "version": __version__, **(info or {})},
-        "images": images,
-        "annotations": annotations,
-        "categories": coco_categories(),
-    }
-    write_json(out / "annotations.json", coco)
-    write_json(out / "manifest.json", {"format": SET_FORMAT, "kind": kind, **manifest})

@@ -6,7 +6,7 @@ the driver writes, each frame into a temporary folder renamed into place, so an 
 leaves no partial frame and a re-run resumes. Every random draw is seeded from (seed, scene id,
 view index), so the files are byte-identical whatever the worker count or executor.
 
-Layout of a set: see docs/architecture.md ("Augmentation sets").
+Layout of a set: docs/set-format.md; every file of it is written through :mod:`synthrgbd.sets`.
 """
 
 from __future__ import annotations
@@ -15,8 +15,6 @@ import glob
 import hashlib
 import json
 import os
-import re
-import shutil
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -25,13 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .annotate import SET_FORMAT, annotate, encode_rle, scaled_min_area, write_set_index
+from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
 from .errors import InputError
-from .imageio import depth_to_mm, encode_png, write_json
+from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
+from .sets import FORMAT as SET_FORMAT
+from .sets import annotation_records, frame_complete, frame_files, write_failed_view, write_frame, write_index
+from .sets.writer import failed_views, remove_stale
 from .viewpoints import ViewpointConfig, ViewpointSampler
 
 EXECUTORS = ("local", "ray")
@@ -164,11 +164,9 @@ def expand_scene_args(args: list[str]) -> list[Path]:
     return out
 
 
-_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
-
-
 def frame_name(scene_id: str, view_index: int) -> str:
-    return f"{_SAFE.sub('_', scene_id)}__v{view_index:04d}"
+    """The frame folder's name of view ``view_index`` of scene ``scene_id``: ``<id>__vNNNN``."""
+    return f"{safe_name(scene_id, 'scene')}__v{view_index:04d}"
 
 
 # ----------------------------------------------------------------------------- worker side
@@ -229,7 +227,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         else:  # what a real frame without a pose gets: the authors' estimate, or its floor-plane fit
             hha = encode_hha(noisy, K, missing,
                              estimator="floor" if config.hha_gravity == "floor" else "gupta2014")
-        files = {
+        images = {
             "depth.png": encode_png(depth_to_mm(frame.depth)),
             "sensor_depth.png": encode_png(depth_to_mm(noisy)),
             "hha.png": encode_png(hha),
@@ -238,10 +236,8 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "class.png": encode_png(frame.class_id.astype(np.uint16)),
         }
         if frame.rgb is not None:
-            files["rgb.png"] = encode_png(frame.rgb)
-        anns = []
-        for a in annotate(frame, min_area=scaled_min_area(K.shape, config.min_area)):
-            anns.append({**a.to_dict(), "segmentation": encode_rle(a.mask)})
+            images["rgb.png"] = encode_png(frame.rgb)
+        anns = annotate(frame, min_area=scaled_min_area(K.shape, config.min_area))
         meta = {
             "frame": name,
             "scene_id": scene.id,
@@ -255,10 +251,9 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "viewpoint_tries": tries,
             "sensor": {"name": sensor.name, "params": sensor.params()},
             "instances": [i.to_dict() for i in frame.instances],
-            "annotations": anns,
-            "hashes": {k: hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())},
+            "annotations": annotation_records(anns),
         }
-        files["frame.json"] = (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode()
+        files = frame_files(images, meta)
         results.append({"name": name, "files": files})
     return results
 
@@ -281,37 +276,10 @@ def _chunk_task(scene, views, config_dict):
 
 
 def _write_frame(frames_dir: Path, result: dict) -> None:
-    name = result["name"]
     if "failed" in result:
-        write_json(frames_dir / f"{name}.failed.json", {"frame": name, "reason": result["failed"]})
-        return
-    tmp = frames_dir / f".tmp-{name}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    for fname, data in result["files"].items():
-        (tmp / fname).write_bytes(data)
-    final = frames_dir / name
-    if final.exists():
-        shutil.rmtree(tmp)
+        write_failed_view(frames_dir, result["name"], result["failed"])
     else:
-        os.rename(tmp, final)
-
-
-def _frame_complete(fdir: Path) -> bool:
-    """A frame folder from an earlier run counts when its frame.json parses and every file it lists
-    is there and non-empty; otherwise it is removed and made again (a
-    rename survives a killed process, but a power loss may leave files unflushed)."""
-    if not fdir.is_dir():
-        return False
-    try:
-        meta = json.loads((fdir / "frame.json").read_text())
-        if all((fdir / name).stat().st_size > 0 for name in meta["hashes"]):
-            return True
-    except (OSError, ValueError, KeyError):
-        pass
-    shutil.rmtree(fdir, ignore_errors=True)
-    return False
+        write_frame(frames_dir, result["name"], result["files"])
 
 
 def _identity(config: GenerateConfig, scenes: list[tuple[Path, Scene]]) -> dict:
@@ -327,10 +295,7 @@ def _check_or_claim(out: Path, identity: dict) -> None:
     (out / "frames").mkdir(exist_ok=True)
     marker = out / "config.json"
     if marker.exists():
-        try:
-            old = json.loads(marker.read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{marker}: unreadable ({exc}); this folder is not a synthrgbd set") from None
+        old = read_json(marker, "set claim (config.json)")
         if old != identity:
             diff = sorted(
                 k
@@ -349,8 +314,7 @@ def _check_or_claim(out: Path, identity: dict) -> None:
         )
     else:
         write_json(marker, identity)
-    for stale in (out / "frames").glob(".tmp-*"):
-        shutil.rmtree(stale, ignore_errors=True)
+    remove_stale(out / "frames")
 
 
 def load_scenes(paths: list[Path], cuboids: bool, summary: Summary) -> list[tuple[Path, Scene]]:
@@ -430,7 +394,7 @@ def generate(
         views = [
             v
             for v in range(config.ratio)
-            if not _frame_complete(frames_dir / frame_name(scene.id, v))
+            if not frame_complete(frames_dir / frame_name(scene.id, v))
             and not (frames_dir / f"{frame_name(scene.id, v)}.failed.json").exists()
         ]
         summary.resumed += config.ratio - len(views)
@@ -523,83 +487,25 @@ def _run_ray(todo, cfg: dict, workers: int, ray_address: str | None):
 
 def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> None:
     """Write annotations.json (COCO) and manifest.json from the frames on disk, in a fixed order."""
-    images, annotations, frames = [], [], []
-    for path, scene in scenes:
-        for view in range(config.ratio):
-            name = frame_name(scene.id, view)
-            meta_path = out / "frames" / name / "frame.json"
-            if not meta_path.exists():
-                continue
-            meta = json.loads(meta_path.read_text())
-            image_id = len(images) + 1
-            images.append(
-                {
-                    "id": image_id,
-                    "file_name": f"frames/{name}/hha.png",
-                    "width": meta["width"],
-                    "height": meta["height"],
-                    "frame_dir": f"frames/{name}",
-                    "scene_id": scene.id,
-                    "view_index": view,
-                    "split": meta["split"],
-                }
-            )
-            for a in meta["annotations"]:
-                annotations.append(
-                    {
-                        "id": len(annotations) + 1,
-                        "image_id": image_id,
-                        "category_id": a["category_id"],
-                        "bbox": a["bbox"],
-                        "area": a["area"],
-                        "iscrowd": 0,
-                        "segmentation": a["segmentation"],
-                        "instance_id": a["instance_id"],
-                        "truncated": a["truncated"],
-                    }
-                )
-            frames.append(
-                {
-                    "frame": name,
-                    "scene_id": scene.id,
-                    "scene_file": str(path),
-                    "view_index": view,
-                    "pose": meta["pose"],
-                    "K": meta["K"],
-                    "sensor": meta["sensor"],
-                    "renderer": meta["renderer"],
-                    "files": meta["hashes"],
-                }
-            )
-    write_set_index(
+
+    def frames():
+        for path, scene in scenes:
+            for view in range(config.ratio):
+                meta_path = out / "frames" / frame_name(scene.id, view) / "frame.json"
+                if meta_path.exists():
+                    yield read_json(meta_path, "frame.json"), str(path)
+
+    write_index(
         out,
         kind="synthetic",
         description="synthrgbd augmentation set",
-        images=images,
-        annotations=annotations,
-        manifest={
-            "config": config.to_dict(),
-            "seed": config.seed,
-            "versions": _versions(),
-            "frames": frames,
-            "scenes": [
-                {"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
-                for p, s in scenes
-            ],
-            "failed_views": sorted(
-                p.name[: -len(".failed.json")] for p in (out / "frames").glob("*.failed.json")
-            ),
-        },
+        frames=frames(),
+        config=config.to_dict(),
+        seed=config.seed,
+        scenes=[
+            {"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+            for p, s in scenes
+        ],
+        failed_views=failed_views(out / "frames"),
+        skipped=[{"source": p, "reason": why} for p, why in summary.bad_scenes],
     )
-
-
-def _versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"synthrgbd": __version__, "python": ".".join(map(str, sys.version_info[:3]))}
-    for pkg in ("numpy", "trimesh", "embreex", "opencv-python-headless", "pycocotools"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = None
-    return out

@@ -1,14 +1,22 @@
-"""PNG reading and writing in the toolkit's file conventions, atomically.
+"""The toolkit's one file-I/O-and-units module: PNG, depth with an explicit unit, JSON, COCO RLE, names.
 
-* depth: 16-bit PNG in millimetres (0 = missing), values rounded, clipped to 65.535 m;
+* depth: 16-bit PNG of integer *units*, ``depth_scale`` units per metre (1000 = millimetres, the
+  toolkit's own files; 5000 = TUM; 10000 = the NYUD2 labeled set), 0 = missing; values rounded;
 * HHA / disparity / RGB: 8-bit PNG stored in RGB order on disk (OpenCV's BGR is converted here);
-* instance / class maps: 16-bit PNG.
+* instance / class maps: 16-bit PNG;
+* JSON: :func:`read_json` (any failure is an :class:`InputError` naming the file) and
+  :func:`dumps_json` / :func:`write_json` (one serialisation: sorted keys, indent 1, no NaN);
+* masks: COCO RLE through pycocotools (:func:`encode_rle`, :func:`decode_rle`);
+* names: :func:`safe_name`, the one file-name sanitiser (frame folders, scene and object ids).
+
+Every write is atomic (a temporary file in the same folder, then a rename).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -71,14 +79,33 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
     atomic_write_bytes(path, encode_png(image))
 
 
-def depth_to_mm(depth: np.ndarray) -> np.ndarray:
-    """float metres (0 / NaN = missing) -> uint16 millimetres (0 = missing)."""
+MM_PER_METRE = 1000.0  # the toolkit's own depth PNGs (sets, render, generate)
+
+
+def _check_scale(depth_scale: float) -> float:
+    scale = float(depth_scale)
+    if not (scale > 0 and np.isfinite(scale)):
+        raise InputError(f"depth_scale: expected a positive number of stored units per metre, "
+                         f"got {depth_scale!r}")
+    return scale
+
+
+def depth_to_units(depth: np.ndarray, depth_scale: float = MM_PER_METRE) -> np.ndarray:
+    """float metres (0 / NaN / inf = missing) -> uint16 units, ``depth_scale`` units per metre
+    (0 = missing), rounded to the nearest unit and clipped to 65535."""
+    scale = _check_scale(depth_scale)
     d = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    return np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
+    return np.clip(np.rint(d * scale), 0, 65535).astype(np.uint16)
 
 
-def write_depth_png(path: str | os.PathLike, depth: np.ndarray) -> None:
-    write_png(path, depth_to_mm(depth))
+def depth_to_mm(depth: np.ndarray) -> np.ndarray:
+    """float metres (0 / NaN = missing) -> uint16 millimetres (0 = missing): :func:`depth_to_units`."""
+    return depth_to_units(depth, MM_PER_METRE)
+
+
+def write_depth_png(path: str | os.PathLike, depth: np.ndarray, depth_scale: float = MM_PER_METRE) -> None:
+    """Write float metres as a 16-bit PNG of ``depth_scale`` units per metre (atomic)."""
+    write_png(path, depth_to_units(depth, depth_scale))
 
 
 def read_png(path: str | os.PathLike) -> np.ndarray:
@@ -93,17 +120,102 @@ def read_png(path: str | os.PathLike) -> np.ndarray:
     return img
 
 
-def read_depth_png(path: str | os.PathLike, depth_scale: float = 1000.0) -> np.ndarray:
-    """A single-channel 16-bit depth PNG -> float32 metres (0 = missing); ``depth_scale``: units per metre."""
+def read_depth_units(path: str | os.PathLike, *, allow_8bit: bool = False) -> np.ndarray:
+    """The stored integer units of a single-channel 16-bit depth PNG (8-bit too with ``allow_8bit``)."""
     img = read_png(path)
-    if img.ndim != 2 or img.dtype != np.uint16:
+    kinds = (np.uint16, np.uint8) if allow_8bit else (np.uint16,)
+    if img.ndim != 2 or img.dtype not in kinds:
         raise InputError(
             f"{path}: expected a single-channel 16-bit depth PNG, got {img.dtype} with shape {img.shape}"
         )
-    if not depth_scale > 0:
-        raise InputError(f"depth scale must be > 0, got {depth_scale}")
-    return (img.astype(np.float64) / depth_scale).astype(np.float32)
+    return img
 
 
-def write_json(path: str | os.PathLike, obj) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n").encode())
+def read_depth_png(path: str | os.PathLike, depth_scale: float = MM_PER_METRE, *, dtype=np.float32,
+                   allow_8bit: bool = False) -> np.ndarray:
+    """A single-channel 16-bit depth PNG -> metres (0 = missing).
+
+    Parameters
+    ----------
+    path : path-like
+    depth_scale : float
+        Stored units per metre (1000 = mm, 5000 = TUM, 10000 = NYUD2 labeled).
+    dtype : numpy dtype
+        Of the result. The division is done in float64 and rounded once, so float32 results equal
+        a float32 division (IEEE double rounding is exact for a quotient of two float32 values).
+    allow_8bit : bool
+        Accept an 8-bit single-channel PNG too.
+
+    Returns
+    -------
+    (H, W) array of metres.
+    """
+    scale = _check_scale(depth_scale)
+    return units_to_metres(read_depth_units(path, allow_8bit=allow_8bit), scale, dtype=dtype)
+
+
+def units_to_metres(units: np.ndarray, depth_scale: float = MM_PER_METRE, *, dtype=np.float32) -> np.ndarray:
+    """Stored integer depth units -> metres (0 stays 0); see :func:`read_depth_png`."""
+    out = np.asarray(units).astype(np.float64) / _check_scale(depth_scale)
+    return out if np.dtype(dtype) == np.float64 else out.astype(dtype)
+
+
+# ----------------------------------------------------------------------------- JSON
+
+
+def dumps_json(obj) -> str:
+    """The toolkit's JSON text: sorted keys, indent 1, no NaN / inf (a ValueError), trailing newline."""
+    return json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n"
+
+
+def read_json(path: str | os.PathLike, what: str = "JSON file"):
+    """Parse a JSON file; a missing, unreadable or malformed file is an :class:`InputError` naming
+    ``path`` and ``what`` it should be (e.g. ``"manifest.json"``)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: {what} is missing") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read the {what} ({exc})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: the {what} is not valid JSON ({exc})") from None
+
+
+def write_json(path: str | os.PathLike, obj) -> Path:
+    """Write :func:`dumps_json` of ``obj`` atomically."""
+    return atomic_write_bytes(path, dumps_json(obj).encode("utf-8"))
+
+
+# ----------------------------------------------------------------------------- masks and names
+
+
+def encode_rle(mask: np.ndarray) -> dict:
+    """COCO RLE ``{"size": [H, W], "counts": str}`` of a (H, W) mask (non-zero = in), via pycocotools."""
+    from pycocotools import mask as mask_utils
+
+    rle = mask_utils.encode(np.asfortranarray(np.asarray(mask).astype(np.uint8)))
+    return {"size": [int(x) for x in rle["size"]], "counts": rle["counts"].decode("ascii")}
+
+
+def decode_rle(rle: dict) -> np.ndarray:
+    """The (H, W) bool mask of a COCO RLE (``counts`` as str or bytes)."""
+    from pycocotools import mask as mask_utils
+
+    r = dict(rle)
+    if isinstance(r.get("counts"), str):
+        r["counts"] = r["counts"].encode("ascii")
+    return mask_utils.decode(r).astype(bool)
+
+
+_NAME_BAD = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def safe_name(text: str, fallback: str = "item") -> str:
+    """A file-name-safe name: each run of characters other than ``A-Za-z0-9_.-`` becomes ``_``,
+    leading / trailing ``.`` and ``_`` are stripped (no hidden files, no ``..``); ``fallback`` when
+    nothing is left."""
+    out = _NAME_BAD.sub("_", str(text)).strip("._")
+    return out or fallback

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
-from .imageio import read_png, write_png
+from .imageio import read_json, read_png, write_png
 from .viz import CATEGORY_COLORS, colorize_depth, draw_boxes, grid, titled
 
 
@@ -20,7 +19,7 @@ def set_preview(set_dir, out, *, n_frames: int = 4, seed: int = 0) -> int:
     ann_path = set_dir / "annotations.json"
     if not ann_path.is_file():
         raise InputError(f"{ann_path}: not found; expected a set made by `synthrgbd generate`")
-    coco = json.loads(ann_path.read_text())
+    coco = read_json(ann_path, "annotations.json")
     images = coco.get("images", [])
     if not images:
         raise InputError(f"{ann_path}: the set has no images")

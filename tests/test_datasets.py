@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from synthrgbd.datasets import RGBDSet, mix_frames
 from synthrgbd.errors import InputError
+from synthrgbd.sets import RGBDSet, mix_frames
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _fixture_sets import write_fixture_set  # noqa: E402

@@ -249,3 +249,12 @@ def _write_config(tmp_path):
     path = tmp_path / "config.json"
     path.write_text(json.dumps({"ratio": CONFIG.ratio, "seed": CONFIG.seed, "size": list(CONFIG.size)}))
     return path
+
+
+def test_generated_set_conforms_to_the_set_schema(reference):
+    from synthrgbd.sets import validate_set
+
+    validate_set(reference)  # raises InputError listing every violation
+    manifest = json.loads((reference / "manifest.json").read_text())
+    assert {e["split"] for e in manifest["frames"]} == {"train"}
+    assert all(e["scene_file"] and e["renderer"] == "raycast" for e in manifest["frames"])

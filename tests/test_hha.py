@@ -16,11 +16,11 @@ import cv2
 import numpy as np
 import pytest
 
-from synthrgbd.hha import encode as hha
 from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
 from synthrgbd.classes import FLOOR
 from synthrgbd.errors import InputError
 from synthrgbd.hha import NYU_MATLAB, encode_disparity, encode_hha, geocentric, matlab_intrinsics
+from synthrgbd.hha import encode as hha
 from tests.conftest import need
 
 REPO = Path(__file__).resolve().parents[1]

@@ -44,9 +44,7 @@ def test_fatal_input_errors_exit_2_without_traceback(tmp_path, capsys):
     assert "synthrgbd import: error:" in err and "missing" in err and "Traceback" not in err
     assert main(["import", "nyud2", str(tmp_path / "x.mat"), "--out", str(tmp_path / "o")]) == 2
     assert "--splits: required" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:
-        main(["import", "sunrgbd", "x", "--out", "o", "--image-size", "big"])
-    assert exc.value.code == 2
+    assert main(["import", "sunrgbd", "x", "--out", "o", "--image-size", "big"]) == 2
 
 
 def test_nyucad_and_nyud2_through_the_verb(tmp_path, capsys):

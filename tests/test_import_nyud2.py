@@ -279,7 +279,7 @@ def test_boxes_and_masks_match_the_rendered_instances(imported):
 
 
 def test_dataset_reader_reads_the_set(imported):
-    from synthrgbd.datasets.reader import RGBDSet
+    from synthrgbd.sets import RGBDSet
 
     out, *_ = imported
     ds = RGBDSet(out)
@@ -360,3 +360,13 @@ def test_corrupt_and_partial_files_raise(fixture, tmp_path):
     report = import_nyud2(mat, tmp_path / "o7", splits=big_splits, mapping=mapping, split="train")
     assert [c["id"] for c in report.converted] == ["nyud2_0001"]
     assert "image index 7 is out of range 1..3" in report.skipped[0]["reason"]
+
+
+def test_imported_set_conforms_to_the_set_schema(imported):
+    from synthrgbd.sets import validate_set
+
+    out = imported[0]
+    validate_set(out)  # raises InputError listing every violation
+    manifest = json.loads((out / "manifest.json").read_text())
+    entry = manifest["frames"][0]
+    assert entry["scene_file"] is None and entry["renderer"] is None and entry["pose"] is None

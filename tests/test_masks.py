@@ -18,8 +18,8 @@ pytest.importorskip("sklearn")
 mask_utils = pytest.importorskip("pycocotools.mask")
 
 from synthrgbd.cli import main  # noqa: E402
-from synthrgbd.datasets import RGBDSet  # noqa: E402
 from synthrgbd.errors import InputError  # noqa: E402
+from synthrgbd.sets import RGBDSet  # noqa: E402
 from synthrgbd.training.evaluate import evaluate_detections  # noqa: E402
 from synthrgbd.training.masks import (  # noqa: E402
     MaskConfig,

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from synthrgbd.cli import main
-from synthrgbd.datasets import RGBDSet
 from synthrgbd.errors import InputError
+from synthrgbd.sets import RGBDSet
 from synthrgbd.training.proposals import (
     ProposalCache,
     ProposalConfig,

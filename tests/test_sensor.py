@@ -318,7 +318,7 @@ def test_cli_noise_round_trip(tmp_path, capsys):
     src = tmp_path / "depth.png"
     cv2.imwrite(str(src), np.rint(np.nan_to_num(z) * 1000).astype(np.uint16))
     dst = tmp_path / "noisy.png"
-    assert main(["noise", str(src), "--out", str(dst), "--model", "gupta2014", "--seed", "4"]) == 0
+    assert main(["noise", str(src), "--out", str(dst), "--sensor", "gupta2014", "--seed", "4"]) == 0
     out = cv2.imread(str(dst), cv2.IMREAD_UNCHANGED)
     assert out.dtype == np.uint16 and out.shape == z.shape
     assert not out[20:60, 20:80].any()
@@ -330,17 +330,17 @@ def test_cli_noise_round_trip(tmp_path, capsys):
                                        rng=np.random.default_rng(4), camera=CAM)
     np.testing.assert_array_equal(out, np.rint(lib.astype(np.float64) * 1000).astype(np.uint16))
     dst2 = tmp_path / "noisy2.png"
-    assert main(["noise", str(src), "--out", str(dst2), "--model", "gupta2014", "--seed", "4"]) == 0
+    assert main(["noise", str(src), "--out", str(dst2), "--sensor", "gupta2014", "--seed", "4"]) == 0
     assert dst.read_bytes() == dst2.read_bytes()
     # another scale: TUM's 5000 units per metre, explicit camera and a parameter override
     src5 = tmp_path / "tum.png"
     cv2.imwrite(str(src5), np.rint(np.nan_to_num(z) * 5000).astype(np.uint16))
     dst5 = tmp_path / "tum_noisy.png"
-    assert main(["noise", str(src5), "--out", str(dst5), "--model", "clean", "--depth-scale", "5000",
+    assert main(["noise", str(src5), "--out", str(dst5), "--sensor", "clean", "--depth-scale", "5000",
                  "--camera", "525,525,319.5,239.5"]) == 0
     np.testing.assert_array_equal(cv2.imread(str(dst5), cv2.IMREAD_UNCHANGED),
                                   cv2.imread(str(src5), cv2.IMREAD_UNCHANGED))
-    assert main(["noise", str(src), "--out", str(dst2), "--param", "noise_sigma_px=0.3"]) == 0
+    assert main(["noise", str(src), "--out", str(dst2), "--sensor-param", "noise_sigma_px=0.3"]) == 0
     capsys.readouterr()
 
 
@@ -351,7 +351,7 @@ def test_cli_list_and_errors(tmp_path, capsys):
         assert name in text
     src = tmp_path / "d.png"
     cv2.imwrite(str(src), np.full((48, 64), 2000, np.uint16))
-    assert main(["noise", str(src), "--out", str(tmp_path / "o.png"), "--model", "nope"]) == 2
+    assert main(["noise", str(src), "--out", str(tmp_path / "o.png"), "--sensor", "nope"]) == 2
     assert "gupta2014" in capsys.readouterr().err
     assert main(["noise", str(tmp_path / "missing.png"), "--out", str(tmp_path / "o.png")]) == 2
     assert "missing.png" in capsys.readouterr().err
@@ -361,7 +361,8 @@ def test_cli_list_and_errors(tmp_path, capsys):
     assert "16-bit" in capsys.readouterr().err
     assert main(["noise", str(src), "--out", str(tmp_path / "o.png"), "--camera", "1,2"]) == 2
     assert "--camera" in capsys.readouterr().err
-    assert main(["noise", str(src), "--out", str(tmp_path / "o.png"), "--param", "noise_sigma_px"]) == 2
+    bad = ["--sensor-param", "noise_sigma_px"]
+    assert main(["noise", str(src), "--out", str(tmp_path / "o.png"), *bad]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
 
 

@@ -14,8 +14,8 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("sklearn")
 
-from synthrgbd.datasets import RGBDSet  # noqa: E402
 from synthrgbd.errors import InputError  # noqa: E402
+from synthrgbd.sets import RGBDSet  # noqa: E402
 from synthrgbd.training.finetune import FinetuneConfig, finetune, sample_batch  # noqa: E402
 from synthrgbd.training.svm import SVMConfig, fit_linear_svm, train_svms  # noqa: E402
 from synthrgbd.training.windows import build_window_pool, label_windows, warp_windows  # noqa: E402

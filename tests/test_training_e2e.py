@@ -14,7 +14,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("sklearn")
 
 from synthrgbd.cli import main  # noqa: E402
-from synthrgbd.datasets import RGBDSet  # noqa: E402
+from synthrgbd.sets import RGBDSet  # noqa: E402
 from synthrgbd.training.evaluate import evaluate_detections  # noqa: E402
 from synthrgbd.training.pipeline import RCNNModel, detections_from_scores  # noqa: E402
 from synthrgbd.training.proposals import ProposalCache  # noqa: E402

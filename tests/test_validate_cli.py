@@ -25,7 +25,7 @@ def real(rel: str) -> Path:
 def test_validate_noise_end_to_end(tmp_path, capsys):
     out = tmp_path / "out"
     rc = main(["validate-noise", "--real", str(real("open3d_testdata/NYU_depth.pgm")),
-               str(real("open3d_testdata/TUM_depth.png")), "--model", "clean,gupta2014",
+               str(real("open3d_testdata/TUM_depth.png")), "--sensor", "clean,gupta2014",
                "--crop", "192x144", "--out", str(out)])
     assert rc == 0
     text = capsys.readouterr().out
@@ -46,7 +46,7 @@ def test_validate_noise_fit_writes_a_usable_preset(tmp_path, capsys):
 
     out = tmp_path / "fit"
     rc = main(["validate-noise", "--real", str(real("7scenes_redkitchen_tsdf_fusion/frame-000150.depth.png")),
-               "--model", "gupta2014", "--fit", "--fit-params", "noise_sigma_px", "--fit-evals", "5",
+               "--sensor", "gupta2014", "--fit", "--fit-params", "noise_sigma_px", "--fit-evals", "5",
                "--crop", "160x120", "--no-plots", "--out", str(out)])
     assert rc == 0
     text = capsys.readouterr().out
@@ -64,7 +64,7 @@ def test_validate_noise_fit_writes_a_usable_preset(tmp_path, capsys):
 def test_validate_noise_fuse_option(tmp_path):
     folder = real("7scenes_redkitchen_tsdf_fusion")
     frames = [str(folder / f"frame-{i:06d}.depth.png") for i in range(150, 153)]
-    rc = main(["validate-noise", "--real", *frames, "--model", "gupta2014", "--fuse", "--no-plots",
+    rc = main(["validate-noise", "--real", *frames, "--sensor", "gupta2014", "--fuse", "--no-plots",
                "--crop", "320x240", "--out", str(tmp_path)])
     assert rc == 0
     rep = json.loads((tmp_path / "report.json").read_text())
@@ -73,18 +73,19 @@ def test_validate_noise_fuse_option(tmp_path):
 
 @pytest.mark.parametrize("case, args, message", [
     ("format", ["--format", "kinect2"], "--format 'kinect2': expected one of nyu-pgm, tum, mm, sun"),
-    ("model", ["--model", "nosuch"], "unknown sensor model 'nosuch'"),
+    ("sensor", ["--sensor", "nosuch"], "unknown sensor model 'nosuch'"),
     ("crop", ["--crop", "big"], "--crop 'big': expected WxH"),
     ("crop2", ["--crop", "9000x10"], "--crop 9000x10: expected 32x32 up to the frame size"),
     ("scale", ["--format", "tum", "--depth-scale", "0.001"], "--depth-scale applies to format 'mm' only"),
-    ("intr", ["--intrinsics", "1,2,3"], "--intrinsics '1,2,3': expected four comma-separated numbers"),
-    ("fit", ["--model", "clean", "--fit"], "--fit: name a model other than 'clean'"),
-    ("fitparam", ["--model", "gupta2014", "--fit", "--fit-params", "zz"], "not parameters of 'gupta2014'"),
+    ("intr", ["--camera", "1,2,3"], "--camera '1,2,3': expected 4 comma-separated numbers"),
+    ("intr-old", ["--intrinsics", "1,2,3"], "--intrinsics is deprecated: use --camera"),
+    ("fit", ["--sensor", "clean", "--fit"], "--fit: name a model other than 'clean'"),
+    ("fitparam", ["--sensor", "gupta2014", "--fit", "--fit-params", "zz"], "not parameters of 'gupta2014'"),
 ])
 def test_validate_noise_bad_options(tmp_path, capsys, case, args, message):
     mm = np.random.default_rng(0).integers(1000, 3000, size=(64, 64)).astype(np.uint16)
     cv2.imwrite(str(tmp_path / "d.png"), mm)
-    argv = ["validate-noise", "--real", str(tmp_path / "d.png"), "--model", "clean", "--out",
+    argv = ["validate-noise", "--real", str(tmp_path / "d.png"), "--sensor", "clean", "--out",
             str(tmp_path / "o"), "--no-plots", *args]
     assert main(argv) == 2
     err = capsys.readouterr().err
@@ -102,13 +103,37 @@ def test_validate_noise_bad_files(tmp_path, capsys):
         (tmp_path / "missing.png", "no such file"),
     ]
     for path, message in cases:
-        rc = main(["validate-noise", "--real", str(path), "--model", "clean", "--out", str(tmp_path / "o")])
+        rc = main(["validate-noise", "--real", str(path), "--sensor", "clean", "--out", str(tmp_path / "o")])
         assert rc == 2
         assert message in capsys.readouterr().err
 
 
 def test_validate_noise_asks_for_the_scale_of_an_ambiguous_frame(tmp_path, capsys):
     labeled = real("nyu_labeled_depth2hha/0_raw.png")
-    argv = ["validate-noise", "--real", str(labeled), "--model", "clean", "--out", str(tmp_path / "o")]
+    argv = ["validate-noise", "--real", str(labeled), "--sensor", "clean", "--out", str(tmp_path / "o")]
     assert main(argv) == 2
     assert "--depth-scale (e.g. 0.0001 for the NYUD2 labeled set)" in capsys.readouterr().err
+
+
+def test_depth_scale_is_units_per_metre_as_in_hha_and_noise(tmp_path, capsys):
+    """The issue's check: TUM depth read as 'mm' at --depth-scale 5000 (units per metre, as hha and
+    noise read it) is the TUM reader's frame: same storage quantum and level spacing."""
+    tum = real("open3d_testdata/TUM_depth.png")
+
+    def frame(out, *opts):
+        argv = ["validate-noise", "--real", str(tum), *opts, "--sensor", "clean", "--crop", "160x120",
+                "--no-plots", "--out", str(tmp_path / out)]
+        assert main(argv) == 0
+        return json.loads((tmp_path / out / "report.json").read_text())["frames"][0]
+
+    mm = frame("a", "--format", "mm", "--depth-scale", "5000")
+    ref = frame("b", "--format", "tum")
+    assert mm["storage_quantum_m"] == ref["storage_quantum_m"] == 1 / 5000
+    spacing = mm["real"]["level_spacing"]["overall"]
+    assert spacing == ref["real"]["level_spacing"]["overall"] and 1.0 < spacing < 10.0  # mm/m^2
+    assert f"{spacing:.3g}" in (tmp_path / "a" / "summary.md").read_text()
+    capsys.readouterr()
+    # the old meaning (metres per unit) still reads, with a warning naming the new spelling
+    old = frame("c", "--format", "mm", "--depth-scale", "0.0002")
+    assert old["storage_quantum_m"] == 1 / 5000
+    assert "--depth-scale 5000" in capsys.readouterr().err

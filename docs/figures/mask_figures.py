@@ -41,7 +41,7 @@ def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def main() -> int:
     sys.path.insert(0, str(REPO))
-    from synthrgbd.datasets import RGBDSet
+    from synthrgbd.sets import RGBDSet
     from synthrgbd.generate import GenerateConfig, generate
     from synthrgbd.training.masks import MaskConfig, fit_mask_forest
 

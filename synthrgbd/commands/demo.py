@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_progress, add_seed, add_workers, deprecated, positive_int, progress_enabled
+
 NAME = "demo"
 HELP = "render every shipped scene from its own camera, generate a 2x set from them and write previews"
 
@@ -11,9 +13,11 @@ HELP = "render every shipped scene from its own camera, generate a 2x set from t
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenes", default="scenes", help="folder of scene files")
     p.add_argument("--out", default="demo_out", help="output folder")
-    p.add_argument("--ratio", type=int, default=2, help="views per scene")
-    p.add_argument("--workers", type=int, default=2, help="parallel workers")
-    p.add_argument("--seed", type=int, default=0, help="global seed")
+    p.add_argument("--views", type=positive_int, default=2, metavar="N", help="views per scene")
+    deprecated(p, "--ratio", "--views", dest="views", type=positive_int)
+    add_workers(p, default=2)
+    add_seed(p, what="the set")
+    add_progress(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
             write_png(target, frame_preview(frame, anns))
             print(f"render {scene.id} camera {k}: {len(anns)} detection instances -> {target}")
     summary = generate(
-        paths, out / "set", GenerateConfig(ratio=args.ratio, seed=args.seed), workers=args.workers
+        paths, out / "set", GenerateConfig(ratio=args.views, seed=args.seed), workers=args.workers,
+        progress=progress_enabled(args),
     )
     for line in summary.lines():
         print(line)

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_model_file, add_progress, progress_enabled
+
 NAME = "detect"
 HELP = "score every proposal with a trained detector, per-class NMS at IoU 0.3, write COCO results JSON"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", required=True, help="model.pt written by `synthrgbd train`")
+    add_model_file(parser, "model.pt written by `synthrgbd train`")
     parser.add_argument("--set", required=True, help="the set folder to detect on")
     parser.add_argument("--split", default="test", help="split to run on (train, val, test or all)")
     parser.add_argument(
@@ -18,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="detections file to write (COCO results JSON)")
     parser.add_argument("--cache", default=None, help="proposal cache folder (default: beside --out)")
     parser.add_argument("--device", default="cpu", help="torch device for the networks (cpu, cuda)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -26,8 +28,8 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
-    from ..datasets import RGBDSet
     from ..errors import InputError
+    from ..sets import RGBDSet
     from ..training._io import atomic_write_json
     from ..training.pipeline import RCNNModel, detect_frames
     from ..training.proposals import ProposalCache
@@ -42,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         Path(args.cache) if args.cache else out.parent / "proposals", model.proposals, model.seed
     )
     with torch.no_grad():
-        dets = detect_frames(model, frames, cache, progress=not args.no_progress)
+        dets = detect_frames(model, frames, cache, progress=progress_enabled(args))
     atomic_write_json(out, dets)
     print(f"wrote {len(dets)} detections on {len(frames)} images to {out}")
     return 0

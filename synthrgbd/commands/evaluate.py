@@ -38,7 +38,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     from ..errors import InputError
@@ -46,10 +45,9 @@ def run(args: argparse.Namespace) -> int:
 
     image_ids = None
     if args.split:
-        try:
-            gt = json.loads(Path(args.gt).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise InputError(f"{args.gt}: cannot read COCO ground truth ({exc})") from exc
+        from ..imageio import read_json
+
+        gt = read_json(args.gt, "COCO ground truth")
         image_ids = [im["id"] for im in gt.get("images", []) if im.get("split") == args.split]
         if not image_ids:
             raise InputError(f"{args.gt}: no image has field 'split' == {args.split!r}")

@@ -3,8 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+
+from ._options import (
+    add_progress,
+    add_seed,
+    add_sensor,
+    add_workers,
+    config_default,
+    deprecated,
+    positive_int,
+    progress_enabled,
+    sensor_params,
+)
 
 NAME = "generate"
 HELP = "render N novel views per scene with a sensor model, HHA and COCO annotations into a set folder"
@@ -15,6 +26,9 @@ DESCRIPTION = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..generate import GenerateConfig
+
+    d = GenerateConfig()
     p.add_argument("scenes", nargs="+", help="scene files, folders of *.json or globs")
     p.add_argument("--out", required=True, help="the set's folder")
     p.add_argument(
@@ -22,19 +36,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="JSON file with any GenerateConfig fields (ratio, seed, renderer, sensor, "
         "sensor_params, cuboids, size, hha_gravity, min_area, viewpoints)",
     )
-    p.add_argument("--ratio", type=int, default=None, help="views per scene, the N of 'N x' (default 2)")
-    p.add_argument("--seed", type=int, default=None, help="global seed (default 0)")
-    p.add_argument("--renderer", default=None, help="raycast (default), pyrender, mitsuba or auto")
-    p.add_argument(
-        "--sensor", default=None, help="sensor preset (default gupta2014; see `synthrgbd noise --list`)"
+    config_default(
+        p.add_argument("--views", type=positive_int, default=None, metavar="N",
+                       help="views per scene, the N of 'N x' (config field 'ratio')"),
+        d.ratio,
     )
-    p.add_argument(
-        "--sensor-param",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one parameter of the sensor preset (repeatable; VALUE is JSON)",
-    )
+    deprecated(p, "--ratio", "--views", dest="views", type=positive_int)
+    config_default(add_seed(p, default=None, what="every draw of the set"), d.seed)
+    config_default(p.add_argument("--renderer", default=None, help="raycast, pyrender, mitsuba or auto"),
+                   d.renderer)
+    config_default(add_sensor(p, default=None), d.sensor)
     p.add_argument(
         "--cuboids",
         action="store_true",
@@ -44,14 +55,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--size", default=None, metavar="WxH", help="image size (default: the scene camera's, 640x480)"
     )
-    p.add_argument(
-        "--hha-gravity",
-        choices=("pose", "estimate", "floor"),
-        default=None,
-        help="HHA with gravity/camera height from the pose (default), estimated from depth as the "
-        "authors do (estimate), or that estimate refined by a floor-plane fit (floor)",
+    config_default(
+        p.add_argument(
+            "--hha-gravity",
+            choices=("pose", "estimate", "floor"),
+            default=None,
+            help="HHA with gravity/camera height from the pose, estimated from depth as the "
+            "authors do (estimate), or that estimate refined by a floor-plane fit (floor)",
+        ),
+        d.hha_gravity,
     )
-    p.add_argument("--workers", type=int, default=1, help="parallel workers")
+    add_workers(p)
     p.add_argument(
         "--executor", choices=("local", "ray"), default="local", help="local processes or Ray tasks"
     )
@@ -59,9 +73,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--ray-address", default=None, help="address of a running Ray cluster (default: start a local one)"
     )
     p.add_argument(
-        "--chunk-size", type=int, default=None, help="views per task (default 4 with several workers)"
+        "--chunk-size", type=positive_int, default=None,
+        help="views per task (default 4 with several workers)"
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(p)
 
 
 def parse_size(text: str):
@@ -77,33 +92,22 @@ def parse_size(text: str):
 def run(args: argparse.Namespace) -> int:
     from ..errors import InputError
     from ..generate import GenerateConfig, expand_scene_args, generate
+    from ..imageio import read_json
 
     base: dict = {}
     if args.config:
-        try:
-            with open(args.config, encoding="utf-8") as fh:
-                base = json.load(fh)
-        except (OSError, json.JSONDecodeError) as exc:
-            raise InputError(f"{args.config}: cannot read the config: {exc}") from None
+        base = read_json(args.config, "generate config")
         if not isinstance(base, dict):
             raise InputError(f"{args.config}: expected a JSON object of config fields")
-    for key in ("ratio", "seed", "renderer", "sensor", "cuboids", "hha_gravity"):
+    for key, field in (("views", "ratio"), ("seed", "seed"), ("renderer", "renderer"), ("sensor", "sensor"),
+                       ("cuboids", "cuboids"), ("hha_gravity", "hha_gravity")):
         value = getattr(args, key)
         if value is not None:
-            base[key] = value
+            base[field] = value
     if args.size:
         base["size"] = list(parse_size(args.size))
     if args.sensor_param:
-        params = dict(base.get("sensor_params", {}))
-        for item in args.sensor_param:
-            key, sep, value = item.partition("=")
-            if not sep:
-                raise InputError(f"--sensor-param: expected KEY=VALUE, got {item!r}")
-            try:
-                params[key] = json.loads(value)
-            except json.JSONDecodeError:
-                params[key] = value
-        base["sensor_params"] = params
+        base["sensor_params"] = sensor_params(args.sensor_param, base.get("sensor_params", {}))
     config = GenerateConfig.from_dict(base, source=args.config or "options")
     paths = expand_scene_args(args.scenes)
     if not paths:
@@ -116,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         executor=args.executor,
         ray_address=args.ray_address,
         chunk_size=args.chunk_size,
-        progress=not args.no_progress,
+        progress=progress_enabled(args),
     )
     for line in summary.lines():
         print(line, file=sys.stderr if line.startswith("  bad") else sys.stdout)

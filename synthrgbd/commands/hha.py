@@ -8,6 +8,17 @@ import os
 import sys
 from pathlib import Path
 
+from ._options import (
+    add_camera,
+    add_depth_scale,
+    add_progress,
+    add_workers,
+    camera_intrinsics,
+    camera_spec,
+    floats,
+    progress_enabled,
+)
+
 NAME = "hha"
 HELP = "encode depth images as HHA (disparity, height, angle) PNGs, one file or a batch"
 DESCRIPTION = (
@@ -32,17 +43,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--raw", default=None,
                    help="raw depth whose zeros mark missing pixels: a file (one input) or a folder holding "
                         "files at the inputs' relative paths (batch)")
-    p.add_argument("--depth-scale", type=float, default=1000.0,
-                   help="PNG depth units per metre (1000 = mm, 10000 = NYUD2 0.1 mm, 5000 = TUM)")
-    p.add_argument("--camera", default="nyu",
-                   help="intrinsics: 'nyu' (the toolkit's NYUD2 colour camera, 0-based), 'nyu-matlab' "
-                        "(the NYU toolbox numbers as the authors' 1-based MATLAB code reads them) or "
-                        "'fx,fy,cx,cy'")
+    add_depth_scale(p)
+    add_camera(p)
     p.add_argument("--matlab-pixels", action="store_true",
                    help="the cx,cy given with --camera fx,fy,cx,cy are 1-based (MATLAB); subtract 1")
-    p.add_argument("--crop-origin", default=None, metavar="X0,Y0",
-                   help="the inputs are crops whose top-left pixel is (X0, Y0) of the camera's full image: "
-                        "the principal point shifts by it")
     p.add_argument("--gravity", default=None, metavar="GX,GY,GZ",
                    help="known world-up direction in the OpenCV camera frame (default: estimated)")
     p.add_argument("--camera-height", type=float, default=None,
@@ -55,63 +59,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="pixels without depth: 0 in all channels, or what the MATLAB code gives a zero depth")
     p.add_argument("--disparity", action="store_true",
                    help="write the disparity-only encoding (31000/Z in all three channels) instead of HHA")
-    p.add_argument("--workers", type=int, default=1, help="worker processes for a batch")
+    add_workers(p, what="worker processes for a batch")
+    add_progress(p)
     p.add_argument("--overwrite", action="store_true", help="replace outputs that exist (default: skip them)")
-
-
-def _floats(text: str, n: int, option: str) -> list[float]:
-    from ..errors import InputError
-
-    parts = [t.strip() for t in str(text).split(",")]
-    try:
-        vals = [float(t) for t in parts]
-    except ValueError:
-        vals = []
-    if len(vals) != n or not all(v == v and abs(v) != float("inf") for v in vals):
-        raise InputError(f"{option} {text!r}: expected {n} comma-separated numbers")
-    return vals
-
-
-def _camera_spec(args: argparse.Namespace) -> dict:
-    """Validated camera options, as plain data that pickles to worker processes."""
-    from ..errors import InputError
-
-    spec: dict = {"kind": args.camera, "matlab": bool(args.matlab_pixels), "origin": (0, 0)}
-    if args.camera not in ("nyu", "nyu-matlab"):
-        spec["kind"] = "custom"
-        fx, fy, cx, cy = _floats(args.camera, 4, "--camera")
-        if fx <= 0 or fy <= 0:
-            raise InputError(f"--camera {args.camera!r}: focal lengths must be > 0")
-        spec["values"] = (fx, fy, cx, cy)
-    elif args.matlab_pixels:
-        raise InputError("--matlab-pixels applies to --camera fx,fy,cx,cy only "
-                         "('nyu-matlab' already is 1-based)")
-    if args.crop_origin is not None:
-        x0, y0 = _floats(args.crop_origin, 2, "--crop-origin")
-        if x0 != int(x0) or y0 != int(y0) or x0 < 0 or y0 < 0:
-            raise InputError(f"--crop-origin {args.crop_origin!r}: expected two non-negative integers")
-        spec["origin"] = (int(x0), int(y0))
-    return spec
-
-
-def _intrinsics(spec: dict, shape: tuple[int, int], path: str):
-    from ..camera import NYU_CX, NYU_CY, NYU_FX, NYU_FY, Intrinsics
-    from ..errors import InputError
-    from ..hha import matlab_intrinsics
-
-    H, W = shape
-    x0, y0 = spec["origin"]
-    if spec["kind"] in ("nyu", "nyu-matlab"):
-        full = (matlab_intrinsics(NYU_FX, NYU_FY, NYU_CX, NYU_CY) if spec["kind"] == "nyu-matlab"
-                else Intrinsics())
-        if x0 + W > full.width or y0 + H > full.height:
-            raise InputError(f"{path}: a {W}x{H} image at crop origin ({x0}, {y0}) does not fit the 640x480 "
-                             f"NYUD2 camera; give --crop-origin or --camera fx,fy,cx,cy")
-        return full.crop(x0, y0, W, H)
-    fx, fy, cx, cy = spec["values"]
-    if spec["matlab"]:
-        cx, cy = cx - 1.0, cy - 1.0
-    return Intrinsics(fx, fy, cx - x0, cy - y0, W, H)
 
 
 def read_depth(path: str | os.PathLike, depth_scale: float):
@@ -120,7 +70,7 @@ def read_depth(path: str | os.PathLike, depth_scale: float):
     import numpy as np
 
     from ..errors import InputError
-    from ..imageio import read_png
+    from ..imageio import read_depth_png
 
     path = Path(path)
     if path.suffix.lower() == ".npy":
@@ -132,12 +82,8 @@ def read_depth(path: str | os.PathLike, depth_scale: float):
         if arr.ndim != 2 or not numeric:
             raise InputError(f"{path}: expected a 2-D numeric array of metres, got {arr.dtype} {arr.shape}")
         return arr.astype(np.float64)
-    img = read_png(path)
-    if img.ndim != 2 or img.dtype not in (np.uint16, np.uint8):
-        raise InputError(f"{path}: expected a single-channel 16-bit depth PNG, got {img.dtype} with shape "
-                         f"{img.shape}")
-    # float64 division: the authors' oracle was made from the PNG in double precision.
-    return img.astype(np.float64) / float(depth_scale)
+    # float64: the authors' oracle was made from the PNG in double precision.
+    return read_depth_png(path, depth_scale, dtype=np.float64, allow_8bit=True)
 
 
 def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
@@ -155,7 +101,7 @@ def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
         if raw_depth.shape != depth.shape:
             raise InputError(f"{raw}: raw depth shape {raw_depth.shape} differs from {src}'s {depth.shape}")
         missing = ~(np.nan_to_num(raw_depth) > 0)
-    K = _intrinsics(options["camera"], depth.shape, src)
+    K = camera_intrinsics(options["camera"], depth.shape[1], depth.shape[0], src)
     try:
         if options["disparity"]:
             img = encode_disparity(depth, K, missing, holes=options["holes"])
@@ -206,14 +152,12 @@ def run(args: argparse.Namespace) -> int:
 
     tune_malloc()  # this process only encodes: keep freed heap for the next frame (see its docstring)
 
-    if not args.depth_scale > 0:
-        raise InputError(f"--depth-scale {args.depth_scale}: expected a positive number of units per metre")
-    if args.workers < 1:
-        raise InputError(f"--workers {args.workers}: expected >= 1")
     options = {
-        "depth_scale": float(args.depth_scale), "camera": _camera_spec(args), "holes": args.holes,
+        "depth_scale": float(args.depth_scale),
+        "camera": camera_spec(args.camera, args.crop_origin, args.matlab_pixels),
+        "holes": args.holes,
         "disparity": bool(args.disparity),
-        "gravity": None if args.gravity is None else _check_gravity(_floats(args.gravity, 3, "--gravity")),
+        "gravity": None if args.gravity is None else _check_gravity(floats(args.gravity, 3, "--gravity")),
         "camera_height": _check_height(args.camera_height), "estimator": args.estimator,
     }
     single = (len(args.inputs) == 1 and Path(args.inputs[0]).is_file() and not Path(args.out).is_dir()
@@ -256,7 +200,8 @@ def run(args: argparse.Namespace) -> int:
         jobs.append((str(f), str(dst), raw))
 
     failures: list[tuple[str, str]] = []
-    bar = tqdm(total=len(jobs), desc="hha", unit="frame", file=sys.stderr, disable=not jobs)
+    bar = tqdm(total=len(jobs), desc="hha", unit="frame", file=sys.stderr,
+               disable=not jobs or not progress_enabled(args))
 
     def record(src: str, exc: BaseException) -> None:
         msg = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ._options import add_progress, deprecated, progress_enabled
+
 NAME = "import"
 HELP = (
     "import real annotations: SUN RGB-D 3D boxes / NYUCAD models -> scenes; NYUD2 labeled set -> a real set"
@@ -51,7 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", required=True, help="output folder (scenes, or the real set for nyud2)")
     p.add_argument("--limit", type=int, default=None, help="convert at most this many images / files")
-    p.add_argument("--no-progress", action="store_true", help="do not show a progress bar")
+    add_progress(p)
     p.add_argument(
         "--mapping",
         default=None,
@@ -89,16 +91,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="comma-separated 1-based image indices to convert instead of the split",
     )
     g.add_argument(
-        "--crop",
+        "--gupta-crop",
         action="store_true",
         help="apply Gupta et al.'s 560x425 crop (the border without depth), shifting K",
     )
+    deprecated(g, "--crop", "--gupta-crop", dest="gupta_crop", nargs=0, const=True)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import InputError
 
-    show = not args.no_progress and sys.stderr.isatty()
+    show = progress_enabled(args)
     if args.limit is not None and args.limit < 1:
         raise InputError(f"--limit: expected a positive number, got {args.limit}")
     if args.format == "sunrgbd":
@@ -137,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
             split=args.split,
             indices=args.indices,
             limit=args.limit,
-            crop=args.crop,
+            crop=args.gupta_crop,
             show_progress=show,
         )
     print(report.summary())

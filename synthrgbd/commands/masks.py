@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_model_file, add_progress, add_seed, add_workers, deprecated, progress_enabled
+
 NAME = "masks"
 HELP = "instance masks from detection boxes (random forest on geocentric features): train, predict"
 DESCRIPTION = (
@@ -21,7 +23,7 @@ def _split_args(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument(
         "--split-file", default=None, help="JSON {train|val|test: [frame names]} overriding splits"
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(p)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,20 +62,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=d.depth_kind,
         help="depth image for the depth features",
     )
-    t.add_argument("--seed", type=int, default=d.seed, help="seed of the jitter, cell draw and forest")
-    t.add_argument("--jobs", type=int, default=d.n_jobs, help="forest threads (results do not depend on it)")
+    add_seed(t, default=d.seed, what="the jitter, cell draw and forest")
+    add_workers(t, default=d.n_jobs, what="forest threads")
+    deprecated(t, "--jobs", "--workers", dest="workers", type=int)
     p = sub.add_parser(
         "predict", help="add a COCO RLE 'segmentation' to every detection", formatter_class=fmt
     )
-    p.add_argument("--model", required=True, help="model file written by `synthrgbd masks train`")
+    add_model_file(p, "model file written by `synthrgbd masks train`")
     _split_args(p, "test")
     p.add_argument("--detections", required=True, help="COCO results JSON (as `synthrgbd detect` writes)")
     p.add_argument("--out", required=True, help="detections with 'segmentation' to write (COCO results JSON)")
 
 
 def _frames(args):
-    from ..datasets import RGBDSet
     from ..errors import InputError
+    from ..sets import RGBDSet
 
     s = RGBDSet(args.set, args.split_file)
     frames = s.frames if args.split == "all" else s.split(args.split)
@@ -97,10 +100,10 @@ def _train(args) -> int:
         features=args.features,
         depth_kind=args.depth_kind,
         seed=args.seed,
-        n_jobs=args.jobs,
+        n_jobs=args.workers,
     )
     _, frames = _frames(args)
-    model = fit_mask_forest(frames, config, progress=not args.no_progress)
+    model = fit_mask_forest(frames, config, progress=progress_enabled(args))
     model.save(args.out)
     st = model.stats
     print(
@@ -111,22 +114,17 @@ def _train(args) -> int:
 
 
 def _predict(args) -> int:
-    import json
     from pathlib import Path
 
     from ..errors import InputError
+    from ..imageio import read_json
     from ..training._io import atomic_write_json
     from ..training.masks import MaskForest, segment_detections
 
     model = MaskForest.load(args.model)
     s, frames = _frames(args)
     path = Path(args.detections)
-    try:
-        dets = json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise InputError(f"{path}: detections file does not exist") from exc
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from exc
+    dets = read_json(path, "detections file (COCO results JSON)")
     if isinstance(dets, dict) and isinstance(dets.get("annotations"), list):
         dets = dets["annotations"]
     if not isinstance(dets, list):
@@ -138,7 +136,7 @@ def _predict(args) -> int:
                 f"{path}: [{k}] field 'image_id' {d['image_id']!r} is not an image of split {args.split!r} "
                 f"of {s.root} (use --split all or the detections' split)"
             )
-    out = segment_detections(model, frames, dets, source=str(path), progress=not args.no_progress)
+    out = segment_detections(model, frames, dets, source=str(path), progress=progress_enabled(args))
     atomic_write_json(args.out, out)
     print(
         f"wrote {len(out)} detections with masks on {len({d['image_id'] for d in out})} images to {args.out}"

@@ -4,6 +4,17 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import (
+    add_camera,
+    add_depth_scale,
+    add_seed,
+    add_sensor,
+    camera_intrinsics,
+    camera_spec,
+    deprecated,
+    sensor_params,
+)
+
 NAME = "noise"
 HELP = "apply a Kinect v1 sensor model (preset) to a 16-bit depth PNG"
 DESCRIPTION = (
@@ -18,52 +29,15 @@ DESCRIPTION = (
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("depth", nargs="?", help="input depth PNG (16-bit, 0 = missing)")
     parser.add_argument("--out", help="output depth PNG (16-bit, same scale as the input)")
-    parser.add_argument("--model", default="gupta2014", help="sensor preset or component name")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same output)")
-    parser.add_argument("--depth-scale", type=float, default=1000.0,
-                        help="PNG units per metre (1000 = millimetres, 5000 = TUM)")
-    parser.add_argument("--camera", default="nyu",
-                        help="intrinsics: 'nyu' (NYUD2 colour camera, scaled to the image size) "
-                             "or 'fx,fy,cx,cy'")
-    parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a model parameter (JSON value), repeatable, "
-                             "e.g. --param noise_sigma_px=0.2")
+    add_sensor(parser)
+    deprecated(parser, "--model", "--sensor", dest="sensor")
+    deprecated(parser, "--param", "--sensor-param", dest="sensor_param", append=True)
+    add_seed(parser, what="the sensor model (same seed, same output)")
+    add_depth_scale(parser)
+    add_camera(parser)
     parser.add_argument("--list", action="store_true",
                         help="print the presets and their parameters, then exit")
     parser.add_argument("--no-sidecar", action="store_true", help="do not write the OUT.json metadata file")
-
-
-def _camera(spec: str, width: int, height: int):
-    from ..camera import Intrinsics
-    from ..errors import InputError
-
-    if spec == "nyu":
-        nyu = Intrinsics()
-        return nyu if (width, height) == (nyu.width, nyu.height) else nyu.scaled(width, height)
-    try:
-        fx, fy, cx, cy = (float(v) for v in spec.split(","))
-        return Intrinsics(fx, fy, cx, cy, width, height)
-    except ValueError as exc:
-        raise InputError(f"--camera: expected 'nyu' or 'fx,fy,cx,cy' with fx, fy > 0, "
-                         f"got {spec!r} ({exc})") from None
-
-
-def _params(items: list[str]) -> dict:
-    import json
-
-    from ..errors import InputError
-
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise InputError(f"--param: expected KEY=VALUE, got {item!r}")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            raise InputError(f"--param {key}: value must be JSON (a number, true/false or a list), "
-                             f"got {value!r}") from None
-    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..errors import InputError
-    from ..imageio import atomic_write_bytes
+    from ..imageio import atomic_write_bytes, read_depth_units, units_to_metres, write_json
     from ..sensor import describe, get_model, list_presets
 
     if args.list:
@@ -84,21 +58,14 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.depth or not args.out:
         raise InputError("noise: give DEPTH.png and --out NOISY.png (or --list)")
-    if not (args.depth_scale > 0 and np.isfinite(args.depth_scale)):
-        raise InputError(f"--depth-scale must be a positive number of units per metre, "
-                         f"got {args.depth_scale}")
     src = Path(args.depth)
     if not src.is_file():
         raise InputError(f"{src}: no such file")
-    raw = cv2.imread(str(src), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise InputError(f"{src}: not a readable image")
-    if raw.ndim != 2 or raw.dtype != np.uint16:
-        raise InputError(f"{src}: expected a single-channel 16-bit depth PNG, got dtype {raw.dtype} "
-                         f"with shape {raw.shape}")
-    model = get_model(args.model, **_params(args.param))
-    camera = _camera(args.camera, raw.shape[1], raw.shape[0])
-    depth = raw.astype(np.float32) / np.float32(args.depth_scale)
+    raw = read_depth_units(src)
+    model = get_model(args.sensor, **sensor_params(args.sensor_param))
+    camera = camera_intrinsics(camera_spec(args.camera, args.crop_origin), raw.shape[1], raw.shape[0],
+                               str(src))
+    depth = units_to_metres(raw, args.depth_scale)
     out = model.apply(depth, rng=np.random.default_rng(args.seed), camera=camera)
     units = np.rint(out.astype(np.float64) * args.depth_scale)
     if units.max(initial=0) > 65535:
@@ -116,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
                 "camera": {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
                            "width": camera.width, "height": camera.height},
                 "sensor": model.to_dict()}
-        atomic_write_bytes(dst.with_name(dst.name + ".json"), (json.dumps(meta, indent=1) + "\n").encode())
+        write_json(dst.with_name(dst.name + ".json"), meta)
     valid_in = int((raw > 0).sum())
     valid_out = int((units > 0).sum())
     print(f"{dst}: model {model.name}, seed {args.seed}, valid pixels {valid_in} -> {valid_out}")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_seed
+
 NAME = "preview"
 HELP = "write a contact sheet of random frames of a set: depth, sensor depth, HHA and boxes"
 
@@ -14,7 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", default=None, help="PNG to write (default DIR/preview.png)")
     p.add_argument("--frames", type=int, default=4, help="how many frames")
-    p.add_argument("--seed", type=int, default=0, help="which frames (a seed for the draw)")
+    add_seed(p, what="the draw of the frames shown")
 
 
 def run(args: argparse.Namespace) -> int:

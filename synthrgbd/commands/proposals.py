@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_progress, add_seed, progress_enabled
+
 NAME = "proposals"
 HELP = "RGB-D region proposals for every image of a set (cached), recall vs number of proposals + plot"
 
@@ -14,8 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", default=None, help="proposal cache folder (default: <out>/proposals)")
     parser.add_argument("--out", required=True, help="folder for recall.json and recall.png")
     parser.add_argument("--max", type=int, default=2000, help="proposals per image at most")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the selective-search ranking")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_seed(parser, what="the selective-search ranking")
+    add_progress(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -24,8 +26,8 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from ..datasets import RGBDSet
     from ..errors import InputError
+    from ..sets import RGBDSet
     from ..training.proposals import ProposalCache, ProposalConfig, proposal_recall, write_recall
 
     if args.max < 1:
@@ -41,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
         args.seed,
     )
     t0 = time.perf_counter()
-    props = [cache.get(f) for f in tqdm(frames, desc="proposals", unit="img", disable=args.no_progress)]
+    bar = tqdm(frames, desc="proposals", unit="img", disable=not progress_enabled(args))
+    props = [cache.get(f) for f in bar]
     dt = time.perf_counter() - t0
     counts = [n for n in (10, 20, 50, 100, 200, 500, 1000, 2000) if n <= args.max] or [args.max]
     res = proposal_recall([f.boxes[~f.crowd] for f in frames], props, counts=counts)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_progress, add_seed, progress_enabled
+
 NAME = "train"
 HELP = "finetune CNNs on HHA / disparity / RGB windows, train fc6 SVMs with hard negatives (RGB-D R-CNN)"
 DESCRIPTION = (
@@ -23,9 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ratio", type=float, default=None, help="synthetic images per real training image (0 = real only)"
     )
-    parser.add_argument(
-        "--seed", type=int, default=None, help="seed of the synthetic draw, sampling and init"
-    )
+    add_seed(parser, default=None, what="the synthetic draw, sampling and init")
     parser.add_argument(
         "--split-file", default=None, help="JSON {train|val|test: [frame names]} overriding splits"
     )
@@ -66,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--device", default=None, help="torch device for finetuning (cpu, cuda)")
     parser.add_argument("--resume", action="store_true", help="continue finetuning from <out>/<mode>/last.pt")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_progress(parser)
 
 
 def build_config(args: argparse.Namespace):
@@ -104,8 +104,8 @@ def build_config(args: argparse.Namespace):
             setattr(ft, attr, getattr(args, flag))
     if args.resume:
         cfg.resume = True
-    if args.no_progress:
-        ft.progress = False
+    if args.progress is not None or not progress_enabled(args):
+        ft.progress = progress_enabled(args)
     return cfg
 
 

@@ -4,6 +4,17 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import (
+    add_camera,
+    add_depth_scale,
+    add_seed,
+    add_sensor,
+    camera_intrinsics,
+    camera_spec,
+    deprecated,
+    warn_deprecated,
+)
+
 NAME = "validate-noise"
 HELP = "compare sensor models with real depth frames: statistics, distances, plots, parameter fitting"
 DESCRIPTION = (
@@ -19,12 +30,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="real depth frames (.pgm NYU raw, 16-bit .png) or folders of them")
     parser.add_argument("--format", default=None, choices=None,
                         help="depth encoding: nyu-pgm, tum, mm or sun (default: detect per file)")
-    parser.add_argument("--depth-scale", type=float, default=None,
-                        help="metres per stored unit for --format mm (e.g. 0.0001 for the NYUD2 labeled set)")
-    parser.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
-                        help="camera intrinsics for every frame (default: per format, see docs/validate.md)")
-    parser.add_argument("--model", required=True, metavar="NAME[,NAME...]",
-                        help="sensor models to compare (comma-separated), or 'all' for every preset")
+    add_depth_scale(parser, default=None, note="; for --format mm (default there: 1000)")
+    add_camera(parser, default=None, crop_origin=False,
+               note=" (default: per format, see docs/validate.md)")
+    deprecated(parser, "--intrinsics", "--camera", dest="camera")
+    add_sensor(parser, default=None, several=True, params=False)
+    deprecated(parser, "--model", "--sensor", dest="sensor")
     parser.add_argument("--fit", action="store_true",
                         help="search each named model's parameters (clean excepted) to minimise the "
                              "distances")
@@ -37,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fuse", action="store_true",
                         help="fit the clean surface to posed frames averaged with their neighbours "
                              "(7-Scenes)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sensor models' random streams")
+    add_seed(parser, what="the sensor models' random streams")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--out", required=True, help="output folder for report.json, summary.md, plots/")
 
@@ -71,7 +82,6 @@ def run(args: argparse.Namespace) -> int:
         FORMATS,
         crop_center,
         fit_model,
-        parse_intrinsics,
         prepare_frames,
         read_real_depth,
         validate_models,
@@ -82,11 +92,25 @@ def run(args: argparse.Namespace) -> int:
 
     if args.format is not None and args.format not in FORMATS:
         raise InputError(f"--format {args.format!r}: expected one of {', '.join(FORMATS)}")
-    names = [n.strip() for n in args.model.split(",") if n.strip()]
+    if args.sensor is None:
+        raise InputError("--sensor: required: the sensor models to compare (comma-separated) or 'all'")
+    names = [n.strip() for n in args.sensor.split(",") if n.strip()]
     if names == ["all"]:
         names = list(list_presets())
     if not names:
-        raise InputError("--model: expected one or more model names (comma-separated) or 'all'")
+        raise InputError("--sensor: expected one or more model names (comma-separated) or 'all'")
+    # --depth-scale is stored units per metre, as in every verb; the reader takes metres per unit.
+    # A value below 1 is the old meaning (metres per unit, before synthrgbd 0.2): still read so.
+    metres_per_unit = None
+    if args.depth_scale is not None:
+        if args.depth_scale < 1.0:
+            warn_deprecated(f"--depth-scale {args.depth_scale:g} read as metres per unit (the old "
+                            "meaning); it is now stored units per metre: write --depth-scale "
+                            f"{1.0 / args.depth_scale:g}")
+            metres_per_unit = float(args.depth_scale)
+        else:
+            metres_per_unit = 1.0 / float(args.depth_scale)
+    camera = camera_spec(args.camera) if args.camera else None
     models = [get_model(n) for n in names]
     if args.fit_evals < 1:
         raise InputError(f"--fit-evals {args.fit_evals}: expected a positive number of evaluations")
@@ -100,11 +124,11 @@ def run(args: argparse.Namespace) -> int:
 
     frames = []
     for p in _expand(args.real):
-        fr = read_real_depth(p, args.format, depth_scale=args.depth_scale)
-        if args.intrinsics:
+        fr = read_real_depth(p, args.format, depth_scale=metres_per_unit)
+        if camera is not None:
             h, w = fr.depth.shape
-            fr.intrinsics = parse_intrinsics(args.intrinsics, w, h)
-            fr.intrinsics_source = "--intrinsics"
+            fr.intrinsics = camera_intrinsics(camera, w, h, p)
+            fr.intrinsics_source = f"--camera {args.camera}"
         if fr.detected:
             print(f"{p}: format {fr.format} ({fr.detected})")
         if crop:
@@ -117,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
     if args.fit:
         to_fit = [n for n in names if n != "clean"]
         if not to_fit:
-            raise InputError("--fit: name a model other than 'clean' in --model")
+            raise InputError("--fit: name a model other than 'clean' in --sensor")
         clean = result.summary.get("clean")
         if clean is None:
             clean = validate_models(prepared, [get_model("clean")], seed=args.seed).summary["clean"]

@@ -1,10 +1,8 @@
-"""Readers for RGB-D sets on disk (generated augmentation sets and real sets share one layout),
-split selection, real:synthetic ratio mixing and a torch ``Dataset``.
+"""torch access to RGB-D sets: :class:`RGBDTorchDataset` and :func:`collate` (torch is imported only
+when one is built). The set format and its reader live in :mod:`synthrgbd.sets`; the names below
+are re-exported from there for older imports."""
 
-Importing this package does not import torch; :class:`RGBDTorchDataset` does when it is built.
-"""
-
-from .reader import FORMAT, IMAGE_FILES, SPLITS, FrameRecord, RGBDSet, mix_frames, read_png
+from ..sets import FORMAT, IMAGE_FILES, SPLITS, FrameRecord, RGBDSet, mix_frames, read_png
 
 
 def __getattr__(name):

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..errors import InputError
-from .reader import IMAGE_FILES, FrameRecord
+from ..sets import IMAGE_FILES, FrameRecord
 
 
 class RGBDTorchDataset:

@@ -1,8 +1,8 @@
 """Read an RGB-D set on disk (generated or real, one layout) and mix real with synthetic frames.
 
-Layout (see docs/training.md)::
+Layout: docs/set-format.md (``synthrgbd.set/1``)::
 
-    DIR/manifest.json      {"format": "synthrgbd.set/1", "kind": "synthetic"|"real", "config", "frames"}
+    DIR/manifest.json      {"format": "synthrgbd.set/1", "kind": "synthetic"|"real", "config", "frames", ...}
     DIR/annotations.json   COCO with RLE masks; images carry "frame_dir" and "split"
     DIR/frames/<name>/     depth.png sensor_depth.png hha.png disparity.png instance.png class.png
                            [rgb.png] frame.json
@@ -14,36 +14,16 @@ field, the manifest's frame entry, the frame's ``frame.json``; a frame with none
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
-from ..annotate import SET_FORMAT
 from ..errors import InputError
-
-FORMAT = SET_FORMAT
-SPLITS = ("train", "val", "test")
-IMAGE_FILES = {
-    "depth": "depth.png",
-    "sensor_depth": "sensor_depth.png",
-    "hha": "hha.png",
-    "disparity": "disparity.png",
-    "instance": "instance.png",
-    "class": "class.png",
-    "rgb": "rgb.png",
-}
-
-
-def _read_json(path: Path, what: str):
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise InputError(f"{path}: {what} is missing") from exc
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from exc
+from ..imageio import decode_rle, read_depth_png
+from ..imageio import read_json as _read_json
+from .format import FORMAT, IMAGE_FILES, SPLITS
 
 
 def read_png(path: Path, kind: str) -> np.ndarray:
@@ -63,16 +43,11 @@ def read_png(path: Path, kind: str) -> np.ndarray:
     """
     import cv2
 
+    if kind in ("depth", "sensor_depth"):
+        return read_depth_png(path, 1000.0)  # a set's depth PNGs are millimetres
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(f"{path}: cannot read the {kind} image (missing or not a PNG)")
-    if kind in ("depth", "sensor_depth"):
-        if img.dtype != np.uint16 or img.ndim != 2:
-            raise InputError(
-                f"{path}: {kind} must be a 16-bit single-channel PNG in mm, got {img.dtype} "
-                f"with shape {img.shape}"
-            )
-        return img.astype(np.float32) / 1000.0
     if kind in ("hha", "disparity", "rgb"):
         if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
             raise InputError(
@@ -173,8 +148,6 @@ class FrameRecord:
 
     def masks(self) -> np.ndarray:
         """(N, H, W) bool masks decoded from the annotations' COCO RLE."""
-        from pycocotools import mask as mask_utils
-
         out = np.zeros((len(self.annotations), self.height, self.width), dtype=bool)
         for k, a in enumerate(self.annotations):
             seg = a.get("segmentation")
@@ -183,10 +156,7 @@ class FrameRecord:
                     f"{self.set_root}/annotations.json: annotation {a.get('id')} field "
                     "'segmentation' must be a COCO RLE {size, counts}"
                 )
-            rle = dict(seg)
-            if isinstance(rle["counts"], str):
-                rle["counts"] = rle["counts"].encode("ascii")
-            out[k] = mask_utils.decode(rle).astype(bool)
+            out[k] = decode_rle(seg)
         return out
 
 

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 
 import numpy as np
 
-from ..imageio import atomic_write_bytes, atomic_write_text
+from ..imageio import atomic_write_bytes, atomic_write_text, write_json
 
 __all__ = [
     "atomic_save_npz",
@@ -20,7 +19,8 @@ __all__ = [
 
 
 def atomic_write_json(path: str | Path, obj) -> Path:
-    return atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+    """The toolkit's JSON (:func:`synthrgbd.imageio.write_json`: sorted keys, no NaN)."""
+    return write_json(path, obj)
 
 
 def atomic_save_npz(path: str | Path, **arrays: np.ndarray) -> Path:

@@ -116,13 +116,9 @@ class Evaluation:
 
 def _load_json(obj, what: str):
     if isinstance(obj, (str, Path)):
-        path = Path(obj)
-        try:
-            return json.loads(path.read_text()), str(path)
-        except FileNotFoundError as exc:
-            raise InputError(f"{what} file {path} does not exist") from exc
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: not valid JSON ({exc})") from exc
+        from ..imageio import read_json
+
+        return read_json(obj, f"{what} file"), str(obj)
     return obj, f"<{what}>"
 
 

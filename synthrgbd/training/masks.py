@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..imageio import encode_rle
 from .boxes import box_iou
 
 FORMAT = "synthrgbd.maskforest"
@@ -548,10 +549,7 @@ def fit_mask_forest(frames: Sequence, config: MaskConfig | None = None, progress
 
 def mask_to_rle(mask: np.ndarray) -> dict:
     """COCO RLE ``{"size": [H, W], "counts": str}`` of a bool (H, W) mask (JSON-ready)."""
-    from pycocotools import mask as mask_utils
-
-    rle = mask_utils.encode(np.asfortranarray(np.asarray(mask, dtype=np.uint8)))
-    return {"size": [int(s) for s in rle["size"]], "counts": rle["counts"].decode("ascii")}
+    return encode_rle(np.asarray(mask, dtype=bool))
 
 
 def segment_detections(

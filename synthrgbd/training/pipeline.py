@@ -4,7 +4,6 @@ per input mode -> fc6 features -> per-class SVMs with hard negatives -> detectio
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -13,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from ..classes import DETECTION_CLASSES, coco_category_id
-from ..datasets import RGBDSet, mix_frames
 from ..errors import InputError
+from ..sets import RGBDSet, mix_frames
 from ._io import atomic_torch_save, atomic_write_json
 from .boxes import nms, xyxy_to_xywh
 from .finetune import FinetuneConfig, finetune
@@ -92,14 +91,9 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
-        p = Path(path)
-        try:
-            data = json.loads(p.read_text())
-        except FileNotFoundError as exc:
-            raise InputError(f"config file {p} does not exist") from exc
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{p}: not valid JSON ({exc})") from exc
-        return cls.from_dict(data, str(p))
+        from ..imageio import read_json
+
+        return cls.from_dict(read_json(path, "train config"), str(path))
 
 
 @dataclass

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -15,7 +14,7 @@ import numpy as np
 
 from ...classes import DETECTION_CLASSES, NYU40_CLASSES, canonical_name
 from ...errors import InputError
-from ...imageio import atomic_write_text
+from ...imageio import atomic_write_text, safe_name
 
 REPORT_NAME = "import_report.json"
 
@@ -124,13 +123,9 @@ def exact_class(name: str) -> str | None:
     return canon
 
 
-_ID_BAD = re.compile(r"[^A-Za-z0-9_.-]+")
-
-
 def safe_id(text: str) -> str:
-    """A file-name-safe id: runs of other characters become ``_``; never empty."""
-    out = _ID_BAD.sub("_", str(text)).strip("._")
-    return out or "scene"
+    """A file-name-safe id (:func:`synthrgbd.imageio.safe_name`); never empty."""
+    return safe_name(text, "scene")
 
 
 def progress(items: Iterable, total: int | None, desc: str, enabled: bool) -> Iterator:

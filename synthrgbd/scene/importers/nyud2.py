@@ -20,20 +20,18 @@ category comes from the 894 names, as in Gupta et al.'s ``detectionTasks.m``.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ...annotate import annotate_instances, write_set_index
+from ...annotate import annotate_instances
 from ...camera import Intrinsics
 from ...classes import CEILING, DETECTION_CLASSES, FLOOR, WALL
 from ...errors import InputError
 from ...imageio import depth_to_mm, encode_png
+from ...sets import annotation_records, frame_files, frame_record, write_frame, write_index
 from ..geometry import InstanceInfo
 from ._common import (
     ImportReport,
@@ -248,13 +246,7 @@ def instance_table(labels: np.ndarray, instances: np.ndarray) -> tuple[np.ndarra
     return imap, (uniq // base).astype(np.int64), (uniq % base).astype(np.int64)
 
 
-def coco_annotations(instance_map: np.ndarray, infos: list[InstanceInfo]) -> list[dict]:
-    """COCO annotations (without ``id`` / ``image_id``) of every instance that has a detection category:
-    real ground truth, so no minimum area."""
-    return [a.to_coco() for a in annotate_instances(instance_map, infos, min_area=1)]
-
-
-def frame_files(
+def nyud2_frame_files(
     fr: LabeledFrame,
     names: list[str],
     mapping: dict[str, int],
@@ -262,8 +254,8 @@ def frame_files(
     split: str,
     crop: bool,
     source: str,
-) -> tuple[dict[str, bytes], dict, list[dict]]:
-    """The files of one frame (name -> PNG / JSON bytes), its frame.json dict and its annotations."""
+) -> tuple[dict[str, bytes], dict]:
+    """The files of one frame (name -> PNG / JSON bytes) and its frame.json dict."""
     from ...hha import encode_disparity, encode_hha
 
     rgb, depth, raw, labels, inst = fr.rgb, fr.depth, fr.raw_depth, fr.labels, fr.instances
@@ -284,7 +276,7 @@ def frame_files(
             InstanceInfo(k, f"{safe_id(name)}_{int(num)}", name, nyu40, detection_category_894(name), kind)
         )
     missing = ~(raw > 0)
-    files = {
+    images = {
         "depth.png": encode_png(depth_to_mm(depth)),
         "sensor_depth.png": encode_png(depth_to_mm(np.where(missing, 0.0, raw))),
         "rgb.png": encode_png(rgb),
@@ -293,10 +285,10 @@ def frame_files(
         "instance.png": encode_png(imap.astype(np.uint16)),
         "class.png": encode_png(lut40[labels].astype(np.uint16)),
     }
-    anns = coco_annotations(imap, infos)
-    name = frame_name(fr.index)
+    # real ground truth: every visible instance of a detection category, no minimum area
+    anns = annotation_records(annotate_instances(imap, infos, min_area=1))
     meta = {
-        "frame": name,
+        "frame": frame_name(fr.index),
         "scene_id": fr.scene,
         "view_index": int(fr.index),
         "split": split,
@@ -312,28 +304,13 @@ def frame_files(
         "crop": list(GUPTA_CROP) if crop else None,
         "instances": [i.to_dict() for i in infos],
         "annotations": anns,
-        "hashes": {k: hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())},
     }
-    files["frame.json"] = (json.dumps(meta, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
-    return files, meta, anns
+    return frame_files(images, meta), frame_record(images, meta)
 
 
 def frame_name(index: int) -> str:
     """``nyud2_NNNN`` for the 1-based labeled index."""
     return f"nyud2_{int(index):04d}"
-
-
-def _write_frame_dir(frames_dir: Path, name: str, files: dict[str, bytes]) -> None:
-    tmp = frames_dir / f".tmp-{name}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    for fname, data in files.items():
-        (tmp / fname).write_bytes(data)
-    final = frames_dir / name
-    if final.exists():
-        shutil.rmtree(final)
-    os.rename(tmp, final)
 
 
 def import_nyud2(
@@ -408,7 +385,7 @@ def import_nyud2(
             K = K.crop(*GUPTA_CROP)
         frames_dir = out / "frames"
         frames_dir.mkdir(parents=True, exist_ok=True)
-        images, annotations, entries = [], [], []
+        written: list[dict] = []
         for idx in progress(todo, len(todo), "nyud2", show_progress):
             item = f"{ds.path}:image {idx}"
             try:
@@ -416,39 +393,14 @@ def import_nyud2(
                     raise fail(splits, "index", f"image index {idx} is out of range 1..{ds.n} of {ds.path}")
                 fr = ds.frame(idx)
                 fsplit = split_of.get(idx, "train")
-                files, meta, anns = frame_files(fr, ds.names, map40, K, fsplit, crop, str(ds.path))
+                files, meta = nyud2_frame_files(fr, ds.names, map40, K, fsplit, crop, str(ds.path))
             except (ValueError, OSError) as exc:  # InputError is a ValueError
                 report.skip(item, str(item_error(item, exc)))
                 continue
             name = meta["frame"]
-            _write_frame_dir(frames_dir, name, files)
-            image_id = len(images) + 1
-            images.append(
-                {
-                    "id": image_id,
-                    "file_name": f"frames/{name}/hha.png",
-                    "width": K.width,
-                    "height": K.height,
-                    "frame_dir": f"frames/{name}",
-                    "scene_id": fr.scene,
-                    "view_index": int(idx),
-                    "split": fsplit,
-                }
-            )
-            for a in anns:
-                annotations.append({"id": len(annotations) + 1, "image_id": image_id, **a})
-            entries.append(
-                {
-                    "frame": name,
-                    "scene_id": fr.scene,
-                    "view_index": int(idx),
-                    "split": fsplit,
-                    "K": K.K.tolist(),
-                    "pose": None,
-                    "sensor": meta["sensor"],
-                    "files": meta["hashes"],
-                }
-            )
+            anns = meta["annotations"]
+            write_frame(frames_dir, name, files)
+            written.append(meta)
             report.converted.append(
                 {
                     "id": name,
@@ -460,26 +412,22 @@ def import_nyud2(
             )
             for a in anns:
                 report.count("annotations per category", DETECTION_CLASSES[a["category_id"] - 1])
-    write_set_index(
+    write_index(
         out,
         kind="real",
         description="NYUD2 labeled set imported by synthrgbd",
         info={"source": str(source)},
-        images=images,
-        annotations=annotations,
-        manifest={
-            "config": {
-                "source": "nyud2",
-                "mat": str(source),
-                "splits": str(splits),
-                "mapping": str(mapping),
-                "split": split,
-                "crop": list(GUPTA_CROP) if crop else None,
-                "hha": "filled depth with the raw depth's holes as the missing mask",
-            },
-            "frames": entries,
-            "skipped": report.skipped,
+        frames=[(meta, None) for meta in written],
+        config={
+            "source": "nyud2",
+            "mat": str(source),
+            "splits": str(splits),
+            "mapping": str(mapping),
+            "split": split,
+            "crop": list(GUPTA_CROP) if crop else None,
+            "hha": "filled depth with the raw depth's holes as the missing mask",
         },
+        skipped=report.skipped,
     )
     report.write(out)
     return report
