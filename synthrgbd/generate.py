@@ -419,6 +419,49 @@ def generate(
     return summary
 
 
+_RUN_OPTIONS = ("workers", "executor", "ray_address", "chunk_size", "progress")
+
+
+def generate_set(scenes, out: str | os.PathLike, **options) -> Summary:
+    """Make (or resume) an augmentation set: the one-call form of :func:`generate`.
+
+    Parameters
+    ----------
+    scenes : path-like or list of path-like
+        Scene files, folders (their ``*.json``) and globs, in any mix (:func:`expand_scene_args`).
+    out : path-like
+        The set's folder (docs/set-format.md).
+    **options
+        Any :class:`GenerateConfig` field (``views`` is ``ratio``: views per scene; ``seed``,
+        ``renderer``, ``sensor``, ``sensor_params``, ``cuboids``, ``size``, ``hha_gravity``,
+        ``min_area``, ``viewpoints``) and the run options of :func:`generate` (``workers``,
+        ``executor``, ``ray_address``, ``chunk_size``, ``progress``, default False here).
+
+    Returns
+    -------
+    Summary
+
+    Raises
+    ------
+    InputError
+        An unknown option, an invalid value or no scene file, before anything is written.
+    """
+    if isinstance(scenes, (str, os.PathLike)):
+        scenes = [scenes]
+    options = dict(options)
+    if "views" in options:
+        if "ratio" in options:
+            raise InputError("generate_set: give views (views per scene) or ratio, not both")
+        options["ratio"] = options.pop("views")
+    run = {k: options.pop(k) for k in _RUN_OPTIONS if k in options}
+    run.setdefault("progress", False)
+    config = GenerateConfig.from_dict(options, source="generate_set")
+    paths = expand_scene_args([str(s) for s in scenes])
+    if not paths:
+        raise InputError(f"generate_set: no scene files match {', '.join(map(str, scenes))}")
+    return generate(paths, out, config, **run)
+
+
 def _progress(total: int, enabled: bool):
     from tqdm import tqdm
 

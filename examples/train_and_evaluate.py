@@ -1,0 +1,47 @@
+"""Train the RGB-D R-CNN (a small network) on a tiny generated set and evaluate it on held-out views.
+
+The "real" set here is a generated one split by scene with a split file, so the example needs no
+download; with NYUD2 use the set `synthrgbd import nyud2` writes instead. Takes about a minute on 2 CPUs.
+
+    python examples/train_and_evaluate.py [OUT_DIR]
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import synthrgbd as s
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main(out: Path) -> dict:
+    from synthrgbd.training.evaluate import evaluate_detections
+    from synthrgbd.training.pipeline import RCNNModel, TrainConfig, detect_frames
+    from synthrgbd.training.proposals import ProposalCache
+
+    scenes = sorted((REPO / "scenes").glob("*.json"))[:4]
+    s.generate_set(scenes, out / "set", views=3, seed=0, size=(160, 120))
+    ds = s.open_set(out / "set")
+    test_scene = ds.frames[-1].scene_id
+    split = {"train": [f.name for f in ds if f.scene_id != test_scene],
+             "test": [f.name for f in ds if f.scene_id == test_scene]}
+    (out / "split.json").write_text(json.dumps(split))
+
+    cfg = TrainConfig(real=str(out / "set"), split_file=str(out / "split.json"), out=str(out / "run"),
+                      modes=("hha",), classes=("bed", "chair", "table"))
+    cfg.finetune.arch, cfg.finetune.max_iter, cfg.finetune.batch_size = "small", 30, 32
+    cfg.finetune.fg_per_batch, cfg.finetune.lr, cfg.finetune.progress = 8, 0.01, False
+    from synthrgbd.training.pipeline import train
+
+    model = RCNNModel.load(train(cfg))
+    test = s.open_set(out / "set", split_file=out / "split.json").split("test")
+    cache = ProposalCache(out / "run" / "proposals", model.proposals, model.seed)
+    dets = detect_frames(model, test, cache, progress=False)
+    ev = evaluate_detections(out / "set" / "annotations.json", dets, image_ids=[f.image_id for f in test])
+    print(ev.to_markdown(only_with_gt=True))
+    return ev.to_dict()
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1] if len(sys.argv) > 1 else "examples_out"))
