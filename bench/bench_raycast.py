@@ -1,10 +1,12 @@
 """Raycast renderer speed: median ms per 640x480 frame (depth, instance, class, normals).
 
-For each shipped scene from its own camera, one thread. Target: <= 40 ms for a 25-object scene.
-Also prints the packet trace alone and, side by side in the same run, the same rays through
-embreex's per-ray loop (the renderer's former path).
+For each shipped scene from its own camera, one thread. Prints the CPU, its ISA and the packet
+width chosen from it, the packet trace alone at every packet shape side by side, and the same rays
+through embreex's per-ray loop (the renderer's former path) in the same run, with the ratio
+(issue 13's target: >= 2.5 on AVX2). ``--isa sse4.2`` (default) and ``--isa avx2`` also time
+Embree capped at that ISA, i.e. what an older CPU would run.
 
-    .venv/bin/python bench/bench_raycast.py
+    .venv/bin/python bench/bench_raycast.py [--repeats 9] [--isa avx2 --isa sse4.2] [--scenes office_25]
 """
 
 from __future__ import annotations
@@ -35,38 +37,65 @@ def median_ms(fn, repeats: int = 9) -> float:
     return float(np.median(ts) * 1000)
 
 
-def main() -> None:
+def main(argv=None) -> int:
+    import argparse
+
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
-    print("raycast renderer, 640x480, first camera of each shipped scene, one thread; median of 9 runs")
-    print("  ms/frame: the whole render (packets + per-pixel shading); trace ms: the packet trace alone")
-    print("  embreex ms: the same rays through embreex's per-ray rtcIntersect1 loop (the former path)")
-    print(
-        f"{'scene':14s} {'objects':>7s} {'triangles':>9s} {'ms/frame':>9s} {'trace ms':>9s} "
-        f"{'embreex ms':>10s} {'embreex/trace':>13s} {'ms/frame / 40 ms':>16s}"
-    )
-    for path in sorted((REPO / "scenes").glob("*.json")):
-        scene = load_scene(path)
-        cam = scene.cameras[0]
-        K = cam.intrinsics
-        r = make_renderer("raycast")
-        ms = median_ms(lambda r=r, scene=scene, cam=cam: r.render(scene, cam))
-        prep = r._cache.value
-        rx, ry = r._camera_rays(K)
-        R, t = cam.pose[:3, :3], cam.pose[:3, 3]
-        trace = median_ms(lambda p=prep, R=R, t=t, rx=rx, ry=ry, W=K.width, H=K.height:
-                          p.scene.trace(R, t, rx, ry, W, H))
-        tris = scene_geometry(scene).triangles
-        legacy = rtcore_scene.EmbreeScene()
-        TriangleMesh(legacy, tris.astype(np.float32))
-        dirs = K.rays().reshape(-1, 3).astype(np.float32) @ R.T.astype(np.float32)
-        orig = np.empty_like(dirs)
-        orig[:] = t
-        embreex = median_ms(lambda s=legacy, o=orig, d=dirs: s.run(o, d, output=1))
-        print(f"{scene.id:14s} {len(scene.objects):7d} {len(tris):9d} {ms:9.1f} {trace:9.1f} "
-              f"{embreex:10.1f} {embreex / trace:13.1f} {ms / 40:16.2f}")
+    from synthrgbd.hostinfo import describe
+    from synthrgbd.renderers import embree_packets as ep
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--isa", action="append", default=None,
+                    help="Embree ISA caps to time besides the machine's own (e.g. avx2, sse4.2); repeatable")
+    ap.add_argument("--scenes", nargs="*", default=None, help="scene stems (default: all shipped)")
+    args = ap.parse_args(argv)
+    isas = [None] + (args.isa if args.isa is not None else ["sse4.2"])
+    print(describe())
+    print("raycast renderer, 640x480, first camera of each shipped scene, one thread; "
+          f"median of {args.repeats}")
+    print("  ms/frame: the whole render at the chosen packet; WxH: the packet trace alone at that shape;")
+    print("  embreex: the same rays through embreex's per-ray rtcIntersect1 loop (the former path), same run")
+    shapes = list(ep.PACKETS)
+    paths = sorted((REPO / "scenes").glob("*.json"))
+    if args.scenes:
+        paths = [p for p in paths if p.stem in args.scenes]
+    for isa in isas:
+        cfg = "threads=1" + (f",isa={isa}" if isa else "")
+        probe = ep.PacketScene(np.zeros((0, 3, 3)), config=cfg)
+        print(f"\nEmbree ISA cap: {isa or 'none (this CPU)'}; native packets "
+              f"{probe.native_packet_support()}; chosen packet {probe.packet[0]}x{probe.packet[1]}")
+        head = " ".join(f"{f'{w}x{h}':>7s}" for w, h in shapes)
+        print(f"{'scene':12s} {'tris':>6s} {'ms/frame':>8s} {head} {'embreex':>8s} {'embreex/chosen':>14s} "
+              f"{'chosen/(4x4)':>12s}")
+        for path in paths:
+            scene = load_scene(path)
+            cam = scene.cameras[0]
+            K = cam.intrinsics
+            r = make_renderer("raycast", embree_config=f"isa={isa}" if isa else None)
+            ms = median_ms(lambda r=r, scene=scene, cam=cam: r.render(scene, cam), args.repeats)
+            prep = r._cache.value
+            rx, ry = r._camera_rays(K)
+            R, t = cam.pose[:3, :3], cam.pose[:3, 3]
+            per = {}
+            for shape in shapes:
+                per[shape] = median_ms(lambda p=prep, R=R, t=t, rx=rx, ry=ry, W=K.width, H=K.height, s=shape:
+                                       p.scene.trace(R, t, rx, ry, W, H, packet=s), args.repeats)
+            tris = scene_geometry(scene).triangles
+            legacy = rtcore_scene.EmbreeScene()
+            TriangleMesh(legacy, tris.astype(np.float32))
+            dirs = K.rays().reshape(-1, 3).astype(np.float32) @ R.T.astype(np.float32)
+            orig = np.empty_like(dirs)
+            orig[:] = t
+            embreex = median_ms(lambda s=legacy, o=orig, d=dirs: s.run(o, d, output=1), args.repeats)
+            chosen = per[prep.scene.packet]
+            cols = " ".join(f"{per[s]:7.1f}" for s in shapes)
+            print(f"{scene.id:12s} {len(tris):6d} {ms:8.1f} {cols} {embreex:8.1f} {embreex / chosen:14.2f} "
+                  f"{chosen / per[(4, 4)]:12.2f}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_sensor.py [--repeats 15] [--no-reference]
 
 Prints the median (and min) over ``--repeats`` runs after one warm-up (which fills the dot-pattern
-caches), the ratio to the issue's targets (gupta2014 <= 10 ms, handa2014 <= 60 ms), and, side by side,
+caches), the ratio to the targets (gupta2014 <= 6 ms, issue 13; handa2014 <= 60 ms), and, side by side,
 a direct loop transcription of simkinect's ``filterDisp`` (the per-window Python loop that makes the
 original take about a second per frame) against the vectorised dot-window filter.
 """
@@ -30,7 +30,7 @@ from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, load_scene, yaw_ma
 from synthrgbd.sensor import components as C  # noqa: E402
 from synthrgbd.sensor import get_model, list_components, list_presets  # noqa: E402
 
-TARGETS_MS = {"gupta2014": 10.0, "handa2014": 60.0}
+TARGETS_MS = {"gupta2014": 6.0, "handa2014": 60.0}  # gupta2014: issue 13 (was 10)
 
 
 def frame_for_bench():
@@ -48,15 +48,37 @@ def frame_for_bench():
     return make_renderer("raycast").render(scene, cam), label
 
 
-def time_model(model, frame, repeats: int) -> tuple[float, float]:
+def apply_as_before(model, depth, *, rng, camera, normals=None):
+    """SensorModel.apply before issue 13: the normals converted to float64 and cleaned up front,
+    whether a component reads them or not (tests/test_sensor_fastpath.py holds the same copy and
+    checks that the output bits did not change)."""
+    arr = np.asarray(depth)
+    z = arr.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        missing = ~(z > 0) | ~np.isfinite(z)
+    z[missing] = 0.0
+    n = None
+    if normals is not None:
+        n = np.asarray(normals, dtype=np.float64)
+        n = np.where(np.isfinite(n), n, 0.0)
+    ctx = C.Context(rng, camera, n, z)
+    for step in model.steps:
+        z = step(z, ctx)
+    out = np.array(z, dtype=np.float32, copy=z is arr)
+    out[~(out > 0) | ~np.isfinite(out) | missing] = 0.0
+    return out
+
+
+def time_model(model, frame, repeats: int, before: bool = False) -> tuple[float, float]:
     """(median wall ms, median CPU ms) per apply. The CPU time of this process is the steadier figure
     on a shared machine: it does not count the time the process waits for a core."""
     kw = dict(camera=frame.camera.intrinsics, normals=frame.normals)
-    model.apply(frame.depth, rng=np.random.default_rng(0), **kw)  # warm-up: caches
+    fn = (lambda d, **k: apply_as_before(model, d, **k)) if before else model.apply
+    fn(frame.depth, rng=np.random.default_rng(0), **kw)  # warm-up: caches
     wall, cpu = [], []
     for i in range(repeats):
         t, c = time.perf_counter(), time.process_time()
-        model.apply(frame.depth, rng=np.random.default_rng(i), **kw)
+        fn(frame.depth, rng=np.random.default_rng(i), **kw)
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return 1000 * float(np.median(wall)), 1000 * float(np.median(cpu))
@@ -104,21 +126,29 @@ def main(argv=None) -> int:
     cv2.setNumThreads(1)
     frame, label = frame_for_bench()
     H, W = frame.depth.shape
+    from synthrgbd.hostinfo import describe
+
+    print(describe())
     print(f"frame: {label}, {W}x{H}; one thread (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
           f"cv2 threads {cv2.getNumThreads()}); medians of {args.repeats} runs: wall ms (CPU ms); "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print("  now: this code; before: apply() as before issue 13 (normals to float64 up front), same run")
     print("presets:")
     for name in list_presets():
         med, cpu = time_model(get_model(name), frame, args.repeats)
+        old, old_cpu = time_model(get_model(name), frame, args.repeats, before=True)
         extra = ""
         if name in TARGETS_MS:
             extra = (f"   target <= {TARGETS_MS[name]:.0f} ms: ratio {med / TARGETS_MS[name]:.2f} wall, "
                      f"{cpu / TARGETS_MS[name]:.2f} CPU")
-        print(f"  {name:24s} {med:7.1f} ms ({cpu:.1f}){extra}")
+        print(f"  {name:24s} now {med:7.1f} ms ({cpu:.1f})  before {old:7.1f} ms ({old_cpu:.1f})  "
+              f"before/now {old / med:5.2f}{extra}")
     print("components alone:")
     for name in list_components():
         med, cpu = time_model(get_model(name), frame, args.repeats)
-        print(f"  {name:24s} {med:7.1f} ms ({cpu:.1f})")
+        old, old_cpu = time_model(get_model(name), frame, args.repeats, before=True)
+        print(f"  {name:24s} now {med:7.1f} ms ({cpu:.1f})  before {old:7.1f} ms ({old_cpu:.1f})  "
+              f"before/now {old / med:5.2f}")
     if not args.no_reference:
         f = C.DotWindowFilter()
         d = f.focal_baseline / np.where(frame.depth > 0, frame.depth, np.inf)

@@ -25,16 +25,43 @@ class Context:
 
     The angle of incidence is computed once per ``apply`` from the given normals, or, when none were
     given, from the *input* depth (so that noise added by earlier components does not feed back).
+
+    ``normals`` may be given raw (any float dtype, non-finite values allowed): :attr:`normals` is
+    the float64 copy with non-finite values zeroed, made only when a component asks for it. (Making
+    it up front cost 8 ms of a 640x480 frame, more than the whole gupta2014 model, which never
+    reads the normals.)
     """
 
     def __init__(self, rng: np.random.Generator, camera: Intrinsics, normals: np.ndarray | None,
                  depth_in: np.ndarray) -> None:
         self.rng = rng
         self.camera = camera
-        self.normals = normals
+        self._normals_raw = normals
+        self._normals: np.ndarray | None = None
         self.depth_in = depth_in
         self._cos: np.ndarray | None = None
         self._rays: np.ndarray | None = None
+
+    @property
+    def has_normals(self) -> bool:
+        return self._normals_raw is not None
+
+    @property
+    def normals(self) -> np.ndarray | None:
+        """(H, W, 3) float64 camera-frame normals, non-finite values zeroed; None if none given."""
+        if self._normals is None and self._normals_raw is not None:
+            n = np.asarray(self._normals_raw, dtype=np.float64)
+            self._normals = np.where(np.isfinite(n), n, 0.0)
+        return self._normals
+
+    def _normals_f32(self) -> np.ndarray:
+        """The normals as float32, bit for bit ``normals.astype(float32)``: float32 input is
+        cleaned in float32 directly (the float64 round trip is exact), other dtypes go through
+        :attr:`normals` (a float64 beyond float32's range becomes inf there, not 0)."""
+        raw = self._normals_raw
+        if self._normals is None and isinstance(raw, np.ndarray) and raw.dtype == np.float32:
+            return np.where(np.isfinite(raw), raw, np.float32(0))
+        return np.asarray(self.normals, dtype=np.float32)
 
     @property
     def rays(self) -> np.ndarray:
@@ -46,8 +73,10 @@ class Context:
         """(H, W) float32 |cos| of the angle between the surface normal and the viewing ray (1 where
         the normal is unknown: no angle information, treated as head-on)."""
         if self._cos is None:
-            n = self.normals if self.normals is not None else estimate_normals(self.depth_in, self.camera)
-            n = np.asarray(n, dtype=np.float32)
+            if self.has_normals:
+                n = self._normals_f32()
+            else:
+                n = np.asarray(estimate_normals(self.depth_in, self.camera), dtype=np.float32)
             r = self.rays.astype(np.float32)
             n0, n1, n2 = n[..., 0], n[..., 1], n[..., 2]
             dot = np.abs(n0 * r[..., 0] + n1 * r[..., 1] + n2)  # rays have z = 1

@@ -213,11 +213,13 @@ class SensorModel:
         z[missing] = 0.0
         n = None
         if normals is not None:
-            n = np.asarray(normals, dtype=np.float64)
+            n = np.asarray(normals)
             if n.shape != arr.shape + (3,):
                 raise InputError(f"sensor model {self.name!r}: normals must have shape {arr.shape + (3,)}, "
                                  f"got {n.shape}")
-            n = np.where(np.isfinite(n), n, 0.0)
+            if not (np.issubdtype(n.dtype, np.floating) or np.issubdtype(n.dtype, np.integer)):
+                raise InputError(f"sensor model {self.name!r}: normals must be numeric, got dtype {n.dtype}")
+            # converted and cleaned (non-finite -> 0) by the Context when a component reads them
         ctx = C.Context(rng, camera, n, z)
         for step in self.steps:
             z = step(z, ctx)
