@@ -28,12 +28,14 @@ from synthrgbd.scene.geometry import scene_geometry  # noqa: E402
 
 
 def median_ms(fn, repeats: int = 9) -> float:
+    """Median CPU ms of this process per call (after one warm-up): one thread traces, so CPU time is
+    the trace's time without the waits for a core on a shared machine."""
     fn()
     ts = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = time.process_time()
         fn()
-        ts.append(time.perf_counter() - t)
+        ts.append(time.process_time() - t)
     return float(np.median(ts) * 1000)
 
 
@@ -55,7 +57,7 @@ def main(argv=None) -> int:
     isas = [None] + (args.isa if args.isa is not None else ["sse4.2"])
     print(describe())
     print("raycast renderer, 640x480, first camera of each shipped scene, one thread; "
-          f"median of {args.repeats}")
+          f"median CPU ms of {args.repeats}")
     print("  ms/frame: the whole render at the chosen packet; WxH: the packet trace alone at that shape;")
     print("  embreex: the same rays through embreex's per-ray rtcIntersect1 loop (the former path), same run")
     shapes = list(ep.PACKETS)
