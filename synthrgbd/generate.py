@@ -30,7 +30,15 @@ from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .sets import FORMAT as SET_FORMAT
-from .sets import annotation_records, frame_complete, frame_files, write_failed_view, write_frame, write_index
+from .sets import (
+    SPLITS,
+    annotation_records,
+    frame_complete,
+    frame_files,
+    write_failed_view,
+    write_frame,
+    write_index,
+)
 from .sets.writer import failed_views, remove_stale
 from .viewpoints import ViewpointConfig, ViewpointSampler
 
@@ -59,6 +67,9 @@ class GenerateConfig:
         HHA with the gravity and camera height known from the pose, estimated from depth as the
         authors do for real frames (``estimate``), or that estimate refined by a floor-plane fit
         (``floor``; :func:`synthrgbd.hha.encode_hha`'s ``estimator``).
+    split : "train", "val" or "test"
+        The split written into every frame's ``frame.json`` and the COCO index (what
+        :class:`synthrgbd.datasets.RGBDSet` reads).
     """
 
     ratio: int = 2
@@ -71,8 +82,11 @@ class GenerateConfig:
     hha_gravity: str = "pose"
     min_area: int = 200
     viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
+    split: str = "train"
 
     def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise InputError(f"split: expected one of {', '.join(SPLITS)}, got {self.split!r}")
         if int(self.ratio) != self.ratio or self.ratio < 1:
             raise InputError(f"ratio: expected a positive integer, got {self.ratio!r}")
         if self.hha_gravity not in ("pose", "estimate", "floor"):
@@ -242,7 +256,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "frame": name,
             "scene_id": scene.id,
             "view_index": view,
-            "split": "train",
+            "split": config.split,
             "width": K.width,
             "height": K.height,
             "K": K.K.tolist(),

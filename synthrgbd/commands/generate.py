@@ -65,6 +65,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         ),
         d.hha_gravity,
     )
+    p.add_argument(
+        "--split",
+        choices=("train", "val", "test"),
+        default=None,
+        help="the split written into every frame and the COCO index (default train)",
+    )
     add_workers(p)
     p.add_argument(
         "--executor", choices=("local", "ray"), default="local", help="local processes or Ray tasks"
@@ -100,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         if not isinstance(base, dict):
             raise InputError(f"{args.config}: expected a JSON object of config fields")
     for key, field in (("views", "ratio"), ("seed", "seed"), ("renderer", "renderer"), ("sensor", "sensor"),
-                       ("cuboids", "cuboids"), ("hha_gravity", "hha_gravity")):
+                       ("cuboids", "cuboids"), ("hha_gravity", "hha_gravity"), ("split", "split")):
         value = getattr(args, key)
         if value is not None:
             base[field] = value
