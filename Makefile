@@ -4,14 +4,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test test-fast lint typecheck bench clean venv
 
 venv: $(STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	# torch from this machine's disk first (see ../shared/NOTES-deps.md), then the rest
+	# torch pinned first (the versions the train extra allows), then the rest
 	$(BIN)/python -m pip install -q "torch==2.14.1" "torchvision==0.29.1"
 	$(BIN)/python -m pip install -q -e ".[all]"
 	# pyrender pins PyOpenGL==3.1.0, which lacks OSMesa: install it without its pins
@@ -21,11 +21,23 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/synthrgbd demo --out demo_out
 
+# the layering contract (pyproject [tool.importlinter]), the public API's types, then the suite (the set
+# schema test, the option-consistency test and the examples are part of it)
 test: $(STAMP)
+	$(BIN)/lint-imports
+	$(MAKE) typecheck
 	$(BIN)/python -m pytest -q tests
 
+# everything but the tests marked slow (each over 5 s): under 90 s on 2 cores
+test-fast: $(STAMP)
+	$(BIN)/lint-imports
+	$(BIN)/python -m pytest -q -m "not slow" tests
+
 lint: $(STAMP)
-	$(BIN)/ruff check synthrgbd tests bench
+	$(BIN)/ruff check synthrgbd tests bench examples
+
+typecheck: $(STAMP)
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do $(BIN)/python $$b || exit 1; done

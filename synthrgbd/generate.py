@@ -17,6 +17,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -217,7 +218,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     renderer, sensor = _worker_tools(config)
     K = intrinsics_for(scene, config)
     sampler = ViewpointSampler(scene, K, config.viewpoints, renderer)
-    results = []
+    results: list[dict] = []
     for view in views:
         name = frame_name(scene.id, view)
         got = sampler.sample(rng_for(config.seed, scene.id, view, STREAM_VIEWPOINT))
@@ -335,7 +336,8 @@ def load_scenes(paths: list[Path], cuboids: bool, summary: Summary) -> list[tupl
     """Load every scene; bad ones are reported in ``summary`` and skipped. Scene ids must be unique."""
     from .scene.cuboids import cuboidify
 
-    out, ids = [], {}
+    out: list[tuple[Path, Scene]] = []
+    ids: dict[str, Path] = {}
     for p in paths:
         try:
             scene = load_scene(p)
@@ -353,7 +355,7 @@ def load_scenes(paths: list[Path], cuboids: bool, summary: Summary) -> list[tupl
 
 
 def generate(
-    scene_paths: list[str | os.PathLike],
+    scene_paths: Sequence[str | os.PathLike],
     out: str | os.PathLike,
     config: GenerateConfig,
     *,

@@ -15,7 +15,7 @@ Two passes share one context:
   node per instance with the class material of :mod:`~synthrgbd.renderers.materials`, a point light
   at the camera and an ambient term. pyrender writes ``color ** (1 / 2.2)``.
 
-Quirks handled here (see ``../shared/NOTES-deps.md``): ``PYOPENGL_PLATFORM`` is set before OpenGL
+Quirks handled here (see docs/renderers.md): ``PYOPENGL_PLATFORM`` is set before OpenGL
 is imported (and one process can use one platform only: PyOpenGL binds it at import); pyrender's
 ``IntrinsicsCamera`` puts pixel centres at ``i + 0.5``, so it gets ``cx + 0.5, cy + 0.5``; pyrender
 0.1.45 uses ``np.infty``, removed in numpy 2, so the alias is restored before import.

@@ -19,7 +19,7 @@ from ..errors import InputError
 from . import components as C
 from . import kinect
 
-#: gupta2014 defaults, tuned against ../shared/data/real_depth (docs/sensor.md, "Tuning gupta2014").
+#: gupta2014 defaults, tuned against real Kinect frames (docs/sensor.md, "Tuning gupta2014").
 GUPTA_SIGMA_PX = 0.12
 GUPTA_FACTOR = 0.2
 

@@ -1,7 +1,7 @@
 """Statistics that compare simulated and real Kinect v1 depth (used to tune and test the presets).
 
 * :func:`level_spacing` - the spacing of adjacent depth levels over ``z1 * z2`` (the lattice constant
-  ``1 / (8 f b)``), and the cruder ``dz / z^2`` that ``../shared/data/real_depth/stats.json`` reports;
+  ``1 / (8 f b)``), and the cruder ``dz / z^2`` that the real-frame statistics of docs/sensor.md use;
 * :func:`second_difference_rms` - the trimmed RMS of the second difference of the disparity (in 1/8-px
   steps) at several lags. Disparity is affine in the pixel coordinates on a plane, so second
   differences remove the scene's planes and keep the sensor's noise and quantization; the growth with

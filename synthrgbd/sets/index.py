@@ -29,7 +29,8 @@ def package_versions() -> dict:
 
     from .. import __version__
 
-    out = {"synthrgbd": __version__, "python": ".".join(map(str, sys.version_info[:3]))}
+    python = ".".join(map(str, sys.version_info[:3]))
+    out: dict[str, str | None] = {"synthrgbd": __version__, "python": python}
     for pkg in ("numpy", "trimesh", "embreex", "opencv-python-headless", "pycocotools"):
         try:
             out[pkg] = version(pkg)
@@ -81,7 +82,9 @@ def write_index(
 
     check_kind(kind)
     out = Path(out)
-    images, annotations, entries = [], [], []
+    images: list[dict] = []
+    annotations: list[dict] = []
+    entries: list[dict] = []
     for meta, scene_file in frames:
         name = meta["frame"]
         image_id = len(images) + 1
