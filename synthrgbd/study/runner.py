@@ -114,7 +114,7 @@ def run_cell(spec: dict) -> dict:
     """Train, detect and evaluate one cell (in a worker process or in-process); returns its result."""
     import torch
 
-    from ..datasets import RGBDSet
+    from ..sets import RGBDSet
     from ..training.evaluate import evaluate_detections
     from ..training.pipeline import TrainConfig
     from .detectors import run_detector
@@ -189,7 +189,7 @@ def _cell_weight(spec: dict, n_real: int, n_test: int) -> float:
 
 def _proposals_job(args) -> int:
     set_dir, names, cache_root, prop, seed = args
-    from ..datasets import RGBDSet
+    from ..sets import RGBDSet
     from ..training.proposals import ProposalCache, ProposalConfig
 
     s = RGBDSet(set_dir)
@@ -274,9 +274,9 @@ def run_study(cfg: StudyConfig, out: str | Path, progress: bool = True) -> dict:
     """Run (or resume) the study ``cfg`` into ``out``; returns the ``study.json`` content."""
     from tqdm import tqdm
 
-    from ..datasets import RGBDSet
     from ..generate import generate
     from ..scene.room_sets import make_rooms
+    from ..sets import RGBDSet
     from ..training.pipeline import TrainConfig
     from .report import write_report
 
