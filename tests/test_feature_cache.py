@@ -12,7 +12,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from synthrgbd.datasets import RGBDSet  # noqa: E402
+from synthrgbd.sets import RGBDSet  # noqa: E402
 from synthrgbd.training.features import FeatureCache, Stream, frame_features  # noqa: E402
 from synthrgbd.training.nets import build_network  # noqa: E402
 

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from synthrgbd.cli import main
-from synthrgbd.datasets import RGBDSet
+from synthrgbd.sets import RGBDSet
 from synthrgbd.scene import Cuboid, MeshShape, load_scene
 from synthrgbd.scene.room_sets import RoomBatch, check_disjoint, make_rooms, read_index
 

@@ -4,6 +4,7 @@ per input mode -> fc6 features -> per-class SVMs with hard negatives -> detectio
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
