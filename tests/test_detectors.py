@@ -19,8 +19,9 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("torchvision")
 
 from synthrgbd.cli import main  # noqa: E402
-from synthrgbd.datasets import RGBDSet  # noqa: E402
 from synthrgbd.errors import InputError  # noqa: E402
+from synthrgbd.sets import RGBDSet  # noqa: E402
+from synthrgbd.training._io import load_model  # noqa: E402
 from synthrgbd.training.coco_metrics import coco_metrics  # noqa: E402
 from synthrgbd.training.detectors import (  # noqa: E402
     FORMAT,
@@ -29,7 +30,6 @@ from synthrgbd.training.detectors import (  # noqa: E402
     Schedule,
     TorchvisionDetector,
     build_detector,
-    load_file,
     resolve_device,
 )
 from synthrgbd.training.evaluate import evaluate_detections  # noqa: E402
@@ -190,7 +190,7 @@ def test_forged_model_file_is_refused_without_running_it(tmp_path):
         TorchvisionDetector.load(forged)
     assert not marker.exists()
     with pytest.raises(InputError, match="weights_only"):
-        load_file(forged, (FORMAT,))
+        load_model(forged, FORMAT)
     assert not marker.exists()
     torch.load(forged, weights_only=False)  # the oracle: the payload really runs when allowed to
     assert marker.exists()
@@ -227,7 +227,7 @@ def test_coco_metrics_on_a_hand_built_case():
 
 def _initial_model(path: Path) -> TorchvisionDetector:
     """The model as training started: the same seed, network and means, no step taken."""
-    header, _ = load_file(path, (FORMAT,))
+    header, _ = load_model(path, FORMAT)
     cfg = DetectorConfig(**header["config"])
     cfg.score_thresh = 0.0
     torch.manual_seed(header["seed"])
@@ -308,8 +308,8 @@ def test_resume_continues_bit_for_bit(tiny_set, tmp_path):
     _train(tiny_set, tmp_path / "a", "faster-rcnn", *common)
     _train(tiny_set, tmp_path / "b", "faster-rcnn", "--iters", "2", "--lr", "0.01")
     _train(tiny_set, tmp_path / "b", "faster-rcnn", *common, "--resume")
-    _, a = load_file(tmp_path / "a" / "model.pt", (FORMAT,))
-    _, b = load_file(tmp_path / "b" / "model.pt", (FORMAT,))
+    _, a = load_model(tmp_path / "a" / "model.pt", FORMAT)
+    _, b = load_model(tmp_path / "b" / "model.pt", FORMAT)
     assert a["model"].keys() == b["model"].keys()
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k

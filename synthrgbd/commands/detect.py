@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_model_file, add_progress, progress_enabled
+
 NAME = "detect"
 HELP = (
     "run a trained detector on a set, write COCO results JSON (R-CNN: every proposal scored, per-class "
@@ -13,15 +15,16 @@ HELP = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", required=True, help="model.pt written by `synthrgbd train`")
+    add_model_file(parser, "model.pt written by `synthrgbd train`")
     parser.add_argument("--set", required=True, help="the set folder to detect on")
     parser.add_argument("--split", default="test", help="split to run on (train, val, test or all)")
     parser.add_argument(
         "--split-file", default=None, help="JSON {train|val|test: [frame names]} overriding splits"
     )
     parser.add_argument("--out", required=True, help="detections file to write (COCO results JSON)")
+    parser.add_argument("--cache", default=None, help="rcnn: proposal cache folder (default: beside --out)")
     parser.add_argument(
-        "--cache", default=None, help="rcnn: proposal cache folder (default: beside --out)"
+        "--feature-cache", default=None, help="rcnn: fc6 feature cache folder (as train --feature-cache)"
     )
     parser.add_argument(
         "--score-thresh",
@@ -30,31 +33,53 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="faster-rcnn / mask-rcnn: drop detections scoring below this (default: the model's, 0.05)",
     )
     parser.add_argument("--device", default="cpu", help="torch device for the networks (cpu, cuda)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..datasets import RGBDSet
+    import torch
+
     from ..errors import InputError
-    from ..training._io import atomic_write_json
-    from ..training.detectors import TorchvisionDetector, detect_frames_any, load_any_model, resolve_device
+    from ..sets import RGBDSet
+    from ..training._io import atomic_write_json, check_device
+    from ..training.pipeline import RCNNModel, detect_frames
     from ..training.proposals import ProposalCache
 
-    resolve_device(args.device)
-    model = load_any_model(args.model, device=args.device, score_thresh=args.score_thresh)
+    check_device(args.device)
     s = RGBDSet(args.set, args.split_file)
     frames = s.frames if args.split == "all" else s.split(args.split)
     if not frames:
         raise InputError(f"{s.root}: no frame in split {args.split!r}")
+    from ..training.detectors import FORMAT, TorchvisionDetector, model_format
+    from ..training.pipeline import check_inputs
+
+    if model_format(args.model) == FORMAT:
+        # a torchvision Faster / Mask R-CNN: whole images in, no proposals
+        tv = TorchvisionDetector.load(args.model, device=args.device, score_thresh=args.score_thresh)
+        check_inputs(frames, tv.modes)
+        dets = tv.detect(frames, progress=progress_enabled(args))
+        atomic_write_json(Path(args.out), dets)
+        print(f"wrote {len(dets)} detections on {len(frames)} images to {args.out}")
+        return 0
+    model = RCNNModel.load(args.model, device=args.device)
+
+    check_inputs(frames, [st.mode for st in model.streams])
+    if args.feature_cache:
+        from ..training.features import FeatureCache
+
+        fcache = FeatureCache(Path(args.feature_cache))
+        for st in model.streams:
+            st.cache = fcache
     out = Path(args.out)
-    cache = None
-    if not isinstance(model, TorchvisionDetector):
-        cache = ProposalCache(
-            Path(args.cache) if args.cache else out.parent / "proposals", model.proposals, model.seed
-        )
-    dets = detect_frames_any(model, frames, cache, progress=not args.no_progress)
+    cache = ProposalCache(
+        Path(args.cache) if args.cache else out.parent / "proposals",
+        model.proposals,
+        model.meta.get("proposal_seed", model.seed),
+    )
+    with torch.no_grad():
+        dets = detect_frames(model, frames, cache, progress=progress_enabled(args))
     atomic_write_json(out, dets)
     print(f"wrote {len(dets)} detections on {len(frames)} images to {out}")
     return 0

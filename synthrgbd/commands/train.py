@@ -1,8 +1,11 @@
-"""``synthrgbd train``: the RGB-D R-CNN pipeline on a real set plus N x synthetic frames."""
+"""``synthrgbd train``: the RGB-D R-CNN pipeline (or a torchvision Faster / Mask R-CNN) on a real set
+plus N x synthetic frames."""
 
 from __future__ import annotations
 
 import argparse
+
+from ._options import add_progress, add_seed, add_workers, progress_enabled
 
 NAME = "train"
 HELP = (
@@ -29,13 +32,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ratio", type=float, default=None, help="synthetic images per real training image (0 = real only)"
     )
-    parser.add_argument(
-        "--seed", type=int, default=None, help="seed of the synthetic draw, sampling and init"
-    )
+    add_seed(parser, default=None, what="the synthetic draw, sampling and init")
     parser.add_argument(
         "--split-file", default=None, help="JSON {train|val|test: [frame names]} overriding splits"
     )
     parser.add_argument("--out", default=None, help="output folder (checkpoints, curves, model.pt)")
+    parser.add_argument(
+        "--cache",
+        default=None,
+        help="proposal cache folder shared between runs (default <out>/proposals); "
+        "`synthrgbd detect --cache` takes the same folder",
+    )
+    parser.add_argument(
+        "--feature-cache",
+        default=None,
+        help="fc6 feature cache folder, keyed by image, proposals and network weights (default: none)",
+    )
     parser.add_argument(
         "--detector",
         default=None,
@@ -83,6 +95,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="continue from the last checkpoint (<out>/<mode>/last.pt; <out>/<detector>/last.pt)",
     )
+    add_progress(parser)
     tv = parser.add_argument_group("faster-rcnn / mask-rcnn (see docs/training.md)")
     tv.add_argument(
         "--backbone",
@@ -106,8 +119,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="mixed precision (default: on with --device cuda, off on the CPU)",
     )
-    tv.add_argument("--workers", type=int, default=None, help="data-loading worker processes (default 0)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_workers(tv, default=None, what="processes loading images (default 1: the training process itself)")
 
 
 def build_config(args: argparse.Namespace):
@@ -122,6 +134,8 @@ def build_config(args: argparse.Namespace):
         ("split_file", "split_file"),
         ("out", "out"),
         ("layer", "layer"),
+        ("cache", "proposal_cache"),
+        ("feature_cache", "feature_cache"),
     ):
         if getattr(args, flag) is not None:
             setattr(cfg, attr, getattr(args, flag))
@@ -163,7 +177,7 @@ def build_config(args: argparse.Namespace):
             ("workers", "workers"),
             ("device", "device"),
         ]
-        wrong = ("arch", "fg_per_batch", "input_size", "layer")
+        wrong = ("arch", "fg_per_batch", "input_size", "layer", "feature_cache")
     given = [f"--{w.replace('_', '-')}" for w in wrong if getattr(args, w) is not None]
     if given:
         raise InputError(f"{', '.join(given)}: not an option of --detector {cfg.detector}")
@@ -172,8 +186,8 @@ def build_config(args: argparse.Namespace):
             setattr(ft, attr, getattr(args, flag))
     if args.resume:
         cfg.resume = True
-    if args.no_progress:
-        ft.progress = False
+    if args.progress is not None or not progress_enabled(args):
+        ft.progress = progress_enabled(args)
     return cfg
 
 
@@ -183,10 +197,7 @@ def run(args: argparse.Namespace) -> int:
     from ..training.pipeline import train
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    from ..training.detectors import resolve_device
-
     cfg = build_config(args)
-    resolve_device(cfg.finetune.device if cfg.detector == "rcnn" else cfg.torchvision.device)
     path = train(cfg)
     print(f"wrote {path}")
     return 0

@@ -39,7 +39,6 @@ from __future__ import annotations
 import csv
 import functools
 import io
-import json
 import logging
 import math
 import time
@@ -51,7 +50,14 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ._io import atomic_torch_save, atomic_write_bytes, atomic_write_json
+from ._io import (
+    atomic_write_bytes,
+    atomic_write_json,
+    check_device,
+    check_finite_state,
+    load_model,
+    save_model,
+)
 
 log = logging.getLogger("synthrgbd.training")
 
@@ -62,8 +68,6 @@ STREAM_MODES = ("hha", "disparity", "rgb")
 INPUT_SCALE = 57.6  # (x - mean) / 57.6 on 0..255 images: 255 x 0.226, ImageNet's spread
 FORMAT = "synthrgbd.detector/1"
 CHECKPOINT_FORMAT = "synthrgbd.detector-checkpoint/1"
-_HEADER_KEY = "synthrgbd_header"
-_TENSORS_KEY = "tensors"
 # torchvision's ImageNet files (the names its weight enums download to), looked for in the hub cache
 _IMAGENET_FILES = {"resnet50": "resnet50-0676ba61.pth", "mobilenet_v3": "mobilenet_v3_large-8738ca79.pth"}
 
@@ -101,7 +105,9 @@ class DetectorConfig:
     snapshot_every: int = 1000
     keep_checkpoints: int = 3
     log_every: int = 20
-    workers: int = 0
+    workers: int = (
+        1  # processes loading images; 1 = the training process itself (the results do not depend on it)
+    )
     progress: bool = True
 
     def validate(self) -> None:
@@ -130,77 +136,20 @@ class DetectorConfig:
                 raise InputError(f"field '{name}' must be a finite number >= 0, got {v!r}")
         if self.min_size > self.max_size:
             raise InputError(f"min_size {self.min_size} must not exceed max_size {self.max_size}")
-        if self.warmup_iters < 0 or self.workers < 0 or self.trainable_layers < 0:
-            raise InputError("fields 'warmup_iters', 'workers' and 'trainable_layers' must be >= 0")
+        if self.warmup_iters < 0 or self.trainable_layers < 0:
+            raise InputError("fields 'warmup_iters' and 'trainable_layers' must be >= 0")
+        if not isinstance(self.workers, int) or self.workers < 1:
+            raise InputError(f"field 'workers' must be an integer >= 1, got {self.workers!r}")
         if self.detections_per_img < 1:
             raise InputError(f"field 'detections_per_img' must be >= 1, got {self.detections_per_img}")
 
 
 def resolve_device(name: str):
-    """``torch.device(name)``, refusing ``cuda`` where torch sees no GPU (with the reason)."""
+    """``torch.device(name)`` after :func:`synthrgbd.training._io.check_device` (``cuda`` without a GPU
+    is refused with the reason)."""
     import torch
 
-    try:
-        dev = torch.device(name)
-    except (RuntimeError, TypeError) as exc:
-        raise InputError(f"--device {name!r} is not a torch device (expected cpu, cuda or cuda:N)") from exc
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise InputError(
-                f"--device {name}: no CUDA GPU is visible to torch {torch.__version__} "
-                "(torch.cuda.is_available() is False); use --device cpu"
-            )
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise InputError(f"--device {name}: only {torch.cuda.device_count()} CUDA device(s) visible")
-    elif dev.type != "cpu":
-        raise InputError(f"--device {name}: only cpu and cuda are supported")
-    return dev
-
-
-# ---------------------------------------------------------------------------------------- model files
-
-
-def save_file(path: str | Path, tensors: dict, header: dict) -> Path:
-    """Write ``{header (JSON text), tensors}`` atomically; :func:`load_file` reads it back safely."""
-    if "format" not in header:
-        raise ValueError("model header needs a 'format'")
-    return atomic_torch_save(path, {_HEADER_KEY: json.dumps(header, allow_nan=False), _TENSORS_KEY: tensors})
-
-
-def load_file(path: str | Path, formats: Sequence[str], what: str = "model file", map_location="cpu"):
-    """``(header, tensors)`` of a file written by :func:`save_file`, loaded with ``weights_only=True``.
-
-    Raises
-    ------
-    InputError
-        Missing file, not a torch file, a pickle naming anything but tensors and containers (refused
-        before it runs), no JSON header, or a ``format`` not in ``formats``.
-    """
-    import pickle
-
-    import torch
-
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{what} {p} does not exist")
-    try:
-        st = torch.load(p, map_location=map_location, weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, TypeError, AttributeError) as exc:
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise InputError(
-            f"{p}: not a synthrgbd {what} (expected {' or '.join(formats)}, data only, loaded with "
-            f"weights_only=True; refused: {first})"
-        ) from exc
-    if not isinstance(st, dict) or not isinstance(st.get(_HEADER_KEY), str):
-        raise InputError(f"{p}: field '{_HEADER_KEY}' is missing: not a synthrgbd {what}")
-    try:
-        header = json.loads(st[_HEADER_KEY])
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{p}: field '{_HEADER_KEY}' is not valid JSON ({exc})") from exc
-    if not isinstance(header, dict) or header.get("format") not in formats:
-        got = header.get("format") if isinstance(header, dict) else None
-        raise InputError(f"{p}: field 'format' is {got!r}, expected {' or '.join(formats)}")
-    return header, st.get(_TENSORS_KEY, {})
+    return torch.device(check_device(name))
 
 
 # ------------------------------------------------------------------------------------------ networks
@@ -578,7 +527,7 @@ def train_detector(cfg) -> Path:
 
     torch.manual_seed(cfg.seed)
     resume = cfg.resume and last.is_file()
-    ck_header, ck = load_file(last, (CHECKPOINT_FORMAT,), "checkpoint") if resume else (None, None)
+    ck_header, ck = load_model(last, CHECKPOINT_FORMAT, what="checkpoint") if resume else (None, None)
     if ck_header is not None:
         for key, want in (("detector", cfg.detector), ("modes", list(modes)), ("backbone", dc.backbone)):
             if ck_header[key] != want:
@@ -635,8 +584,8 @@ def train_detector(cfg) -> Path:
         }
         if dev.type == "cuda":
             tensors["cuda_rng"] = torch.cuda.get_rng_state_all()
-        save_file(run_dir / f"ckpt_{it:06d}.pt", tensors, header)
-        save_file(last, tensors, header)
+        save_model(run_dir / f"ckpt_{it:06d}.pt", tensors, header)
+        save_model(last, tensors, header)
         for old in sorted(run_dir.glob("ckpt_*.pt"))[: -max(dc.keep_checkpoints, 1)]:
             old.unlink()
 
@@ -648,7 +597,7 @@ def train_detector(cfg) -> Path:
         data,
         batch_sampler=schedule,
         collate_fn=_collate,
-        num_workers=dc.workers,
+        num_workers=dc.workers - 1 if dc.workers > 1 else 0,
         generator=torch.Generator().manual_seed(cfg.seed),
     )
     curve = run_dir / "curve.csv"
@@ -725,7 +674,7 @@ def train_detector(cfg) -> Path:
             "ratio": cfg.ratio,
         },
     }
-    return save_file(out / "model.pt", {"model": model.to("cpu").state_dict()}, header)
+    return save_model(out / "model.pt", {"model": model.to("cpu").state_dict()}, header)
 
 
 # -------------------------------------------------------------------------------------------- detection
@@ -761,7 +710,8 @@ class TorchvisionDetector:
         cls, path: str | Path, device: str = "cpu", score_thresh: float | None = None
     ) -> TorchvisionDetector:
         """Read a model file written by :func:`train_detector` (``weights_only=True``: data only)."""
-        header, tensors = load_file(path, (FORMAT,))
+        header, tensors = load_model(path, FORMAT)
+        check_finite_state(tensors.get("model", {}), str(path))
         dc = DetectorConfig(**header["config"])
         if score_thresh is not None:
             dc.score_thresh = float(score_thresh)
@@ -833,7 +783,7 @@ class TorchvisionDetector:
 def model_format(path: str | Path) -> str | None:
     """The ``format`` of a synthrgbd model file read safely, or None when it has no JSON header."""
     try:
-        header, _ = load_file(path, (FORMAT,))
+        header, _ = load_model(path, FORMAT)
     except InputError as exc:
         if "does not exist" in str(exc):
             raise

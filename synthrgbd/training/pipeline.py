@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -13,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from ..classes import DETECTION_CLASSES, coco_category_id
-from ..datasets import RGBDSet, mix_frames
 from ..errors import InputError
-from ._io import atomic_torch_save, atomic_write_json
+from ..sets import RGBDSet, mix_frames
+from ._io import atomic_write_json, check_finite_state, load_model, save_model
 from .boxes import nms, xyxy_to_xywh
 from .detectors import DETECTORS, DetectorConfig
 from .finetune import FinetuneConfig, finetune
@@ -42,6 +43,9 @@ class TrainConfig:
     layer: str = "fc6"
     svm_on_synthetic: bool = True
     proposal_cache: str | None = None  # default: <out>/proposals
+    feature_cache: str | None = None  # default: no feature cache
+    proposal_seed: int | None = None  # default: seed (a study fixes one so its cells share proposals)
+    finetune_cache: str | None = None  # default: none; finetuned networks keyed by their inputs' content
     nms_iou: float = 0.3
     max_per_class: int = 100
     resume: bool = False
@@ -108,14 +112,9 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
-        p = Path(path)
-        try:
-            data = json.loads(p.read_text())
-        except FileNotFoundError as exc:
-            raise InputError(f"config file {p} does not exist") from exc
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{p}: not valid JSON ({exc})") from exc
-        return cls.from_dict(data, str(p))
+        from ..imageio import read_json
+
+        return cls.from_dict(read_json(path, "train config"), str(path))
 
 
 def split_modes(text: str) -> tuple[str, ...]:
@@ -139,39 +138,51 @@ class RCNNModel:
     max_per_class: int = 100
     meta: dict = field(default_factory=dict)
 
+    FORMAT = "synthrgbd.rcnn/2"
+
     def save(self, path: str | Path) -> Path:
-        state = {
-            "format": "synthrgbd.rcnn/1",
+        """Write the model as data only (JSON header + tensors, see :func:`._io.save_model`)."""
+        header = {
+            "format": self.FORMAT,
             "layer": self.layer,
-            "feat_scale": self.feat_scale,
-            "category_ids": self.category_ids,
-            "W": self.W,
-            "b": self.b,
+            "feat_scale": float(self.feat_scale),
+            "category_ids": [int(c) for c in self.category_ids],
+            "classes": [DETECTION_CLASSES[int(c) - 1] for c in self.category_ids],
             "proposals": asdict(self.proposals),
-            "seed": self.seed,
-            "nms_iou": self.nms_iou,
-            "max_per_class": self.max_per_class,
+            "seed": int(self.seed),
+            "nms_iou": float(self.nms_iou),
+            "max_per_class": int(self.max_per_class),
             "meta": self.meta,
             "streams": [
                 {
                     "mode": s.mode,
                     "arch": s.net.arch,
-                    "num_classes": s.net.num_classes,
-                    "state": s.net.state_dict(),
-                    "mean": np.asarray(s.mean).tolist(),
-                    "input_size": s.input_size,
-                    "context": s.context,
-                    "input_scale": s.input_scale,
+                    "num_classes": int(s.net.num_classes),
+                    "mean": np.asarray(s.mean, dtype=np.float64).tolist(),
+                    "input_size": int(s.input_size),
+                    "context": int(s.context),
+                    "input_scale": float(s.input_scale),
                 }
                 for s in self.streams
             ],
         }
-        return atomic_torch_save(path, state)
+        tensors = {
+            "W": np.asarray(self.W),
+            "b": np.asarray(self.b),
+            "streams": [s.net.state_dict() for s in self.streams],
+        }
+        return save_model(path, tensors, header)
 
     @classmethod
     def load(cls, path: str | Path, device: str = "cpu") -> RCNNModel:
-        import torch
+        """Read a model written by :meth:`save`; nothing in the file is executed.
 
+        Raises
+        ------
+        InputError
+            The file is missing, forged or of another format (see :func:`._io.load_model`), or its
+            weights hold NaN or inf (a diverged training run).
+        """
         from .features import Stream
         from .nets import build_network
 
@@ -180,13 +191,14 @@ class RCNNModel:
             raise InputError(
                 f"model file {p} does not exist (written by `synthrgbd train` as <out>/model.pt)"
             )
-        st = torch.load(p, map_location="cpu", weights_only=False)
-        if not isinstance(st, dict) or st.get("format") != "synthrgbd.rcnn/1":
-            raise InputError(f"{p}: field 'format' is not 'synthrgbd.rcnn/1': not a synthrgbd detector")
+        st, tensors = load_model(p, cls.FORMAT, what="detector model file")
+        check_finite_state(tensors, str(p))
+        if not math.isfinite(st["feat_scale"]):
+            raise InputError(f"{p}: field 'feat_scale' is {st['feat_scale']}; expected a finite number")
         streams = []
-        for s in st["streams"]:
+        for s, state in zip(st["streams"], tensors["streams"], strict=True):
             net = build_network(s["arch"], s["num_classes"], weights="none")
-            net.load_state_dict(s["state"])
+            net.load_state_dict(state)
             net.eval()
             net.to(device)
             streams.append(
@@ -208,8 +220,8 @@ class RCNNModel:
             st["layer"],
             st["feat_scale"],
             list(st["category_ids"]),
-            np.asarray(st["W"]),
-            np.asarray(st["b"]),
+            tensors["W"].numpy(),
+            tensors["b"].numpy(),
             ProposalConfig(**pc),
             st["seed"],
             st["nms_iou"],
@@ -250,6 +262,73 @@ def detections_from_scores(
     return out
 
 
+RGB_RENDERERS = ("pyrender", "mitsuba")
+# finetuning settings that change how a run looks, not the network it makes
+_FINETUNE_COSMETIC = ("progress", "log_every", "image_cache_mb", "snapshot_every", "keep_checkpoints")
+
+
+def finetune_key(frames, proposals, mode: str, label_map: dict, ft: FinetuneConfig, seed: int) -> str:
+    """SHA-256 of everything a finetuned network depends on: the mode's input images (their bytes),
+    the proposals, the labels, the settings and the seed."""
+    import hashlib
+
+    from .features import file_digest
+
+    h = hashlib.sha256()
+    cfg = {k: v for k, v in asdict(ft).items() if k not in _FINETUNE_COSMETIC}
+    head = [mode, int(seed), sorted(label_map.items()), cfg]
+    h.update(json.dumps(head, sort_keys=True, default=str).encode())
+    for f, p in zip(frames, proposals, strict=True):
+        h.update(file_digest(f.path(mode)).encode())
+        h.update(json.dumps([f.boxes.tolist(), f.labels.tolist(), f.crowd.tolist()]).encode())
+        b = np.ascontiguousarray(p, dtype=np.float32)
+        h.update(f"{b.shape}".encode() + b.tobytes())
+    return h.hexdigest()
+
+
+class _dir_lock:
+    """An exclusive ``flock`` on ``<dir>.lock``: two processes finetuning the same network wait for
+    each other (the second then resumes at the last iteration); the OS drops it if one is killed."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(str(path) + ".lock")
+
+    def __enter__(self):
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fh = open(self.path, "a")
+        fcntl.flock(self.fh, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import fcntl
+
+        fcntl.flock(self.fh, fcntl.LOCK_UN)
+        self.fh.close()
+
+
+def check_inputs(frames, modes) -> None:
+    """Refuse, before any work, frames that lack the image an input mode reads; for RGB, name
+    the renderers that write one."""
+    for mode in modes:
+        missing = [f for f in frames if not f.has(mode)]
+        if not missing:
+            continue
+        f = missing[0]
+        hint = ""
+        if mode == "rgb":
+            hint = (
+                ": the raycast renderer writes no rgb.png; regenerate the set with "
+                f"`synthrgbd generate --renderer {RGB_RENDERERS[0]}` (or {RGB_RENDERERS[1]}), "
+                "or drop rgb from --modes"
+            )
+        raise InputError(
+            f"input mode {mode!r} needs {f.path(mode).name} in every frame; {len(missing)} of "
+            f"{len(frames)} frames lack it, e.g. {f.path(mode)}{hint}"
+        )
+
+
 def detect_frames(model: RCNNModel, frames, cache: ProposalCache, progress: bool = True) -> list[dict]:
     """Score every proposal of every frame, per-class NMS, COCO results."""
     from tqdm import tqdm
@@ -281,6 +360,7 @@ def training_frames(cfg: TrainConfig, out: Path) -> tuple[list, int]:
         },
     )
     log.info("training on %d real + %d synthetic frames", n_real, len(frames) - n_real)
+    check_inputs(frames, cfg.modes)
     return frames, n_real
 
 
@@ -310,7 +390,7 @@ def train(cfg: TrainConfig) -> Path:
     import torch
     from tqdm import tqdm
 
-    from .features import Stream, frame_features, norm_scale
+    from .features import FeatureCache, Stream, frame_features, norm_scale
 
     if cfg.detector != "rcnn":
         from .detectors import train_detector
@@ -324,8 +404,9 @@ def train(cfg: TrainConfig) -> Path:
     cats = training_categories(cfg, frames)
     label_map = {c: k + 1 for k, c in enumerate(cats)}
 
+    proposal_seed = cfg.seed if cfg.proposal_seed is None else cfg.proposal_seed
     cache = ProposalCache(
-        Path(cfg.proposal_cache) if cfg.proposal_cache else out / "proposals", cfg.proposals, cfg.seed
+        Path(cfg.proposal_cache) if cfg.proposal_cache else out / "proposals", cfg.proposals, proposal_seed
     )
     show = cfg.finetune.progress
     proposals = [cache.get(f) for f in tqdm(frames, desc="proposals", unit="img", disable=not show)]
@@ -333,9 +414,19 @@ def train(cfg: TrainConfig) -> Path:
     streams = []
     timings = {}
     for mode in cfg.modes:
-        res = finetune(
-            frames, proposals, mode, label_map, cfg.finetune, out / mode, seed=cfg.seed, resume=cfg.resume
-        )
+        if cfg.finetune_cache:
+            # one finetuning per content: a two-stream run reuses the single-stream runs' networks
+            key = finetune_key(frames, proposals, mode, label_map, cfg.finetune, cfg.seed)
+            mode_dir = Path(cfg.finetune_cache) / f"{mode}-{key[:24]}"
+            with _dir_lock(mode_dir):
+                res = finetune(
+                    frames, proposals, mode, label_map, cfg.finetune, mode_dir, seed=cfg.seed, resume=True
+                )
+            atomic_write_json(out / f"{mode}.network.json", {"finetune_dir": str(mode_dir), "key": key})
+        else:
+            res = finetune(
+                frames, proposals, mode, label_map, cfg.finetune, out / mode, seed=cfg.seed, resume=cfg.resume
+            )
         # features are extracted where the network was finetuned (a GPU when one was used)
         streams.append(
             Stream(
@@ -350,6 +441,10 @@ def train(cfg: TrainConfig) -> Path:
         )
         timings[f"finetune_{mode}_images_per_s"] = res.images_per_s
 
+    if cfg.feature_cache:
+        fcache = FeatureCache(Path(cfg.feature_cache))
+        for st in streams:
+            st.cache = fcache
     torch.set_grad_enabled(False)
     try:
         svm_frames = frames if cfg.svm_on_synthetic else frames[:n_real]
@@ -385,11 +480,16 @@ def train(cfg: TrainConfig) -> Path:
         svms = train_svms(cats, positives, images(), cfg.svm, progress=lambda: bar.update())
         bar.close()
         timings["svm_and_features_s"] = time.perf_counter() - t0
+        if cfg.feature_cache:
+            timings["feature_cache_hits"] = fcache.hits
+            timings["feature_cache_misses"] = fcache.misses
     finally:
         torch.set_grad_enabled(True)
     cats = [c for c in cats if c in svms]
     W = np.stack([svms[c].w for c in cats])
     b = np.array([svms[c].b for c in cats])
+    # a model of NaN weights would detect nothing but NaN scores: refuse to write it
+    check_finite_state({"svm W": W, "svm b": b, "feat_scale": float(scale)}, f"train {out}")
     atomic_write_json(
         out / "svm.json",
         {
@@ -419,6 +519,7 @@ def train(cfg: TrainConfig) -> Path:
             "n_real": n_real,
             "n_synthetic": len(frames) - n_real,
             "modes": list(cfg.modes),
+            "proposal_seed": proposal_seed,
         },
     )
     return model.save(out / "model.pt")
