@@ -55,3 +55,26 @@ def _rcnn(cfg, test_frames, work: Path) -> list[dict]:
 
 
 register_detector("rcnn", _rcnn)
+
+
+def _torchvision(detector: str) -> DetectorFn:
+    """torchvision's Faster / Mask R-CNN (:mod:`synthrgbd.training.detectors`) as a study detector:
+    the cell's ``TrainConfig`` with ``detector`` set; its own settings in ``train.torchvision``."""
+
+    def run(cfg, test_frames, work: Path) -> list[dict]:
+        from ..training.detectors import TorchvisionDetector, train_detector
+
+        cfg.detector = detector
+        cfg.torchvision.progress = False
+        model_path = Path(cfg.out) / "model.pt"
+        if not model_path.is_file():  # model.pt is written atomically, last: present = trained
+            cfg.resume = True  # a killed run continues from <out>/<detector>/last.pt
+            train_detector(cfg)
+        model = TorchvisionDetector.load(model_path, device=cfg.torchvision.device)
+        return model.detect(test_frames)
+
+    return run
+
+
+register_detector("faster-rcnn", _torchvision("faster-rcnn"))
+register_detector("mask-rcnn", _torchvision("mask-rcnn"))
