@@ -134,6 +134,9 @@ class Summary:
     failed_views: list[str] = field(default_factory=list)
     bad_scenes: list[tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
+    #: seconds spent per stage over the frames made in this run, summed over workers (see
+    #: :data:`STAGES`); "driver_write" is the driver's own writing of frame folders
+    stage_seconds: dict[str, float] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -197,6 +200,43 @@ def _worker_tools(config: GenerateConfig):
     return _WORKER["renderer"], _WORKER["sensor"]
 
 
+#: the per-frame stages timed by render_chunk (worker side) and generate (driver side)
+STAGES = ("viewpoint", "render", "sensor", "hha", "png", "annotations", "driver_write")
+
+
+class _TimedRenderer:
+    """The worker's renderer, timing each render: the viewpoint sampler's rejected candidates and
+    the accepted view are told apart for the per-stage breakdown."""
+
+    def __init__(self, renderer) -> None:
+        self._renderer = renderer
+        self.seconds = 0.0
+        self.last = 0.0
+
+    def __getattr__(self, name):
+        return getattr(self._renderer, name)
+
+    def render(self, scene, camera):
+        t = time.perf_counter()
+        try:
+            return self._renderer.render(scene, camera)
+        finally:
+            self.last = time.perf_counter() - t
+            self.seconds += self.last
+
+
+def _platform_id() -> str:
+    """This worker's CPU paths in one short string (synthrgbd.hostinfo), cached per process."""
+    if "platform" not in _WORKER:
+        from .hostinfo import platform_tag
+
+        t = platform_tag()
+        packet = "x".join(map(str, t["packet"])) if t.get("packet") else "none"
+        simd = "+".join(t["numpy_simd"]) or "baseline"
+        _WORKER["platform"] = f"{t['machine']}/{t['cpu_isa']}/numpy-{simd}/embree-{t['embree_isa']}-{packet}"
+    return _WORKER["platform"]
+
+
 def intrinsics_for(scene: Scene, config: GenerateConfig) -> Intrinsics:
     K = scene.cameras[0].intrinsics if scene.cameras else Intrinsics()
     if config.size is not None and (K.width, K.height) != tuple(config.size):
@@ -210,24 +250,34 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     from .hha import encode_disparity, encode_hha
 
     renderer, sensor = _worker_tools(config)
+    renderer = _TimedRenderer(renderer)
     K = intrinsics_for(scene, config)
     sampler = ViewpointSampler(scene, K, config.viewpoints, renderer)
     results = []
+    clock = time.perf_counter
     for view in views:
         name = frame_name(scene.id, view)
+        t0 = clock()
         got = sampler.sample(rng_for(config.seed, scene.id, view, STREAM_VIEWPOINT))
+        t_sample = clock() - t0
         if got is None:
             results.append(
-                {"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries"}
+                {"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries",
+                 "timing": {"viewpoint": t_sample}}
             )
             continue
         cam, frame, tries = got
+        # the accepted render is the sampler's last; the rejected candidates count as sampling
+        timing = {"viewpoint": t_sample - renderer.last, "render": renderer.last}
+        t0 = clock()
         noisy = sensor.apply(
             frame.depth,
             rng=rng_for(config.seed, scene.id, view, STREAM_SENSOR),
             camera=K,
             normals=frame.normals,
         )
+        timing["sensor"] = clock() - t0
+        t0 = clock()
         missing = ~(noisy > 0)
         if config.hha_gravity == "pose":
             hha = encode_hha(
@@ -236,19 +286,25 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         else:  # what a real frame without a pose gets: the authors' estimate, or its floor-plane fit
             hha = encode_hha(noisy, K, missing,
                              estimator="floor" if config.hha_gravity == "floor" else "gupta2014")
+        disparity = encode_disparity(noisy, K, missing)
+        timing["hha"] = clock() - t0
+        t0 = clock()
         files = {
             "depth.png": encode_png(depth_to_mm(frame.depth)),
             "sensor_depth.png": encode_png(depth_to_mm(noisy)),
             "hha.png": encode_png(hha),
-            "disparity.png": encode_png(encode_disparity(noisy, K, missing)),
+            "disparity.png": encode_png(disparity),
             "instance.png": encode_png(frame.instance.astype(np.uint16)),
             "class.png": encode_png(frame.class_id.astype(np.uint16)),
         }
         if frame.rgb is not None:
             files["rgb.png"] = encode_png(frame.rgb)
+        timing["png"] = clock() - t0
+        t0 = clock()
         anns = []
         for a in annotate(frame, min_area=scaled_min_area(K.shape, config.min_area)):
             anns.append({**a.to_dict(), "segmentation": encode_rle(a.mask)})
+        timing["annotations"] = clock() - t0
         meta = {
             "frame": name,
             "scene_id": scene.id,
@@ -264,9 +320,12 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "instances": [i.to_dict() for i in frame.instances],
             "annotations": anns,
             "hashes": {k: hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())},
+            # the CPU paths that made this frame (docs/reproducibility.md): equal on one machine, so
+            # sets stay byte-identical across worker counts and executors there
+            "platform": _platform_id(),
         }
         files["frame.json"] = (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode()
-        results.append({"name": name, "files": files})
+        results.append({"name": name, "files": files, "timing": timing})
     return results
 
 
@@ -447,9 +506,14 @@ def generate(
 
     bar = _progress(n_todo, progress)
     try:
+        stages = summary.stage_seconds
         for results in _run(todo, config, workers, executor, ray_address):
             for r in results:
+                for k, v in r.get("timing", {}).items():
+                    stages[k] = stages.get(k, 0.0) + v
+                t_write = time.perf_counter()
                 _write_frame(frames_dir, r)
+                stages["driver_write"] = stages.get("driver_write", 0.0) + time.perf_counter() - t_write
                 if "failed" in r:
                     summary.failed_views.append(r["name"])
                 else:
@@ -575,6 +639,7 @@ def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> No
                     "K": meta["K"],
                     "sensor": meta["sensor"],
                     "renderer": meta["renderer"],
+                    "platform": meta.get("platform"),
                     "files": meta["hashes"],
                 }
             )
@@ -588,6 +653,7 @@ def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> No
             "config": config.to_dict(),
             "seed": config.seed,
             "versions": _versions(),
+            "platform": _platform_tag(),
             "frames": frames,
             "scenes": [
                 {"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
@@ -598,6 +664,13 @@ def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> No
             ),
         },
     )
+
+
+def _platform_tag() -> dict:
+    """The driver's CPU paths (synthrgbd.hostinfo.platform_tag); each frame records its worker's."""
+    from .hostinfo import platform_tag
+
+    return platform_tag()
 
 
 def _versions() -> dict:

@@ -60,8 +60,14 @@ def encode_png(image: np.ndarray) -> bytes:
     # Paeth alone: libpng's adaptive filter choice tries every filter per row and picked Paeth on
     # our depth, HHA and id maps anyway; fixing it halved the encode time at the same file sizes
     # (640x480 depth 9.5 -> 4.9 ms, HHA 12.3 -> 6.9 ms, measured here).
+    # zlib's RLE strategy (matches at distance 1 only): after the Paeth filter our images are runs
+    # of small residuals, so it finds nearly all zlib's default finds, faster. Measured on an AMD
+    # EPYC (AVX2) over 6 frames of 3 shipped scenes (bench/bench_png.py): HHA 356 -> 299 KiB, depth
+    # 116 -> 108 KiB, instance maps 8.3 -> 4.5 KiB, encode time 0.8-0.9x. Plain deflate: any PNG
+    # reader reads it (tests/test_imageio.py reads the files back with OpenCV and Pillow).
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1,
-                                         cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH])
+                                         cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH,
+                                         cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()

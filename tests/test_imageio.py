@@ -29,3 +29,25 @@ def test_png_roundtrips_in_the_file_conventions(tmp_path):
     np.testing.assert_allclose(read_depth_png(tmp_path / "d.png"), expected, atol=1e-6)
     with pytest.raises(InputError, match="16-bit"):
         read_depth_png(tmp_path / "rgb.png")
+
+
+def test_files_are_plain_png_that_other_readers_read(tmp_path):
+    """The encoder settings (level 1, Paeth, zlib RLE) change bytes, never pixels: Pillow and
+    OpenCV's own decoder read back exactly what was written, 8-bit RGB and 16-bit alike."""
+    from PIL import Image
+
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    rgb[10:30] = rgb[10]  # runs, as HHA has
+    mm = np.cumsum(rng.integers(0, 3, (48, 64)), axis=1).astype(np.uint16) * 40
+    write_png(tmp_path / "rgb.png", rgb)
+    write_png(tmp_path / "mm.png", mm)
+    raw = (tmp_path / "rgb.png").read_bytes()
+    assert raw[:8] == b"\x89PNG\r\n\x1a\n"
+    with Image.open(tmp_path / "rgb.png") as im:
+        assert im.mode == "RGB"
+        np.testing.assert_array_equal(np.asarray(im), rgb)
+    with Image.open(tmp_path / "mm.png") as im:
+        assert im.mode.startswith("I")
+        np.testing.assert_array_equal(np.asarray(im).astype(np.uint16), mm)
+    np.testing.assert_array_equal(read_png(tmp_path / "mm.png"), mm)

@@ -140,13 +140,11 @@ def read_depth(path: str | os.PathLike, depth_scale: float):
     return img.astype(np.float64) / float(depth_scale)
 
 
-def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
-    """Encode one depth file to ``dst`` (atomic write); returns ``dst``. Module level so it pickles."""
+def _load(src: str, raw: str | None, options: dict):
+    """Read one input (and its raw file): ``(depth, missing, K)``."""
     import numpy as np
 
     from ..errors import InputError
-    from ..hha import encode_disparity, encode_hha
-    from ..imageio import atomic_write_bytes, encode_png
 
     depth = read_depth(src, options["depth_scale"])
     missing = None
@@ -155,7 +153,26 @@ def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
         if raw_depth.shape != depth.shape:
             raise InputError(f"{raw}: raw depth shape {raw_depth.shape} differs from {src}'s {depth.shape}")
         missing = ~(np.nan_to_num(raw_depth) > 0)
-    K = _intrinsics(options["camera"], depth.shape, src)
+    return depth, missing, _intrinsics(options["camera"], depth.shape, src)
+
+
+def _save(dst: str, img) -> str:
+    from ..imageio import atomic_write_bytes, encode_png
+
+    atomic_write_bytes(dst, encode_png(img))
+    return dst
+
+
+def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
+    """Encode one depth file to ``dst`` (atomic write); returns ``dst``. Module level so it pickles."""
+    return _save(dst, _encode(src, *_load(src, raw, options), options))
+
+
+def _encode(src: str, depth, missing, K, options: dict):
+    """The HHA (or disparity) image of one loaded input."""
+    from ..errors import InputError
+    from ..hha import encode_disparity, encode_hha
+
     try:
         if options["disparity"]:
             img = encode_disparity(depth, K, missing, holes=options["holes"])
@@ -165,8 +182,44 @@ def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
                              holes=options["holes"])
     except InputError as exc:
         raise InputError(f"{src}: {exc}") from None
-    atomic_write_bytes(dst, encode_png(img))
-    return dst
+    return img
+
+
+def _pipelined(jobs: list[tuple[str, str, str | None]], options: dict, record, bar) -> None:
+    """One worker, three stages overlapped: while this thread encodes frame i, one I/O thread
+    reads frame i+1 and another PNG-encodes and writes frame i-1 (OpenCV's PNG codec and file
+    I/O release the GIL, as do the HHA kernels). Same files, same order of writes per file, a
+    failure still skips only its own input. At most two finished frames wait to be written, so
+    memory stays bounded."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as reader, ThreadPoolExecutor(max_workers=1) as writer:
+        nxt = reader.submit(_load, jobs[0][0], jobs[0][2], options) if jobs else None
+        pending: deque = deque()
+
+        def drain(limit: int) -> None:
+            while len(pending) > limit or (pending and pending[0][1].done()):
+                src, fut = pending.popleft()
+                try:
+                    fut.result()
+                except Exception as exc:
+                    record(src, exc)
+                bar.update(1)
+
+        for i, (src, dst, _raw) in enumerate(jobs):
+            loading, nxt = nxt, None
+            if i + 1 < len(jobs):
+                nxt = reader.submit(_load, jobs[i + 1][0], jobs[i + 1][2], options)
+            try:
+                img = _encode(src, *loading.result(), options)
+            except Exception as exc:  # one bad file must not stop the batch
+                record(src, exc)
+                bar.update(1)
+                continue
+            pending.append((src, writer.submit(_save, dst, img)))
+            drain(2)
+        drain(0)
 
 
 def _expand(inputs: list[str]) -> list[Path]:
@@ -264,12 +317,7 @@ def run(args: argparse.Namespace) -> int:
         tqdm.write(f"synthrgbd hha: skipped {src}: {msg}", file=sys.stderr)
 
     if args.workers == 1 or len(jobs) <= 1:
-        for src, dst, raw in jobs:
-            try:
-                encode_file(src, dst, raw, options)
-            except Exception as exc:  # one bad file must not stop the batch
-                record(src, exc)
-            bar.update(1)
+        _pipelined(jobs, options, record, bar)
     else:
         with ProcessPoolExecutor(max_workers=args.workers, initializer=tune_malloc) as pool:
             futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
