@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_model_file, add_progress, progress_enabled
+
 NAME = "detect"
 HELP = "score every proposal with a trained detector, per-class NMS at IoU 0.3, write COCO results JSON"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", required=True, help="model.pt written by `synthrgbd train`")
+    add_model_file(parser, "model.pt written by `synthrgbd train`")
     parser.add_argument("--set", required=True, help="the set folder to detect on")
     parser.add_argument("--split", default="test", help="split to run on (train, val, test or all)")
     parser.add_argument(
@@ -21,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--feature-cache", default=None, help="fc6 feature cache folder (as train --feature-cache)"
     )
     parser.add_argument("--device", default="cpu", help="torch device for the networks (cpu, cuda)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,8 +31,8 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
-    from ..datasets import RGBDSet
     from ..errors import InputError
+    from ..sets import RGBDSet
     from ..training._io import atomic_write_json, check_device
     from ..training.pipeline import RCNNModel, detect_frames
     from ..training.proposals import ProposalCache
@@ -57,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         model.meta.get("proposal_seed", model.seed),
     )
     with torch.no_grad():
-        dets = detect_frames(model, frames, cache, progress=not args.no_progress)
+        dets = detect_frames(model, frames, cache, progress=progress_enabled(args))
     atomic_write_json(out, dets)
     print(f"wrote {len(dets)} detections on {len(frames)} images to {out}")
     return 0

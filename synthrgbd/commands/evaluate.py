@@ -44,7 +44,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     from ..errors import InputError
@@ -53,13 +52,12 @@ def run(args: argparse.Namespace) -> int:
     image_ids = None
     split = args.split or ("test" if args.split_file else None)
     if split:
-        try:
-            gt = json.loads(Path(args.gt).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise InputError(f"{args.gt}: cannot read COCO ground truth ({exc})") from exc
+        from ..imageio import read_json
+
+        gt = read_json(args.gt, "COCO ground truth")
         overrides = {}
         if args.split_file:
-            from ..datasets.reader import RGBDSet
+            from ..sets import RGBDSet
 
             overrides = RGBDSet._read_split_file(Path(args.split_file))
 
