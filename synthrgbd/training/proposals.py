@@ -30,6 +30,8 @@ from __future__ import annotations
 import hashlib
 import heapq
 import json
+import logging
+import zipfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,6 +41,8 @@ import numpy as np
 from ..errors import InputError
 from ._io import atomic_save_npz, atomic_write_json
 from .boxes import box_iou, clip_boxes
+
+log = logging.getLogger("synthrgbd.training")
 
 BINS = 25
 
@@ -324,7 +328,11 @@ def propose(
 class ProposalCache:
     """Proposals of every frame, cached as ``<root>/<set folder>/<frame>.npz``.
 
-    A cached file is reused when it was made with the same configuration and seed.
+    A cached file is reused only when its key matches: the SHA-256 of the bytes of every image
+    the proposals are computed from (HHA, depth, RGB when present), the configuration, the seed
+    and the frame's image id and key (they seed its generator). So a set regenerated in the same
+    folder (another seed, an edited scene) gets new proposals. A corrupt or unreadable cache file
+    is recomputed with a warning.
     """
 
     root: Path
@@ -334,16 +342,31 @@ class ProposalCache:
     def path(self, frame) -> Path:
         return Path(self.root) / frame.key.strip("/")
 
+    def key(self, frame) -> str:
+        """The cache key of ``frame``: its input images' content, the config and the seed."""
+        h = hashlib.sha256()
+        for kind in ("hha", "depth", "rgb"):
+            if kind == "hha" or frame.has(kind):
+                try:
+                    data = frame.path(kind).read_bytes()
+                except OSError as exc:
+                    raise InputError(f"{frame.path(kind)}: cannot read the {kind} image ({exc})") from None
+                h.update(f"{kind}:{len(data)}:".encode())
+                h.update(hashlib.sha256(data).digest())
+        h.update(f"{self.config.digest()}|{self.seed}|{frame.image_id}|{frame.key}".encode())
+        return h.hexdigest()
+
     def get(self, frame) -> np.ndarray:
-        """The frame's proposals, computed and cached when absent or stale."""
+        """The frame's proposals, computed and cached when absent, stale or unreadable."""
         p = self.path(frame).with_suffix(".npz")
-        # the frame's folder is part of the key: two sets with equal folder names never share entries
-        where = hashlib.sha1(str(Path(frame.frame_dir).resolve()).encode()).hexdigest()[:8]
-        digest = f"{self.config.digest()}-{self.seed}-{where}"
+        digest = self.key(frame)
         if p.is_file():
-            with np.load(p) as z:
-                if str(z["digest"]) == digest:
-                    return z["boxes"]
+            try:
+                with np.load(p, allow_pickle=False) as z:
+                    if str(z["digest"]) == digest:
+                        return np.asarray(z["boxes"], np.float32).reshape(-1, 4)
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+                log.warning("proposal cache %s is unreadable (%s): recomputing it", p, exc)
         rgb = frame.rgb() if frame.has("rgb") else None
         depth = frame.depth() if frame.has("depth") else None
         # a per-frame generator: the result does not depend on the order frames are processed in
