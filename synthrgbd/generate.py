@@ -29,7 +29,17 @@ from . import __version__
 from .annotate import SET_FORMAT, annotate, encode_rle, scaled_min_area, write_set_index
 from .camera import Intrinsics
 from .errors import InputError
+from .generate_guard import (
+    changed_scenes,
+    check_frame_names,
+    die_with_parent,
+    preflight,
+    scene_digest,
+    verify_frame,
+)
 from .imageio import depth_to_mm, encode_png, write_json
+from .limits import check_pixels
+from .outputs import OutputLock, check_new_set_folder
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .viewpoints import ViewpointConfig, ViewpointSampler
@@ -274,7 +284,17 @@ def _chunk_task(scene, views, config_dict):
         from .hha import tune_malloc
 
         _WORKER["malloc_tuned"] = tune_malloc()
-    return render_chunk(scene, views, GenerateConfig.from_dict(config_dict))
+    return _guarded_chunk(scene, views, GenerateConfig.from_dict(config_dict))
+
+
+def _guarded_chunk(scene, views, config: GenerateConfig) -> list[dict]:
+    """:func:`render_chunk`, with an error of this scene (sampling, rendering, memory) returned as
+    ``{"name", "scene_error"}`` entries: one bad scene must not stop the others."""
+    try:
+        return render_chunk(scene, views, config)
+    except (InputError, ValueError, ArithmeticError, MemoryError, RuntimeError, OSError, IndexError) as exc:
+        why = f"{type(exc).__name__}: {exc}".strip()
+        return [{"name": frame_name(scene.id, v), "scene_id": scene.id, "scene_error": why} for v in views]
 
 
 # ----------------------------------------------------------------------------- driver side
@@ -298,27 +318,12 @@ def _write_frame(frames_dir: Path, result: dict) -> None:
         os.rename(tmp, final)
 
 
-def _frame_complete(fdir: Path) -> bool:
-    """A frame folder from an earlier run counts when its frame.json parses and every file it lists
-    is there and non-empty; otherwise it is removed and made again (a
-    rename survives a killed process, but a power loss may leave files unflushed)."""
-    if not fdir.is_dir():
-        return False
-    try:
-        meta = json.loads((fdir / "frame.json").read_text())
-        if all((fdir / name).stat().st_size > 0 for name in meta["hashes"]):
-            return True
-    except (OSError, ValueError, KeyError):
-        pass
-    shutil.rmtree(fdir, ignore_errors=True)
-    return False
-
-
 def _identity(config: GenerateConfig, scenes: list[tuple[Path, Scene]]) -> dict:
+    # the content hash (scene file + its meshes) makes an edited scene a different set
     return {
         "format": SET_FORMAT,
         "config": config.to_dict(),
-        "scenes": [{"id": s.id, "file": str(p)} for p, s in scenes],
+        "scenes": [{"id": s.id, "file": str(p), "sha256": scene_digest(p, s)} for p, s in scenes],
     }
 
 
@@ -331,6 +336,13 @@ def _check_or_claim(out: Path, identity: dict) -> None:
             old = json.loads(marker.read_text())
         except json.JSONDecodeError as exc:
             raise InputError(f"{marker}: unreadable ({exc}); this folder is not a synthrgbd set") from None
+        changed = changed_scenes(old, identity) if isinstance(old, dict) else []
+        if changed:
+            raise InputError(
+                f"{out}: scene(s) {', '.join(repr(c) for c in changed)} changed since this set was made "
+                "(their file or meshes have another content hash); use another --out folder, or delete "
+                "the set to remake it"
+            )
         if old != identity:
             diff = sorted(
                 k
@@ -410,16 +422,39 @@ def generate(
     """
     if executor not in EXECUTORS:
         raise InputError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {executor!r}")
-    if int(workers) != workers or workers < 1:
-        raise InputError(f"--workers: expected an integer >= 1, got {workers!r}")
-    from .sensor import get_model
-
-    get_model(config.sensor, **config.sensor_params)  # fail early on a bad preset or parameter
+    # everything is checked before the folder is claimed: a bad option must not lock it
+    preflight(config, executor, workers, chunk_size)
     out = Path(out)
     summary = Summary(out)
     t0 = time.perf_counter()
     scenes = load_scenes([Path(p) for p in scene_paths], config.cuboids, summary)
-    _check_or_claim(out, _identity(config, scenes))
+    scenes = check_frame_names(scenes, frame_name, summary)
+    scenes = _scenes_within_limits(scenes, config, summary)
+    identity = _identity(config, scenes)
+    check_new_set_folder(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):
+        _check_or_claim(out, identity)
+        _make(out, scenes, config, summary, workers, executor, ray_address, chunk_size, progress)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _scenes_within_limits(scenes, config: GenerateConfig, summary: Summary) -> list:
+    """Scenes whose camera fits the pixel limit; the others are reported and skipped."""
+    keep = []
+    for path, scene in scenes:
+        K = intrinsics_for(scene, config)
+        try:
+            check_pixels(K.width, K.height, f"$.cameras[0] of {path}")
+        except InputError as exc:
+            summary.bad_scenes.append((str(path), str(exc)))
+            continue
+        keep.append((path, scene))
+    return keep
+
+
+def _make(out, scenes, config, summary, workers, executor, ray_address, chunk_size, progress) -> None:
     frames_dir = out / "frames"
 
     todo: list[tuple[Scene, list[int]]] = []
@@ -430,7 +465,7 @@ def generate(
         views = [
             v
             for v in range(config.ratio)
-            if not _frame_complete(frames_dir / frame_name(scene.id, v))
+            if not verify_frame(frames_dir / frame_name(scene.id, v))
             and not (frames_dir / f"{frame_name(scene.id, v)}.failed.json").exists()
         ]
         summary.resumed += config.ratio - len(views)
@@ -439,9 +474,15 @@ def generate(
             todo.append((scene, views[i : i + size]))
 
     bar = _progress(n_todo, progress)
+    file_of = {s.id: str(p) for p, s in scenes}
+    broken: dict[str, str] = {}
     try:
         for results in _run(todo, config, workers, executor, ray_address):
             for r in results:
+                if "scene_error" in r:
+                    # nothing of a broken scene is written: a re-run tries it again
+                    broken.setdefault(r["scene_id"], r["scene_error"])
+                    continue
                 _write_frame(frames_dir, r)
                 if "failed" in r:
                     summary.failed_views.append(r["name"])
@@ -450,9 +491,8 @@ def generate(
             bar.update(len(results))
     finally:
         bar.close()
+    summary.bad_scenes += [(file_of[sid], why) for sid, why in sorted(broken.items())]
     _assemble(out, config, scenes, summary)
-    summary.seconds = time.perf_counter() - t0
-    return summary
 
 
 def _progress(total: int, enabled: bool):
@@ -475,12 +515,15 @@ def _run(todo, config: GenerateConfig, workers: int, executor: str, ray_address:
         yield from _run_ray(todo, cfg, workers, ray_address)
     elif workers == 1:
         for scene, views in todo:
-            yield render_chunk(scene, views, config)
+            yield _guarded_chunk(scene, views, config)
     else:
         import multiprocessing as mp
 
         # spawn: a forked child would inherit the driver's threads (OpenCV, Embree) in unknown states
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        # die_with_parent: a driver killed with kill -9 must not leave its workers running
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent
+        ) as pool:
             pending = {pool.submit(_chunk_job, (scene, views, cfg)) for scene, views in todo}
             try:
                 while pending:
