@@ -292,7 +292,7 @@ def _guarded_chunk(scene, views, config: GenerateConfig) -> list[dict]:
     ``{"name", "scene_error"}`` entries: one bad scene must not stop the others."""
     try:
         return render_chunk(scene, views, config)
-    except (InputError, ValueError, ArithmeticError, MemoryError, RuntimeError, OSError, IndexError) as exc:
+    except Exception as exc:  # noqa: BLE001 - any failure of this scene is reported, the run goes on
         why = f"{type(exc).__name__}: {exc}".strip()
         return [{"name": frame_name(scene.id, v), "scene_id": scene.id, "scene_error": why} for v in views]
 

@@ -200,9 +200,11 @@ class RGBDSet:
     split_file : str or Path, optional
         JSON ``{"train": [frame names or image ids], "val": [...], "test": [...]}`` overriding the
         splits stored in the set.
+    verify : bool
+        Check every file against its recorded SHA-256 on opening (see :meth:`verify`).
     """
 
-    def __init__(self, root: str | Path, split_file: str | Path | None = None) -> None:
+    def __init__(self, root: str | Path, split_file: str | Path | None = None, verify: bool = False) -> None:
         self.root = Path(root)
         if not self.root.is_dir():
             raise InputError(f"{self.root}: the set folder does not exist")
@@ -219,6 +221,38 @@ class RGBDSet:
         self.categories = [(int(c["id"]), str(c["name"])) for c in self.coco["categories"]]
         self._overrides = self._read_split_file(Path(split_file)) if split_file else {}
         self.frames = self._build_frames()
+        if verify:
+            self.verify()
+
+    def verify(self) -> None:
+        """Check every frame's files against the SHA-256 the manifest (else ``frame.json``) records.
+
+        Raises
+        ------
+        InputError
+            Naming the first file that is missing or whose content differs (truncated, zeroed, edited).
+        """
+        import hashlib
+
+        recorded = {
+            e["frame"]: e["files"]
+            for e in self.manifest.get("frames", []) or []
+            if isinstance(e, dict) and isinstance(e.get("files"), dict) and "frame" in e
+        }
+        for f in self.frames:
+            hashes = recorded.get(f.name) or f.meta.get("hashes") or {}
+            for fname, digest in sorted(hashes.items()):
+                p = f.frame_dir / fname
+                try:
+                    got = hashlib.sha256(p.read_bytes()).hexdigest()
+                except OSError as exc:
+                    why = exc.strerror or exc
+                    raise InputError(f"{p}: cannot read ({why}); the set is damaged") from None
+                if got != digest:
+                    raise InputError(
+                        f"{p}: SHA-256 {got[:12]}... differs from the recorded {str(digest)[:12]}...: "
+                        "the file was changed or damaged after it was written"
+                    )
 
     @property
     def kind(self) -> str:
