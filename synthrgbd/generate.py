@@ -29,20 +29,14 @@ from . import __version__
 from .annotate import SET_FORMAT, annotate, encode_rle, scaled_min_area, write_set_index
 from .camera import Intrinsics
 from .errors import InputError
-from .generate_guard import (
-    changed_scenes,
-    check_frame_names,
-    die_with_parent,
-    preflight,
-    scene_digest,
-    verify_frame,
-)
+from .generate_guard import changed_scenes, check_frame_names, preflight, scene_digest, verify_frame
 from .imageio import depth_to_mm, encode_png, write_json
 from .limits import check_pixels
 from .outputs import OutputLock, check_new_set_folder
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .viewpoints import ViewpointConfig, ViewpointSampler
+from .workers import die_with_parent
 
 EXECUTORS = ("local", "ray")
 SPLITS = ("train", "val", "test")

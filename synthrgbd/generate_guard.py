@@ -7,10 +7,9 @@
 * :func:`scene_digest` - the content hash of a scene file and of every mesh it references, part of
   the set's identity, so an edited scene is noticed on resume;
 * :func:`verify_frame` - a frame on disk is trusted only if its files' SHA-256 match its
-  ``frame.json`` (a truncated or zeroed PNG is redone);
-* :func:`die_with_parent` - a worker process asks the kernel to kill it when its parent dies
-  (``prctl(PR_SET_PDEATHSIG)`` on Linux; a parent-pid watchdog thread elsewhere), so a driver
-  killed with ``kill -9`` leaves no orphans.
+  ``frame.json`` (a truncated or zeroed PNG is redone).
+
+Worker processes die with their driver: :func:`synthrgbd.workers.die_with_parent`.
 """
 
 from __future__ import annotations
@@ -19,8 +18,6 @@ import hashlib
 import json
 import os
 import shutil
-import sys
-import threading
 from pathlib import Path
 
 from .errors import InputError
@@ -142,32 +139,3 @@ def verify_frame(fdir: Path) -> bool:
         pass
     shutil.rmtree(fdir, ignore_errors=True)
     return False
-
-
-def die_with_parent() -> None:
-    """Make this (worker) process exit when its parent dies; idempotent."""
-    parent = os.getppid()
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-            import signal
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            PR_SET_PDEATHSIG = 1
-            if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0:
-                # the parent may have died before prctl took effect
-                if os.getppid() != parent:
-                    os._exit(1)
-                return
-        except (OSError, AttributeError):
-            pass
-
-    def watch() -> None:
-        import time
-
-        while True:
-            if os.getppid() != parent:
-                os._exit(1)
-            time.sleep(1.0)
-
-    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()

@@ -82,7 +82,14 @@ def write_depth_png(path: str | os.PathLike, depth: np.ndarray) -> None:
 
 
 def read_png(path: str | os.PathLike) -> np.ndarray:
-    """Read a PNG as stored (uint8 / uint16); 3-channel images come back in RGB order."""
+    """Read a PNG as stored (uint8 / uint16); 3-channel images come back in RGB order.
+
+    A ``.png`` is checked from its header first: a JPEG renamed ``.png`` and a frame above the
+    pixel limit (:mod:`synthrgbd.limits`) are refused before anything is decoded."""
+    if str(path).lower().endswith(".png") and Path(path).is_file():
+        from .limits import check_png
+
+        check_png(path)
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         if not Path(path).is_file():

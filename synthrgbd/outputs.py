@@ -72,7 +72,11 @@ def refuse_overwrite(
     if root is None:
         return
     rel = o.resolve().relative_to(root)
-    if rel.parts and (rel.parts[0] in SET_FILES or rel.parts[0] == "frames"):
+    # the index files, frames/ itself, a frame folder, or any file already in one
+    own = rel.parts and (
+        rel.parts[0] in SET_FILES or (rel.parts[0] == "frames" and (len(rel.parts) <= 2 or o.exists()))
+    )
+    if own:
         raise InputError(
             f"{option} {o}: would replace the set's own file {rel} in {root}; expected a path outside "
             "the set's index and frames/"

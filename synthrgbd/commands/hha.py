@@ -115,29 +115,11 @@ def _intrinsics(spec: dict, shape: tuple[int, int], path: str):
 
 
 def read_depth(path: str | os.PathLike, depth_scale: float):
-    """Depth in float64 metres from a 16-bit (or 8-bit) PNG in ``depth_scale`` units per metre or a .npy
-    of metres. Raises InputError naming the file and what was expected."""
-    import numpy as np
+    """Depth in float64 metres from a 16-bit PNG in ``depth_scale`` units per metre or a .npy of
+    metres; the checks every depth-reading verb makes (:mod:`synthrgbd.depth_input`)."""
+    from ..depth_input import load_depth
 
-    from ..errors import InputError
-    from ..imageio import read_png
-
-    path = Path(path)
-    if path.suffix.lower() == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{path}: not a readable .npy array ({exc})") from None
-        numeric = np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
-        if arr.ndim != 2 or not numeric:
-            raise InputError(f"{path}: expected a 2-D numeric array of metres, got {arr.dtype} {arr.shape}")
-        return arr.astype(np.float64)
-    img = read_png(path)
-    if img.ndim != 2 or img.dtype not in (np.uint16, np.uint8):
-        raise InputError(f"{path}: expected a single-channel 16-bit depth PNG, got {img.dtype} with shape "
-                         f"{img.shape}")
-    # float64 division: the authors' oracle was made from the PNG in double precision.
-    return img.astype(np.float64) / float(depth_scale)
+    return load_depth(path, depth_scale)
 
 
 def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
@@ -196,6 +178,15 @@ def _expand(inputs: list[str]) -> list[Path]:
     return unique
 
 
+def _hha_worker_init() -> None:
+    from ..hha import tune_malloc
+    from ..workers import die_with_parent, ignore_sigint
+
+    ignore_sigint()  # the driver handles Ctrl-C and ends the workers itself
+    die_with_parent()
+    tune_malloc()
+
+
 def run(args: argparse.Namespace) -> int:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -203,11 +194,14 @@ def run(args: argparse.Namespace) -> int:
 
     from ..errors import InputError
     from ..hha import _check_gravity, _check_height, tune_malloc
+    from ..workers import InterruptFlag, stop_pool
 
     tune_malloc()  # this process only encodes: keep freed heap for the next frame (see its docstring)
 
-    if not args.depth_scale > 0:
-        raise InputError(f"--depth-scale {args.depth_scale}: expected a positive number of units per metre")
+    from ..depth_input import check_depth_scale
+    from ..outputs import refuse_overwrite
+
+    check_depth_scale(args.depth_scale)
     if args.workers < 1:
         raise InputError(f"--workers {args.workers}: expected >= 1")
     options = {
@@ -221,6 +215,9 @@ def run(args: argparse.Namespace) -> int:
     if single:
         if args.raw is not None and not Path(args.raw).is_file():
             raise InputError(f"--raw {args.raw}: not a file")
+        refuse_overwrite(args.out, [args.inputs[0]] + ([args.raw] if args.raw else []))
+        if Path(args.out).exists() and not args.overwrite:
+            raise InputError(f"--out {args.out}: exists; give --overwrite to replace it")
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         encode_file(args.inputs[0], args.out, args.raw, options)
         print(f"wrote {args.out}")
@@ -244,6 +241,9 @@ def run(args: argparse.Namespace) -> int:
         if dst in outs:
             raise InputError(f"{f}: its output {dst} clashes with {outs[dst]}'s; encode them separately")
         outs[dst] = f
+    # an output over an input (--out the inputs' own folder) or over a set's own files is refused
+    for dst, f in outs.items():
+        refuse_overwrite(dst, [f] if args.raw is None else [f, Path(args.raw) / rel[f]])
     jobs = []
     skipped = 0
     for dst, f in outs.items():
@@ -263,22 +263,31 @@ def run(args: argparse.Namespace) -> int:
         failures.append((src, msg))
         tqdm.write(f"synthrgbd hha: skipped {src}: {msg}", file=sys.stderr)
 
-    if args.workers == 1 or len(jobs) <= 1:
-        for src, dst, raw in jobs:
-            try:
-                encode_file(src, dst, raw, options)
-            except Exception as exc:  # one bad file must not stop the batch
-                record(src, exc)
-            bar.update(1)
-    else:
-        with ProcessPoolExecutor(max_workers=args.workers, initializer=tune_malloc) as pool:
-            futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
-            for fut in as_completed(futures):
+    with InterruptFlag() as interrupt:
+        if args.workers == 1 or len(jobs) <= 1:
+            for src, dst, raw in jobs:
                 try:
-                    fut.result()
-                except Exception as exc:
-                    record(futures[fut], exc)
+                    encode_file(src, dst, raw, options)
+                except Exception as exc:  # one bad file must not stop the batch
+                    # Ctrl-C inside a compiled kernel surfaces as another exception: stop, do not record it
+                    interrupt.check(exc)
+                    record(src, exc)
                 bar.update(1)
+        else:
+            pool = ProcessPoolExecutor(max_workers=args.workers, initializer=_hha_worker_init)
+            try:
+                futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
+                for fut in as_completed(futures):
+                    try:
+                        fut.result()
+                    except Exception as exc:
+                        interrupt.check(exc)
+                        record(futures[fut], exc)
+                    bar.update(1)
+            except BaseException:
+                stop_pool(pool)  # cancel what is pending and end the workers now, not after the batch
+                raise
+            pool.shutdown()
     bar.close()
     done = len(jobs) - len(failures)
     print(f"synthrgbd hha: {done} written, {skipped} skipped (exist), {len(failures)} failed, to {out_dir}",

@@ -84,18 +84,24 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.depth or not args.out:
         raise InputError("noise: give DEPTH.png and --out NOISY.png (or --list)")
-    if not (args.depth_scale > 0 and np.isfinite(args.depth_scale)):
-        raise InputError(f"--depth-scale must be a positive number of units per metre, "
-                         f"got {args.depth_scale}")
+    from ..depth_input import check_depth_png, check_depth_scale, check_valid_depth
+    from ..outputs import refuse_overwrite
+
+    check_depth_scale(args.depth_scale)
     src = Path(args.depth)
     if not src.is_file():
         raise InputError(f"{src}: no such file")
+    refuse_overwrite(args.out, [src])
+    if not args.no_sidecar:
+        refuse_overwrite(Path(args.out).with_name(Path(args.out).name + ".json"), [src], "--out's sidecar")
+    check_depth_png(src)  # 16-bit grey PNG within the pixel limit, from its header: nothing decoded yet
     raw = cv2.imread(str(src), cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise InputError(f"{src}: not a readable image")
     if raw.ndim != 2 or raw.dtype != np.uint16:
         raise InputError(f"{src}: expected a single-channel 16-bit depth PNG, got dtype {raw.dtype} "
                          f"with shape {raw.shape}")
+    check_valid_depth(raw.astype(np.float32), src)
     model = get_model(args.model, **_params(args.param))
     camera = _camera(args.camera, raw.shape[1], raw.shape[0])
     depth = raw.astype(np.float32) / np.float32(args.depth_scale)

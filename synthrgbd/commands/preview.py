@@ -20,9 +20,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from ..errors import InputError
+    from ..outputs import refuse_overwrite
     from ..preview import set_preview
 
+    if args.frames < 1:
+        raise InputError(f"--frames {args.frames}: expected an integer >= 1")
     out = Path(args.out) if args.out else Path(args.set_dir) / "preview.png"
+    refuse_overwrite(out, [args.set_dir])  # never over the set's index or frames
     n = set_preview(args.set_dir, out, n_frames=args.frames, seed=args.seed)
     print(f"{n} frames -> {out}")
     return 0

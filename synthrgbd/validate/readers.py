@@ -115,6 +115,9 @@ def _read_pgm_le(path: Path) -> np.ndarray:
         width, height, maxval = (int(t) for t in tokens[1:4])
     except ValueError as exc:
         raise InputError(f"{path}: PGM header {tokens!r}: expected integer width, height, maxval") from exc
+    from ..limits import check_pixels
+
+    check_pixels(width, height, f"{path} (depth)")
     if maxval < 256:
         raise InputError(f"{path}: PGM maxval is {maxval} (8-bit): expected a 16-bit PGM (maxval 65535) "
                          "of 11-bit Kinect disparities")
@@ -128,6 +131,9 @@ def _read_pgm_le(path: Path) -> np.ndarray:
 def _read_png16(path: Path) -> np.ndarray:
     import cv2
 
+    from ..depth_input import check_depth_png
+
+    check_depth_png(path)  # from the header: 16-bit grey, within the pixel limit, before decoding
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(f"{path}: cannot be read as an image: expected a 16-bit single-channel PNG")
