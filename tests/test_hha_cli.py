@@ -84,7 +84,7 @@ def test_camera_crop_gravity_and_disparity_options(tmp_path):
                  "--gravity", "0,-1,0", "--camera-height", "1.1"]) == 0
     np.testing.assert_array_equal(read_rgb(out), encode_hha(d_mm, K, gravity=[0, -1, 0], camera_height=1.1))
     assert main(["hha", str(src), "--out", str(out), "--camera", "50,55,30,20", "--disparity",
-                 "--holes", "matlab"]) == 0
+                 "--holes", "matlab", "--overwrite"]) == 0  # an existing output is kept without it
     np.testing.assert_array_equal(read_rgb(out), encode_disparity(d_mm, holes="matlab"))
 
 

@@ -131,9 +131,14 @@ def _read_pgm_le(path: Path) -> np.ndarray:
 def _read_png16(path: Path) -> np.ndarray:
     import cv2
 
-    from ..depth_input import check_depth_png
+    from ..limits import check_pixels, png_size
 
-    check_depth_png(path)  # from the header: 16-bit grey, within the pixel limit, before decoding
+    try:
+        w, h, _, _ = png_size(path)
+    except InputError:
+        pass  # not a PNG: cv2 below says so
+    else:
+        check_pixels(w, h, f"{path} (depth)")  # from the header, before decoding
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(f"{path}: cannot be read as an image: expected a 16-bit single-channel PNG")
