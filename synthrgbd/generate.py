@@ -6,7 +6,7 @@ the driver writes, each frame into a temporary folder renamed into place, so an 
 leaves no partial frame and a re-run resumes. Every random draw is seeded from (seed, scene id,
 view index), so the files are byte-identical whatever the worker count or executor.
 
-Layout of a set: see docs/architecture.md ("Augmentation sets").
+Layout of a set: docs/set-format.md; every file of it is written through :mod:`synthrgbd.sets`.
 """
 
 from __future__ import annotations
@@ -15,31 +15,38 @@ import glob
 import hashlib
 import json
 import os
-import re
-import shutil
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .annotate import SET_FORMAT, annotate, encode_rle, scaled_min_area, write_set_index
+from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
 from .errors import InputError
 from .generate_guard import changed_scenes, check_frame_names, preflight, scene_digest, verify_frame
-from .imageio import depth_to_mm, encode_png, write_json
+from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
 from .limits import check_pixels
 from .outputs import OutputLock, check_new_set_folder
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
+from .sets import FORMAT as SET_FORMAT
+from .sets import (
+    SPLITS,
+    annotation_records,
+    frame_files,
+    write_failed_view,
+    write_frame,
+    write_index,
+)
+from .sets.writer import failed_views, remove_stale
 from .viewpoints import ViewpointConfig, ViewpointSampler
 from .workers import die_with_parent
 
 EXECUTORS = ("local", "ray")
-SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
@@ -175,11 +182,9 @@ def expand_scene_args(args: list[str]) -> list[Path]:
     return out
 
 
-_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
-
-
 def frame_name(scene_id: str, view_index: int) -> str:
-    return f"{_SAFE.sub('_', scene_id)}__v{view_index:04d}"
+    """The frame folder's name of view ``view_index`` of scene ``scene_id``: ``<id>__vNNNN``."""
+    return f"{safe_name(scene_id, 'scene')}__v{view_index:04d}"
 
 
 # ----------------------------------------------------------------------------- worker side
@@ -216,7 +221,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     renderer, sensor = _worker_tools(config)
     K = intrinsics_for(scene, config)
     sampler = ViewpointSampler(scene, K, config.viewpoints, renderer)
-    results = []
+    results: list[dict] = []
     for view in views:
         name = frame_name(scene.id, view)
         got = sampler.sample(rng_for(config.seed, scene.id, view, STREAM_VIEWPOINT))
@@ -240,7 +245,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         else:  # what a real frame without a pose gets: the authors' estimate, or its floor-plane fit
             hha = encode_hha(noisy, K, missing,
                              estimator="floor" if config.hha_gravity == "floor" else "gupta2014")
-        files = {
+        images = {
             "depth.png": encode_png(depth_to_mm(frame.depth)),
             "sensor_depth.png": encode_png(depth_to_mm(noisy)),
             "hha.png": encode_png(hha),
@@ -249,10 +254,8 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "class.png": encode_png(frame.class_id.astype(np.uint16)),
         }
         if frame.rgb is not None:
-            files["rgb.png"] = encode_png(frame.rgb)
-        anns = []
-        for a in annotate(frame, min_area=scaled_min_area(K.shape, config.min_area)):
-            anns.append({**a.to_dict(), "segmentation": encode_rle(a.mask)})
+            images["rgb.png"] = encode_png(frame.rgb)
+        anns = annotate(frame, min_area=scaled_min_area(K.shape, config.min_area))
         meta = {
             "frame": name,
             "scene_id": scene.id,
@@ -266,10 +269,9 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "viewpoint_tries": tries,
             "sensor": {"name": sensor.name, "params": sensor.params()},
             "instances": [i.to_dict() for i in frame.instances],
-            "annotations": anns,
-            "hashes": {k: hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())},
+            "annotations": annotation_records(anns),
         }
-        files["frame.json"] = (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode()
+        files = frame_files(images, meta)
         results.append({"name": name, "files": files})
     return results
 
@@ -302,21 +304,10 @@ def _guarded_chunk(scene, views, config: GenerateConfig) -> list[dict]:
 
 
 def _write_frame(frames_dir: Path, result: dict) -> None:
-    name = result["name"]
     if "failed" in result:
-        write_json(frames_dir / f"{name}.failed.json", {"frame": name, "reason": result["failed"]})
-        return
-    tmp = frames_dir / f".tmp-{name}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    for fname, data in result["files"].items():
-        (tmp / fname).write_bytes(data)
-    final = frames_dir / name
-    if final.exists():
-        shutil.rmtree(tmp)
+        write_failed_view(frames_dir, result["name"], result["failed"])
     else:
-        os.rename(tmp, final)
+        write_frame(frames_dir, result["name"], result["files"])
 
 
 def _identity(config: GenerateConfig, scenes: list[tuple[Path, Scene]]) -> dict:
@@ -333,10 +324,7 @@ def _check_or_claim(out: Path, identity: dict) -> None:
     (out / "frames").mkdir(exist_ok=True)
     marker = out / "config.json"
     if marker.exists():
-        try:
-            old = json.loads(marker.read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{marker}: unreadable ({exc}); this folder is not a synthrgbd set") from None
+        old = read_json(marker, "set claim (config.json)")
         changed = changed_scenes(old, identity) if isinstance(old, dict) else []
         if changed:
             raise InputError(
@@ -362,15 +350,15 @@ def _check_or_claim(out: Path, identity: dict) -> None:
         )
     else:
         write_json(marker, identity)
-    for stale in (out / "frames").glob(".tmp-*"):
-        shutil.rmtree(stale, ignore_errors=True)
+    remove_stale(out / "frames")
 
 
 def load_scenes(paths: list[Path], cuboids: bool, summary: Summary) -> list[tuple[Path, Scene]]:
     """Load every scene; bad ones are reported in ``summary`` and skipped. Scene ids must be unique."""
     from .scene.cuboids import cuboidify
 
-    out, ids = [], {}
+    out: list[tuple[Path, Scene]] = []
+    ids: dict[str, Path] = {}
     for p in paths:
         try:
             scene = load_scene(p)
@@ -388,7 +376,7 @@ def load_scenes(paths: list[Path], cuboids: bool, summary: Summary) -> list[tupl
 
 
 def generate(
-    scene_paths: list[str | os.PathLike],
+    scene_paths: Sequence[str | os.PathLike],
     out: str | os.PathLike,
     config: GenerateConfig,
     *,
@@ -496,6 +484,49 @@ def _make(out, scenes, config, summary, workers, executor, ray_address, chunk_si
     _assemble(out, config, scenes, summary)
 
 
+_RUN_OPTIONS = ("workers", "executor", "ray_address", "chunk_size", "progress")
+
+
+def generate_set(scenes, out: str | os.PathLike, **options) -> Summary:
+    """Make (or resume) an augmentation set: the one-call form of :func:`generate`.
+
+    Parameters
+    ----------
+    scenes : path-like or list of path-like
+        Scene files, folders (their ``*.json``) and globs, in any mix (:func:`expand_scene_args`).
+    out : path-like
+        The set's folder (docs/set-format.md).
+    **options
+        Any :class:`GenerateConfig` field (``views`` is ``ratio``: views per scene; ``seed``,
+        ``renderer``, ``sensor``, ``sensor_params``, ``cuboids``, ``size``, ``hha_gravity``,
+        ``min_area``, ``viewpoints``) and the run options of :func:`generate` (``workers``,
+        ``executor``, ``ray_address``, ``chunk_size``, ``progress``, default False here).
+
+    Returns
+    -------
+    Summary
+
+    Raises
+    ------
+    InputError
+        An unknown option, an invalid value or no scene file, before anything is written.
+    """
+    if isinstance(scenes, (str, os.PathLike)):
+        scenes = [scenes]
+    options = dict(options)
+    if "views" in options:
+        if "ratio" in options:
+            raise InputError("generate_set: give views (views per scene) or ratio, not both")
+        options["ratio"] = options.pop("views")
+    run = {k: options.pop(k) for k in _RUN_OPTIONS if k in options}
+    run.setdefault("progress", False)
+    config = GenerateConfig.from_dict(options, source="generate_set")
+    paths = expand_scene_args([str(s) for s in scenes])
+    if not paths:
+        raise InputError(f"generate_set: no scene files match {', '.join(map(str, scenes))}")
+    return generate(paths, out, config, **run)
+
+
 def _progress(total: int, enabled: bool):
     from tqdm import tqdm
 
@@ -567,83 +598,25 @@ def _run_ray(todo, cfg: dict, workers: int, ray_address: str | None):
 
 def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> None:
     """Write annotations.json (COCO) and manifest.json from the frames on disk, in a fixed order."""
-    images, annotations, frames = [], [], []
-    for path, scene in scenes:
-        for view in range(config.ratio):
-            name = frame_name(scene.id, view)
-            meta_path = out / "frames" / name / "frame.json"
-            if not meta_path.exists():
-                continue
-            meta = json.loads(meta_path.read_text())
-            image_id = len(images) + 1
-            images.append(
-                {
-                    "id": image_id,
-                    "file_name": f"frames/{name}/hha.png",
-                    "width": meta["width"],
-                    "height": meta["height"],
-                    "frame_dir": f"frames/{name}",
-                    "scene_id": scene.id,
-                    "view_index": view,
-                    "split": meta["split"],
-                }
-            )
-            for a in meta["annotations"]:
-                annotations.append(
-                    {
-                        "id": len(annotations) + 1,
-                        "image_id": image_id,
-                        "category_id": a["category_id"],
-                        "bbox": a["bbox"],
-                        "area": a["area"],
-                        "iscrowd": 0,
-                        "segmentation": a["segmentation"],
-                        "instance_id": a["instance_id"],
-                        "truncated": a["truncated"],
-                    }
-                )
-            frames.append(
-                {
-                    "frame": name,
-                    "scene_id": scene.id,
-                    "scene_file": str(path),
-                    "view_index": view,
-                    "pose": meta["pose"],
-                    "K": meta["K"],
-                    "sensor": meta["sensor"],
-                    "renderer": meta["renderer"],
-                    "files": meta["hashes"],
-                }
-            )
-    write_set_index(
+
+    def frames():
+        for path, scene in scenes:
+            for view in range(config.ratio):
+                meta_path = out / "frames" / frame_name(scene.id, view) / "frame.json"
+                if meta_path.exists():
+                    yield read_json(meta_path, "frame.json"), str(path)
+
+    write_index(
         out,
         kind="synthetic",
         description="synthrgbd augmentation set",
-        images=images,
-        annotations=annotations,
-        manifest={
-            "config": config.to_dict(),
-            "seed": config.seed,
-            "versions": _versions(),
-            "frames": frames,
-            "scenes": [
-                {"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
-                for p, s in scenes
-            ],
-            "failed_views": sorted(
-                p.name[: -len(".failed.json")] for p in (out / "frames").glob("*.failed.json")
-            ),
-        },
+        frames=frames(),
+        config=config.to_dict(),
+        seed=config.seed,
+        scenes=[
+            {"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+            for p, s in scenes
+        ],
+        failed_views=failed_views(out / "frames"),
+        skipped=[{"source": p, "reason": why} for p, why in summary.bad_scenes],
     )
-
-
-def _versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"synthrgbd": __version__, "python": ".".join(map(str, sys.version_info[:3]))}
-    for pkg in ("numpy", "trimesh", "embreex", "opencv-python-headless", "pycocotools"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = None
-    return out

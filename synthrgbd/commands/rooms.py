@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_progress, add_seed, progress_enabled
+
 NAME = "rooms"
 HELP = "write N procedural furnished rooms (scene files + rooms.json index) from consecutive seeds"
 DESCRIPTION = (
@@ -17,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..scene.rooms import ROOM_KINDS
 
     p.add_argument("--n", type=int, required=True, help="number of rooms")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first room (room i: seed + i)")
+    add_seed(p, what="the first room (room i: seed + i)")
     p.add_argument(
         "--kinds",
         default=",".join(ROOM_KINDS),
@@ -34,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--cameras", type=int, default=1, help="cameras stored per room (1..8)")
     p.add_argument("--out", required=True, help="folder for the scene files and rooms.json")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         cuboid_fraction=args.cuboid_fraction,
         cameras=args.cameras,
     )
-    idx = make_rooms(batch, args.out, progress=not args.no_progress)
+    idx = make_rooms(batch, args.out, progress=progress_enabled(args))
     n_obj = sum(r["objects"] for r in idx["rooms"])
     n_mesh = sum(r["mesh_objects"] for r in idx["rooms"])
     print(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_progress, add_workers, config_default, progress_enabled
+
 NAME = "study"
 HELP = "run a ratio study (modes x ratios x seeds): rooms, sets, training, study.json/study.md/plots"
 DESCRIPTION = (
@@ -18,12 +20,12 @@ DESCRIPTION = (
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="study config JSON (e.g. studies/smoke.json)")
     p.add_argument("--out", required=True, help="the study's folder")
-    p.add_argument("--workers", type=int, default=None, help="parallel cells (default: the config's)")
+    config_default(add_workers(p, default=None, what="parallel cells"), "the config's")
     p.add_argument("--executor", choices=("local", "ray"), default=None, help="local processes or Ray tasks")
     p.add_argument(
         "--device", default=None, help="torch device for training (overrides train.finetune.device)"
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     if args.device is not None:
         cfg.train = {**cfg.train, "finetune": {**cfg.train.get("finetune", {}), "device": args.device}}
     cfg.validate(args.config)
-    study = run_study(cfg, args.out, progress=not args.no_progress)
+    study = run_study(cfg, args.out, progress=progress_enabled(args))
     print(
         f"wrote {args.out}/study.json, study.md, study_map.png, study_classes.png "
         f"({len(study['cells'])} cells, classes: {', '.join(study['classes'])})"
