@@ -121,8 +121,8 @@ def test_pixel_limit_is_checked_from_the_header(tmp_path, capsys, monkeypatch):
     huge = _png_header_only(tmp_path / "huge.png", 10000, 10000)
     for args in (
         ["hha", str(huge), "--out", str(tmp_path / "o.png")],
-        ["noise", str(huge), "--out", str(tmp_path / "o.png"), "--model", "kinect_v1"],
-        ["validate-noise", "--real", str(huge), "--model", "clean", "--out", str(tmp_path / "val")],
+        ["noise", str(huge), "--out", str(tmp_path / "o.png"), "--sensor", "kinect_v1"],
+        ["validate-noise", "--real", str(huge), "--sensor", "clean", "--out", str(tmp_path / "val")],
     ):
         rc = main(args)
         err = capsys.readouterr().err
@@ -197,6 +197,6 @@ def test_ctrl_c_stops_an_hha_batch_at_once(tmp_path, workers):
 
 def test_validate_noise_reads_depth_through_the_same_checks(tmp_path, capsys):
     src = _bad_depths(tmp_path)["8-bit"]
-    rc = main(["validate-noise", "--real", str(src), "--model", "clean", "--out", str(tmp_path / "val")])
+    rc = main(["validate-noise", "--real", str(src), "--sensor", "clean", "--out", str(tmp_path / "val")])
     assert rc == 2 and "16-bit" in capsys.readouterr().err
     assert not (tmp_path / "val").exists()
