@@ -114,9 +114,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--repeats", type=int, default=3, help="runs of each measurement (median)")
     args = ap.parse_args(argv)
-    import argparse as _ap
-
-    from synthrgbd.commands.hha import _camera_spec
+    from synthrgbd.commands._options import camera_spec
     from synthrgbd.hha import tune_malloc
     from synthrgbd.hostinfo import describe
 
@@ -140,7 +138,7 @@ def main(argv=None) -> int:
               f"(target <= 30 ms; wall ratio to target {np.median(walls) / 0.030:.2f})")
         options = {"depth_scale": 1000.0, "holes": "zero", "disparity": False, "gravity": None,
                    "camera_height": None, "estimator": "gupta2014",
-                   "camera": _camera_spec(_ap.Namespace(camera="nyu", matlab_pixels=False, crop_origin=None))}
+                   "camera": camera_spec("nyu")}
         res = {}
         for name, fn in (("before", before_loop), ("now", now_loop)):
             out = tmp / f"loop_{name}"

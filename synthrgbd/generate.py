@@ -27,14 +27,16 @@ import numpy as np
 from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
 from .errors import InputError
+from .generate_guard import changed_scenes, check_frame_names, preflight, scene_digest, verify_frame
 from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
+from .limits import check_pixels
+from .outputs import OutputLock, check_new_set_folder
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .sets import FORMAT as SET_FORMAT
 from .sets import (
     SPLITS,
     annotation_records,
-    frame_complete,
     frame_files,
     write_failed_view,
     write_frame,
@@ -42,6 +44,7 @@ from .sets import (
 )
 from .sets.writer import failed_views, remove_stale
 from .viewpoints import ViewpointConfig, ViewpointSampler
+from .workers import die_with_parent
 
 EXECUTORS = ("local", "ray")
 
@@ -343,7 +346,17 @@ def _chunk_task(scene, views, config_dict):
         from .hha import tune_malloc
 
         _WORKER["malloc_tuned"] = tune_malloc()
-    return render_chunk(scene, views, GenerateConfig.from_dict(config_dict))
+    return _guarded_chunk(scene, views, GenerateConfig.from_dict(config_dict))
+
+
+def _guarded_chunk(scene, views, config: GenerateConfig) -> list[dict]:
+    """:func:`render_chunk`, with an error of this scene (sampling, rendering, memory) returned as
+    ``{"name", "scene_error"}`` entries: one bad scene must not stop the others."""
+    try:
+        return render_chunk(scene, views, config)
+    except Exception as exc:  # noqa: BLE001 - any failure of this scene is reported, the run goes on
+        why = f"{type(exc).__name__}: {exc}".strip()
+        return [{"name": frame_name(scene.id, v), "scene_id": scene.id, "scene_error": why} for v in views]
 
 
 # ----------------------------------------------------------------------------- driver side
@@ -357,10 +370,11 @@ def _write_frame(frames_dir: Path, result: dict) -> None:
 
 
 def _identity(config: GenerateConfig, scenes: list[tuple[Path, Scene]]) -> dict:
+    # the content hash (scene file + its meshes) makes an edited scene a different set
     return {
         "format": SET_FORMAT,
         "config": config.to_dict(),
-        "scenes": [{"id": s.id, "file": str(p)} for p, s in scenes],
+        "scenes": [{"id": s.id, "file": str(p), "sha256": scene_digest(p, s)} for p, s in scenes],
     }
 
 
@@ -370,6 +384,13 @@ def _check_or_claim(out: Path, identity: dict) -> None:
     marker = out / "config.json"
     if marker.exists():
         old = read_json(marker, "set claim (config.json)")
+        changed = changed_scenes(old, identity) if isinstance(old, dict) else []
+        if changed:
+            raise InputError(
+                f"{out}: scene(s) {', '.join(repr(c) for c in changed)} changed since this set was made "
+                "(their file or meshes have another content hash); use another --out folder, or delete "
+                "the set to remake it"
+            )
         if old != identity:
             diff = sorted(
                 k
@@ -449,16 +470,39 @@ def generate(
     """
     if executor not in EXECUTORS:
         raise InputError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {executor!r}")
-    if int(workers) != workers or workers < 1:
-        raise InputError(f"--workers: expected an integer >= 1, got {workers!r}")
-    from .sensor import get_model
-
-    get_model(config.sensor, **config.sensor_params)  # fail early on a bad preset or parameter
+    # everything is checked before the folder is claimed: a bad option must not lock it
+    preflight(config, executor, workers, chunk_size)
     out = Path(out)
     summary = Summary(out)
     t0 = time.perf_counter()
     scenes = load_scenes([Path(p) for p in scene_paths], config.cuboids, summary)
-    _check_or_claim(out, _identity(config, scenes))
+    scenes = check_frame_names(scenes, frame_name, summary)
+    scenes = _scenes_within_limits(scenes, config, summary)
+    identity = _identity(config, scenes)
+    check_new_set_folder(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):
+        _check_or_claim(out, identity)
+        _make(out, scenes, config, summary, workers, executor, ray_address, chunk_size, progress)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _scenes_within_limits(scenes, config: GenerateConfig, summary: Summary) -> list:
+    """Scenes whose camera fits the pixel limit; the others are reported and skipped."""
+    keep = []
+    for path, scene in scenes:
+        K = intrinsics_for(scene, config)
+        try:
+            check_pixels(K.width, K.height, f"$.cameras[0] of {path}")
+        except InputError as exc:
+            summary.bad_scenes.append((str(path), str(exc)))
+            continue
+        keep.append((path, scene))
+    return keep
+
+
+def _make(out, scenes, config, summary, workers, executor, ray_address, chunk_size, progress) -> None:
     frames_dir = out / "frames"
 
     todo: list[tuple[Scene, list[int]]] = []
@@ -469,7 +513,7 @@ def generate(
         views = [
             v
             for v in range(config.ratio)
-            if not frame_complete(frames_dir / frame_name(scene.id, v))
+            if not verify_frame(frames_dir / frame_name(scene.id, v))
             and not (frames_dir / f"{frame_name(scene.id, v)}.failed.json").exists()
         ]
         summary.resumed += config.ratio - len(views)
@@ -478,10 +522,16 @@ def generate(
             todo.append((scene, views[i : i + size]))
 
     bar = _progress(n_todo, progress)
+    file_of = {s.id: str(p) for p, s in scenes}
+    broken: dict[str, str] = {}
     try:
         stages = summary.stage_seconds
         for results in _run(todo, config, workers, executor, ray_address):
             for r in results:
+                if "scene_error" in r:
+                    # nothing of a broken scene is written: a re-run tries it again
+                    broken.setdefault(r["scene_id"], r["scene_error"])
+                    continue
                 for k, v in r.get("timing", {}).items():
                     stages[k] = stages.get(k, 0.0) + v
                 t_write = time.perf_counter()
@@ -494,9 +544,8 @@ def generate(
             bar.update(len(results))
     finally:
         bar.close()
+    summary.bad_scenes += [(file_of[sid], why) for sid, why in sorted(broken.items())]
     _assemble(out, config, scenes, summary)
-    summary.seconds = time.perf_counter() - t0
-    return summary
 
 
 _RUN_OPTIONS = ("workers", "executor", "ray_address", "chunk_size", "progress")
@@ -562,12 +611,15 @@ def _run(todo, config: GenerateConfig, workers: int, executor: str, ray_address:
         yield from _run_ray(todo, cfg, workers, ray_address)
     elif workers == 1:
         for scene, views in todo:
-            yield render_chunk(scene, views, config)
+            yield _guarded_chunk(scene, views, config)
     else:
         import multiprocessing as mp
 
         # spawn: a forked child would inherit the driver's threads (OpenCV, Embree) in unknown states
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        # die_with_parent: a driver killed with kill -9 must not leave its workers running
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent
+        ) as pool:
             pending = {pool.submit(_chunk_job, (scene, views, cfg)) for scene, views in todo}
             try:
                 while pending:

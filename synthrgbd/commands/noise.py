@@ -58,10 +58,19 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.depth or not args.out:
         raise InputError("noise: give DEPTH.png and --out NOISY.png (or --list)")
+    from ..depth_input import check_depth_png, check_depth_scale, check_valid_depth
+    from ..outputs import refuse_overwrite
+
+    check_depth_scale(args.depth_scale)
     src = Path(args.depth)
     if not src.is_file():
         raise InputError(f"{src}: no such file")
+    refuse_overwrite(args.out, [src])
+    if not args.no_sidecar:
+        refuse_overwrite(Path(args.out).with_name(Path(args.out).name + ".json"), [src], "--out's sidecar")
+    check_depth_png(src)  # 16-bit grey PNG within the pixel limit, from its header: nothing decoded yet
     raw = read_depth_units(src)
+    check_valid_depth(raw.astype(np.float32), src)
     model = get_model(args.sensor, **sensor_params(args.sensor_param))
     camera = camera_intrinsics(camera_spec(args.camera, args.crop_origin), raw.shape[1], raw.shape[0],
                                str(src))
