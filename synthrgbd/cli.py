@@ -56,6 +56,27 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"synthrgbd {args.command}: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        # an ordinary fault of the machine (read-only or full disk, a file where a folder should be):
+        # one line naming the path; the writes are atomic, so nothing already written is corrupted
+        print(f"synthrgbd {args.command}: error: {_os_error_line(exc)}", file=sys.stderr)
+        return 1
+    except RecursionError:
+        print(
+            f"synthrgbd {args.command}: error: an input is nested too deeply to read (JSON nested "
+            "thousands of levels deep?); expected an ordinary JSON document",
+            file=sys.stderr,
+        )
+        return 2
+
+
+def _os_error_line(exc: OSError) -> str:
+    """``path: reason`` of an OSError (both paths of a rename), without the errno prefix."""
+    why = exc.strerror or str(exc) or type(exc).__name__
+    paths = [p for p in (exc.filename, exc.filename2) if p is not None]
+    if not paths:
+        return f"{why} ({type(exc).__name__})"
+    return f"{' -> '.join(map(str, paths))}: {why}"
 
 
 if __name__ == "__main__":

@@ -189,6 +189,8 @@ def read_json(path: str | os.PathLike, what: str = "JSON file"):
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: the {what} is not valid JSON ({exc})") from None
+    except RecursionError:
+        raise InputError(f"{path}: the {what} is nested too deeply to read; expected ordinary JSON") from None
 
 
 def write_json(path: str | os.PathLike, obj) -> Path:

@@ -39,7 +39,11 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     renderer = make_renderer("raycast")
     for path in paths:
-        scene = load_scene(path)
+        try:
+            scene = load_scene(path)
+        except InputError as exc:  # as generate does: a bad scene is reported and skipped
+            print(f"bad scene {path}: {exc} (skipped)", file=sys.stderr)
+            continue
         for k, cam in enumerate(scene.cameras[:1]):
             frame = renderer.render(scene, cam)
             anns = annotate(frame)

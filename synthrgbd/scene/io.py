@@ -83,6 +83,23 @@ class _Ctx:
         return T
 
 
+# the largest coordinate or size a scene may hold, in metres: an indoor scene is tens of metres; values
+# like 1e30 overflow the renderers' arithmetic (documented in scenes/README.md and docs/reliability.md)
+MAX_EXTENT_M = 1000.0
+
+
+def _within(ctx: _Ctx, values, path: str) -> None:
+    """``values`` (metres) must lie within +-MAX_EXTENT_M."""
+    arr = np.abs(np.asarray(values, dtype=np.float64))
+    if arr.size and arr.max() > MAX_EXTENT_M:
+        k = int(np.argmax(arr))
+        where = path + (_index(arr.shape, k) if arr.ndim else "")
+        raise ctx.fail(
+            where,
+            f"expected at most {MAX_EXTENT_M:g} m in magnitude (an indoor scene), got {arr.ravel()[k]:.6g}",
+        )
+
+
 def _shape(shape: tuple) -> str:
     return "x".join("N" if s is None else str(s) for s in shape)
 
@@ -129,6 +146,8 @@ def load_scene(path: str | os.PathLike, *, allow_root: str | os.PathLike | None 
         data = json.loads(text, parse_constant=lambda c: _reject_constant(ctx, c))
     except json.JSONDecodeError as exc:
         raise ctx.fail("$", f"malformed JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise ctx.fail("$", "JSON nested too deeply to read; expected a scene object") from None
     return scene_from_dict(data, file=str(path), base_dir=path.parent, allow_root=allow_root)
 
 
@@ -193,7 +212,7 @@ def scene_from_dict(
         cameras.append(
             Camera(
                 _intrinsics(ctx, ctx.get(cd, "intrinsics", p), f"{p}.intrinsics"),
-                ctx.rigid(ctx.get(cd, "pose", p), f"{p}.pose"),
+                _pose_within(ctx, ctx.rigid(ctx.get(cd, "pose", p), f"{p}.pose"), f"{p}.pose"),
             )
         )
         name = ctx.get(cd, "name", p, required=False, default=f"camera{i}")
@@ -202,6 +221,11 @@ def scene_from_dict(
     if not isinstance(metadata, dict):
         raise ctx.fail("$.metadata", f"expected an object, got {type(metadata).__name__}")
     return Scene(scene_id, room, objects, cameras, names, source=file, metadata=metadata)
+
+
+def _pose_within(ctx: _Ctx, T: np.ndarray, path: str) -> np.ndarray:
+    _within(ctx, T[:3, 3], f"{path}[0:3][3]")
+    return T
 
 
 def _room(ctx: _Ctx, d: Any) -> Room:
@@ -217,6 +241,8 @@ def _room(ctx: _Ctx, d: Any) -> Room:
             "$.room.floor", "expected a counter-clockwise polygon (seen from above), got a clockwise one"
         )
     height = ctx.number(ctx.get(d, "height", "$.room"), "$.room.height", positive=True)
+    _within(ctx, floor, "$.room.floor")
+    _within(ctx, height, "$.room.height")
     walls = ctx.get(d, "walls", "$.room", required=False, default=True)
     ceiling = ctx.get(d, "ceiling", "$.room", required=False, default=True)
     for name, v in (("walls", walls), ("ceiling", ceiling)):
@@ -241,6 +267,8 @@ def _shape_from(ctx: _Ctx, d: Any, p: str, base: Path, root: Path):
     if kind == "cuboid":
         center = ctx.array(ctx.get(d, "center", p), f"{p}.center", (3,))
         size = ctx.array(ctx.get(d, "size", p), f"{p}.size", (3,), positive=True)
+        _within(ctx, center, f"{p}.center")
+        _within(ctx, size, f"{p}.size")
         has_yaw, has_rot = "yaw_deg" in d, "rotation" in d
         if has_yaw and has_rot:
             raise ctx.fail(p, "expected either yaw_deg or rotation, not both")
@@ -273,6 +301,14 @@ def _shape_from(ctx: _Ctx, d: Any, p: str, base: Path, root: Path):
             raise ctx.fail(f"{p}.path", f"mesh file {full} holds no triangles")
         if not np.isfinite(mesh.vertices).all():
             raise ctx.fail(f"{p}.path", f"mesh file {full} has non-finite vertices")
+        _within(ctx, transform[:3, 3], f"{p}.transform[0:3][3]")
+        reach = float(np.abs(mesh.vertices).max()) * scale
+        if reach > MAX_EXTENT_M:
+            raise ctx.fail(
+                f"{p}.scale",
+                f"mesh file {full} scaled by {scale:g} reaches {reach:.6g} m; expected at most "
+                f"{MAX_EXTENT_M:g} m (an indoor scene)",
+            )
         return MeshShape(mesh, rel, transform, scale)
     raise ctx.fail(f"{p}.type", f"expected 'cuboid' or 'mesh', got {kind!r}")
 

@@ -21,6 +21,7 @@ one pixel in synthrgbd's 0-based convention.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Iterator
@@ -48,6 +49,8 @@ from ._common import (
     progress,
     safe_id,
 )
+
+log = logging.getLogger("synthrgbd.import")
 
 # SUN RGB-D's 37-class segmentation list (seg37list.mat, Song et al. CVPR 2015), in its order.
 SUNRGBD_37: tuple[str, ...] = (
@@ -579,7 +582,9 @@ def read_labels(path: str | os.PathLike) -> list[SunBox]:
             raise fail(path, f"line {n}", f"expected 12 numbers after the class name, got {line!r}") from None
         if not np.isfinite(v).all():
             raise fail(path, f"line {n}", "expected finite numbers")
-        boxes.append(SunBox(parts[0], v[4:7], np.abs(v[7:10]), None, v[10:12], v[0:4]))
+        if (v[7:10] <= 0).any():
+            raise fail(path, f"line {n}", f"expected half sizes hx hy hz > 0, got {v[7:10].tolist()}")
+        boxes.append(SunBox(parts[0], v[4:7], v[7:10], None, v[10:12], v[0:4]))
     return boxes
 
 
@@ -680,6 +685,12 @@ def _meta_boxes(entry, file, where: str) -> list[SunBox]:
         ori = np.zeros(3) if ori is None else mnumeric(ori, file, f"{w}.orientation").ravel()
         if np.linalg.matrix_rank(basis, tol=1e-6) < 3:
             raise fail(file, f"{w}.basis", "expected 3 independent box axes")
+        if (coeffs == 0).any():
+            raise fail(file, f"{w}.coeffs", f"expected non-zero half sizes, got {coeffs.tolist()}")
+        if (coeffs < 0).any():
+            # the SUN RGB-D toolbox (get_corners_of_bb3d.m) uses abs(coeffs) too: follow it, but say so
+            log.warning("%s: %s.coeffs %s has negative half sizes; using their absolute values as the "
+                        "SUN RGB-D toolbox does", file, w, coeffs.tolist())
         boxes.append(SunBox(name, centroid, np.abs(coeffs), basis, ori[:2]))
     return boxes
 
