@@ -19,15 +19,18 @@ import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
+from .config import Config, Instance, Interval, Options, Tuple
 from .errors import InputError
 from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
+from .renderers import RENDERERS, check_renderer
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .sets import FORMAT as SET_FORMAT
@@ -47,7 +50,7 @@ EXECUTORS = ("local", "ray")
 
 
 @dataclass(frozen=True)
-class GenerateConfig:
+class GenerateConfig(Config):
     """What a set is made of. Two runs with equal configs (and scenes) make byte-identical sets.
 
     Parameters
@@ -85,51 +88,36 @@ class GenerateConfig:
     viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
     split: str = "train"
 
+    _constraints: ClassVar[dict] = {
+        "ratio": Interval(int, 1, None),
+        "seed": Interval(int, 0, None),
+        "renderer": Options(RENDERERS),
+        "sensor": Instance((str,)),
+        "sensor_params": Instance((dict,)),
+        "cuboids": Instance((bool,)),
+        "size": (Instance((type(None),)), Tuple(Interval(int, 16, None), 2, "WxH")),
+        "hha_gravity": Options(("pose", "estimate", "floor")),
+        "min_area": Interval(int, 1, None),
+        "viewpoints": Instance((ViewpointConfig,)),
+        "split": Options(SPLITS),
+    }
+
     def __post_init__(self) -> None:
-        if self.split not in SPLITS:
-            raise InputError(f"split: expected one of {', '.join(SPLITS)}, got {self.split!r}")
-        if int(self.ratio) != self.ratio or self.ratio < 1:
-            raise InputError(f"ratio: expected a positive integer, got {self.ratio!r}")
-        if self.hha_gravity not in ("pose", "estimate", "floor"):
-            raise InputError(
-                f"hha_gravity: expected 'pose', 'estimate' or 'floor', got {self.hha_gravity!r}"
-            )
-        if self.size is not None:
-            w, h = self.size
-            if int(w) != w or int(h) != h or w < 16 or h < 16:
-                raise InputError(f"size: expected WxH with integers >= 16, got {self.size!r}")
-            object.__setattr__(self, "size", (int(w), int(h)))
-        if isinstance(self.viewpoints, dict):
-            object.__setattr__(self, "viewpoints", ViewpointConfig(**_tuples(self.viewpoints)))
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["size"] = list(self.size) if self.size else None
-        d["viewpoints"] = self.viewpoints.to_dict()
-        return json.loads(json.dumps(d))
-
-    @classmethod
-    def from_dict(cls, d: dict, source: str = "config") -> GenerateConfig:
-        known = {f for f in cls.__dataclass_fields__}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InputError(
-                f"{source}: unknown field(s) {', '.join(unknown)}: "
-                f"expected some of {', '.join(sorted(known))}"
-            )
-        d = dict(d)
-        if d.get("size") is not None:
-            d["size"] = tuple(d["size"])
-        if "viewpoints" in d:
+        if self.size is not None:  # WxH; integral floats from JSON are fine
             try:
-                d["viewpoints"] = ViewpointConfig(**_tuples(d["viewpoints"]))
-            except TypeError as exc:
-                raise InputError(f"{source}: viewpoints: {exc}") from None
-        return cls(**d)
+                w, h = self.size
+                if int(w) == w and int(h) == h:
+                    object.__setattr__(self, "size", (int(w), int(h)))
+            except (TypeError, ValueError):
+                raise InputError(f"size: expected WxH with integers >= 16, got {self.size!r}") from None
+        if isinstance(self.viewpoints, dict):
+            object.__setattr__(self, "viewpoints", ViewpointConfig.from_dict(self.viewpoints, "viewpoints"))
+        super().__post_init__()
 
+    def _check(self) -> None:
+        from .sensor import get_model
 
-def _tuples(d: dict) -> dict:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        get_model(self.sensor, **self.sensor_params)  # a bad preset or parameter: InputError naming it
 
 
 @dataclass
@@ -392,9 +380,9 @@ def generate(
         raise InputError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {executor!r}")
     if int(workers) != workers or workers < 1:
         raise InputError(f"--workers: expected an integer >= 1, got {workers!r}")
-    from .sensor import get_model
-
-    get_model(config.sensor, **config.sensor_params)  # fail early on a bad preset or parameter
+    # everything is checked before the folder is claimed: the config validated itself (sensor preset
+    # and parameters included); the renderer's backend must import here
+    check_renderer(config.renderer)
     out = Path(out)
     summary = Summary(out)
     t0 = time.perf_counter()

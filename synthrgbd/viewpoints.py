@@ -11,19 +11,21 @@ it has fewer) with ``min_pixels`` visible pixels each. Sampling is bounded rejec
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from .annotate import scaled_min_area
 from .camera import Camera, Intrinsics, pose_from_angles
+from .config import Config, Instance, Interval, Pair
 from .errors import InputError
 from .renderers.base import Frame
 from .scene.model import Cuboid, Scene
 
 
 @dataclass(frozen=True)
-class ViewpointConfig:
+class ViewpointConfig(Config):
     """Parameters of the sampler (angles in degrees, lengths in metres)."""
 
     height: tuple[float, float] = (1.0, 1.7)
@@ -36,21 +38,25 @@ class ViewpointConfig:
     max_tries: int = 60
     near_original: tuple[float, float] | None = None  # (max translation m, max rotation deg) from camera 0
 
-    def __post_init__(self) -> None:
-        for name in ("height", "pitch_deg", "roll_deg"):
-            lo, hi = getattr(self, name)
-            if not lo <= hi:
-                raise InputError(f"viewpoints.{name}: expected (low, high) with low <= high, got {(lo, hi)}")
-        if self.height[0] <= 0:
-            raise InputError(f"viewpoints.height: expected heights > 0, got {self.height}")
-        if self.clearance < 0 or self.min_instances < 0 or self.min_pixels < 1 or self.max_tries < 1:
-            raise InputError(
-                "viewpoints: clearance >= 0, min_instances >= 0, min_pixels >= 1 and max_tries >= 1 "
-                f"expected, got {self.clearance}, {self.min_instances}, {self.min_pixels}, {self.max_tries}"
-            )
+    _section: ClassVar[str] = "viewpoints."
+    _constraints: ClassVar[dict] = {
+        "height": Pair(Interval(float, 0, None, closed="neither")),
+        "pitch_deg": Pair(Interval(float, -90, 90)),
+        "roll_deg": Pair(Interval(float, -180, 180)),
+        "yaw_jitter_deg": Interval(float, 0, None),
+        "clearance": Interval(float, 0, None),
+        "min_instances": Interval(int, 0, None),
+        "min_pixels": Interval(int, 1, None),
+        "max_tries": Interval(int, 1, None),
+        "near_original": (Instance((type(None),)), Pair(Interval(float, 0, None))),
+    }
 
-    def to_dict(self) -> dict:
-        return asdict(self)
+    def __post_init__(self) -> None:
+        for name in ("height", "pitch_deg", "roll_deg", "near_original"):
+            v = getattr(self, name)
+            if isinstance(v, list):  # from JSON
+                object.__setattr__(self, name, tuple(v))
+        super().__post_init__()
 
 
 def object_boxes(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

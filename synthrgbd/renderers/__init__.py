@@ -9,7 +9,13 @@ from __future__ import annotations
 
 import importlib
 
+from ..errors import InputError
 from .base import Frame, Renderer
+
+
+class RendererUnavailable(InputError, RuntimeError):
+    """A renderer name that is unknown, or whose libraries are missing here (an :class:`InputError`,
+    and a RuntimeError for callers that catch that)."""
 
 _BACKENDS = {
     "raycast": ("synthrgbd.renderers.raycast", "RaycastRenderer"),
@@ -32,23 +38,36 @@ def make_renderer(name: str = "raycast", **options) -> Renderer:
 
     Raises
     ------
-    ValueError
-        For an unknown name.
-    RuntimeError
-        When the backend's libraries are missing; the message says what to install.
+    RendererUnavailable
+        For an unknown name, or when the backend's libraries are missing (the message says what
+        to install).
     """
     if name == "auto":
         from .auto import pick_auto
 
         return pick_auto(**options)
+    mod, cls = _backend(name)
+    return getattr(mod, cls)(**options)
+
+
+def _backend(name: str):
     if name not in _BACKENDS:
-        raise ValueError(f"unknown renderer {name!r}: expected one of {', '.join(RENDERERS)}")
+        raise RendererUnavailable(
+            f"renderer: unknown renderer {name!r}: expected one of {', '.join(RENDERERS)}"
+        )
     module, cls = _BACKENDS[name]
     try:
-        mod = importlib.import_module(module)
+        return importlib.import_module(module), cls
     except ModuleNotFoundError as exc:
-        raise RuntimeError(f"renderer {name!r} is not available: {exc}") from exc
-    return getattr(mod, cls)(**options)
+        raise RendererUnavailable(f"renderer {name!r} is not available: {exc}") from exc
+
+
+def check_renderer(name: str) -> str:
+    """``name`` if it is a renderer whose backend module imports here, else :class:`RendererUnavailable`
+    (what a job checks before it writes anything; building one may cost a GL context)."""
+    if name != "auto":
+        _backend(name)
+    return name
 
 
 def render(scene, camera, renderer: str = "raycast") -> Frame:
@@ -56,4 +75,6 @@ def render(scene, camera, renderer: str = "raycast") -> Frame:
     return make_renderer(renderer).render(scene, camera)
 
 
-__all__ = ["RENDERERS", "Frame", "Renderer", "make_renderer", "render"]
+__all__ = [
+    "RENDERERS", "Frame", "Renderer", "RendererUnavailable", "check_renderer", "make_renderer", "render",
+]
