@@ -3,6 +3,7 @@ that a job checks everything, the renderer included, before it writes anything."
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -45,7 +46,7 @@ def test_round_trip_load_and_replace(tmp_path):
     assert (d.ratio, d.viewpoints.max_tries, d.viewpoints.height) == (4, 5, (1.0, 1.7)) and c.ratio == 3
     with pytest.raises(InputError, match="ratio"):
         c.replace(ratio=-1)
-    with pytest.raises(Exception):  # frozen
+    with pytest.raises(dataclasses.FrozenInstanceError):
         c.ratio = 9  # type: ignore[misc]
     assert ViewpointConfig.from_dict({"height": [1.2, 1.4]}).height == (1.2, 1.4)
 
