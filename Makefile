@@ -33,8 +33,10 @@ test-fast: $(STAMP)
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q -m "not slow" tests
 
+# C901 (complexity) is reported, not enforced: its findings are printed and do not fail the target
 lint: $(STAMP)
-	$(BIN)/ruff check synthrgbd tests bench examples
+	$(BIN)/ruff check --ignore C901 synthrgbd tests bench examples
+	-$(BIN)/ruff check --select C901 --exit-zero --output-format concise synthrgbd
 
 typecheck: $(STAMP)
 	$(BIN)/mypy

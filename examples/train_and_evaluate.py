@@ -28,10 +28,12 @@ def main(out: Path) -> dict:
              "test": [f.name for f in ds if f.scene_id == test_scene]}
     (out / "split.json").write_text(json.dumps(split))
 
-    cfg = TrainConfig(real=str(out / "set"), split_file=str(out / "split.json"), out=str(out / "run"),
-                      modes=("hha",), classes=("bed", "chair", "table"))
-    cfg.finetune.arch, cfg.finetune.max_iter, cfg.finetune.batch_size = "small", 30, 32
-    cfg.finetune.fg_per_batch, cfg.finetune.lr, cfg.finetune.progress = 8, 0.01, False
+    cfg = TrainConfig.from_dict({
+        "real": str(out / "set"), "split_file": str(out / "split.json"), "out": str(out / "run"),
+        "modes": ["hha"], "classes": ["bed", "chair", "table"],
+        "finetune": {"arch": "small", "max_iter": 30, "batch_size": 32, "fg_per_batch": 8, "lr": 0.01,
+                     "progress": False},
+    })
     from synthrgbd.training.pipeline import train
 
     model = RCNNModel.load(train(cfg))

@@ -29,3 +29,22 @@ def shared_path(*parts: str) -> Path:
 @pytest.fixture
 def shared_data():
     return shared_path
+
+
+ROOM_FLOOR_5X4 = ((0.0, 0.0), (5.0, 0.0), (5.0, 4.0), (0.0, 4.0))  # metres, counter-clockwise
+ROOM_HEIGHT = 2.6
+
+
+def room_5x4():
+    """The suite's test room: a 5 m x 4 m floor, 2.6 m high (one definition for every test file)."""
+    import numpy as np
+
+    from synthrgbd.scene import Room
+
+    return Room(np.array(ROOM_FLOOR_5X4, float), ROOM_HEIGHT)
+
+
+@pytest.fixture(scope="session")
+def box_room():
+    """:func:`room_5x4`, built once per session (tests must not modify it)."""
+    return room_5x4()

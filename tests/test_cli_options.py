@@ -13,8 +13,8 @@ from synthrgbd.cli import build_parser, main
 from synthrgbd.commands import _options
 
 # the names _options defines; a verb taking one of them must take it from there
-SHARED = {"--depth-scale", "--camera", "--crop-origin", "--sensor", "--sensor-param", "--model", "--workers",
-          "--progress", "--seed"}
+SHARED_OPTIONS = {"--depth-scale", "--camera", "--crop-origin", "--sensor", "--sensor-param", "--model",
+                  "--workers", "--progress", "--seed"}
 
 
 # names whose uses differ in shape only, with the one meaning they share
@@ -62,7 +62,7 @@ def test_one_option_name_has_one_type_and_meaning():
         sigs = {_signature(a) for _, a in live}
         if len(sigs) > 1 and opt not in SAME_MEANING:
             problems.append(f"{opt}: " + "; ".join(f"{v}: {_signature(a)}" for v, a in live))
-        if opt in SHARED or opt == "--no-progress":
+        if opt in SHARED_OPTIONS or opt == "--no-progress":
             for v, a in live:
                 if getattr(a, "vocabulary", None) is None:
                     problems.append(f"{opt} in {v} is defined by the verb, not by commands/_options.py")

@@ -14,9 +14,11 @@ from synthrgbd.errors import InputError
 from synthrgbd.sets import RGBDSet, mix_frames
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _fixture_sets import write_fixture_set  # noqa: E402
+from _fixture_sets import write_fixture_set
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+from tests.conftest import SHARED_DATA, room_5x4
+
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +119,7 @@ def test_bad_sets_name_file_and_field(tmp_path, sets):
         RGBDSet(tmp_path / "s")
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_torch_dataset(sets):
     torch = pytest.importorskip("torch")
     torch.set_num_threads(1)
@@ -148,15 +151,13 @@ def test_package_imports_without_torch():
 
 
 def test_reads_a_set_written_by_generate(tmp_path):
-    # the contract: the generator's layout is what the reader reads
-    gen = pytest.importorskip("synthrgbd.generate", reason="needs synthrgbd.generate (the lead's module)")
-    del gen
+    # the contract: the generator's layout is what the reader reads (a broken generate fails here)
     from synthrgbd.cli import main
-    from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, save_scene, yaw_matrix
+    from synthrgbd.scene import Cuboid, Scene, SceneObject, save_scene, yaw_matrix
 
     scene = Scene(
         "t",
-        Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6),
+        room_5x4(),
         [
             SceneObject(
                 "b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20), 20.0)
@@ -177,7 +178,7 @@ def test_reads_a_set_written_by_generate(tmp_path):
                 str(tmp_path / "t.json"),
                 "--out",
                 str(out),
-                "--ratio",
+                "--views",
                 "3",
                 "--size",
                 "160x120",

@@ -8,9 +8,10 @@ import trimesh
 
 from synthrgbd.classes import DETECTION_CLASSES
 from synthrgbd.errors import InputError
-from synthrgbd.scene import Cuboid, MeshShape, Room, Scene, SceneObject, load_scene, save_scene, yaw_matrix
+from synthrgbd.scene import Cuboid, MeshShape, Scene, SceneObject, load_scene, save_scene, yaw_matrix
 from synthrgbd.scene.cuboids import MIN_SIZE, bounding_cuboid, cuboidify
 from synthrgbd.scene.furniture import FURNITURE_CLASSES, make_furniture, size_range, styles, support_surface
+from tests.conftest import room_5x4
 
 # Independent real-world bounds (w, d, h) in metres, wider than any catalogue: the oracle that the
 # generator's ranges are plausible (a bed 5 cm high or a door 4 m tall would fail).
@@ -166,7 +167,7 @@ def _scene():
             "x1", "box", Cuboid(np.array([4.0, 1.0, 0.2]), np.array([0.4, 0.3, 0.4]), yaw_matrix(12.0), 12.0)
         ),
     ]
-    return Scene("cub", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), objs)
+    return Scene("cub", room_5x4(), objs)
 
 
 def test_cuboidify_keeps_class_order_and_is_the_tight_box_in_the_transform_axes():

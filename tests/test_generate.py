@@ -67,12 +67,14 @@ def test_set_layout_and_coco(reference):
     assert not np.array_equal(depth, sensor)  # the sensor model did something
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_two_workers_give_identical_files(reference, tmp_path):
     out = tmp_path / "set"
     generate(SCENES, out, CONFIG, workers=2, chunk_size=1, progress=False)
     assert tree_hashes(out) == tree_hashes(reference)
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_ray_executor_gives_identical_files(reference, tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "set"
@@ -80,6 +82,7 @@ def test_ray_executor_gives_identical_files(reference, tmp_path):
     assert tree_hashes(out) == tree_hashes(reference)
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_killed_run_resumes_to_the_same_set(tmp_path):
     config = tmp_path / "config.json"
     config.write_text(json.dumps({"ratio": 8, "seed": 5, "size": [320, 240]}))
@@ -150,7 +153,7 @@ def test_bad_scene_is_skipped_and_reported(tmp_path, capsys):
             "generate",
             str(SCENES[0]),
             str(bad),
-            "--ratio",
+            "--views",
             "2",
             "--size",
             "160x120",
@@ -200,6 +203,7 @@ def test_resume_redoes_a_damaged_frame(reference, tmp_path):
     assert tree_hashes(out) == tree_hashes(reference)
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_ray_address_of_a_running_cluster(reference, tmp_path):
     pytest.importorskip("ray")
     import socket

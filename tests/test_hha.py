@@ -21,10 +21,10 @@ from synthrgbd.classes import FLOOR
 from synthrgbd.errors import InputError
 from synthrgbd.hha import NYU_MATLAB, encode_disparity, encode_hha, geocentric, matlab_intrinsics
 from synthrgbd.hha import encode as hha
-from tests.conftest import need
+from tests.conftest import SHARED_DATA, need, room_5x4
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared" / "data"
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 ORACLE_DEPTH = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0.png"
 ORACLE_RAW = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0_raw.png"
 ORACLE_HHA = SHARED / "reference_hha" / "matlab_hha.png"
@@ -366,6 +366,7 @@ def real_frames():
     return frames
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_every_real_frame_encodes_without_nan_or_warnings():
     need(SHARED / "real_depth")
     frames = real_frames()
@@ -399,7 +400,7 @@ def test_every_real_frame_encodes_without_nan_or_warnings():
 
 
 def code_room():
-    from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, yaw_matrix
+    from synthrgbd.scene import Cuboid, Scene, SceneObject, yaw_matrix
 
     objs = [
         SceneObject("b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]),
@@ -409,7 +410,7 @@ def code_room():
         SceneObject("d1", "dresser", Cuboid(np.array([0.5, 3.5, 0.5]), np.array([0.6, 0.9, 1.0]),
                                             yaw_matrix(0), 0.0)),
     ]
-    return Scene("t", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), objs)
+    return Scene("t", room_5x4(), objs)
 
 
 ANGLES = ((-15.0, 15.0), (-5.0, -15.0), (-15.0, -10.0))  # (pitch, roll) in degrees
@@ -457,6 +458,7 @@ def test_code_room_gravity_and_floor_height():
 SCENE_ANGLES = ANGLES + ((0.0, 0.0), (-10.0, 5.0))
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_shipped_scenes_gravity_and_floor_height():
     """Every shipped scene, from its first two cameras' positions and headings, at (pitch, roll)
     (-15, 15), (-5, -15), (-15, -10), (0, 0), (-10, 5) degrees: the issue's oracle (gravity within

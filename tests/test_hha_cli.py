@@ -11,10 +11,10 @@ import pytest
 from synthrgbd.camera import Intrinsics
 from synthrgbd.cli import main
 from synthrgbd.hha import encode_disparity, encode_hha
-from tests.conftest import need
+from tests.conftest import SHARED_DATA, need
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared" / "data"
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 ORACLE_DEPTH = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0.png"
 ORACLE_RAW = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0_raw.png"
 ORACLE_HHA = SHARED / "reference_hha" / "matlab_hha.png"

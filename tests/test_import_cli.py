@@ -11,9 +11,9 @@ import pytest
 
 from synthrgbd.cli import main
 from synthrgbd.scene import load_scene
-from tests.conftest import need
+from tests.conftest import SHARED_DATA, need
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 FIXTURE = SHARED / "scene_annotations" / "sunrgbd_mmdet3d_fixture"
 META = SHARED / "nyud2_meta"
 
@@ -80,6 +80,7 @@ def test_nyucad_and_nyud2_through_the_verb(tmp_path, capsys):
     assert (tmp_path / "set" / "frames" / "nyud2_0002" / "hha.png").is_file()
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_installed_entry_point(tmp_path):
     exe = Path(sys.executable).parent / "synthrgbd"
     if not exe.is_file():

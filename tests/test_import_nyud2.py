@@ -17,7 +17,7 @@ from synthrgbd.errors import InputError
 from synthrgbd.hha import encode_disparity, encode_hha
 from synthrgbd.imageio import read_png
 from synthrgbd.renderers import make_renderer
-from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, yaw_matrix
+from synthrgbd.scene import Cuboid, Scene, SceneObject, yaw_matrix
 from synthrgbd.scene.importers.nyud2 import (
     detection_category_894,
     import_nyud2,
@@ -25,8 +25,9 @@ from synthrgbd.scene.importers.nyud2 import (
     read_class_mapping,
     read_splits,
 )
+from tests.conftest import SHARED_DATA, room_5x4
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 META = SHARED / "nyud2_meta"
 
 # the fixture's 'names' cell: real 894-list names, deliberately not in the 894-list order
@@ -106,7 +107,7 @@ def _room_scene() -> Scene:
         SceneObject("bin", "garbage-bin", Cuboid(np.array([0.7, 2.0, 0.2]), np.array([0.3, 0.3, 0.4]))),
         SceneObject("stool", "stool", Cuboid(np.array([1.5, 1.6, 0.25]), np.array([0.35, 0.35, 0.5]))),
     ]
-    return Scene("fixture", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), objs)
+    return Scene("fixture", room_5x4(), objs)
 
 
 def make_frames() -> tuple[list[dict], list]:
@@ -220,6 +221,7 @@ def test_import_converts_every_frame_with_its_split(imported):
     assert coco["images"][0]["file_name"] == "frames/nyud2_0001/hha.png"
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_images_match_what_was_written(imported):
     out, _, frames, oracles = imported
     for k, (fr, oracle) in enumerate(zip(frames, oracles, strict=True)):

@@ -24,8 +24,9 @@ from synthrgbd.scene.importers.sunrgbd import (
     read_calib,
     read_labels,
 )
+from tests.conftest import SHARED_DATA
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 FIXTURE = SHARED / "scene_annotations" / "sunrgbd_mmdet3d_fixture"
 
 

@@ -23,9 +23,11 @@ from synthrgbd.training.proposals import (
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _fixture_sets import write_fixture_set  # noqa: E402
+from _fixture_sets import write_fixture_set
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+from tests.conftest import SHARED_DATA
+
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,10 @@ from synthrgbd.annotate import annotate
 from synthrgbd.camera import Camera, Intrinsics, look_at, pose_from_angles
 from synthrgbd.classes import CEILING, FLOOR, WALL
 from synthrgbd.renderers import make_renderer
-from synthrgbd.scene import Cuboid, MeshShape, Room, Scene, SceneObject, yaw_matrix
+from synthrgbd.scene import Cuboid, MeshShape, Scene, SceneObject, yaw_matrix
+from tests.conftest import room_5x4
 
-ROOM = Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6)
+ROOM = room_5x4()
 
 
 def room_scene():

@@ -160,7 +160,7 @@ def test_model_with_nonfinite_weights_is_refused(tmp_path, capsys):
 
 
 def test_nan_lr_is_refused_and_divergence_names_the_iteration(tmp_path):
-    with pytest.raises(InputError, match="lr must be a finite"):
+    with pytest.raises(InputError, match="finetune.lr: expected a finite number"):
         FinetuneConfig(arch="small", lr=float("nan")).validate()
     set_dir = write_fixture_set(tmp_path / "set", n_scenes=1, views=2, seed=3)
     from synthrgbd.datasets import RGBDSet

@@ -17,6 +17,7 @@ from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
 from synthrgbd.errors import InputError
 from synthrgbd.renderers import make_renderer
 from synthrgbd.scene import Cuboid, MeshShape, Room, Scene, SceneObject, load_scene, yaw_matrix
+from tests.conftest import room_5x4
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((REPO / "scenes").glob("*.json"))
@@ -38,7 +39,7 @@ def box_room() -> Scene:
         SceneObject("bin", "garbage bin", MeshShape(cyl)),
         SceneObject("ball", "pillow", MeshShape(ball)),
     ]
-    return Scene("agree-boxes", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), objects)
+    return Scene("agree-boxes", room_5x4(), objects)
 
 
 def l_room() -> Scene:
@@ -131,6 +132,7 @@ def backends():
 
 @pytest.mark.parametrize("case", _cases())
 @pytest.mark.parametrize("backend", ["pyrender", "mitsuba"])
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_backend_agrees_with_raycast(backends, backend, case):
     r = backends[backend]
     if isinstance(r, Exception):

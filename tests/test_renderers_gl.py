@@ -22,6 +22,7 @@ from synthrgbd.renderers import make_renderer
 from synthrgbd.renderers.materials import Lighting, class_albedo
 from synthrgbd.renderers.pyrender_gl import CV_TO_GL, INSTALL_HINT, gl_projection
 from synthrgbd.scene import Cuboid, MeshShape, Room, Scene, SceneObject, yaw_matrix
+from tests.conftest import room_5x4
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -29,7 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 def room_scene() -> Scene:
     cyl = trimesh.creation.cylinder(radius=0.3, height=0.8, sections=24)
     cyl.apply_translation([1.2, 3.0, 0.4])
-    return Scene("gl", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), [
+    return Scene("gl", room_5x4(), [
         SceneObject("b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]), yaw_matrix(20))),
         SceneObject("c1", "chair", MeshShape(cyl)),
     ])
@@ -206,6 +207,7 @@ def _child(code: str, env_platform: str | None = None) -> subprocess.CompletedPr
                           cwd=REPO, env=env, timeout=240)
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_osmesa_platform_matches_raycast():
     proc = _child("""
         import json, numpy as np, trimesh

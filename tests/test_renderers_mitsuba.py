@@ -10,18 +10,19 @@ from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
 from synthrgbd.errors import InputError
 from synthrgbd.renderers import make_renderer
 from synthrgbd.renderers.materials import Lighting, class_albedo, linear_to_srgb8, srgb8_to_linear
-from synthrgbd.scene import Cuboid, MeshShape, Room, Scene, SceneObject, yaw_matrix
+from synthrgbd.scene import Cuboid, MeshShape, Scene, SceneObject, yaw_matrix
 from synthrgbd.scene.geometry import scene_geometry
 
 mi = pytest.importorskip("mitsuba", reason="needs Mitsuba 3: pip install mitsuba")
 
 from synthrgbd.renderers import mitsuba3 as m3  # noqa: E402
+from tests.conftest import room_5x4  # noqa: E402
 
 
 def room_scene() -> Scene:
     sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.35)
     sphere.apply_translation([1.0, 2.8, 0.35])
-    return Scene("mi", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), [
+    return Scene("mi", room_5x4(), [
         SceneObject("t1", "table",
                     Cuboid(np.array([2.6, 2.2, 0.375]), np.array([1.6, 0.9, 0.75]), yaw_matrix(-15))),
         SceneObject("s1", "pillow", MeshShape(sphere)),
@@ -51,6 +52,7 @@ def frame(renderer, scene):
     return renderer.render(scene, CAM)
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_variant_is_llvm_when_llvm16_plus_is_present_else_scalar(renderer, frame):
     import drjit as dr
 
@@ -141,6 +143,7 @@ def test_rgb_matches_the_headlight_radiance_of_each_material(frame, reference):
         np.testing.assert_allclose(lin / lin.sum(), a / a.sum(), atol=0.03, err_msg=info.object_id)
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_rgb_is_deterministic_for_a_seed(renderer, scene, frame):
     again = renderer.render(scene, CAM)
     np.testing.assert_array_equal(again.rgb, frame.rgb)

@@ -12,9 +12,10 @@ from matplotlib.path import Path as MplPath
 from synthrgbd.camera import Intrinsics
 from synthrgbd.errors import InputError
 from synthrgbd.renderers import make_renderer
-from synthrgbd.scene import Cuboid, MeshShape, Room, Scene, SceneObject, load_scene, save_scene, yaw_matrix
+from synthrgbd.scene import Cuboid, MeshShape, Scene, SceneObject, load_scene, save_scene, yaw_matrix
 from synthrgbd.scene.furniture import FURNITURE_CLASSES
 from synthrgbd.scene.rooms import ROOM_KINDS, kinect_viewpoints, random_room
+from tests.conftest import room_5x4
 
 ROOMS = [
     (0, None, None, None),
@@ -272,7 +273,7 @@ def test_kinect_viewpoints_for_a_scene_built_in_code():
         SceneObject("t1", "table", Cuboid(np.array([4.2, 0.8, 0.37]), np.array([0.8, 0.6, 0.74]))),
         SceneObject("c1", "chair", Cuboid(np.array([0.8, 3.2, 0.45]), np.array([0.45, 0.45, 0.9]))),
     ]
-    scene = Scene("t", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6), objs)
+    scene = Scene("t", room_5x4(), objs)
     rng = np.random.default_rng(0)
     cams = kinect_viewpoints(scene, rng, n_cameras=2)
     assert len(cams) == 2

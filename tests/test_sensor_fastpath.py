@@ -10,9 +10,10 @@ import pytest
 
 from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
 from synthrgbd.renderers import make_renderer
-from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, yaw_matrix
+from synthrgbd.scene import Cuboid, Scene, SceneObject, yaw_matrix
 from synthrgbd.sensor import components as C
 from synthrgbd.sensor import get_model, list_components, list_presets
+from tests.conftest import room_5x4
 
 K = Intrinsics().scaled(160, 120)
 
@@ -38,7 +39,7 @@ def apply_as_before(model, depth, *, rng, camera, normals=None):
 
 @pytest.fixture(scope="module")
 def frame():
-    room = Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6)
+    room = room_5x4()
     bed = Cuboid(np.array([2.5, 2.0, 0.3]), np.array([2.0, 1.5, 0.6]), yaw_matrix(20), 20.0)
     table = Cuboid(np.array([1.2, 3.0, 0.4]), np.array([0.8, 0.8, 0.8]), yaw_matrix(45), 45.0)
     objs = [SceneObject("b1", "bed", bed), SceneObject("t1", "table", table)]

@@ -14,8 +14,9 @@ from synthrgbd.camera import Camera, Intrinsics, pose_from_angles
 from synthrgbd.renderers import make_renderer
 from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, yaw_matrix
 from synthrgbd.sensor import get_model, raw_to_depth, stats
+from tests.conftest import SHARED_DATA
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 REAL = SHARED / "real_depth"
 LAGS = (1, 2, 3, 4, 6, 8)
 

@@ -269,9 +269,9 @@ def test_config_file_and_flags(tmp_path):
         16,
     )
     assert (d.svm.C, d.svm.pos_weight, d.svm.neg_iou, d.nms_iou, d.layer) == (0.001, 2.0, 0.3, 0.3, "fc6")
-    with pytest.raises(InputError, match="unknown field 'learning_rate'"):
+    with pytest.raises(InputError, match=r"unknown field\(s\) learning_rate"):
         TrainConfig.from_dict({"learning_rate": 1})
-    with pytest.raises(InputError, match="'finetune' has unknown entries"):
+    with pytest.raises(InputError, match=r"finetune: unknown field\(s\) iters"):
         TrainConfig.from_dict({"finetune": {"iters": 3}})
     with pytest.raises(InputError, match="modes"):
         TrainConfig(real="r", modes=("depth",)).validate()

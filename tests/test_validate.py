@@ -29,8 +29,9 @@ from synthrgbd.validate import (
 )
 from synthrgbd.validate.distances import rank_models
 from synthrgbd.validate.readers import detect_format
+from tests.conftest import SHARED_DATA, room_5x4
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 REAL = SHARED / "real_depth"
 
 
@@ -249,9 +250,9 @@ def test_noise_statistic_recovers_disparity_noise_against_depth():
 def _room_frame():
     from synthrgbd.camera import Camera
     from synthrgbd.renderers import make_renderer
-    from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, yaw_matrix
+    from synthrgbd.scene import Cuboid, Scene, SceneObject, yaw_matrix
 
-    scene = Scene("t", Room(np.array([[0, 0], [5, 0], [5, 4], [0, 4]], float), 2.6),
+    scene = Scene("t", room_5x4(),
                   [SceneObject("b1", "bed", Cuboid(np.array([2.5, 2, 0.3]), np.array([2, 1.5, 0.6]),
                                                    yaw_matrix(20), 20.0))])
     cam = Camera(SMALL, pose_from_angles([0.5, 0.5, 1.4], 35, -20, 0))
@@ -389,6 +390,7 @@ def test_fit_moves_a_mis_set_parameter_towards_the_truth():
         fit_model("axial_noise", prepared, make_model=get_model, baseline=baseline, params=["nope"])
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_report_on_all_real_frames_ranks_clean_last(tmp_path):
     from synthrgbd.sensor import get_model, list_presets
     from synthrgbd.validate import write_report

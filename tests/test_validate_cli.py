@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from synthrgbd.cli import main
+from tests.conftest import SHARED_DATA
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 REAL = SHARED / "real_depth"
 
 
@@ -22,6 +23,7 @@ def real(rel: str) -> Path:
     return path
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_validate_noise_end_to_end(tmp_path, capsys):
     out = tmp_path / "out"
     rc = main(["validate-noise", "--real", str(real("open3d_testdata/NYU_depth.pgm")),

@@ -80,46 +80,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_progress(parser)
 
 
+# flag -> TrainConfig field, and flag -> FinetuneConfig field
+_TRAIN_FIELDS = (("real", "real"), ("synthetic", "synthetic"), ("ratio", "ratio"), ("seed", "seed"),
+                 ("split_file", "split_file"), ("out", "out"), ("layer", "layer"),
+                 ("cache", "proposal_cache"), ("feature_cache", "feature_cache"), ("modes", "modes"),
+                 ("classes", "classes"))
+_FINETUNE_FIELDS = (("arch", "arch"), ("weights", "weights"), ("iters", "max_iter"), ("lr", "lr"),
+                    ("lr_step", "lr_step"), ("batch_size", "batch_size"), ("fg_per_batch", "fg_per_batch"),
+                    ("input_size", "input_size"), ("device", "device"))
+
+
 def build_config(args: argparse.Namespace):
+    """The TrainConfig of --config (or the defaults) with the flags given on top: one mapping."""
     from ..training.pipeline import TrainConfig
 
     cfg = TrainConfig.load(args.config) if args.config else TrainConfig()
-    for flag, attr in (
-        ("real", "real"),
-        ("synthetic", "synthetic"),
-        ("ratio", "ratio"),
-        ("seed", "seed"),
-        ("split_file", "split_file"),
-        ("out", "out"),
-        ("layer", "layer"),
-        ("cache", "proposal_cache"),
-        ("feature_cache", "feature_cache"),
-    ):
-        if getattr(args, flag) is not None:
-            setattr(cfg, attr, getattr(args, flag))
-    if args.modes:
-        cfg.modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
-    if args.classes:
-        cfg.classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
-    ft = cfg.finetune
-    for flag, attr in (
-        ("arch", "arch"),
-        ("weights", "weights"),
-        ("iters", "max_iter"),
-        ("lr", "lr"),
-        ("lr_step", "lr_step"),
-        ("batch_size", "batch_size"),
-        ("fg_per_batch", "fg_per_batch"),
-        ("input_size", "input_size"),
-        ("device", "device"),
-    ):
-        if getattr(args, flag) is not None:
-            setattr(ft, attr, getattr(args, flag))
+    changes = {f: getattr(args, a) for a, f in _TRAIN_FIELDS if getattr(args, a, None) not in (None, "")}
+    ft = {f: getattr(args, a) for a, f in _FINETUNE_FIELDS if getattr(args, a, None) is not None}
     if args.resume:
-        cfg.resume = True
+        changes["resume"] = True
     if args.progress is not None or not progress_enabled(args):
-        ft.progress = progress_enabled(args)
-    return cfg
+        ft["progress"] = progress_enabled(args)
+    if ft:
+        changes["finetune"] = ft
+    return cfg.replace(**changes)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -6,35 +6,8 @@ Modules: :mod:`.encode` (the encoder: :func:`encode_hha`, :func:`encode_disparit
 ``uint8`` rounding, shared by both). See docs/hha.md.
 """
 
-from .encode import (
-    ANGLE_OFFSET,
-    DEFAULT_FLOOR_DROP_CM,
-    DISPARITY_CONSTANT,
-    ESTIMATORS,
-    FLOOR_DROP_THRESHOLD_CM,
-    MIN_DEPTH_CM,
-    NYU_MATLAB,
-    encode_disparity,
-    encode_hha,
-    geocentric,
-    matlab_intrinsics,
-    tune_malloc,
-)
+from . import encode as _encode
+from .encode import *  # noqa: F403 - the encoder's public names are the package's
 from .floorfit import FloorPlane, fit_floor
 
-__all__ = [
-    "ANGLE_OFFSET",
-    "DEFAULT_FLOOR_DROP_CM",
-    "DISPARITY_CONSTANT",
-    "ESTIMATORS",
-    "FLOOR_DROP_THRESHOLD_CM",
-    "MIN_DEPTH_CM",
-    "NYU_MATLAB",
-    "FloorPlane",
-    "encode_disparity",
-    "encode_hha",
-    "fit_floor",
-    "geocentric",
-    "matlab_intrinsics",
-    "tune_malloc",
-]
+__all__ = [*_encode.__all__, "FloorPlane", "fit_floor"]

@@ -36,19 +36,19 @@ from .floorfit import FloorPlane, fit_floor
 from .rounding import to_uint8 as _to_uint8
 
 __all__ = [
-    "tune_malloc",
-    "Geocentric",
-    "geocentric",
-    "encode_hha",
-    "encode_disparity",
-    "matlab_intrinsics",
-    "NYU_MATLAB",
-    "DISPARITY_CONSTANT",
-    "MIN_DEPTH_CM",
     "ANGLE_OFFSET",
     "DEFAULT_FLOOR_DROP_CM",
-    "FLOOR_DROP_THRESHOLD_CM",
+    "DISPARITY_CONSTANT",
     "ESTIMATORS",
+    "FLOOR_DROP_THRESHOLD_CM",
+    "MIN_DEPTH_CM",
+    "NYU_MATLAB",
+    "Geocentric",
+    "encode_disparity",
+    "encode_hha",
+    "geocentric",
+    "matlab_intrinsics",
+    "tune_malloc",
 ]
 
 # The constants of saveHHA.m / processDepthImage.m.

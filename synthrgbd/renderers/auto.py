@@ -171,7 +171,7 @@ def pick_auto(*, rgb: bool = False, intrinsics: Intrinsics | None = None, candid
     renderer = best[2]
     renderer.auto_report = report
     if verbose:
-        print(report.summary(), file=sys.stderr)
+        print(report.summary(), file=sys.stderr)  # noqa: T201 - asked for with verbose=True
     return renderer
 
 

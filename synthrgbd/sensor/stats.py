@@ -68,6 +68,34 @@ def second_difference_rms(steps: np.ndarray, lags=(1, 2, 4, 8), trim: float = 6.
     return np.array(out)
 
 
+def depth_levels(depth: np.ndarray, *, z_range: tuple[float, float] | None = None, float32: bool = False,
+                 min_count: int = 1) -> np.ndarray:
+    """The distinct depth levels of a frame, sorted, float64 metres: the one level extractor behind
+    both level-spacing statistics (this module's and :func:`synthrgbd.validate.stats.level_spacing`).
+
+    Parameters
+    ----------
+    depth : (H, W) array_like
+        z-depth in metres, 0 / NaN = missing.
+    z_range : (float, float), optional
+        Only depths in this range.
+    float32 : bool
+        Compare depths at float32 resolution (rendered and stored depth are float32).
+    min_count : int
+        Only levels that at least this many pixels hold.
+    """
+    z = np.asarray(depth, dtype=np.float64)
+    z = z[np.isfinite(z) & (z > 0)]
+    if z_range is not None:
+        z = z[(z >= z_range[0]) & (z <= z_range[1])]
+    if float32:
+        z = z.astype(np.float32)
+    if min_count <= 1:
+        return np.unique(z).astype(np.float64)
+    levels, counts = np.unique(z, return_counts=True)
+    return levels[counts >= min_count].astype(np.float64)
+
+
 def level_spacing(depth: np.ndarray, z_range: tuple[float, float] | None = None,
                   max_gap: float = 0.05) -> dict:
     """Spacing of adjacent distinct depth levels in a frame.
@@ -87,11 +115,7 @@ def level_spacing(depth: np.ndarray, z_range: tuple[float, float] | None = None,
         ``per_z1z2_mm_per_m2``: median of ``(z2 - z1) / (z1 z2)`` in mm per m^2 (the lattice constant
         ``1000 / (8 f b)``); ``per_z2_mm_per_m2``: median of ``(z2 - z1) / z1^2``; ``n_levels``.
     """
-    z = np.asarray(depth, dtype=np.float64)
-    z = z[np.isfinite(z) & (z > 0)]
-    if z_range is not None:
-        z = z[(z >= z_range[0]) & (z <= z_range[1])]
-    lv = np.unique(z)
+    lv = depth_levels(depth, z_range=z_range)
     if lv.size < 2:
         nan = float("nan")
         return {"per_z1z2_mm_per_m2": nan, "per_z2_mm_per_m2": nan, "n_levels": int(lv.size)}

@@ -40,7 +40,7 @@ def _rcnn(cfg, test_frames, work: Path) -> list[dict]:
 
     model_path = Path(cfg.out) / "model.pt"
     if not model_path.is_file():  # model.pt is written atomically, last: present = trained
-        cfg.resume = True  # a killed run continues from <out>/<mode>/last.pt
+        cfg = cfg.replace(resume=True)  # a killed run continues from <out>/<mode>/last.pt
         train(cfg)
     model = RCNNModel.load(model_path, device=cfg.finetune.device)
     if cfg.feature_cache:

@@ -78,7 +78,7 @@ def plan_cells(cfg: StudyConfig, out: Path, classes: list[str]) -> list[dict]:
                             "proposal_seed": int(cfg.proposal_seed),
                         }
                     )
-                    tc.finetune.progress = False
+                    tc = tc.replace(finetune={"progress": False})
                     from dataclasses import asdict
 
                     specs.append(

@@ -10,14 +10,15 @@ from __future__ import annotations
 import csv
 import io
 import logging
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
+from ..config import Config, Instance, Interval
 from ..errors import InputError
 from ._io import atomic_write_bytes, check_device, check_finite_state, load_model, save_model
 from .windows import ImageStore, WindowPool, build_window_pool, channel_mean, warp_windows
@@ -31,8 +32,8 @@ class TrainingDiverged(InputError):
     """The loss became NaN or inf: the message names the mode and the iteration."""
 
 
-@dataclass
-class FinetuneConfig:
+@dataclass(frozen=True)
+class FinetuneConfig(Config):
     """Finetuning parameters; defaults are the paper's (R-CNN's) unless marked."""
 
     arch: str = "alexnet"
@@ -58,19 +59,32 @@ class FinetuneConfig:
     device: str = "cpu"
     progress: bool = True
 
-    def validate(self) -> None:
-        if not 0 < self.fg_per_batch <= self.batch_size:
+    _section: ClassVar[str] = "finetune."
+    _constraints: ClassVar[dict] = {
+        "arch": Instance((str,)),
+        "weights": Instance((str, type(None))),
+        "input_size": (Instance((type(None),)), Interval(int, 16, None)),
+        "context": Interval(int, 0, None),
+        **{n: Interval(int, 1, None) for n in ("batch_size", "fg_per_batch", "lr_step", "max_iter",
+                                               "snapshot_every", "log_every", "keep_checkpoints")},
+        "fg_iou": Interval(float, 0, 1),
+        "bg_iou": Interval(float, 0, 1),
+        # NaN fails these (a plain `< 0` test would let it through)
+        **{n: Interval(float, 0, None) for n in ("lr", "lr_gamma", "momentum", "weight_decay", "input_scale",
+                                                 "image_cache_mb")},
+        "flip": Instance((bool,)),
+        "device": Instance((str,)),
+        "progress": Instance((bool,)),
+    }
+
+    def _check(self) -> None:
+        if self.fg_per_batch > self.batch_size:
             raise InputError(
-                f"fg_per_batch must lie in 1..batch_size ({self.batch_size}), got {self.fg_per_batch}"
+                f"finetune.fg_per_batch must lie in 1..batch_size ({self.batch_size}), "
+                f"got {self.fg_per_batch}"
             )
-        for name in ("lr", "momentum", "weight_decay", "lr_gamma", "input_scale"):
-            v = getattr(self, name)
-            if not math.isfinite(v) or v < 0:  # NaN passes a plain `< 0` test
-                raise InputError(f"{name} must be a finite number >= 0, got {v}")
-        check_device(self.device)
-        for name in ("max_iter", "lr_step", "snapshot_every", "log_every", "batch_size"):
-            if int(getattr(self, name)) < 1:
-                raise InputError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.device != "cpu":  # cpu always works; anything else asks torch (imported only then)
+            check_device(self.device)
 
 
 @dataclass

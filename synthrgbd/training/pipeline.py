@@ -7,12 +7,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from ..classes import DETECTION_CLASSES, coco_category_id
+from ..config import Config, Instance, Interval, Options
 from ..errors import InputError
 from ..sets import RGBDSet, mix_frames
 from ._io import atomic_write_json, check_finite_state, load_model, save_model
@@ -25,8 +27,8 @@ from .windows import INPUT_MODES
 log = logging.getLogger("synthrgbd.training")
 
 
-@dataclass
-class TrainConfig:
+@dataclass(frozen=True)
+class TrainConfig(Config):
     """Everything ``synthrgbd train`` needs; JSON config files hold these fields (nested for
     ``finetune``, ``svm`` and ``proposals``)."""
 
@@ -50,9 +52,38 @@ class TrainConfig:
     svm: SVMConfig = field(default_factory=SVMConfig)
     proposals: ProposalConfig = field(default_factory=ProposalConfig)
 
-    def validate(self) -> None:
-        if not self.real:
-            raise InputError("train: field 'real' (the real set folder, --real) is required")
+    _constraints: ClassVar[dict] = {
+        "real": Instance((str,)),
+        "out": Instance((str,)),
+        "synthetic": Instance((str, type(None))),
+        "ratio": Interval(float, 0, None),
+        "seed": Interval(int, 0, None),
+        "split_file": Instance((str, type(None))),
+        "layer": Options(("pool5", "fc6", "fc7")),
+        "svm_on_synthetic": Instance((bool,)),
+        "proposal_cache": Instance((str, type(None))),
+        "feature_cache": Instance((str, type(None))),
+        "proposal_seed": (Instance((type(None),)), Interval(int, 0, None)),
+        "nms_iou": Interval(float, 0, 1),
+        "max_per_class": Interval(int, 1, None),
+        "resume": Instance((bool,)),
+        "finetune": Instance((FinetuneConfig,)),
+        "svm": Instance((SVMConfig,)),
+        "proposals": Instance((ProposalConfig,)),
+    }
+
+    def __post_init__(self) -> None:
+        for name in ("modes", "classes"):  # "rgb,hha" and ["rgb", "hha"] both mean two streams
+            v = getattr(self, name)
+            if isinstance(v, str):
+                v = tuple(x.strip() for x in v.split(",") if x.strip())
+            object.__setattr__(self, name, tuple(v))
+        for name, cls in (("finetune", FinetuneConfig), ("svm", SVMConfig), ("proposals", ProposalConfig)):
+            if isinstance(getattr(self, name), dict):
+                object.__setattr__(self, name, cls.from_dict(getattr(self, name), name))
+        super().__post_init__()
+
+    def _check(self) -> None:
         bad = [m for m in self.modes if m not in INPUT_MODES]
         if bad or not self.modes:
             raise InputError(
@@ -63,40 +94,11 @@ class TrainConfig:
                 raise InputError(
                     f"field 'classes': {c!r} is not one of the 19 categories {', '.join(DETECTION_CLASSES)}"
                 )
-        self.finetune.validate()
 
-    @classmethod
-    def from_dict(cls, data: dict, where: str = "<config>") -> TrainConfig:
-        subs = {"finetune": FinetuneConfig, "svm": SVMConfig, "proposals": ProposalConfig}
-        known = {f.name for f in fields(cls)}
-        kwargs = {}
-        for k, v in data.items():
-            if k not in known:
-                raise InputError(f"{where}: unknown field {k!r}; expected among {', '.join(sorted(known))}")
-            if k in subs:
-                sub_known = {f.name for f in fields(subs[k])}
-                if not isinstance(v, dict) or not set(v) <= sub_known:
-                    extra = set(v) - sub_known if isinstance(v, dict) else v
-                    raise InputError(
-                        f"{where}: field {k!r} has unknown entries {extra}; expected among "
-                        f"{', '.join(sorted(sub_known))}"
-                    )
-                v = dict(v)
-                for tk in ("marker_quantiles", "component_jumps", "grouped_jumps"):
-                    if tk in v:
-                        v[tk] = tuple(v[tk])
-                v = subs[k](**v)
-            elif k in ("modes", "classes"):
-                # "rgb,hha" and ["rgb", "hha"] both mean two streams
-                v = tuple(x.strip() for x in v.split(",") if x.strip()) if isinstance(v, str) else tuple(v)
-            kwargs[k] = v
-        return cls(**kwargs)
-
-    @classmethod
-    def load(cls, path: str | Path) -> TrainConfig:
-        from ..imageio import read_json
-
-        return cls.from_dict(read_json(path, "train config"), str(path))
+    def check_ready(self) -> None:
+        """What a run needs beyond a valid config: the real set."""
+        if not self.real:
+            raise InputError("train: field 'real' (the real set folder, --real) is required")
 
 
 @dataclass
@@ -288,7 +290,7 @@ def train(cfg: TrainConfig) -> Path:
 
     from .features import FeatureCache, Stream, frame_features, norm_scale
 
-    cfg.validate()
+    cfg.check_ready()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "config.json", asdict(cfg))

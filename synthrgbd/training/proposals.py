@@ -33,9 +33,11 @@ import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
+from ..config import Config, Interval
 from ..errors import InputError
 from ._io import atomic_save_npz, atomic_write_json
 from .boxes import box_iou, clip_boxes
@@ -44,7 +46,7 @@ BINS = 25
 
 
 @dataclass(frozen=True)
-class ProposalConfig:
+class ProposalConfig(Config):
     """Parameters of :func:`propose` (defaults used for every figure in docs/training.md)."""
 
     max_proposals: int = 2000
@@ -57,6 +59,27 @@ class ProposalConfig:
     grouped_jumps: tuple[float, ...] = (0.01, 0.02, 0.05, 0.1)
     min_region_frac: float = 2e-4
     min_box_frac: float = 0.02
+
+    _section: ClassVar[str] = "proposals."
+    _constraints: ClassVar[dict] = {
+        "max_proposals": Interval(int, 1, None),
+        "work_size": Interval(int, 16, None),
+        "smooth_sigma": Interval(float, 0, None),
+        "depth_jump": Interval(float, 0, None, closed="neither"),
+        "angle_jump_deg": Interval(float, 0, None, closed="neither"),
+        "min_region_frac": Interval(float, 0, 1),
+        "min_box_frac": Interval(float, 0, 1),
+    }
+
+    def __post_init__(self) -> None:
+        for name in ("marker_quantiles", "component_jumps", "grouped_jumps"):
+            v = getattr(self, name)
+            if isinstance(v, list):
+                object.__setattr__(self, name, tuple(v))
+            if not (isinstance(getattr(self, name), tuple) and getattr(self, name)
+                    and all(Interval(float).check(x) for x in getattr(self, name))):
+                raise InputError(f"proposals.{name}: expected a non-empty list of numbers, got {v!r}")
+        super().__post_init__()
 
     def digest(self) -> str:
         return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]

@@ -7,16 +7,18 @@ import logging
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
+from ..config import Config, Interval
 from ..errors import InputError
 
 log = logging.getLogger("synthrgbd.training")
 
 
-@dataclass
-class SVMConfig:
+@dataclass(frozen=True)
+class SVMConfig(Config):
     """R-CNN's SVM settings (``rcnn_train.m``)."""
 
     C: float = 0.001
@@ -27,6 +29,18 @@ class SVMConfig:
     evict_threshold: float = -1.2
     retrain_after: int = 2000
     max_iter: int = 10000
+
+    _section: ClassVar[str] = "svm."
+    _constraints: ClassVar[dict] = {
+        "C": Interval(float, 0, None, closed="neither"),
+        "bias": Interval(float),
+        "pos_weight": Interval(float, 0, None, closed="neither"),
+        "neg_iou": Interval(float, 0, 1),
+        "hard_threshold": Interval(float),
+        "evict_threshold": Interval(float),
+        "retrain_after": Interval(int, 1, None),
+        "max_iter": Interval(int, 1, None),
+    }
 
 
 @dataclass

@@ -129,12 +129,11 @@ def level_spacing(depth: np.ndarray, cfg: StatsConfig | None = None) -> dict:
         ``bins`` (depth bin edges, m), ``per_bin`` (median per bin), ``gaps`` (gap count per bin),
         ``levels`` (number of levels).
     """
+    from ..sensor.stats import depth_levels
+
     cfg = cfg or StatsConfig()
-    z = np.asarray(depth, dtype=np.float64)
     # Levels are compared at float32 resolution: rendered and stored depth are float32.
-    v = z[np.isfinite(z) & (z > 0)].astype(np.float32)
-    levels, counts = np.unique(v, return_counts=True)
-    levels = levels[counts >= cfg.min_level_count].astype(np.float64)
+    levels = depth_levels(depth, float32=True, min_count=cfg.min_level_count)
     nb = len(DEPTH_BINS) - 1
     out = {"bins": _clean_list(DEPTH_BINS), "levels": int(len(levels))}
     if len(levels) < 2:
