@@ -29,15 +29,17 @@ from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
 from .config import Config, Instance, Interval, Options, Tuple
 from .errors import InputError
+from .generate_guard import changed_scenes, check_frame_names, preflight, scene_digest, verify_frame
 from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
-from .renderers import RENDERERS, check_renderer
+from .limits import check_pixels
+from .outputs import OutputLock, check_new_set_folder
+from .renderers import RENDERERS
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .sets import FORMAT as SET_FORMAT
 from .sets import (
     SPLITS,
     annotation_records,
-    frame_complete,
     frame_files,
     write_failed_view,
     write_frame,
@@ -45,6 +47,7 @@ from .sets import (
 )
 from .sets.writer import failed_views, remove_stale
 from .viewpoints import ViewpointConfig, ViewpointSampler
+from .workers import die_with_parent
 
 EXECUTORS = ("local", "ray")
 
@@ -130,6 +133,9 @@ class Summary:
     failed_views: list[str] = field(default_factory=list)
     bad_scenes: list[tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
+    #: seconds spent per stage over the frames made in this run, summed over workers (see
+    #: :data:`STAGES`); "driver_write" is the driver's own writing of frame folders
+    stage_seconds: dict[str, float] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -191,6 +197,43 @@ def _worker_tools(config: GenerateConfig):
     return _WORKER["renderer"], _WORKER["sensor"]
 
 
+#: the per-frame stages timed by render_chunk (worker side) and generate (driver side)
+STAGES = ("viewpoint", "render", "sensor", "hha", "png", "annotations", "driver_write")
+
+
+class _TimedRenderer:
+    """The worker's renderer, timing each render: the viewpoint sampler's rejected candidates and
+    the accepted view are told apart for the per-stage breakdown."""
+
+    def __init__(self, renderer) -> None:
+        self._renderer = renderer
+        self.seconds = 0.0
+        self.last = 0.0
+
+    def __getattr__(self, name):
+        return getattr(self._renderer, name)
+
+    def render(self, scene, camera):
+        t = time.perf_counter()
+        try:
+            return self._renderer.render(scene, camera)
+        finally:
+            self.last = time.perf_counter() - t
+            self.seconds += self.last
+
+
+def _platform_id() -> str:
+    """This worker's CPU paths in one short string (synthrgbd.hostinfo), cached per process."""
+    if "platform" not in _WORKER:
+        from .hostinfo import platform_tag
+
+        t = platform_tag()
+        packet = "x".join(map(str, t["packet"])) if t.get("packet") else "none"
+        simd = "+".join(t["numpy_simd"]) or "baseline"
+        _WORKER["platform"] = f"{t['machine']}/{t['cpu_isa']}/numpy-{simd}/embree-{t['embree_isa']}-{packet}"
+    return _WORKER["platform"]
+
+
 def intrinsics_for(scene: Scene, config: GenerateConfig) -> Intrinsics:
     K = scene.cameras[0].intrinsics if scene.cameras else Intrinsics()
     if config.size is not None and (K.width, K.height) != tuple(config.size):
@@ -204,24 +247,34 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     from .hha import encode_disparity, encode_hha
 
     renderer, sensor = _worker_tools(config)
+    renderer = _TimedRenderer(renderer)
     K = intrinsics_for(scene, config)
     sampler = ViewpointSampler(scene, K, config.viewpoints, renderer)
     results: list[dict] = []
+    clock = time.perf_counter
     for view in views:
         name = frame_name(scene.id, view)
+        t0 = clock()
         got = sampler.sample(rng_for(config.seed, scene.id, view, STREAM_VIEWPOINT))
+        t_sample = clock() - t0
         if got is None:
             results.append(
-                {"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries"}
+                {"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries",
+                 "timing": {"viewpoint": t_sample}}
             )
             continue
         cam, frame, tries = got
+        # the accepted render is the sampler's last; the rejected candidates count as sampling
+        timing = {"viewpoint": t_sample - renderer.last, "render": renderer.last}
+        t0 = clock()
         noisy = sensor.apply(
             frame.depth,
             rng=rng_for(config.seed, scene.id, view, STREAM_SENSOR),
             camera=K,
             normals=frame.normals,
         )
+        timing["sensor"] = clock() - t0
+        t0 = clock()
         missing = ~(noisy > 0)
         if config.hha_gravity == "pose":
             hha = encode_hha(
@@ -230,17 +283,23 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         else:  # what a real frame without a pose gets: the authors' estimate, or its floor-plane fit
             hha = encode_hha(noisy, K, missing,
                              estimator="floor" if config.hha_gravity == "floor" else "gupta2014")
+        disparity = encode_disparity(noisy, K, missing)
+        timing["hha"] = clock() - t0
+        t0 = clock()
         images = {
             "depth.png": encode_png(depth_to_mm(frame.depth)),
             "sensor_depth.png": encode_png(depth_to_mm(noisy)),
             "hha.png": encode_png(hha),
-            "disparity.png": encode_png(encode_disparity(noisy, K, missing)),
+            "disparity.png": encode_png(disparity),
             "instance.png": encode_png(frame.instance.astype(np.uint16)),
             "class.png": encode_png(frame.class_id.astype(np.uint16)),
         }
         if frame.rgb is not None:
             images["rgb.png"] = encode_png(frame.rgb)
-        anns = annotate(frame, min_area=scaled_min_area(K.shape, config.min_area))
+        timing["png"] = clock() - t0
+        t0 = clock()
+        anns = annotation_records(annotate(frame, min_area=scaled_min_area(K.shape, config.min_area)))
+        timing["annotations"] = clock() - t0
         meta = {
             "frame": name,
             "scene_id": scene.id,
@@ -254,10 +313,13 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "viewpoint_tries": tries,
             "sensor": {"name": sensor.name, "params": sensor.params()},
             "instances": [i.to_dict() for i in frame.instances],
-            "annotations": annotation_records(anns),
+            "annotations": anns,
+            # the CPU paths that made this frame (docs/reproducibility.md): equal on one machine, so
+            # sets stay byte-identical across worker counts and executors there
+            "platform": _platform_id(),
         }
         files = frame_files(images, meta)
-        results.append({"name": name, "files": files})
+        results.append({"name": name, "files": files, "timing": timing})
     return results
 
 
@@ -272,7 +334,17 @@ def _chunk_task(scene, views, config_dict):
         from .hha import tune_malloc
 
         _WORKER["malloc_tuned"] = tune_malloc()
-    return render_chunk(scene, views, GenerateConfig.from_dict(config_dict))
+    return _guarded_chunk(scene, views, GenerateConfig.from_dict(config_dict))
+
+
+def _guarded_chunk(scene, views, config: GenerateConfig) -> list[dict]:
+    """:func:`render_chunk`, with an error of this scene (sampling, rendering, memory) returned as
+    ``{"name", "scene_error"}`` entries: one bad scene must not stop the others."""
+    try:
+        return render_chunk(scene, views, config)
+    except Exception as exc:  # noqa: BLE001 - any failure of this scene is reported, the run goes on
+        why = f"{type(exc).__name__}: {exc}".strip()
+        return [{"name": frame_name(scene.id, v), "scene_id": scene.id, "scene_error": why} for v in views]
 
 
 # ----------------------------------------------------------------------------- driver side
@@ -286,10 +358,11 @@ def _write_frame(frames_dir: Path, result: dict) -> None:
 
 
 def _identity(config: GenerateConfig, scenes: list[tuple[Path, Scene]]) -> dict:
+    # the content hash (scene file + its meshes) makes an edited scene a different set
     return {
         "format": SET_FORMAT,
         "config": config.to_dict(),
-        "scenes": [{"id": s.id, "file": str(p)} for p, s in scenes],
+        "scenes": [{"id": s.id, "file": str(p), "sha256": scene_digest(p, s)} for p, s in scenes],
     }
 
 
@@ -299,6 +372,13 @@ def _check_or_claim(out: Path, identity: dict) -> None:
     marker = out / "config.json"
     if marker.exists():
         old = read_json(marker, "set claim (config.json)")
+        changed = changed_scenes(old, identity) if isinstance(old, dict) else []
+        if changed:
+            raise InputError(
+                f"{out}: scene(s) {', '.join(repr(c) for c in changed)} changed since this set was made "
+                "(their file or meshes have another content hash); use another --out folder, or delete "
+                "the set to remake it"
+            )
         if old != identity:
             diff = sorted(
                 k
@@ -378,16 +458,39 @@ def generate(
     """
     if executor not in EXECUTORS:
         raise InputError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {executor!r}")
-    if int(workers) != workers or workers < 1:
-        raise InputError(f"--workers: expected an integer >= 1, got {workers!r}")
-    # everything is checked before the folder is claimed: the config validated itself (sensor preset
-    # and parameters included); the renderer's backend must import here
-    check_renderer(config.renderer)
+    # everything is checked before the folder is claimed: a bad option must not lock it
+    preflight(config, executor, workers, chunk_size)
     out = Path(out)
     summary = Summary(out)
     t0 = time.perf_counter()
     scenes = load_scenes([Path(p) for p in scene_paths], config.cuboids, summary)
-    _check_or_claim(out, _identity(config, scenes))
+    scenes = check_frame_names(scenes, frame_name, summary)
+    scenes = _scenes_within_limits(scenes, config, summary)
+    identity = _identity(config, scenes)
+    check_new_set_folder(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):
+        _check_or_claim(out, identity)
+        _make(out, scenes, config, summary, workers, executor, ray_address, chunk_size, progress)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _scenes_within_limits(scenes, config: GenerateConfig, summary: Summary) -> list:
+    """Scenes whose camera fits the pixel limit; the others are reported and skipped."""
+    keep = []
+    for path, scene in scenes:
+        K = intrinsics_for(scene, config)
+        try:
+            check_pixels(K.width, K.height, f"$.cameras[0] of {path}")
+        except InputError as exc:
+            summary.bad_scenes.append((str(path), str(exc)))
+            continue
+        keep.append((path, scene))
+    return keep
+
+
+def _make(out, scenes, config, summary, workers, executor, ray_address, chunk_size, progress) -> None:
     frames_dir = out / "frames"
 
     todo: list[tuple[Scene, list[int]]] = []
@@ -398,7 +501,7 @@ def generate(
         views = [
             v
             for v in range(config.ratio)
-            if not frame_complete(frames_dir / frame_name(scene.id, v))
+            if not verify_frame(frames_dir / frame_name(scene.id, v))
             and not (frames_dir / f"{frame_name(scene.id, v)}.failed.json").exists()
         ]
         summary.resumed += config.ratio - len(views)
@@ -407,10 +510,21 @@ def generate(
             todo.append((scene, views[i : i + size]))
 
     bar = _progress(n_todo, progress)
+    file_of = {s.id: str(p) for p, s in scenes}
+    broken: dict[str, str] = {}
     try:
+        stages = summary.stage_seconds
         for results in _run(todo, config, workers, executor, ray_address):
             for r in results:
+                if "scene_error" in r:
+                    # nothing of a broken scene is written: a re-run tries it again
+                    broken.setdefault(r["scene_id"], r["scene_error"])
+                    continue
+                for k, v in r.get("timing", {}).items():
+                    stages[k] = stages.get(k, 0.0) + v
+                t_write = time.perf_counter()
                 _write_frame(frames_dir, r)
+                stages["driver_write"] = stages.get("driver_write", 0.0) + time.perf_counter() - t_write
                 if "failed" in r:
                     summary.failed_views.append(r["name"])
                 else:
@@ -418,9 +532,8 @@ def generate(
             bar.update(len(results))
     finally:
         bar.close()
+    summary.bad_scenes += [(file_of[sid], why) for sid, why in sorted(broken.items())]
     _assemble(out, config, scenes, summary)
-    summary.seconds = time.perf_counter() - t0
-    return summary
 
 
 _RUN_OPTIONS = ("workers", "executor", "ray_address", "chunk_size", "progress")
@@ -486,12 +599,15 @@ def _run(todo, config: GenerateConfig, workers: int, executor: str, ray_address:
         yield from _run_ray(todo, cfg, workers, ray_address)
     elif workers == 1:
         for scene, views in todo:
-            yield render_chunk(scene, views, config)
+            yield _guarded_chunk(scene, views, config)
     else:
         import multiprocessing as mp
 
         # spawn: a forked child would inherit the driver's threads (OpenCV, Embree) in unknown states
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        # die_with_parent: a driver killed with kill -9 must not leave its workers running
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent
+        ) as pool:
             pending = {pool.submit(_chunk_job, (scene, views, cfg)) for scene, views in todo}
             try:
                 while pending:
@@ -555,4 +671,12 @@ def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> No
         ],
         failed_views=failed_views(out / "frames"),
         skipped=[{"source": p, "reason": why} for p, why in summary.bad_scenes],
+        platform=_platform_tag(),
     )
+
+
+def _platform_tag() -> dict:
+    """The driver's CPU paths (synthrgbd.hostinfo.platform_tag); each frame records its worker's."""
+    from .hostinfo import platform_tag
+
+    return platform_tag()

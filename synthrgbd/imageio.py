@@ -68,8 +68,14 @@ def encode_png(image: np.ndarray) -> bytes:
     # Paeth alone: libpng's adaptive filter choice tries every filter per row and picked Paeth on
     # our depth, HHA and id maps anyway; fixing it halved the encode time at the same file sizes
     # (640x480 depth 9.5 -> 4.9 ms, HHA 12.3 -> 6.9 ms, measured here).
+    # zlib's RLE strategy (matches at distance 1 only): after the Paeth filter our images are runs
+    # of small residuals, so it finds nearly all zlib's default finds, faster. Measured on an AMD
+    # EPYC (AVX2) over 6 frames of 3 shipped scenes (bench/bench_png.py): HHA 356 -> 299 KiB, depth
+    # 116 -> 108 KiB, instance maps 8.3 -> 4.5 KiB, encode time 0.8-0.9x. Plain deflate: any PNG
+    # reader reads it (tests/test_imageio.py reads the files back with OpenCV and Pillow).
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1,
-                                         cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH])
+                                         cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH,
+                                         cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
@@ -109,7 +115,14 @@ def write_depth_png(path: str | os.PathLike, depth: np.ndarray, depth_scale: flo
 
 
 def read_png(path: str | os.PathLike) -> np.ndarray:
-    """Read a PNG as stored (uint8 / uint16); 3-channel images come back in RGB order."""
+    """Read a PNG as stored (uint8 / uint16); 3-channel images come back in RGB order.
+
+    A ``.png`` is checked from its header first: a JPEG renamed ``.png`` and a frame above the
+    pixel limit (:mod:`synthrgbd.limits`) are refused before anything is decoded."""
+    if str(path).lower().endswith(".png") and Path(path).is_file():
+        from .limits import check_png
+
+        check_png(path)
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         if not Path(path).is_file():
@@ -182,6 +195,8 @@ def read_json(path: str | os.PathLike, what: str = "JSON file"):
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: the {what} is not valid JSON ({exc})") from None
+    except RecursionError:
+        raise InputError(f"{path}: the {what} is nested too deeply to read; expected ordinary JSON") from None
 
 
 def write_json(path: str | os.PathLike, obj) -> Path:
