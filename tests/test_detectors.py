@@ -228,8 +228,7 @@ def test_coco_metrics_on_a_hand_built_case():
 def _initial_model(path: Path) -> TorchvisionDetector:
     """The model as training started: the same seed, network and means, no step taken."""
     header, _ = load_model(path, FORMAT)
-    cfg = DetectorConfig(**header["config"])
-    cfg.score_thresh = 0.0
+    cfg = DetectorConfig.from_dict(header["config"]).replace(score_thresh=0.0)
     torch.manual_seed(header["seed"])
     m = build_detector(header["detector"], len(header["category_ids"]), header["modes"], cfg, header["mean"])
     return TorchvisionDetector(m.eval(), header)

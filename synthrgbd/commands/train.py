@@ -122,82 +122,58 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_workers(tv, default=None, what="processes loading images (default 1: the training process itself)")
 
 
+# flag -> TrainConfig field, and flag -> FinetuneConfig field
+_TRAIN_FIELDS = (("real", "real"), ("synthetic", "synthetic"), ("ratio", "ratio"), ("seed", "seed"),
+                 ("split_file", "split_file"), ("out", "out"), ("layer", "layer"),
+                 ("cache", "proposal_cache"), ("feature_cache", "feature_cache"), ("modes", "modes"),
+                 ("classes", "classes"))
+_FINETUNE_FIELDS = (("arch", "arch"), ("weights", "weights"), ("iters", "max_iter"), ("lr", "lr"),
+                    ("lr_step", "lr_step"), ("batch_size", "batch_size"), ("fg_per_batch", "fg_per_batch"),
+                    ("input_size", "input_size"), ("device", "device"))
+# flag -> DetectorConfig field (--detector faster-rcnn | mask-rcnn)
+_TORCHVISION_FIELDS = (("backbone", "backbone"), ("fusion", "fusion"), ("weights", "weights"),
+                       ("iters", "iters"), ("lr", "lr"), ("lr_step", "lr_step"), ("batch_size", "batch_size"),
+                       ("min_size", "min_size"), ("max_size", "max_size"), ("amp", "amp"),
+                       ("workers", "workers"), ("device", "device"))
+# flags that mean nothing to the other kind of detector: refused rather than ignored
+_RCNN_ONLY = ("arch", "fg_per_batch", "input_size", "layer", "feature_cache")
+_TORCHVISION_ONLY = ("backbone", "fusion", "min_size", "max_size", "amp", "workers")
+
+
 def build_config(args: argparse.Namespace):
-    from ..training.pipeline import TrainConfig, split_modes
+    """The TrainConfig of --config (or the defaults) with the flags given on top: one mapping."""
+    from ..errors import InputError
+    from ..training.pipeline import TrainConfig
 
     cfg = TrainConfig.load(args.config) if args.config else TrainConfig()
-    for flag, attr in (
-        ("real", "real"),
-        ("synthetic", "synthetic"),
-        ("ratio", "ratio"),
-        ("seed", "seed"),
-        ("split_file", "split_file"),
-        ("out", "out"),
-        ("layer", "layer"),
-        ("cache", "proposal_cache"),
-        ("feature_cache", "feature_cache"),
-    ):
-        if getattr(args, flag) is not None:
-            setattr(cfg, attr, getattr(args, flag))
-    if args.detector is not None:
-        cfg.detector = args.detector
-    if args.modes:
-        cfg.modes = split_modes(args.modes)
-    if args.classes:
-        cfg.classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
-    from ..errors import InputError
-
-    if cfg.detector == "rcnn":
-        ft = cfg.finetune
-        pairs = [
-            ("arch", "arch"),
-            ("weights", "weights"),
-            ("iters", "max_iter"),
-            ("lr", "lr"),
-            ("lr_step", "lr_step"),
-            ("batch_size", "batch_size"),
-            ("fg_per_batch", "fg_per_batch"),
-            ("input_size", "input_size"),
-            ("device", "device"),
-        ]
-        wrong = ("backbone", "fusion", "min_size", "max_size", "amp", "workers")
-    else:
-        ft = cfg.torchvision
-        pairs = [
-            ("backbone", "backbone"),
-            ("fusion", "fusion"),
-            ("weights", "weights"),
-            ("iters", "iters"),
-            ("lr", "lr"),
-            ("lr_step", "lr_step"),
-            ("batch_size", "batch_size"),
-            ("min_size", "min_size"),
-            ("max_size", "max_size"),
-            ("amp", "amp"),
-            ("workers", "workers"),
-            ("device", "device"),
-        ]
-        wrong = ("arch", "fg_per_batch", "input_size", "layer", "feature_cache")
-    given = [f"--{w.replace('_', '-')}" for w in wrong if getattr(args, w) is not None]
-    if given:
-        raise InputError(f"{', '.join(given)}: not an option of --detector {cfg.detector}")
-    for flag, attr in pairs:
-        if getattr(args, flag) is not None:
-            setattr(ft, attr, getattr(args, flag))
+    detector = args.detector or cfg.detector
+    rcnn = detector == "rcnn"
+    wrong = [a for a in (_TORCHVISION_ONLY if rcnn else _RCNN_ONLY) if getattr(args, a, None) is not None]
+    if wrong:
+        given = ", ".join(f"--{a.replace('_', '-')}" for a in wrong)
+        raise InputError(f"{given}: not an option of --detector {detector}")
+    changes = {f: getattr(args, a) for a, f in _TRAIN_FIELDS if getattr(args, a, None) not in (None, "")}
+    changes["detector"] = detector
+    fields = _FINETUNE_FIELDS if rcnn else _TORCHVISION_FIELDS
+    ft = {f: getattr(args, a) for a, f in fields if getattr(args, a, None) is not None}
     if args.resume:
-        cfg.resume = True
+        changes["resume"] = True
     if args.progress is not None or not progress_enabled(args):
-        ft.progress = progress_enabled(args)
-    return cfg
+        ft["progress"] = progress_enabled(args)
+    if ft:
+        changes["finetune" if rcnn else "torchvision"] = ft
+    return cfg.replace(**changes)
 
 
 def run(args: argparse.Namespace) -> int:
     import logging
 
+    from ..training.detectors import resolve_device
     from ..training.pipeline import train
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     cfg = build_config(args)
+    resolve_device(cfg.finetune.device if cfg.detector == "rcnn" else cfg.torchvision.device)
     path = train(cfg)
     print(f"wrote {path}")
     return 0

@@ -40,7 +40,7 @@ def _rcnn(cfg, test_frames, work: Path) -> list[dict]:
 
     model_path = Path(cfg.out) / "model.pt"
     if not model_path.is_file():  # model.pt is written atomically, last: present = trained
-        cfg.resume = True  # a killed run continues from <out>/<mode>/last.pt
+        cfg = cfg.replace(resume=True)  # a killed run continues from <out>/<mode>/last.pt
         train(cfg)
     model = RCNNModel.load(model_path, device=cfg.finetune.device)
     if cfg.feature_cache:
@@ -64,12 +64,11 @@ def _torchvision(detector: str) -> DetectorFn:
     def run(cfg, test_frames, work: Path) -> list[dict]:
         from ..training.detectors import TorchvisionDetector, train_detector
 
-        cfg.detector = detector
-        cfg.torchvision.progress = False
+        cfg = cfg.replace(detector=detector, torchvision={"progress": False})
         model_path = Path(cfg.out) / "model.pt"
         if not model_path.is_file():  # model.pt is written atomically, last: present = trained
-            cfg.resume = True  # a killed run continues from <out>/<detector>/last.pt
-            train_detector(cfg)
+            # a killed run continues from <out>/<detector>/last.pt
+            train_detector(cfg.replace(resume=True))
         model = TorchvisionDetector.load(model_path, device=cfg.torchvision.device)
         return model.detect(test_frames)
 

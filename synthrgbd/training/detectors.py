@@ -46,9 +46,11 @@ from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
+from ..config import Config, Instance, Interval, Options
 from ..errors import InputError
 from ._io import (
     atomic_write_bytes,
@@ -72,8 +74,8 @@ CHECKPOINT_FORMAT = "synthrgbd.detector-checkpoint/1"
 _IMAGENET_FILES = {"resnet50": "resnet50-0676ba61.pth", "mobilenet_v3": "mobilenet_v3_large-8738ca79.pth"}
 
 
-@dataclass
-class DetectorConfig:
+@dataclass(frozen=True)
+class DetectorConfig(Config):
     """Settings of the torchvision detectors (``train --detector faster-rcnn|mask-rcnn``).
 
     Defaults follow torchvision's detection references scaled to one GPU with 2 images a batch
@@ -84,7 +86,7 @@ class DetectorConfig:
     fusion: str = "early"  # for two inputs: early (6-channel first conv) or late (two backbones)
     weights: str | None = "auto"  # backbone ImageNet weights: auto (hub cache on disk), a path, none
     trainable_layers: int = 3  # with ImageNet weights; all stages train from random initialisation
-    iters: int = 20000  # ours: about 26 epochs of the 1449 NYUD2 images' 795 train frames x 2x
+    iters: int = 20000  # ours: about 25 epochs of 795 real + 2x synthetic frames
     batch_size: int = 2
     lr: float = 0.005
     lr_step: int = 15000
@@ -105,43 +107,47 @@ class DetectorConfig:
     snapshot_every: int = 1000
     keep_checkpoints: int = 3
     log_every: int = 20
-    workers: int = (
-        1  # processes loading images; 1 = the training process itself (the results do not depend on it)
-    )
+    workers: int = 1  # processes loading images; 1 = the training process (results do not depend on it)
     progress: bool = True
 
-    def validate(self) -> None:
-        if self.backbone not in BACKBONES:
-            raise InputError(f"field 'backbone' must be one of {', '.join(BACKBONES)}, got {self.backbone!r}")
-        if self.fusion not in FUSIONS:
-            raise InputError(f"field 'fusion' must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
-        for name in (
-            "iters",
-            "batch_size",
-            "lr_step",
-            "snapshot_every",
-            "log_every",
-            "min_size",
-            "max_size",
-            "proposals_train",
-            "proposals_test",
-            "rois_per_image",
-        ):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise InputError(f"field '{name}' must be an integer >= 1, got {v!r}")
-        for name in ("lr", "momentum", "weight_decay", "lr_gamma", "score_thresh"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise InputError(f"field '{name}' must be a finite number >= 0, got {v!r}")
+    _section: ClassVar[str] = "torchvision."
+    _constraints: ClassVar[dict] = {
+        "backbone": Options(BACKBONES),
+        "fusion": Options(FUSIONS),
+        "weights": Instance((str, type(None))),
+        "trainable_layers": Interval(int, 0, 6),
+        **{
+            n: Interval(int, 1, None)
+            for n in (
+                "iters",
+                "batch_size",
+                "lr_step",
+                "min_size",
+                "max_size",
+                "proposals_train",
+                "proposals_test",
+                "rois_per_image",
+                "detections_per_img",
+                "snapshot_every",
+                "keep_checkpoints",
+                "log_every",
+                "workers",
+            )
+        },
+        "warmup_iters": Interval(int, 0, None),
+        **{n: Interval(float, 0, None) for n in ("lr", "lr_gamma", "momentum", "weight_decay")},
+        "score_thresh": Interval(float, 0, 1),
+        "flip": Instance((bool,)),
+        "amp": Instance((bool, type(None))),
+        "device": Instance((str,)),
+        "progress": Instance((bool,)),
+    }
+
+    def _check(self) -> None:
         if self.min_size > self.max_size:
-            raise InputError(f"min_size {self.min_size} must not exceed max_size {self.max_size}")
-        if self.warmup_iters < 0 or self.trainable_layers < 0:
-            raise InputError("fields 'warmup_iters' and 'trainable_layers' must be >= 0")
-        if not isinstance(self.workers, int) or self.workers < 1:
-            raise InputError(f"field 'workers' must be an integer >= 1, got {self.workers!r}")
-        if self.detections_per_img < 1:
-            raise InputError(f"field 'detections_per_img' must be >= 1, got {self.detections_per_img}")
+            raise InputError(f"torchvision.min_size {self.min_size} must not exceed max_size {self.max_size}")
+        if self.device != "cpu":  # cpu always works; anything else asks torch (imported only then)
+            check_device(self.device)
 
 
 def resolve_device(name: str):
@@ -508,7 +514,7 @@ def train_detector(cfg) -> Path:
 
     from .pipeline import training_categories, training_frames
 
-    cfg.validate()
+    cfg.check_ready()
     dc: DetectorConfig = cfg.torchvision
     dev = resolve_device(dc.device)
     amp = dev.type == "cuda" if dc.amp is None else bool(dc.amp)
@@ -712,9 +718,9 @@ class TorchvisionDetector:
         """Read a model file written by :func:`train_detector` (``weights_only=True``: data only)."""
         header, tensors = load_model(path, FORMAT)
         check_finite_state(tensors.get("model", {}), str(path))
-        dc = DetectorConfig(**header["config"])
+        dc = DetectorConfig.from_dict(header["config"], f"{path}: field 'config'")
         if score_thresh is not None:
-            dc.score_thresh = float(score_thresh)
+            dc = dc.replace(score_thresh=float(score_thresh))
         dev = resolve_device(device)
         # the normalisation layers it was trained with: frozen batch norm where ImageNet weights were
         model = build_detector(
