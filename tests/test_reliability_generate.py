@@ -273,9 +273,9 @@ def test_kill_9_of_the_driver_leaves_no_workers(tmp_path):
             os.kill(k, signal.SIGKILL)
 
 
-def test_hash_check_costs_little(tmp_path):
-    """Resume reads and hashes every file of a present frame; a second run over a whole set must
-    redo nothing and rewrite nothing."""
+def test_resume_with_verification_rewrites_nothing(tmp_path):
+    """Resume reads and hashes every file of a present frame (bench/bench_verify.py measures the
+    cost); a second run over a whole, intact set redoes and rewrites nothing."""
     scene = _scene_file(tmp_path, "room1")
     out = tmp_path / "set"
     cfg = GenerateConfig(ratio=2, seed=1, size=(48, 36))
