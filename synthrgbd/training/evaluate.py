@@ -119,6 +119,13 @@ def _load_json(obj, what: str):
     if isinstance(obj, (str, Path)):
         from ..imageio import read_json
 
+        try:
+            # a million detections: orjson (the `train` extra) parses them in about half json's time
+            import orjson
+
+            return orjson.loads(Path(obj).read_bytes()), str(obj)
+        except (ImportError, OSError, ValueError, RecursionError):
+            pass  # not installed, or a fault: read_json names it (NaN literals too, which orjson refuses)
         return read_json(obj, f"{what} file"), str(obj)
     return obj, f"<{what}>"
 
