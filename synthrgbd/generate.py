@@ -19,18 +19,21 @@ import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
+from .config import Config, Instance, Interval, Options, Tuple
 from .errors import InputError
 from .generate_guard import changed_scenes, check_frame_names, preflight, scene_digest, verify_frame
 from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
 from .limits import check_pixels
 from .outputs import OutputLock, check_new_set_folder
+from .renderers import RENDERERS
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .sets import FORMAT as SET_FORMAT
@@ -50,7 +53,7 @@ EXECUTORS = ("local", "ray")
 
 
 @dataclass(frozen=True)
-class GenerateConfig:
+class GenerateConfig(Config):
     """What a set is made of. Two runs with equal configs (and scenes) make byte-identical sets.
 
     Parameters
@@ -88,51 +91,36 @@ class GenerateConfig:
     viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
     split: str = "train"
 
+    _constraints: ClassVar[dict] = {
+        "ratio": Interval(int, 1, None),
+        "seed": Interval(int, 0, None),
+        "renderer": Options(RENDERERS),
+        "sensor": Instance((str,)),
+        "sensor_params": Instance((dict,)),
+        "cuboids": Instance((bool,)),
+        "size": (Instance((type(None),)), Tuple(Interval(int, 16, None), 2, "WxH")),
+        "hha_gravity": Options(("pose", "estimate", "floor")),
+        "min_area": Interval(int, 1, None),
+        "viewpoints": Instance((ViewpointConfig,)),
+        "split": Options(SPLITS),
+    }
+
     def __post_init__(self) -> None:
-        if self.split not in SPLITS:
-            raise InputError(f"split: expected one of {', '.join(SPLITS)}, got {self.split!r}")
-        if int(self.ratio) != self.ratio or self.ratio < 1:
-            raise InputError(f"ratio: expected a positive integer, got {self.ratio!r}")
-        if self.hha_gravity not in ("pose", "estimate", "floor"):
-            raise InputError(
-                f"hha_gravity: expected 'pose', 'estimate' or 'floor', got {self.hha_gravity!r}"
-            )
-        if self.size is not None:
-            w, h = self.size
-            if int(w) != w or int(h) != h or w < 16 or h < 16:
-                raise InputError(f"size: expected WxH with integers >= 16, got {self.size!r}")
-            object.__setattr__(self, "size", (int(w), int(h)))
-        if isinstance(self.viewpoints, dict):
-            object.__setattr__(self, "viewpoints", ViewpointConfig(**_tuples(self.viewpoints)))
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["size"] = list(self.size) if self.size else None
-        d["viewpoints"] = self.viewpoints.to_dict()
-        return json.loads(json.dumps(d))
-
-    @classmethod
-    def from_dict(cls, d: dict, source: str = "config") -> GenerateConfig:
-        known = {f for f in cls.__dataclass_fields__}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InputError(
-                f"{source}: unknown field(s) {', '.join(unknown)}: "
-                f"expected some of {', '.join(sorted(known))}"
-            )
-        d = dict(d)
-        if d.get("size") is not None:
-            d["size"] = tuple(d["size"])
-        if "viewpoints" in d:
+        if self.size is not None:  # WxH; integral floats from JSON are fine
             try:
-                d["viewpoints"] = ViewpointConfig(**_tuples(d["viewpoints"]))
-            except TypeError as exc:
-                raise InputError(f"{source}: viewpoints: {exc}") from None
-        return cls(**d)
+                w, h = self.size
+                if int(w) == w and int(h) == h:
+                    object.__setattr__(self, "size", (int(w), int(h)))
+            except (TypeError, ValueError):
+                raise InputError(f"size: expected WxH with integers >= 16, got {self.size!r}") from None
+        if isinstance(self.viewpoints, dict):
+            object.__setattr__(self, "viewpoints", ViewpointConfig.from_dict(self.viewpoints, "viewpoints"))
+        super().__post_init__()
 
+    def _check(self) -> None:
+        from .sensor import get_model
 
-def _tuples(d: dict) -> dict:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        get_model(self.sensor, **self.sensor_params)  # a bad preset or parameter: InputError naming it
 
 
 @dataclass
@@ -145,6 +133,9 @@ class Summary:
     failed_views: list[str] = field(default_factory=list)
     bad_scenes: list[tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
+    #: seconds spent per stage over the frames made in this run, summed over workers (see
+    #: :data:`STAGES`); "driver_write" is the driver's own writing of frame folders
+    stage_seconds: dict[str, float] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -206,6 +197,43 @@ def _worker_tools(config: GenerateConfig):
     return _WORKER["renderer"], _WORKER["sensor"]
 
 
+#: the per-frame stages timed by render_chunk (worker side) and generate (driver side)
+STAGES = ("viewpoint", "render", "sensor", "hha", "png", "annotations", "driver_write")
+
+
+class _TimedRenderer:
+    """The worker's renderer, timing each render: the viewpoint sampler's rejected candidates and
+    the accepted view are told apart for the per-stage breakdown."""
+
+    def __init__(self, renderer) -> None:
+        self._renderer = renderer
+        self.seconds = 0.0
+        self.last = 0.0
+
+    def __getattr__(self, name):
+        return getattr(self._renderer, name)
+
+    def render(self, scene, camera):
+        t = time.perf_counter()
+        try:
+            return self._renderer.render(scene, camera)
+        finally:
+            self.last = time.perf_counter() - t
+            self.seconds += self.last
+
+
+def _platform_id() -> str:
+    """This worker's CPU paths in one short string (synthrgbd.hostinfo), cached per process."""
+    if "platform" not in _WORKER:
+        from .hostinfo import platform_tag
+
+        t = platform_tag()
+        packet = "x".join(map(str, t["packet"])) if t.get("packet") else "none"
+        simd = "+".join(t["numpy_simd"]) or "baseline"
+        _WORKER["platform"] = f"{t['machine']}/{t['cpu_isa']}/numpy-{simd}/embree-{t['embree_isa']}-{packet}"
+    return _WORKER["platform"]
+
+
 def intrinsics_for(scene: Scene, config: GenerateConfig) -> Intrinsics:
     K = scene.cameras[0].intrinsics if scene.cameras else Intrinsics()
     if config.size is not None and (K.width, K.height) != tuple(config.size):
@@ -219,24 +247,34 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     from .hha import encode_disparity, encode_hha
 
     renderer, sensor = _worker_tools(config)
+    renderer = _TimedRenderer(renderer)
     K = intrinsics_for(scene, config)
     sampler = ViewpointSampler(scene, K, config.viewpoints, renderer)
     results: list[dict] = []
+    clock = time.perf_counter
     for view in views:
         name = frame_name(scene.id, view)
+        t0 = clock()
         got = sampler.sample(rng_for(config.seed, scene.id, view, STREAM_VIEWPOINT))
+        t_sample = clock() - t0
         if got is None:
             results.append(
-                {"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries"}
+                {"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries",
+                 "timing": {"viewpoint": t_sample}}
             )
             continue
         cam, frame, tries = got
+        # the accepted render is the sampler's last; the rejected candidates count as sampling
+        timing = {"viewpoint": t_sample - renderer.last, "render": renderer.last}
+        t0 = clock()
         noisy = sensor.apply(
             frame.depth,
             rng=rng_for(config.seed, scene.id, view, STREAM_SENSOR),
             camera=K,
             normals=frame.normals,
         )
+        timing["sensor"] = clock() - t0
+        t0 = clock()
         missing = ~(noisy > 0)
         if config.hha_gravity == "pose":
             hha = encode_hha(
@@ -245,17 +283,23 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         else:  # what a real frame without a pose gets: the authors' estimate, or its floor-plane fit
             hha = encode_hha(noisy, K, missing,
                              estimator="floor" if config.hha_gravity == "floor" else "gupta2014")
+        disparity = encode_disparity(noisy, K, missing)
+        timing["hha"] = clock() - t0
+        t0 = clock()
         images = {
             "depth.png": encode_png(depth_to_mm(frame.depth)),
             "sensor_depth.png": encode_png(depth_to_mm(noisy)),
             "hha.png": encode_png(hha),
-            "disparity.png": encode_png(encode_disparity(noisy, K, missing)),
+            "disparity.png": encode_png(disparity),
             "instance.png": encode_png(frame.instance.astype(np.uint16)),
             "class.png": encode_png(frame.class_id.astype(np.uint16)),
         }
         if frame.rgb is not None:
             images["rgb.png"] = encode_png(frame.rgb)
-        anns = annotate(frame, min_area=scaled_min_area(K.shape, config.min_area))
+        timing["png"] = clock() - t0
+        t0 = clock()
+        anns = annotation_records(annotate(frame, min_area=scaled_min_area(K.shape, config.min_area)))
+        timing["annotations"] = clock() - t0
         meta = {
             "frame": name,
             "scene_id": scene.id,
@@ -269,10 +313,13 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "viewpoint_tries": tries,
             "sensor": {"name": sensor.name, "params": sensor.params()},
             "instances": [i.to_dict() for i in frame.instances],
-            "annotations": annotation_records(anns),
+            "annotations": anns,
+            # the CPU paths that made this frame (docs/reproducibility.md): equal on one machine, so
+            # sets stay byte-identical across worker counts and executors there
+            "platform": _platform_id(),
         }
         files = frame_files(images, meta)
-        results.append({"name": name, "files": files})
+        results.append({"name": name, "files": files, "timing": timing})
     return results
 
 
@@ -466,13 +513,18 @@ def _make(out, scenes, config, summary, workers, executor, ray_address, chunk_si
     file_of = {s.id: str(p) for p, s in scenes}
     broken: dict[str, str] = {}
     try:
+        stages = summary.stage_seconds
         for results in _run(todo, config, workers, executor, ray_address):
             for r in results:
                 if "scene_error" in r:
                     # nothing of a broken scene is written: a re-run tries it again
                     broken.setdefault(r["scene_id"], r["scene_error"])
                     continue
+                for k, v in r.get("timing", {}).items():
+                    stages[k] = stages.get(k, 0.0) + v
+                t_write = time.perf_counter()
                 _write_frame(frames_dir, r)
+                stages["driver_write"] = stages.get("driver_write", 0.0) + time.perf_counter() - t_write
                 if "failed" in r:
                     summary.failed_views.append(r["name"])
                 else:
@@ -619,4 +671,12 @@ def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> No
         ],
         failed_views=failed_views(out / "frames"),
         skipped=[{"source": p, "reason": why} for p, why in summary.bad_scenes],
+        platform=_platform_tag(),
     )
+
+
+def _platform_tag() -> dict:
+    """The driver's CPU paths (synthrgbd.hostinfo.platform_tag); each frame records its worker's."""
+    from .hostinfo import platform_tag
+
+    return platform_tag()
