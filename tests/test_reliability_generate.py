@@ -50,7 +50,7 @@ def test_colliding_frame_names_are_refused_before_any_work(tmp_path, capsys):
     for sid in ("'bed room'", "'bed_room'", "'bed/room'"):
         assert sid in str(exc.value)
     assert not out.exists()
-    assert _run([*map(str, files), "--out", str(out), "--size", "48x36", "--ratio", "1"]) == 2
+    assert _run([*map(str, files), "--out", str(out), "--size", "48x36", "--views", "1"]) == 2
     assert "bed_room" in capsys.readouterr().err and not out.exists()
 
 
@@ -68,9 +68,9 @@ def test_colliding_frame_names_are_refused_before_any_work(tmp_path, capsys):
 def test_a_bad_option_does_not_claim_the_folder(tmp_path, capsys, bad):
     scene = _scene_file(tmp_path, "room1")
     out = tmp_path / "set"
-    assert _run([str(scene), "--out", str(out), "--size", "48x36", "--ratio", "1", *bad]) == 2
+    assert _run([str(scene), "--out", str(out), "--size", "48x36", "--views", "1", *bad]) == 2
     err = capsys.readouterr().err
-    assert bad[0] in err and "Traceback" not in err
+    assert bad[0].lstrip("-").replace("-", "_") in err.replace("-", "_") and "Traceback" not in err
     assert not out.exists()
 
 
@@ -78,9 +78,9 @@ def test_corrected_command_runs_after_a_bad_renderer(tmp_path):
     scene = _scene_file(tmp_path, "room1")
     out = tmp_path / "set"
     assert (
-        _run([str(scene), "--out", str(out), "--ratio", "1", "--size", "48x36", "--renderer", "nosuch"]) == 2
+        _run([str(scene), "--out", str(out), "--views", "1", "--size", "48x36", "--renderer", "nosuch"]) == 2
     )
-    assert _run([str(scene), "--out", str(out), "--ratio", "1", "--size", "48x36"]) == 0
+    assert _run([str(scene), "--out", str(out), "--views", "1", "--size", "48x36"]) == 0
     assert len(json.loads((out / "annotations.json").read_text())["images"]) == 1
 
 
@@ -142,7 +142,7 @@ def test_one_broken_scene_is_skipped_and_the_run_exits_1(tmp_path, capsys):
     huge_file.write_text(json.dumps(huge))
     out = tmp_path / "set"
     files = [str(good), str(empty), str(long_id), str(huge_file)]
-    rc = main(["generate", *files, "--out", str(out), "--ratio", "2", "--no-progress"])
+    rc = main(["generate", *files, "--out", str(out), "--views", "2", "--no-progress"])
     err = capsys.readouterr()
     assert rc == 1
     images = json.loads((out / "annotations.json").read_text())["images"]
@@ -235,7 +235,7 @@ def test_kill_9_of_the_driver_leaves_no_workers(tmp_path):
         *files,
         "--out",
         str(out),
-        "--ratio",
+        "--views",
         "40",
         "--size",
         "160x120",
