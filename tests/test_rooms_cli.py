@@ -13,6 +13,7 @@ from synthrgbd.sets import RGBDSet
 
 
 @pytest.mark.slow
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_rooms_cli_is_seeded_and_follows_the_options(tmp_path):
     args = [
         "rooms",
@@ -52,6 +53,7 @@ def test_rooms_cli_is_seeded_and_follows_the_options(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_generate_split_and_evaluate_split_file(tmp_path, capsys):
     make_rooms(RoomBatch(n=2, seed=7, kinds=("bedroom",), objects=(6, 6)), tmp_path / "rooms")
     out = tmp_path / "set"

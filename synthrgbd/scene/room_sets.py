@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..errors import InputError
-from ..imageio import atomic_write_text
+from ..imageio import atomic_write_text, read_json
 from .rooms import ROOM_KINDS, random_room
 
 INDEX = "rooms.json"
@@ -118,10 +118,7 @@ def make_rooms(batch: RoomBatch, out: str | Path, progress: bool = False) -> dic
     out = Path(out)
     idx_path = out / INDEX
     if idx_path.is_file():
-        try:
-            old = json.loads(idx_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{idx_path}: unreadable ({exc})") from None
+        old = read_json(idx_path, "rooms index")
         if old.get("batch") != batch.to_dict():
             raise InputError(
                 f"{idx_path}: this folder holds another batch of rooms ({old.get('batch')}); "
@@ -162,12 +159,7 @@ def make_rooms(batch: RoomBatch, out: str | Path, progress: bool = False) -> dic
 def read_index(folder: str | Path) -> dict:
     """The ``rooms.json`` of a folder made by :func:`make_rooms`."""
     p = Path(folder) / INDEX
-    try:
-        idx = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{p}: no rooms index (make the folder with `synthrgbd rooms`)") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{p}: not valid JSON ({exc})") from None
+    idx = read_json(p, "rooms index (make the folder with `synthrgbd rooms`)")
     if idx.get("format") != FORMAT:
         raise InputError(f"{p}: field 'format' is {idx.get('format')!r}, expected {FORMAT!r}")
     return idx

@@ -667,12 +667,10 @@ def kinect_viewpoints(
             footprints.append(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]))
     polygon = _MplPath(floor)
     rects = np.asarray(footprints, dtype=np.float64).reshape(-1, 4, 2)
-    geo = scene_geometry(scene)
-    from embreex import rtcore_scene
-    from embreex.mesh_construction import TriangleMesh
+    from ..renderers.tracer import InstanceTracer  # every ray goes through renderers/
 
-    tracer = rtcore_scene.EmbreeScene()
-    TriangleMesh(tracer, geo.triangles.astype(np.float32))
+    geo = scene_geometry(scene)
+    tracer = InstanceTracer(geo)
     det = np.array([False] + [i.category is not None for i in geo.instances])
     is_obj = np.array([False] + [i.kind == "object" for i in geo.instances])
     small = K.scaled(max(K.width // 4, 1), max(K.height // 4, 1))
@@ -696,13 +694,9 @@ def kinect_viewpoints(
     for cam in cands:
         R, t = cam.pose[:3, :3], cam.pose[:3, 3]
         dirs = matmul(rays, R.T)
-        origins = np.ascontiguousarray(np.broadcast_to(t, dirs.shape), dtype=np.float32)
-        res = tracer.run(origins, np.ascontiguousarray(dirs, dtype=np.float32), output=1)
-        hit = res["primID"] >= 0
-        inst = np.zeros(len(rays), dtype=np.int64)
-        inst[hit] = geo.face_instance[res["primID"][hit]]
+        origins = np.broadcast_to(t, dirs.shape)
         # the rays have camera z = 1, so the ray parameter is the z-depth
-        depth = np.where(hit, res["tfar"], 0.0)
+        inst, depth = tracer.trace(origins, dirs)
         counts = np.bincount(inst, minlength=len(det))
         visible = int(np.count_nonzero((counts >= min_px) & det))
         cover = float(counts[is_obj].sum()) / len(rays)

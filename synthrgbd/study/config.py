@@ -228,11 +228,6 @@ class StudyConfig:
 
     @classmethod
     def load(cls, path: str | Path) -> StudyConfig:
-        p = Path(path)
-        try:
-            data = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise InputError(f"study config {p} does not exist") from None
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{p}: not valid JSON ({exc})") from None
-        return cls.from_dict(data, str(p))
+        from ..imageio import read_json
+
+        return cls.from_dict(read_json(path, "study config"), str(path))
