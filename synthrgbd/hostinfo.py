@@ -83,9 +83,9 @@ def numpy_simd() -> list[str]:
 @lru_cache(maxsize=1)
 def _embree() -> dict:
     try:
-        from .renderers.embree_packets import PacketScene
+        from .renderers.embree_packets import PacketScene, device_config
 
-        ps = PacketScene([[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]]], config="threads=1")
+        ps = PacketScene([[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]]], config=device_config())
         try:
             return {"embree_isa": ps.isa(), "packet": list(ps.packet)}
         finally:
@@ -115,6 +115,7 @@ def platform_tag(embree: bool = True) -> dict:
         "numpy_simd": numpy_simd(),
         "npy_disable_cpu_features": os.environ.get("NPY_DISABLE_CPU_FEATURES", ""),
         "openblas_coretype": os.environ.get("OPENBLAS_CORETYPE", ""),
+        "embree_isa_cap": os.environ.get("SYNTHRGBD_EMBREE_ISA", ""),
     }
     if embree:
         tag.update(_embree())

@@ -316,3 +316,31 @@ def test_frames_are_identical_at_every_width_and_isa(name):
                 if k not in ref:
                     ref[k] = got
                 assert got == ref[k], (name, isa, packet, k)
+
+
+def test_trace_rays_matches_embreex(shipped):
+    """trace_rays (arbitrary rays, packets of consecutive ones), as random_room's camera scoring
+    uses it, against embreex's per-ray run on the same float32 rays."""
+    scene, tris, _ = shipped["office_25"]
+    cam = scene.cameras[1]
+    K = cam.intrinsics.scaled(160, 120)
+    ref_prim, ref_tfar = embreex_trace(tris, K, cam.pose)
+    rays, _, _ = camera_rays(K)
+    dirs = rays @ cam.pose[:3, :3].T.astype(np.float32)
+    orig = np.broadcast_to(cam.pose[:3, 3], dirs.shape)
+    for isa in ISAS:
+        ps = ep.PacketScene(tris, config="threads=1" + (f",isa={isa}" if isa else ""))
+        for coherent in (True, False):
+            prim, tfar = ep.trace_rays(ps, orig, dirs, coherent=coherent)
+            assert_agrees(prim, tfar, ref_prim, ref_tfar)
+    with pytest.raises(ValueError, match="shape"):
+        ep.trace_rays(ps, orig[:3], dirs[:4])
+
+
+def test_device_config_reads_the_isa_cap(monkeypatch):
+    monkeypatch.delenv(ep.ISA_ENV, raising=False)
+    assert ep.device_config() == "threads=1"
+    monkeypatch.setenv(ep.ISA_ENV, "sse4.2")
+    assert ep.device_config() == "threads=1,isa=sse4.2"
+    assert ep.device_config("isa=avx2") == "threads=1,isa=avx2"  # an explicit ISA wins
+    assert ep.PacketScene(QUAD, config=ep.device_config()).native_width() == 4

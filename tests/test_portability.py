@@ -1,8 +1,9 @@
 """Outputs that must not depend on the CPU: the tests marked ``platform`` rerun in a subprocess with
 numpy's AVX-512 kernels switched off (what an AVX2 machine runs), with its AVX2/FMA kernels off
-too (an SSE4.2 machine), and with OpenBLAS forced onto its SSE kernels. ``make test`` runs this file,
-so the suite holds on the machine it runs on and on the ones these switches stand for
-(docs/reproducibility.md)."""
+too (an SSE4.2 machine), with OpenBLAS forced onto its SSE kernels and with Embree capped at SSE4.2;
+and a small generated set is made under each switch and compared with the unswitched one, file by
+file. ``make test`` runs this file, so the suite holds on the machine it runs on and on the ones
+these switches stand for (docs/reproducibility.md)."""
 
 from __future__ import annotations
 
@@ -42,6 +43,8 @@ SWITCHES = {
     "numpy-no-avx512": {"NPY_DISABLE_CPU_FEATURES": _disable(_AVX512)},
     "numpy-no-avx2": {"NPY_DISABLE_CPU_FEATURES": _disable(_AVX512 | _AVX2)},
     "openblas-sse": {"OPENBLAS_CORETYPE": "Nehalem"},
+    # Embree's SSE kernels (4-wide packets) for the raycast renderer and random_room's camera scoring
+    "embree-sse4.2": {"SYNTHRGBD_EMBREE_ISA": "sse4.2"},
 }
 
 
@@ -83,3 +86,50 @@ def test_platform_tests_pass_under_the_switch(switch):
     assert " passed" in proc.stdout and " failed" not in proc.stdout, tail
 
 
+
+
+_GENERATE = """
+import sys
+from synthrgbd.generate import GenerateConfig, generate
+generate([sys.argv[1]], sys.argv[2], GenerateConfig(ratio=2, seed=3), workers=1, progress=False)
+"""
+
+
+def _generate(out: Path, extra: dict[str, str]) -> Path:
+    scene = REPO / "scenes" / "kitchen.json"
+    subprocess.run([sys.executable, "-c", _GENERATE, str(scene), str(out)], env=_env(extra), check=True,
+                   capture_output=True, text=True, timeout=900)
+    return out
+
+
+def _without_platform(doc: dict) -> dict:
+    doc = {k: v for k, v in doc.items() if k != "platform"}
+    if "frames" in doc:
+        doc["frames"] = [{k: v for k, v in f.items() if k != "platform"} for f in doc["frames"]]
+    return doc
+
+
+@pytest.fixture(scope="module")
+def reference_set(tmp_path_factory):
+    return _generate(tmp_path_factory.mktemp("ref") / "set", {})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("switch", ["numpy-no-avx2", "openblas-sse", "embree-sse4.2"])
+def test_generated_set_is_the_same_under_the_switch(reference_set, tmp_path, switch):
+    """docs/reproducibility.md: every image file is byte-identical, frame.json and the manifest
+    differ in the platform fields only (which record the switch)."""
+    got = _generate(tmp_path / "set", SWITCHES[switch])
+    frames = sorted(p.name for p in (reference_set / "frames").iterdir() if p.is_dir())
+    assert frames and frames == sorted(p.name for p in (got / "frames").iterdir() if p.is_dir())
+    for name in frames:
+        a, b = reference_set / "frames" / name, got / "frames" / name
+        meta_a, meta_b = (json.loads((d / "frame.json").read_text()) for d in (a, b))
+        assert _without_platform(meta_a) == _without_platform(meta_b), name
+        for f in meta_a["hashes"]:
+            assert (a / f).read_bytes() == (b / f).read_bytes(), (switch, name, f)
+    ma, mb = (json.loads((d / "manifest.json").read_text()) for d in (reference_set, got))
+    assert _without_platform(ma) == _without_platform(mb)
+    assert (reference_set / "annotations.json").read_bytes() == (got / "annotations.json").read_bytes()
+    if switch == "embree-sse4.2":
+        assert mb["platform"]["embree_isa"] == "sse" and "embree-sse-2x2" in meta_b["platform"]

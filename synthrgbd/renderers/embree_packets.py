@@ -105,6 +105,19 @@ WIDTH_PACKET = {16: (4, 4), 8: (4, 2), 4: (2, 2)}
 DEFAULT_PACKET = (4, 4)
 #: environment override of the automatic choice: a width (4, 8, 16) or a shape "WxH" (e.g. "8x1")
 PACKET_ENV = "SYNTHRGBD_EMBREE_PACKET"
+#: environment cap on Embree's ISA for the raycast renderer (e.g. "sse4.2", "avx2"): what an older
+#: CPU would run, for reproducibility checks (docs/reproducibility.md)
+ISA_ENV = "SYNTHRGBD_EMBREE_ISA"
+
+
+def device_config(extra: str | None = None) -> str:
+    """The raycast renderer's ``rtcNewDevice`` string: one build thread, ``extra`` settings, and
+    ``isa=$SYNTHRGBD_EMBREE_ISA`` when that is set and ``extra`` names no ISA."""
+    parts = ["threads=1"] + ([extra] if extra else [])
+    isa = os.environ.get(ISA_ENV, "").strip()
+    if isa and "isa=" not in (extra or ""):
+        parts.append(f"isa={isa}")
+    return ",".join(parts)
 
 _LIB: ctypes.CDLL | None = None
 _INTERSECT: dict[int, object] = {}
@@ -268,6 +281,65 @@ def _trace_kernel(
                     else:
                         prim[i] = -1
                         tfar[i] = inf
+
+
+@njit(nogil=True, cache=True)
+def _trace_rays_kernel(intersect, n, scene, query_flags, org, dirs, prim, tfar):
+    """Trace arbitrary rays (float32 (N, 3) origins and directions, tnear 0, tfar inf) in packets
+    of ``n`` consecutive rays; fill ``prim`` (-1 = miss) and ``tfar`` (inf = miss)."""
+    buf = np.empty(BUFFER_FLOATS + 16, np.float32)
+    addr = buf.ctypes.data
+    skip = ((64 - addr % 64) % 64) // 4
+    f = buf[skip : skip + BUFFER_FLOATS]
+    u = f.view(np.uint32)
+    valid = f[VALID_OFFSET : VALID_OFFSET + 16].view(np.int32)
+    f[:] = 0.0
+    u[ARGS_OFFSET] = np.uint32(query_flags)
+    u[ARGS_OFFSET + 1] = np.uint32(RTC_FEATURE_FLAGS_ALL)
+    packet_addr = f.ctypes.data
+    valid_addr = valid.ctypes.data
+    args_addr = f[ARGS_OFFSET:].ctypes.data
+    inf = np.float32(np.inf)
+    invalid = np.uint32(0xFFFFFFFF)
+    N = org.shape[0]
+    for base in range(0, N, n):
+        for k in range(n):
+            i = base + k
+            if i < N:
+                valid[k] = -1
+                f[ROW_ORG_X * n + k] = org[i, 0]
+                f[ROW_ORG_Y * n + k] = org[i, 1]
+                f[ROW_ORG_Z * n + k] = org[i, 2]
+                f[ROW_DIR_X * n + k] = dirs[i, 0]
+                f[ROW_DIR_Y * n + k] = dirs[i, 1]
+                f[ROW_DIR_Z * n + k] = dirs[i, 2]
+            else:
+                valid[k] = 0
+                f[ROW_ORG_X * n + k] = 0.0
+                f[ROW_ORG_Y * n + k] = 0.0
+                f[ROW_ORG_Z * n + k] = 0.0
+                f[ROW_DIR_X * n + k] = 0.0
+                f[ROW_DIR_Y * n + k] = 0.0
+                f[ROW_DIR_Z * n + k] = 1.0
+            f[ROW_TNEAR * n + k] = 0.0
+            f[ROW_TIME * n + k] = 0.0
+            f[ROW_TFAR * n + k] = inf
+            u[ROW_MASK * n + k] = invalid
+            u[ROW_ID * n + k] = k
+            u[ROW_FLAGS * n + k] = 0
+            u[ROW_PRIM_ID * n + k] = invalid
+            u[ROW_GEOM_ID * n + k] = invalid
+            u[ROW_INST_ID * n + k] = invalid
+        intersect(valid_addr, scene, packet_addr, args_addr)
+        for k in range(n):
+            i = base + k
+            if i < N:
+                if u[ROW_GEOM_ID * n + k] != invalid:
+                    prim[i] = np.int32(u[ROW_PRIM_ID * n + k])
+                    tfar[i] = f[ROW_TFAR * n + k]
+                else:
+                    prim[i] = -1
+                    tfar[i] = inf
 
 
 class PacketScene:
@@ -439,6 +511,36 @@ class PacketScene:
             _INTERSECT[n], n, self._scene, flags, R, t, rx, ry, width, height, *packet, prim, tfar
         )
         return prim, tfar
+
+
+def trace_rays(scene: PacketScene, origins: np.ndarray, directions: np.ndarray, *,
+               coherent: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Trace arbitrary rays in packets of ``scene.packet``'s width (consecutive rays share one).
+
+    Parameters
+    ----------
+    origins, directions : (N, 3) arrays
+        Cast to float32 (as embreex's ``EmbreeScene.run`` does); tnear 0, tfar inf.
+    coherent : bool
+        ``RTC_RAY_QUERY_FLAG_COHERENT`` (for rays that are neighbours in an image).
+
+    Returns
+    -------
+    (prim, tfar) : int32 (N,) primIDs (-1 = miss), float32 (N,) hit distances (inf = miss), as
+        embreex's ``run(..., output=1)`` gives ``primID`` and ``tfar``.
+    """
+    if scene.closed:
+        raise RuntimeError("PacketScene is closed")
+    org = np.ascontiguousarray(origins, dtype=np.float32).reshape(-1, 3)
+    dirs = np.ascontiguousarray(directions, dtype=np.float32).reshape(-1, 3)
+    if org.shape != dirs.shape:
+        raise ValueError(f"origins and directions differ in shape: {org.shape} and {dirs.shape}")
+    prim = np.empty(len(org), np.int32)
+    tfar = np.empty(len(org), np.float32)
+    n = PACKETS[scene.packet]
+    flags = RTC_RAY_QUERY_FLAG_COHERENT if coherent else RTC_RAY_QUERY_FLAG_INCOHERENT
+    _trace_rays_kernel(_INTERSECT[n], n, scene._scene, flags, org, dirs, prim, tfar)
+    return prim, tfar
 
 
 def _parse_packet(value) -> tuple[int, int] | None:

@@ -64,7 +64,7 @@ class _Prepared:
     """Embree scene plus per-face tables, each with a sentinel row (index F) for missed rays."""
 
     def __init__(self, geometry, packet=None, config: str | None = None) -> None:
-        from .embree_packets import RTC_SCENE_FLAG_ROBUST, PacketScene
+        from .embree_packets import RTC_SCENE_FLAG_ROBUST, PacketScene, device_config
 
         self.geometry = geometry
         tris = geometry.triangles
@@ -73,8 +73,9 @@ class _Prepared:
         # (without it a pixel on such an edge here and there saw the surface behind); ~25% slower.
         # One build thread: a BVH built the same way every time (ties between coplanar triangles are
         # resolved by traversal order), and for 10^3-10^4 triangles threads would not pay off.
-        cfg = "threads=1" if not config else f"threads=1,{config}"
-        self.scene = PacketScene(tris, flags=RTC_SCENE_FLAG_ROBUST, config=cfg, packet=packet)
+        self.scene = PacketScene(
+            tris, flags=RTC_SCENE_FLAG_ROBUST, config=device_config(config), packet=packet
+        )
         v0 = tris[:, 0]
         n = np.cross(tris[:, 1] - v0, tris[:, 2] - v0)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
@@ -94,7 +95,8 @@ class RaycastRenderer:
         Packet width or shape (see :class:`.embree_packets.PacketScene`); None: from the CPU.
     embree_config : str or None
         Extra ``rtcNewDevice`` settings, e.g. ``"isa=sse4.2"`` to run Embree's SSE kernels on a
-        newer CPU (tests and benchmarks do, to check and time what other CPUs would do).
+        newer CPU (tests and benchmarks do, to check and time what other CPUs would do). Without
+        one, ``$SYNTHRGBD_EMBREE_ISA`` (e.g. ``sse4.2``) caps the ISA the same way.
     """
 
     name = "raycast"

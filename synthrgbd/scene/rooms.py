@@ -668,11 +668,13 @@ def kinect_viewpoints(
     polygon = _MplPath(floor)
     rects = np.asarray(footprints, dtype=np.float64).reshape(-1, 4, 2)
     geo = scene_geometry(scene)
-    from embreex import rtcore_scene
-    from embreex.mesh_construction import TriangleMesh
+    from ..renderers.embree_packets import PacketScene, device_config, trace_rays
 
-    tracer = rtcore_scene.EmbreeScene()
-    TriangleMesh(tracer, geo.triangles.astype(np.float32))
+    # Embree 4 through the packet API, not embreex's EmbreeScene: the same hits (a packet and
+    # rtcIntersect1 differ only at exact ties between coplanar faces of one object, which give the
+    # same instance), and $SYNTHRGBD_EMBREE_ISA can cap its ISA, so tests/test_portability.py
+    # regenerates the shipped scenes under Embree's SSE kernels as well
+    tracer = PacketScene(geo.triangles, config=device_config())
     det = np.array([False] + [i.category is not None for i in geo.instances])
     is_obj = np.array([False] + [i.kind == "object" for i in geo.instances])
     small = K.scaled(max(K.width // 4, 1), max(K.height // 4, 1))
@@ -697,12 +699,12 @@ def kinect_viewpoints(
         R, t = cam.pose[:3, :3], cam.pose[:3, 3]
         dirs = matmul(rays, R.T)
         origins = np.ascontiguousarray(np.broadcast_to(t, dirs.shape), dtype=np.float32)
-        res = tracer.run(origins, np.ascontiguousarray(dirs, dtype=np.float32), output=1)
-        hit = res["primID"] >= 0
+        prim, tfar = trace_rays(tracer, origins, dirs, coherent=True)
+        hit = prim >= 0
         inst = np.zeros(len(rays), dtype=np.int64)
-        inst[hit] = geo.face_instance[res["primID"][hit]]
+        inst[hit] = geo.face_instance[prim[hit]]
         # the rays have camera z = 1, so the ray parameter is the z-depth
-        depth = np.where(hit, res["tfar"], 0.0)
+        depth = np.where(hit, tfar, 0.0)
         counts = np.bincount(inst, minlength=len(det))
         visible = int(np.count_nonzero((counts >= min_px) & det))
         cover = float(counts[is_obj].sum()) / len(rays)
