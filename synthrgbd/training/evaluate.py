@@ -401,13 +401,14 @@ def _number_column(values: list, field_name: str, det_name: str, dtype, integral
 def _parse_detections(dets, det_name, gt_name, required, known_images, cat_ids, segm, sizes):
     """The detections as columns (image, category, xywh box, score, RLEs), each field checked,
     vectorised; the first bad entry is named by its index."""
-    for k, d in enumerate(dets):
-        if not isinstance(d, dict):
+    need = frozenset(required)
+    # one pass over the entries; the first bad one is then named precisely
+    k = next((k for k, d in enumerate(dets) if not isinstance(d, dict) or not need <= d.keys()), None)
+    if k is not None:
+        if not isinstance(dets[k], dict):
             raise InputError(f"{det_name}: [{k}]: expected an object with {', '.join(required)}")
-    for key in required:
-        missing = [k for k, d in enumerate(dets) if key not in d]
-        if missing:
-            raise InputError(f"{det_name}: [{missing[0]}]: field '{key}' is missing")
+        key = next(key for key in required if key not in dets[k])
+        raise InputError(f"{det_name}: [{k}]: field '{key}' is missing")
     n = len(dets)
     img = _number_column([d["image_id"] for d in dets], "image_id", det_name, np.int64, integral=True)
     cat = _number_column([d["category_id"] for d in dets], "category_id", det_name, np.int64, integral=True)
