@@ -173,14 +173,18 @@ def check_finite_state(state, where: str) -> None:
     walk(state, "")
 
 
-def check_device(device: str) -> str:
-    """``device`` if torch can use it here, else InputError (``cuda`` on a machine without a GPU)."""
+def check_device(device: str, here: bool = True) -> str:
+    """``device`` if it names a torch device and (``here``) torch can use it on this machine, else
+    InputError (``cuda`` on a machine without a GPU). ``here=False`` checks the name only, for a
+    config that may run elsewhere."""
     import torch
 
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError) as exc:
         raise InputError(f"--device {device!r}: not a torch device (expected cpu, cuda or cuda:N)") from exc
+    if not here:
+        return device
     if dev.type == "cuda":
         if not torch.cuda.is_available():
             raise InputError(f"--device {device!r}: no CUDA GPU is available on this machine (use cpu)")

@@ -84,7 +84,7 @@ class FinetuneConfig(Config):
                 f"got {self.fg_per_batch}"
             )
         if self.device != "cpu":  # cpu always works; anything else asks torch (imported only then)
-            check_device(self.device)
+            check_device(self.device, here=False)  # usable here: checked when finetune() runs
 
 
 @dataclass
@@ -210,6 +210,7 @@ def finetune(
     from .nets import ARCHS, build_network
 
     config.validate()
+    check_device(config.device)
     out = Path(out_dir) if out_dir is not None else None
     torch.manual_seed(seed)
     rng = np.random.default_rng([seed, 1])

@@ -18,7 +18,7 @@ from ..classes import DETECTION_CLASSES, coco_category_id
 from ..config import Config, Instance, Interval, Options
 from ..errors import InputError
 from ..sets import RGBDSet, mix_frames
-from ._io import atomic_write_json, check_finite_state, load_model, save_model
+from ._io import atomic_write_json, check_device, check_finite_state, load_model, save_model
 from .boxes import nms, xyxy_to_xywh
 from .finetune import FinetuneConfig, finetune
 from .proposals import ProposalCache, ProposalConfig
@@ -336,6 +336,7 @@ def train(cfg: TrainConfig) -> Path:
     from .features import FeatureCache, Stream, frame_features, norm_scale
 
     cfg.check_ready()
+    check_device(cfg.finetune.device)  # usable on this machine: before anything is written
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "config.json", asdict(cfg))
