@@ -1,14 +1,18 @@
 """Random-forest instance masks (synthrgbd.training.masks) and region AP (evaluate, iou_type="segm").
 
-Region AP is checked on hand-made masks with the AP worked out by hand; the forest on a rendered
-fixture set against two baselines (the filled box, the class prior alone), measured here.
+Region AP is checked on hand-made masks with the AP worked out by hand; the grid and superpixel
+forests on a rendered fixture set against two baselines (the filled box, the class prior alone),
+measured here; superpixels and the perfect-feature case on frames built in code; model files
+(no pickle) by round trip and forged files.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import pickle
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -182,11 +186,18 @@ def rooms(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def forest(rooms):
-    return fit_mask_forest(rooms.split("train"), MaskConfig())  # the defaults: 50 x 50 grid, 30 trees
+    # the grid method's defaults: 50 x 50 grid, 30 trees
+    return fit_mask_forest(rooms.split("train"), MaskConfig(method="grid"))
 
 
+@pytest.fixture(scope="module")
+def sp_forest(rooms):
+    return fit_mask_forest(rooms.split("train"), MaskConfig())  # the defaults: superpixels, 30 trees
+
+
+@pytest.mark.slow
 def test_forest_beats_box_and_prior_baselines(rooms, forest):
-    """Measured on this machine with the default config (grid 50, 30 trees, 400 cells per box,
+    """Measured on this machine with the grid defaults (grid 50, 30 trees, 400 cells per box,
     3 jittered copies): on the 40 test instances with their ground-truth boxes the mean mask IoU is
     0.899 for the forest, 0.700 for the filled box and 0.693 for the class prior alone; region AP
     (IoU 0.5) 1.000 against 0.884 (filled box). Fit about 6 s, prediction 0.3 s for 12 images."""
@@ -232,7 +243,9 @@ def test_sensor_depth_features(rooms):
     """depth_kind="sensor_depth": the depth features come from the set's sensor depth (in this
     fixture the render quantised to 5 mm) instead of the clean render; the forest still beats the
     filled box by more than 0.1 mean IoU."""
-    model = fit_mask_forest(rooms.split("train"), MaskConfig(depth_kind="sensor_depth", n_estimators=10))
+    model = fit_mask_forest(
+        rooms.split("train"), MaskConfig(method="grid", depth_kind="sensor_depth", n_estimators=10)
+    )
     ious, boxes = [], []
     for f in rooms.split("test"):
         gt = f.masks()
@@ -255,36 +268,114 @@ def test_prior_is_the_mean_training_mask(rooms, forest):
 def test_same_seed_same_masks_and_save_load(rooms, forest, tmp_path):
     train = rooms.split("train")[:9]
     f = rooms.split("test")[0]
-    cfg = MaskConfig(grid=20, n_estimators=5, seed=7)
-    a = fit_mask_forest(train, cfg).predict_proba(f, f.boxes, f.labels)
-    b = fit_mask_forest(train, MaskConfig(grid=20, n_estimators=5, seed=7)).predict_proba(
-        f, f.boxes, f.labels
-    )
-    c = fit_mask_forest(train, MaskConfig(grid=20, n_estimators=5, seed=8)).predict_proba(
-        f, f.boxes, f.labels
-    )
-    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
-    assert not all(np.array_equal(x, y) for x, y in zip(a, c, strict=True))
+    for method in ("grid", "superpixels"):
 
-    path = forest.save(tmp_path / "m.pkl")
+        def probs(seed, method=method):
+            cfg = MaskConfig(method=method, grid=20, n_estimators=5, seed=seed)
+            return fit_mask_forest(train, cfg).box_probabilities(f, f.boxes, f.labels)
+
+        a, b, c = probs(7), probs(7), probs(8)
+        assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+        assert not all(np.array_equal(x, y) for x, y in zip(a, c, strict=True))
+
+    path = forest.save(tmp_path / "m.npz")
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     back = MaskForest.load(path)
     assert back.config == forest.config and back.categories == forest.categories
     np.testing.assert_array_equal(back.predict(f, f.boxes, f.labels), forest.predict(f, f.boxes, f.labels))
 
 
-def test_load_errors(tmp_path):
+class _Marker:
+    """Unpickling this creates a marker file: proof that a loader ran code from the file."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def _rewrite_member(src: Path, dst: Path, name: str, data: bytes) -> None:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.namelist():
+            zout.writestr(item, data if item == name else zin.read(item))
+
+
+def test_load_refuses_forged_pickles_without_running_them(rooms, tmp_path):
+    marker = tmp_path / "ran"
+    # a plain pickle whose loading would create the marker (the format of the first mask models)
+    payload = {"format": "synthrgbd.maskforest", "x": _Marker(marker)}
+    (tmp_path / "evil.npz").write_bytes(pickle.dumps(payload))
+    with pytest.raises(InputError, match="evil.npz: a pickle"):
+        MaskForest.load(tmp_path / "evil.npz")
+    assert not marker.exists()
+    # a real model file with one array replaced by a pickled object array
+    small = fit_mask_forest(rooms.split("train")[:3], MaskConfig(n_estimators=2))
+    good = small.save(tmp_path / "good.npz")
+    buf = io.BytesIO()
+    np.save(buf, np.array([_Marker(marker)], dtype=object), allow_pickle=True)
+    _rewrite_member(good, tmp_path / "forged.npz", "priors.npy", buf.getvalue())
+    with pytest.raises(InputError, match="forged.npz: not a readable mask model"):
+        MaskForest.load(tmp_path / "forged.npz")
+    assert not marker.exists()
+    # the untouched file loads; the header is plain JSON
+    assert MaskForest.load(good).categories == small.categories
+    with zipfile.ZipFile(good) as z:
+        header = json.loads(z.read("header.json"))
+    assert header["format"] == "synthrgbd.maskforest" and header["method"] == "superpixels"
+
+
+def test_load_errors(rooms, tmp_path):
     with pytest.raises(InputError, match="does not exist"):
-        MaskForest.load(tmp_path / "nope.pkl")
-    (tmp_path / "junk.pkl").write_text("[1, 2]")
-    with pytest.raises(InputError, match="junk.pkl: not a mask model"):
-        MaskForest.load(tmp_path / "junk.pkl")
-    (tmp_path / "other.pkl").write_bytes(pickle.dumps({"format": "something else"}))
-    with pytest.raises(InputError, match="'format'"):
-        MaskForest.load(tmp_path / "other.pkl")
-    (tmp_path / "v9.pkl").write_bytes(pickle.dumps({"format": "synthrgbd.maskforest", "version": 9}))
-    with pytest.raises(InputError, match="'version' is 9"):
-        MaskForest.load(tmp_path / "v9.pkl")
+        MaskForest.load(tmp_path / "nope.npz")
+    (tmp_path / "junk.npz").write_text("[1, 2]")
+    with pytest.raises(InputError, match="junk.npz: not a mask model"):
+        MaskForest.load(tmp_path / "junk.npz")
+    np.savez(tmp_path / "plain.npz", a=np.zeros(3))
+    with pytest.raises(InputError, match="no header.json"):
+        MaskForest.load(tmp_path / "plain.npz")
+    good = fit_mask_forest(rooms.split("train")[:3], MaskConfig(method="grid", grid=8, n_estimators=2)).save(
+        tmp_path / "good.npz"
+    )
+    with zipfile.ZipFile(good) as z:
+        header = json.loads(z.read("header.json"))
+    for change, match in (
+        ({"format": "something else"}, "'format'"),
+        ({"version": 9}, "'version' is 9"),
+        ({"method": "superpixels"}, "'method'"),
+        ({"forests": ["x"]}, "'forests'"),
+    ):
+        _rewrite_member(good, tmp_path / "bad.npz", "header.json", json.dumps({**header, **change}).encode())
+        with pytest.raises(InputError, match=match):
+            MaskForest.load(tmp_path / "bad.npz")
+    # a tree that points outside its nodes is refused, not followed
+    with np.load(good) as z:
+        left = z["forest.all.left"].copy()
+    left[0] = 10**6
+    buf = io.BytesIO()
+    np.save(buf, left)
+    _rewrite_member(good, tmp_path / "bad.npz", "forest.all.left.npy", buf.getvalue())
+    with pytest.raises(InputError, match="points outside"):
+        MaskForest.load(tmp_path / "bad.npz")
+
+
+def test_forest_arrays_equal_sklearn():
+    from sklearn.ensemble import RandomForestClassifier
+
+    from synthrgbd.training.tree_arrays import ForestArrays
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(2000, 6)).astype(np.float32)
+    y = (X[:, 0] + X[:, 1] ** 2 > 0.5).astype(int)
+    rf = RandomForestClassifier(12, max_depth=10, random_state=0).fit(X, y)
+    fa = ForestArrays.from_sklearn(rf)
+    Xt = rng.normal(size=(3000, 6))
+    np.testing.assert_array_equal(fa.predict_proba(Xt), rf.predict_proba(Xt)[:, 1])
+    # a forest that saw one class only predicts 0 for class 1
+    one = RandomForestClassifier(3, random_state=0).fit(X, np.zeros(len(X), int))
+    assert not ForestArrays.from_sklearn(one).predict_proba(Xt).any()
+    with pytest.raises(InputError, match=r"expected \(N, 6\)"):
+        fa.predict_proba(Xt[:, :5])
 
 
 @pytest.mark.parametrize(
@@ -300,6 +391,13 @@ def test_load_errors(tmp_path):
         ({"depth_kind": "disparity"}, "depth_kind"),
         ({"max_features": "all"}, "max_features"),
         ({"cells_per_box": 0}, "cells_per_box"),
+        ({"method": "pixels"}, "method"),
+        ({"smoothing": 1.0}, "smoothing"),
+        ({"sp_cells": 0}, "sp_cells"),
+        ({"per_category": 1}, "per_category"),
+        ({"method": "grid", "features": ("position", "overlap")}, "features"),
+        ({"superpixel": {"algorithm": "watershed"}}, "algorithm"),
+        ({"superpixel": {"scale": 0}}, "scale"),
     ],
 )
 def test_bad_config(kw, field):
@@ -325,9 +423,15 @@ def test_bad_boxes_and_missing_rgb(rooms, forest, tmp_path):
 def test_rgb_feature_when_the_set_has_it(tmp_path):
     root = write_fixture_set(tmp_path / "rgb", n_scenes=2, views=2, seed=4, rgb=True)
     frames = RGBDSet(root).frames
-    m = fit_mask_forest(frames, MaskConfig(grid=16, n_estimators=3, features=("position", "hha", "rgb")))
+    m = fit_mask_forest(
+        frames, MaskConfig(method="grid", grid=16, n_estimators=3, features=("position", "hha", "rgb"))
+    )
     # position 2 + hha 3 + rgb 3 features
-    assert m.forest.n_features_in_ == 8
+    assert m.forests["all"].n_features == 8
+    assert m.predict(frames[0], frames[0].boxes, frames[0].labels).any()
+    # superpixels: position 4 + hha 3 + rgb 3, and the colour feeds the segmentation
+    m = fit_mask_forest(frames, MaskConfig(n_estimators=3, features=("position", "hha", "rgb")))
+    assert m.forests["all"].n_features == 10
     assert m.predict(frames[0], frames[0].boxes, frames[0].labels).any()
 
 
@@ -345,13 +449,14 @@ def test_cli_train_predict_evaluate(rooms, tmp_path, capsys):
         for k, (lab, a) in enumerate(zip(f.labels, f.annotations, strict=True))
     ]
     (tmp_path / "dets.json").write_text(json.dumps(dets))
-    model = tmp_path / "m.pkl"
-    argv = ["masks", "train", "--set", str(rooms.root), "--out", str(model), "--grid", "20", "--trees", "8",
-            "--no-progress"]
+    model = tmp_path / "m.npz"
+    argv = ["masks", "train", "--set", str(rooms.root), "--out", str(model), "--trees", "8",
+            "--no-progress", "--cache", str(tmp_path / "sp")]
     assert main(argv) == 0
-    assert "trained on 80 instances" in capsys.readouterr().out
+    assert "trained the superpixels mask forest on 80 instances" in capsys.readouterr().out
     segm = tmp_path / "segm.json"
-    assert _predict(model, rooms.root, tmp_path / "dets.json", segm, "--no-progress") == 0
+    assert _predict(model, rooms.root, tmp_path / "dets.json", segm, "--no-progress", "--cache",
+                    str(tmp_path / "sp")) == 0
     out = json.loads(segm.read_text())
     assert len(out) == len(dets) and all(d["segmentation"]["size"] == [120, 160] for d in out)
     assert [d["bbox"] for d in out] == [d["bbox"] for d in dets]
@@ -379,3 +484,187 @@ def test_cli_train_predict_evaluate(rooms, tmp_path, capsys):
     assert "not a mask model" in capsys.readouterr().err
     assert main(["masks", "train", "--set", str(rooms.root), "--out", str(model), "--grid", "1"]) == 2
     assert "field 'grid'" in capsys.readouterr().err
+    assert main(["masks", "train", "--set", str(rooms.root), "--out", str(model), "--ratio", "2"]) == 2
+    assert "--synthetic" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ superpixels
+
+
+def _step_frame(h=60, w=80, seed=0):
+    """HHA and depth of a wall at 2 m on the left and 3 m on the right, with a little noise."""
+    rng = np.random.default_rng(seed)
+    depth = np.where(np.arange(w)[None, :] < w // 2 + 3, 2.0, 3.0) * np.ones((h, 1))
+    depth = depth + rng.normal(0, 0.002, (h, w))
+    disp = 31000.0 / (depth * 100)
+    hha = np.stack([disp, np.full((h, w), 120.0), np.full((h, w), 128.0)], -1)
+    return np.clip(np.round(hha), 0, 255).astype(np.uint8), depth.astype(np.float32)
+
+
+@pytest.mark.parametrize("algorithm", ["felzenszwalb", "slic"])
+def test_superpixels_respect_a_depth_step(algorithm):
+    from synthrgbd.training.superpixels import SuperpixelCache, SuperpixelConfig
+
+    hha, depth = _step_frame()
+    cfg = SuperpixelConfig(algorithm=algorithm, min_size=40, n_segments=200)
+    lab = SuperpixelCache(None, cfg).labels(hha, depth)
+    assert lab.shape == depth.shape and lab.dtype == np.int32
+    assert lab.min() == 0 and np.array_equal(np.unique(lab), np.arange(lab.max() + 1))
+    left = np.arange(depth.shape[1])[None, :] < depth.shape[1] // 2 + 3
+    # no superpixel holds pixels of both sides of the step
+    both = set(np.unique(lab[np.broadcast_to(left, lab.shape)])) & set(np.unique(lab[~left.repeat(60, 0)]))
+    assert not both
+
+
+def test_superpixel_cache_is_keyed_by_content(tmp_path):
+    from synthrgbd.training.superpixels import SuperpixelCache, SuperpixelConfig
+
+    hha, depth = _step_frame()
+    cfg = SuperpixelConfig(min_size=40)
+    first = SuperpixelCache(tmp_path, cfg)
+    a = first.labels(hha, depth)
+    assert first.misses == 1 and len(list(tmp_path.rglob("*.npz"))) == 1
+    again = SuperpixelCache(tmp_path, cfg)  # a new process: read from disk, not segmented
+    np.testing.assert_array_equal(again.labels(hha, depth), a)
+    assert again.misses == 0 and again.hits == 1
+    changed = depth.copy()
+    changed[0, 0] += 0.5
+    again.labels(hha, changed)
+    SuperpixelCache(tmp_path, SuperpixelConfig(min_size=41)).labels(hha, depth)
+    assert len(list(tmp_path.rglob("*.npz"))) == 3  # another frame, another setting: new entries
+
+
+class _Frame:
+    """A frame built in code, with the attributes and readers the mask forest uses."""
+
+    def __init__(self, image_id, depth, hha, masks, labels):
+        self.image_id, self.name = image_id, f"f{image_id}"
+        self.height, self.width = depth.shape
+        self._depth, self._hha, self._masks = depth, hha, masks
+        self.labels = np.asarray(labels, np.int64)
+        self.crowd = np.zeros(len(masks), bool)
+        self.boxes = np.array([[xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
+                               for ys, xs in (np.nonzero(m) for m in masks)], np.float64)
+        self.K = None
+
+    def depth(self):
+        return self._depth
+
+    def sensor_depth(self):
+        return self._depth
+
+    def hha(self):
+        return self._hha
+
+    def masks(self):
+        return self._masks
+
+    def has(self, kind):
+        return False
+
+
+def _disc_frame(image_id, rng, h=96, w=128):
+    """A disc at 1.5 m in front of a wall at 3 m: its box holds wall in the corners."""
+    r = rng.uniform(12, 25)
+    cy, cx = rng.uniform(r + 2, h - r - 2), rng.uniform(r + 2, w - r - 2)
+    yy, xx = np.mgrid[0:h, 0:w]
+    disc = (yy + 0.5 - cy) ** 2 + (xx + 0.5 - cx) ** 2 <= r * r
+    depth = np.where(disc, 1.5, 3.0).astype(np.float32)
+    disp = 31000.0 / (depth * 100)
+    hha = np.stack([disp, np.where(disc, 90.0, 60.0), np.full((h, w), 128.0)], -1)
+    return _Frame(image_id, depth, np.round(hha).astype(np.uint8), disc[None], [5])
+
+
+def test_perfect_features_give_iou_one():
+    """Superpixels that follow the object's outline exactly and a feature (relative depth) that
+    tells figure from ground: every held-out mask is the object, IoU 1."""
+    rng = np.random.default_rng(0)
+    frames = [_disc_frame(k, rng) for k in range(14)]
+    model = fit_mask_forest(frames[:10], MaskConfig(n_estimators=5, jitter=1))
+    for f in frames[10:]:
+        pred = model.predict(f, f.boxes, f.labels)
+        assert _mean_iou(pred, f.masks())[0] == 1.0
+    # the grid cannot follow the outline: below 1 on the same frames
+    grid = fit_mask_forest(frames[:10], MaskConfig(method="grid", grid=10, n_estimators=5, jitter=1))
+    assert np.mean([_mean_iou(grid.predict(f, f.boxes, f.labels), f.masks())[0] for f in frames[10:]]) < 0.99
+
+
+def test_smoothing_pulls_a_region_towards_its_neighbours():
+    from synthrgbd.training.masks import _smooth
+
+    index = np.array([[0, 0, 1, 1], [0, 0, 1, 1], [2, 2, 2, 2]])
+    p = np.array([1.0, 0.0, 0.0])
+    out = _smooth(p, index, 0.5)
+    # region 0 borders 1 (2 pixel pairs) and 2 (2 pairs): its neighbours' mean is 0 -> 0.5
+    # region 1 borders 0 (2) and 2 (2): mean 0.5 -> 0.25; region 2 borders 0 (2) and 1 (2): -> 0.25
+    np.testing.assert_allclose(out, [0.5, 0.25, 0.25])
+    np.testing.assert_array_equal(_smooth(p, index, 0.0), p)
+
+
+@pytest.mark.slow
+def test_superpixel_forest_on_rendered_rooms(rooms, sp_forest, forest):
+    """Measured on the fixture rooms (cuboids, 160x120, 40 test instances, ground-truth boxes):
+    mean mask IoU 0.885 for the superpixel forest, 0.897 for the grid forest, 0.700 for the
+    filled box. Cuboids at this size are the grid's best case; the held-out shipped rooms in
+    docs/masks.md are where superpixels pay."""
+    test = rooms.split("test")
+    sp, box = [], []
+    for f in test:
+        gt = f.masks()
+        pred = sp_forest.predict(f, f.boxes, f.labels)
+        assert not (pred & ~_filled_boxes(f.boxes, f.height, f.width)).any()
+        sp += list(_mean_iou(pred, gt))
+        box += list(_mean_iou(_filled_boxes(f.boxes, f.height, f.width), gt))
+    assert np.mean(sp) > 0.85 and np.mean(sp) > np.mean(box) + 0.12, (np.mean(sp), np.mean(box))
+    # one forest per category (bed, table, chair each have >= 20 training instances)
+    per = fit_mask_forest(rooms.split("train"), MaskConfig(per_category=True, n_estimators=10))
+    assert sorted(per.forests) == ["17", "2", "5", "all"]
+    assert set(per.stats["per_category_forests"]) == {2, 5, 17}
+    f = test[0]
+    assert per.predict(f, f.boxes, f.labels).shape == (len(f.boxes), f.height, f.width)
+
+
+def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
+    from synthrgbd.training.mask_compare import compare_masks, detections_from_gt
+
+    test = rooms.split("test")[:4]
+    dets = detections_from_gt(test, "gt")
+    cmp = compare_masks(rooms.coco, test, dets, {"grid": forest})
+    assert cmp.methods == ["box", "prior", "grid"]
+    # the filled box's IoU and AP worked out here from the masks directly
+    ious = np.concatenate([_mean_iou(_filled_boxes(f.boxes, f.height, f.width), f.masks()) for f in test])
+    assert cmp.mean_iou["box"] == pytest.approx(float(ious.mean()))
+    assert sum(cmp.n_gt.values()) == len(ious) == cmp.n_det
+    box_dets = [{**d, "segmentation": mask_to_rle(m)} for f in test
+                for d, m in zip([d for d in dets if d["image_id"] == f.image_id],
+                                _filled_boxes(f.boxes, f.height, f.width), strict=True)]
+    ref = evaluate_detections(rooms.coco, box_dets, iou_threshold=0.7, image_ids=[f.image_id for f in test],
+                              iou_type="segm")
+    assert cmp.mean_ap["box"][0.7] == pytest.approx(ref.mean_ap)
+    assert cmp.mean_iou["grid"] > cmp.mean_iou["box"]
+    jit = detections_from_gt(test, "jitter", seed=1)
+    assert len(jit) == len(dets) and all(0.5 <= d["score"] < 1 for d in jit)
+    table = cmp.to_markdown()
+    assert "| **mean** |" in table and "grid AP@0.7" in table
+    # the CLI: the same table from model files
+    path = forest.save(tmp_path / "grid.npz")
+    argv = ["masks", "compare", "--model", f"grid={path}", "--set", str(rooms.root), "--split", "test",
+            "--no-progress", "--out", str(tmp_path / "cmp")]
+    assert main(argv) == 0
+    out = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert out["methods"] == ["box", "prior", "grid"] and "chair" in out["classes"]
+    assert main(argv[:3] + ["nope.npz"] + argv[4:]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_train_mixes_synthetic_frames_by_ratio(rooms, tmp_path, capsys):
+    synth = write_fixture_set(tmp_path / "synth", n_scenes=3, views=3, seed=9)
+    small = write_fixture_set(tmp_path / "real", n_scenes=2, views=2, seed=8)
+    argv = ["masks", "train", "--set", str(small), "--synthetic", str(synth), "--ratio", "2", "--out",
+            str(tmp_path / "m.npz"), "--trees", "3", "--no-progress"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    # 4 real frames + 2 x 4 synthetic ones
+    assert "of 12 images (4 of the set, 8 synthetic)" in out
+    m = MaskForest.load(tmp_path / "m.npz")
+    assert m.stats["synthetic_frames"] == 8

@@ -1,0 +1,253 @@
+"""Region AP and mask IoU of instance-mask methods side by side, with the paper's baselines.
+
+The paper (Gupta et al. ECCV 2014, Table 3) scores its masks against three baselines made from the
+same detections: the filled box, the class's mean mask (``fg mask``) and a region-based one; here
+the tool computes, for one set of detections:
+
+* ``box``: the filled box;
+* ``prior``: the category's mean training mask, thresholded (from the first model given);
+* every model given (``grid``, ``superpixels``, ...), by name;
+
+each scored with region AP (:func:`synthrgbd.training.evaluate.evaluate_detections`,
+``iou_type="segm"``) at each IoU threshold, and the mean mask IoU of every detection with the
+ground-truth instance of its class it overlaps most, per class.
+
+Detections are a COCO results list, or made from the ground truth: ``gt`` (every ground-truth box,
+score 1) or ``jitter`` (every box moved once as in training, IoU >= 0.5 with the truth, scored by
+that IoU: a detector whose better boxes score higher).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from .boxes import box_iou
+from .masks import MaskForest, _jittered, mask_to_rle
+
+BASELINES = ("box", "prior")
+
+
+@dataclass
+class MaskComparison:
+    """Per method and class: region AP at each threshold, mean mask IoU, counts."""
+
+    methods: list[str]
+    thresholds: list[float]
+    classes: list[str]
+    n_gt: dict[str, int]
+    ap: dict[str, dict[float, dict[str, float | None]]]  # method -> thr -> class -> AP
+    mean_ap: dict[str, dict[float, float | None]]
+    iou: dict[str, dict[str, float | None]]  # method -> class -> mean IoU
+    mean_iou: dict[str, float]
+    n_det: int = 0
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {
+            "methods": self.methods,
+            "thresholds": self.thresholds,
+            "n_detections": self.n_det,
+            "n_gt": self.n_gt,
+            "mean_iou": self.mean_iou,
+            "mean_ap": {m: {str(t): v for t, v in d.items()} for m, d in self.mean_ap.items()},
+            "classes": {
+                c: {
+                    m: {"iou": self.iou[m][c], **{f"ap@{t}": self.ap[m][t][c] for t in self.thresholds}}
+                    for m in self.methods
+                }
+                for c in self.classes
+            },
+            "seconds": self.seconds,
+        }
+
+    def to_markdown(self, min_gt: int = 1) -> str:
+        """Rows: classes with at least ``min_gt`` instances, then the mean; per method: mean IoU
+        and region AP (%) at each threshold."""
+        head = ["class", "n"] + [
+            f"{m} {what}" for m in self.methods for what in ["IoU"] + [f"AP@{t:g}" for t in self.thresholds]
+        ]
+        rows = ["| " + " | ".join(head) + " |", "|---|---:|" + "---:|" * (len(head) - 2)]
+
+        def fmt(v, pct=False):
+            return "n/a" if v is None else (f"{100 * v:.1f}" if pct else f"{v:.3f}")
+
+        for c in self.classes:
+            if self.n_gt[c] < min_gt:
+                continue
+            cells = [c, str(self.n_gt[c])]
+            for m in self.methods:
+                cells.append(fmt(self.iou[m][c]))
+                cells += [fmt(self.ap[m][t][c], True) for t in self.thresholds]
+            rows.append("| " + " | ".join(cells) + " |")
+        cells = ["**mean**", str(sum(self.n_gt.values()))]
+        for m in self.methods:
+            cells.append(f"**{fmt(self.mean_iou[m])}**")
+            cells += [f"**{fmt(self.mean_ap[m][t], True)}**" for t in self.thresholds]
+        rows.append("| " + " | ".join(cells) + " |")
+        return "\n".join(rows) + "\n"
+
+
+def detections_from_gt(frames: Sequence, kind: str = "gt", seed: int = 0) -> list[dict]:
+    """COCO results made from the frames' ground truth (see the module docstring).
+
+    Parameters
+    ----------
+    frames : sequence of FrameRecord
+    kind : {"gt", "jitter"}
+    seed : int
+        Seeds the jitter.
+
+    Returns
+    -------
+    list of dict
+    """
+    if kind not in ("gt", "jitter"):
+        raise InputError(f"detections kind must be 'gt' or 'jitter', got {kind!r}")
+    rng = np.random.default_rng(seed)
+    out = []
+    for f in frames:
+        for box, lab, crowd in zip(f.boxes, f.labels, f.crowd, strict=True):
+            if crowd:
+                continue
+            b = np.asarray(box, np.float64)
+            score = 1.0
+            if kind == "jitter":
+                moved = _jittered(b, 1, 0.5, rng)
+                if moved:
+                    score = float(box_iou(moved[0][None], b[None])[0, 0])
+                    b = moved[0]
+            out.append(
+                {
+                    "image_id": int(f.image_id),
+                    "category_id": int(lab),
+                    "bbox": [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])],
+                    "score": score,
+                }
+            )
+    return out
+
+
+def compare_masks(
+    gt: dict,
+    frames: Sequence,
+    detections: list[dict],
+    models: dict[str, MaskForest],
+    thresholds: Sequence[float] = (0.5, 0.7),
+    progress: bool = False,
+) -> MaskComparison:
+    """Score the baselines and ``models`` on the same detections.
+
+    Parameters
+    ----------
+    gt : dict
+        COCO ground truth with segmentations (the set's ``annotations.json``).
+    frames : sequence of FrameRecord
+        The frames evaluated (detections on other images are ignored).
+    detections : list of dict
+        COCO results with ``bbox`` (x, y, w, h) and ``score``.
+    models : dict name -> MaskForest
+        The models to compare; the first one's priors give the ``prior`` baseline.
+    thresholds : sequence of float
+        Mask IoU thresholds of region AP.
+    progress : bool
+        A tqdm bar over the frames.
+
+    Returns
+    -------
+    MaskComparison
+    """
+    import time
+
+    from tqdm import tqdm
+
+    from .evaluate import _check_box, evaluate_detections
+
+    if not models:
+        raise InputError("compare_masks: give at least one mask model")
+    methods = list(BASELINES) + list(models)
+    if len(set(methods)) != len(methods):
+        raise InputError(f"compare_masks: model names must differ from {BASELINES} and each other")
+    first = next(iter(models.values()))
+    by_image: dict[int, list[int]] = {}
+    ids = {int(f.image_id) for f in frames}
+    for k, d in enumerate(detections):
+        if not isinstance(d, dict) or "bbox" not in d or "image_id" not in d or "category_id" not in d:
+            raise InputError(f"detections [{k}]: needs image_id, category_id, bbox and score")
+        if int(d["image_id"]) in ids:
+            by_image.setdefault(int(d["image_id"]), []).append(k)
+    names = {int(c["id"]): str(c["name"]) for c in gt["categories"]}
+    results = {m: [] for m in methods}
+    ious = {m: {} for m in methods}
+    seconds = dict.fromkeys(methods, 0.0)
+    n_gt: dict[str, int] = {}
+    for f in tqdm(frames, desc="compare masks", unit="img", disable=not progress):
+        for lab, crowd in zip(f.labels, f.crowd, strict=True):
+            if not crowd:
+                n_gt[names[int(lab)]] = n_gt.get(names[int(lab)], 0) + 1
+        idx = by_image.get(int(f.image_id), [])
+        if not idx:
+            continue
+        dets = [detections[k] for k in idx]
+        xywh = np.array([_check_box(d["bbox"], f"detections [{k}]") for k, d in zip(idx, dets, strict=True)])
+        boxes = np.concatenate([xywh[:, :2], xywh[:, :2] + xywh[:, 2:]], axis=1)
+        labels = np.array([int(d["category_id"]) for d in dets], np.int64)
+        scores = np.array([float(d.get("score", 1.0)) for d in dets])
+        gmask = f.masks()
+        keep = ~np.asarray(f.crowd, bool)
+        for m in methods:
+            t0 = time.perf_counter()
+            if m == "box":
+                masks = np.zeros((len(boxes), f.height, f.width), bool)
+                for j, b in enumerate(boxes):
+                    x1, y1 = max(0, int(np.floor(b[0]))), max(0, int(np.floor(b[1])))
+                    masks[j, y1 : int(np.ceil(b[3])), x1 : int(np.ceil(b[2]))] = True
+            elif m == "prior":
+                masks = first.predict_prior(f, boxes, labels)
+            else:
+                masks = models[m].predict(f, boxes, labels, scores)
+            seconds[m] += time.perf_counter() - t0
+            for j, (d, mk) in enumerate(zip(dets, masks, strict=True)):
+                results[m].append({**d, "segmentation": mask_to_rle(mk)})
+                same = keep & (np.asarray(f.labels) == labels[j])
+                if same.any():
+                    g = gmask[same]
+                    inter = (g & mk).sum((1, 2))
+                    union = (g | mk).sum((1, 2))
+                    best = float((inter / np.maximum(union, 1)).max())
+                else:
+                    best = 0.0
+                ious[m].setdefault(names.get(int(labels[j]), str(labels[j])), []).append(best)
+    image_ids = sorted(ids)
+    classes = sorted(c for c in n_gt)
+    ap, mean_ap = {}, {}
+    for m in methods:
+        ap[m], mean_ap[m] = {}, {}
+        for t in thresholds:
+            ev = evaluate_detections(
+                gt, results[m], iou_threshold=float(t), image_ids=image_ids, iou_type="segm"
+            )
+            ap[m][float(t)] = {c: ev.ap(c) for c in classes}
+            vals = [v for v in ap[m][float(t)].values() if v is not None]
+            mean_ap[m][float(t)] = float(np.mean(vals)) if vals else None
+    iou_cls = {
+        m: {c: (float(np.mean(ious[m][c])) if ious[m].get(c) else None) for c in classes} for m in methods
+    }
+    mean_iou = {
+        m: float(np.mean([v for c in ious[m] for v in ious[m][c]])) if ious[m] else 0.0 for m in methods
+    }
+    return MaskComparison(
+        methods,
+        [float(t) for t in thresholds],
+        classes,
+        n_gt,
+        ap,
+        mean_ap,
+        iou_cls,
+        mean_iou,
+        n_det=sum(len(v) for v in by_image.values()),
+        seconds=seconds,
+    )

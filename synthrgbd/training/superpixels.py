@@ -1,0 +1,316 @@
+"""RGB-D superpixels of a frame, cached on disk by content.
+
+The paper labels the superpixels of an RGB-D segmentation (gPb-ucm on RGB-D contours) inside each
+detection. Here the segmentation is scikit-image's graph-based method (Felzenszwalb & Huttenlocher,
+IJCV 2004, :func:`skimage.segmentation.felzenszwalb`) or SLIC (:func:`skimage.segmentation.slic`)
+run on a stack of the frame's own channels, each scaled to about [0, 1]:
+
+* the three HHA channels (horizontal disparity, height, angle with gravity) divided by 255: a depth
+  step is a jump in disparity and usually in height, a crease a jump in angle;
+* the surface normal in camera coordinates (from the depth and the intrinsics, ``(n + 1) / 2``)
+  times ``normal_weight``: two vertical faces at the same height (a cabinet's front and side) differ
+  there and nowhere in HHA;
+* the RGB colour / 255 times ``rgb_weight`` when the frame has ``rgb.png`` (and ``use_rgb``).
+
+Graph-based superpixels follow these discontinuities and stay large on flat walls and floors;
+SLIC gives regular cells that cross weak edges less cleanly (measured in docs/masks.md). Labels are
+``0 .. n - 1`` int32 over the image.
+
+:class:`SuperpixelCache` keys a frame's labels by the SHA-1 of the input bytes (HHA, depth, RGB
+when used, intrinsics) and the configuration, so a frame changed on disk, or another setting, never
+reads stale labels, and training several mask models or predicting after training segments each
+frame once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+ALGORITHMS = ("felzenszwalb", "slic")
+_CACHE_VERSION = 2  # bump when the segmentation code changes its output
+
+
+@dataclass(frozen=True)
+class SuperpixelConfig:
+    """How a frame is cut into superpixels, checked when built.
+
+    Attributes
+    ----------
+    algorithm : str
+        ``felzenszwalb`` (graph-based, the default) or ``slic``.
+    scale : float
+        Felzenszwalb's ``scale``: larger gives fewer, larger segments.
+    sigma : float
+        Gaussian smoothing (pixels) before segmenting (both algorithms).
+    min_size : int
+        Felzenszwalb's smallest segment, pixels (at 640x480; scaled with the image area).
+    n_segments : int
+        SLIC's number of segments (at 640x480; scaled with the image area).
+    compactness : float
+        SLIC's balance of space against the channels (channels are in [0, 1]).
+    normal_weight : float
+        Weight of the camera-frame normal channels (0 = HHA only).
+    use_rgb : bool
+        Add the colour channels when the frame has ``rgb.png``.
+    rgb_weight : float
+        Weight of the colour channels.
+    """
+
+    algorithm: str = "felzenszwalb"
+    scale: float = 200.0
+    sigma: float = 0.5
+    min_size: int = 120
+    n_segments: int = 1200
+    compactness: float = 0.1
+    normal_weight: float = 0.5
+    use_rgb: bool = True
+    rgb_weight: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHMS:
+            raise InputError(
+                f"superpixel config: field 'algorithm' must be one of {', '.join(ALGORITHMS)}, "
+                f"got {self.algorithm!r}"
+            )
+        for name in ("scale", "compactness"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v) > 0:
+                raise InputError(f"superpixel config: field '{name}' must be a number > 0, got {v!r}")
+        for name in ("sigma", "normal_weight", "rgb_weight"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v) >= 0:
+                raise InputError(f"superpixel config: field '{name}' must be a number >= 0, got {v!r}")
+        for name in ("min_size", "n_segments"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise InputError(f"superpixel config: field '{name}' must be an integer >= 1, got {v!r}")
+        if not isinstance(self.use_rgb, bool):
+            raise InputError(
+                f"superpixel config: field 'use_rgb' must be true or false, got {self.use_rgb!r}"
+            )
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def digest(self) -> str:
+        return hashlib.sha1(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def camera_normals(depth: np.ndarray, K: np.ndarray | None) -> np.ndarray:
+    """Unit surface normals ``(H, W, 3)`` in camera coordinates (x right, y down, z forward).
+
+    Central differences of the back-projected points; pixels with no depth, or a neighbour without
+    one, get a zero normal. Without intrinsics a 57 degree horizontal field of view is assumed
+    (the Kinect v1's), which only tilts the normals slightly.
+
+    Parameters
+    ----------
+    depth : (H, W) float
+        Metres, 0 = no depth.
+    K : (3, 3) array or None
+        Pinhole intrinsics (pixel centres at integer + 0.5 as in :mod:`synthrgbd.camera`).
+
+    Returns
+    -------
+    (H, W, 3) float32
+    """
+    d = np.asarray(depth, np.float32)
+    h, w = d.shape
+    if K is None:
+        f = 0.5 * w / np.tan(np.radians(57.0) / 2)
+        K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
+    K = np.asarray(K, np.float64)
+    u = ((np.arange(w, dtype=np.float32) + 0.5 - K[0, 2]) / K[0, 0]).astype(np.float32)
+    v = ((np.arange(h, dtype=np.float32) + 0.5 - K[1, 2]) / K[1, 1]).astype(np.float32)
+    P = np.empty((h, w, 3), np.float32)
+    P[..., 0] = u[None, :] * d
+    P[..., 1] = v[:, None] * d
+    P[..., 2] = d
+    # one-sided differences, on the side with the smaller depth change: a pixel at a depth step
+    # gets the normal of its own surface, not one averaged across the step
+    gx = _one_sided(P, axis=1)
+    gy = _one_sided(P, axis=0)
+    n = np.cross(gx, gy)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.where(norm > 1e-12, n / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
+    bad = d <= 0
+    # a difference towards a hole mixes a valid point with (0, 0, 0): drop the hole's neighbours too
+    bad = bad | np.roll(bad, 1, 0) | np.roll(bad, -1, 0) | np.roll(bad, 1, 1) | np.roll(bad, -1, 1)
+    n[bad] = 0.0
+    # face the camera: a normal points back towards the viewer (negative z)
+    flip = n[..., 2] > 0
+    n[flip] *= -1.0
+    return n
+
+
+def _one_sided(P: np.ndarray, axis: int) -> np.ndarray:
+    """Forward or backward difference of the points along ``axis``, whichever changes z less."""
+    fwd = np.diff(P, axis=axis, append=np.take(P, [-1], axis=axis))
+    bwd = np.diff(P, axis=axis, prepend=np.take(P, [0], axis=axis))
+    # at the image border one of the two is zero: use the other
+    use_fwd = np.abs(fwd[..., 2]) <= np.abs(bwd[..., 2])
+    edge = np.zeros(P.shape[:2], bool)
+    idx = [slice(None)] * 2
+    idx[axis] = -1
+    edge[tuple(idx)] = True
+    use_fwd &= ~edge
+    idx[axis] = 0
+    use_fwd[tuple(idx)] = True
+    return np.where(use_fwd[..., None], fwd, bwd)
+
+
+def superpixel_channels(
+    hha: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray | None,
+    rgb: np.ndarray | None,
+    config: SuperpixelConfig,
+) -> np.ndarray:
+    """The ``(H, W, C)`` float32 image the superpixels are cut from (see the module docstring)."""
+    chans = [np.asarray(hha, np.float32) / 255.0]
+    if config.normal_weight > 0:
+        chans.append((camera_normals(depth, K) + 1.0) * (0.5 * config.normal_weight))
+    if rgb is not None and config.use_rgb and config.rgb_weight > 0:
+        chans.append(np.asarray(rgb, np.float32) * (config.rgb_weight / 255.0))
+    return np.ascontiguousarray(np.concatenate(chans, axis=2))
+
+
+def segment(image: np.ndarray, config: SuperpixelConfig) -> np.ndarray:
+    """Superpixel labels ``(H, W)`` int32, ``0 .. n - 1``, of a channel image.
+
+    Parameters
+    ----------
+    image : (H, W, C) float
+        Channels scaled to about [0, 1] (:func:`superpixel_channels`).
+    config : SuperpixelConfig
+
+    Returns
+    -------
+    (H, W) int32
+    """
+    import warnings
+
+    from skimage.segmentation import felzenszwalb, slic
+
+    h, w = image.shape[:2]
+    area = h * w / (640.0 * 480.0)
+    with warnings.catch_warnings():
+        # skimage warns that a (H, W, C > 4) image is read as multichannel 2-D: that is what we mean
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if config.algorithm == "felzenszwalb":
+            lab = felzenszwalb(
+                image,
+                scale=float(config.scale),
+                sigma=float(config.sigma),
+                min_size=max(1, int(round(config.min_size * area))),
+                channel_axis=-1,
+            )
+        else:
+            lab = slic(
+                image,
+                n_segments=max(1, int(round(config.n_segments * area))),
+                compactness=float(config.compactness),
+                sigma=float(config.sigma),
+                channel_axis=-1,
+                start_label=0,
+                enforce_connectivity=True,
+                convert2lab=False,
+            )
+    # compact 0 .. n - 1 labels in raster order of first appearance
+    _, inv = np.unique(lab.ravel(), return_inverse=True)
+    return inv.reshape(h, w).astype(np.int32)
+
+
+def frame_superpixels(frame, config: SuperpixelConfig, depth_kind: str = "depth") -> np.ndarray:
+    """Superpixel labels of a :class:`~synthrgbd.datasets.FrameRecord` (HHA, depth, K, RGB)."""
+    hha, depth, K, rgb = _frame_inputs(frame, config, depth_kind)
+    return segment(superpixel_channels(hha, depth, K, rgb, config), config)
+
+
+def _frame_inputs(frame, config: SuperpixelConfig, depth_kind: str):
+    hha = frame.hha()
+    depth = (frame.sensor_depth() if depth_kind == "sensor_depth" else frame.depth()).astype(np.float32)
+    K = getattr(frame, "K", None)
+    rgb = frame.rgb() if config.use_rgb and config.rgb_weight > 0 and frame.has("rgb") else None
+    return hha, depth, K, rgb
+
+
+class SuperpixelCache:
+    """Superpixels of frames, kept in ``root/<h[:2]>/<h>.npz`` where ``h`` hashes the inputs.
+
+    The key is the SHA-1 of the HHA, depth and (when used) RGB bytes, the intrinsics, the
+    configuration and a format version; two frames with the same content share an entry, and
+    any change to a frame or a setting makes a new one. ``root=None`` keeps entries in memory only.
+
+    Parameters
+    ----------
+    root : str or Path or None
+        Cache folder (made when first written).
+    config : SuperpixelConfig
+    depth_kind : str
+        ``depth`` or ``sensor_depth``: which depth image feeds the normals.
+    """
+
+    def __init__(self, root: str | Path | None, config: SuperpixelConfig, depth_kind: str = "depth"):
+        self.root = None if root is None else Path(root)
+        self.config = config
+        self.depth_kind = depth_kind
+        self._memory: dict[str, np.ndarray] = {}
+        self.hits = 0
+        self.misses = 0
+
+    def key(self, hha, depth, K, rgb) -> str:
+        h = hashlib.sha1()
+        h.update(f"v{_CACHE_VERSION}:{self.config.digest()}:".encode())
+        for a in (hha, depth, K, rgb):
+            if a is None:
+                h.update(b"none")
+                continue
+            a = np.ascontiguousarray(a)
+            h.update(f"{a.dtype.str}{a.shape}".encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
+
+    def get(self, frame) -> np.ndarray:
+        """The frame's superpixel labels ``(H, W)`` int32, segmented when not cached."""
+        hha, depth, K, rgb = _frame_inputs(frame, self.config, self.depth_kind)
+        return self.labels(hha, depth, K, rgb)
+
+    def labels(self, hha, depth, K=None, rgb=None) -> np.ndarray:
+        """Superpixel labels of the given channels (see :meth:`get`)."""
+        key = self.key(hha, depth, K, rgb)
+        if key in self._memory:
+            self.hits += 1
+            return self._memory[key]
+        path = None if self.root is None else self.root / key[:2] / f"{key}.npz"
+        if path is not None and path.is_file():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    lab = z["labels"]
+                if lab.shape == np.shape(depth) and lab.dtype == np.int32:
+                    self.hits += 1
+                    self._remember(key, lab)
+                    return lab
+            except (OSError, ValueError, KeyError):
+                pass  # a damaged entry is recomputed and rewritten
+        self.misses += 1
+        lab = segment(superpixel_channels(hha, depth, K, rgb, self.config), self.config)
+        if path is not None:
+            from ._io import atomic_save_npz
+
+            atomic_save_npz(path, labels=lab)
+        self._remember(key, lab)
+        return lab
+
+    def _remember(self, key: str, lab: np.ndarray) -> None:
+        # a few frames in memory: predict_proba and predict on the same frame segment once
+        if len(self._memory) >= 8:
+            self._memory.pop(next(iter(self._memory)))
+        self._memory[key] = lab
