@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -15,7 +16,7 @@ import numpy as np
 from ..classes import DETECTION_CLASSES, coco_category_id
 from ..datasets import RGBDSet, mix_frames
 from ..errors import InputError
-from ._io import atomic_torch_save, atomic_write_json
+from ._io import atomic_write_json, check_finite_state, load_model, save_model
 from .boxes import nms, xyxy_to_xywh
 from .finetune import FinetuneConfig, finetune
 from .proposals import ProposalCache, ProposalConfig
@@ -41,6 +42,8 @@ class TrainConfig:
     layer: str = "fc6"
     svm_on_synthetic: bool = True
     proposal_cache: str | None = None  # default: <out>/proposals
+    feature_cache: str | None = None  # default: no feature cache
+    proposal_seed: int | None = None  # default: seed (a study fixes one so its cells share proposals)
     nms_iou: float = 0.3
     max_per_class: int = 100
     resume: bool = False
@@ -118,39 +121,51 @@ class RCNNModel:
     max_per_class: int = 100
     meta: dict = field(default_factory=dict)
 
+    FORMAT = "synthrgbd.rcnn/2"
+
     def save(self, path: str | Path) -> Path:
-        state = {
-            "format": "synthrgbd.rcnn/1",
+        """Write the model as data only (JSON header + tensors, see :func:`._io.save_model`)."""
+        header = {
+            "format": self.FORMAT,
             "layer": self.layer,
-            "feat_scale": self.feat_scale,
-            "category_ids": self.category_ids,
-            "W": self.W,
-            "b": self.b,
+            "feat_scale": float(self.feat_scale),
+            "category_ids": [int(c) for c in self.category_ids],
+            "classes": [DETECTION_CLASSES[int(c) - 1] for c in self.category_ids],
             "proposals": asdict(self.proposals),
-            "seed": self.seed,
-            "nms_iou": self.nms_iou,
-            "max_per_class": self.max_per_class,
+            "seed": int(self.seed),
+            "nms_iou": float(self.nms_iou),
+            "max_per_class": int(self.max_per_class),
             "meta": self.meta,
             "streams": [
                 {
                     "mode": s.mode,
                     "arch": s.net.arch,
-                    "num_classes": s.net.num_classes,
-                    "state": s.net.state_dict(),
-                    "mean": np.asarray(s.mean).tolist(),
-                    "input_size": s.input_size,
-                    "context": s.context,
-                    "input_scale": s.input_scale,
+                    "num_classes": int(s.net.num_classes),
+                    "mean": np.asarray(s.mean, dtype=np.float64).tolist(),
+                    "input_size": int(s.input_size),
+                    "context": int(s.context),
+                    "input_scale": float(s.input_scale),
                 }
                 for s in self.streams
             ],
         }
-        return atomic_torch_save(path, state)
+        tensors = {
+            "W": np.asarray(self.W),
+            "b": np.asarray(self.b),
+            "streams": [s.net.state_dict() for s in self.streams],
+        }
+        return save_model(path, tensors, header)
 
     @classmethod
     def load(cls, path: str | Path, device: str = "cpu") -> RCNNModel:
-        import torch
+        """Read a model written by :meth:`save`; nothing in the file is executed.
 
+        Raises
+        ------
+        InputError
+            The file is missing, forged or of another format (see :func:`._io.load_model`), or its
+            weights hold NaN or inf (a diverged training run).
+        """
         from .features import Stream
         from .nets import build_network
 
@@ -159,13 +174,14 @@ class RCNNModel:
             raise InputError(
                 f"model file {p} does not exist (written by `synthrgbd train` as <out>/model.pt)"
             )
-        st = torch.load(p, map_location="cpu", weights_only=False)
-        if not isinstance(st, dict) or st.get("format") != "synthrgbd.rcnn/1":
-            raise InputError(f"{p}: field 'format' is not 'synthrgbd.rcnn/1': not a synthrgbd detector")
+        st, tensors = load_model(p, cls.FORMAT, what="detector model file")
+        check_finite_state(tensors, str(p))
+        if not math.isfinite(st["feat_scale"]):
+            raise InputError(f"{p}: field 'feat_scale' is {st['feat_scale']}; expected a finite number")
         streams = []
-        for s in st["streams"]:
+        for s, state in zip(st["streams"], tensors["streams"], strict=True):
             net = build_network(s["arch"], s["num_classes"], weights="none")
-            net.load_state_dict(s["state"])
+            net.load_state_dict(state)
             net.eval()
             net.to(device)
             streams.append(
@@ -187,8 +203,8 @@ class RCNNModel:
             st["layer"],
             st["feat_scale"],
             list(st["category_ids"]),
-            np.asarray(st["W"]),
-            np.asarray(st["b"]),
+            tensors["W"].numpy(),
+            tensors["b"].numpy(),
             ProposalConfig(**pc),
             st["seed"],
             st["nms_iou"],
@@ -229,6 +245,30 @@ def detections_from_scores(
     return out
 
 
+RGB_RENDERERS = ("pyrender", "mitsuba")
+
+
+def check_inputs(frames, modes) -> None:
+    """Refuse, before any work, frames that lack the image an input mode reads; for RGB, name
+    the renderers that write one."""
+    for mode in modes:
+        missing = [f for f in frames if not f.has(mode)]
+        if not missing:
+            continue
+        f = missing[0]
+        hint = ""
+        if mode == "rgb":
+            hint = (
+                ": the raycast renderer writes no rgb.png; regenerate the set with "
+                f"`synthrgbd generate --renderer {RGB_RENDERERS[0]}` (or {RGB_RENDERERS[1]}), "
+                "or drop rgb from --modes"
+            )
+        raise InputError(
+            f"input mode {mode!r} needs {f.path(mode).name} in every frame; {len(missing)} of "
+            f"{len(frames)} frames lack it, e.g. {f.path(mode)}{hint}"
+        )
+
+
 def detect_frames(model: RCNNModel, frames, cache: ProposalCache, progress: bool = True) -> list[dict]:
     """Score every proposal of every frame, per-class NMS, COCO results."""
     from tqdm import tqdm
@@ -252,7 +292,7 @@ def train(cfg: TrainConfig) -> Path:
     import torch
     from tqdm import tqdm
 
-    from .features import Stream, frame_features, norm_scale
+    from .features import FeatureCache, Stream, frame_features, norm_scale
 
     cfg.validate()
     out = Path(cfg.out)
@@ -273,6 +313,7 @@ def train(cfg: TrainConfig) -> Path:
         },
     )
     log.info("training on %d real + %d synthetic frames", n_real, len(frames) - n_real)
+    check_inputs(frames, cfg.modes)
 
     if cfg.classes:
         cats = [coco_category_id(c) for c in cfg.classes]
@@ -284,8 +325,9 @@ def train(cfg: TrainConfig) -> Path:
         raise InputError(f"{cfg.real}: the training frames hold no ground-truth box")
     label_map = {c: k + 1 for k, c in enumerate(cats)}
 
+    proposal_seed = cfg.seed if cfg.proposal_seed is None else cfg.proposal_seed
     cache = ProposalCache(
-        Path(cfg.proposal_cache) if cfg.proposal_cache else out / "proposals", cfg.proposals, cfg.seed
+        Path(cfg.proposal_cache) if cfg.proposal_cache else out / "proposals", cfg.proposals, proposal_seed
     )
     show = cfg.finetune.progress
     proposals = [cache.get(f) for f in tqdm(frames, desc="proposals", unit="img", disable=not show)]
@@ -310,6 +352,10 @@ def train(cfg: TrainConfig) -> Path:
         )
         timings[f"finetune_{mode}_images_per_s"] = res.images_per_s
 
+    if cfg.feature_cache:
+        fcache = FeatureCache(Path(cfg.feature_cache))
+        for st in streams:
+            st.cache = fcache
     torch.set_grad_enabled(False)
     try:
         svm_frames = frames if cfg.svm_on_synthetic else frames[:n_real]
@@ -345,11 +391,16 @@ def train(cfg: TrainConfig) -> Path:
         svms = train_svms(cats, positives, images(), cfg.svm, progress=lambda: bar.update())
         bar.close()
         timings["svm_and_features_s"] = time.perf_counter() - t0
+        if cfg.feature_cache:
+            timings["feature_cache_hits"] = fcache.hits
+            timings["feature_cache_misses"] = fcache.misses
     finally:
         torch.set_grad_enabled(True)
     cats = [c for c in cats if c in svms]
     W = np.stack([svms[c].w for c in cats])
     b = np.array([svms[c].b for c in cats])
+    # a model of NaN weights would detect nothing but NaN scores: refuse to write it
+    check_finite_state({"svm W": W, "svm b": b, "feat_scale": float(scale)}, f"train {out}")
     atomic_write_json(
         out / "svm.json",
         {
@@ -379,6 +430,7 @@ def train(cfg: TrainConfig) -> Path:
             "n_real": n_real,
             "n_synthetic": len(frames) - n_real,
             "modes": list(cfg.modes),
+            "proposal_seed": proposal_seed,
         },
     )
     return model.save(out / "model.pt")
