@@ -357,6 +357,17 @@ def test_load_errors(rooms, tmp_path):
     _rewrite_member(good, tmp_path / "bad.npz", "forest.all.left.npy", buf.getvalue())
     with pytest.raises(InputError, match="points outside"):
         MaskForest.load(tmp_path / "bad.npz")
+    # a cycle (a walk down it would never end) is refused: the root's left child points back to it
+    with np.load(good) as z:
+        left = z["forest.all.left"].copy()
+    child = left[0]
+    assert child > 0 and left[child] != child  # the grid forest's root and its child split
+    left[child] = 0
+    buf = io.BytesIO()
+    np.save(buf, left)
+    _rewrite_member(good, tmp_path / "bad.npz", "forest.all.left.npy", buf.getvalue())
+    with pytest.raises(InputError, match="not a tree"):
+        MaskForest.load(tmp_path / "bad.npz")
 
 
 def test_forest_arrays_equal_sklearn():
@@ -371,6 +382,7 @@ def test_forest_arrays_equal_sklearn():
     fa = ForestArrays.from_sklearn(rf)
     Xt = rng.normal(size=(3000, 6))
     np.testing.assert_array_equal(fa.predict_proba(Xt), rf.predict_proba(Xt)[:, 1])
+    np.testing.assert_array_equal(fa.predict_proba_numpy(Xt), rf.predict_proba(Xt)[:, 1])
     # a forest that saw one class only predicts 0 for class 1
     one = RandomForestClassifier(3, random_state=0).fit(X, np.zeros(len(X), int))
     assert not ForestArrays.from_sklearn(one).predict_proba(Xt).any()

@@ -3,10 +3,11 @@
 :class:`ForestArrays` holds every tree's nodes concatenated (children, split feature, threshold and
 the leaf's probability of the positive class), so a model file is a ``.npz`` of numbers that
 ``np.load(..., allow_pickle=False)`` reads without running any code. Prediction walks all
-(sample, tree) pairs down the trees together, one gather per level (a leaf points to itself), so it
-costs ``max_depth`` vectorised steps whatever the number of trees; the probabilities equal
-sklearn's ``predict_proba`` (same float32 inputs, same ``x <= threshold`` test, the mean over
-trees), which the tests check.
+sample down every tree in a compiled numba kernel (:func:`_walk`, one thread, no fast-math);
+:meth:`ForestArrays.predict_proba_numpy` does the same with numpy gathers, all (sample, tree) pairs
+one level at a time (a leaf points to itself). Both equal sklearn's ``predict_proba`` bit for bit
+(same float32 inputs, same ``x <= threshold`` test, the trees' probabilities summed in tree order
+and divided by their number), which the tests check.
 """
 
 from __future__ import annotations
@@ -18,6 +19,34 @@ import numpy as np
 from ..errors import InputError
 
 _KEYS = ("left", "right", "feature", "threshold", "p1", "roots")
+
+
+def _walk_py(X, left, right, feature, threshold, p1, roots, out):
+    """Mean over trees of the leaf probability each row of ``X`` reaches (compiled below)."""
+    # tree by tree, as sklearn does: one tree's nodes stay in cache while every row walks it; each
+    # row's sum still runs in tree order, so the result is the same to the bit
+    n_trees = len(roots)
+    out[:] = 0.0
+    for t in range(n_trees):
+        root = roots[t]
+        for i in range(X.shape[0]):
+            node = root
+            while left[node] != node:
+                if X[i, feature[node]] <= threshold[node]:
+                    node = left[node]
+                else:
+                    node = right[node]
+            out[i] += p1[node]
+    for i in range(X.shape[0]):
+        out[i] /= n_trees
+
+
+try:
+    from numba import njit
+
+    _walk = njit(cache=True, nogil=True, error_model="numpy")(_walk_py)
+except ImportError:  # pragma: no cover - numba is a dependency; the numpy path stays exact
+    _walk = None
 
 
 @dataclass
@@ -87,11 +116,34 @@ class ForestArrays:
     def n_trees(self) -> int:
         return len(self.roots)
 
-    def predict_proba(self, X: np.ndarray) -> np.ndarray:
-        """Probability of class 1 per row of ``X`` ``(N, n_features)``: the mean over trees."""
-        X = np.asarray(X, np.float32)
+    def _check(self, X) -> np.ndarray:
+        X = np.ascontiguousarray(X, np.float32)
         if X.ndim != 2 or X.shape[1] != self.n_features:
             raise InputError(f"forest: expected (N, {self.n_features}) features, got shape {X.shape}")
+        return X
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Probability of class 1 per row of ``X`` ``(N, n_features)``: the mean over trees.
+
+        Parameters
+        ----------
+        X : (N, n_features) array
+            Cast to float32 as sklearn does.
+
+        Returns
+        -------
+        (N,) float64
+        """
+        X = self._check(X)
+        if _walk is None:
+            return self.predict_proba_numpy(X)
+        out = np.empty(len(X), np.float64)
+        _walk(X, self.left, self.right, self.feature, self.threshold, self.p1, self.roots, out)
+        return out
+
+    def predict_proba_numpy(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`predict_proba` in numpy only (level-synchronous gathers); the same numbers."""
+        X = self._check(X)
         n = len(X)
         if n == 0:
             return np.zeros(0, np.float64)
@@ -140,6 +192,14 @@ class ForestArrays:
         for k in ("left", "right", "roots"):
             if a[k].min() < 0 or a[k].max() >= m:
                 raise InputError(f"{where}: array '{prefix}{k}' points outside the {m} nodes")
+        # sklearn numbers nodes depth first: a child always comes after its parent, so a walk ends;
+        # a file with a cycle (which would never end) or a half-leaf is refused
+        idx = np.arange(m)
+        internal = a["left"] != idx
+        if np.any((a["right"] != idx) != internal) or np.any(a["left"][internal] <= idx[internal]) or np.any(
+            a["right"][internal] <= idx[internal]
+        ):
+            raise InputError(f"{where}: forest '{prefix}' is not a tree (a child before its parent)")
         if a["feature"].min() < 0 or a["feature"].max() >= n_features:
             raise InputError(f"{where}: array '{prefix}feature' names a feature outside 0..{n_features - 1}")
         p1 = a["p1"].astype(np.float64)

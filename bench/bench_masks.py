@@ -1,0 +1,184 @@
+"""Instance-mask speed: superpixels, region features and forest, per frame and per detection.
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/bench_masks.py [--set SET] [--size 640x480] [--frames 8]
+
+Without ``--set`` it generates a small set from the shipped bathroom and kitchen scenes in a
+temporary folder (the raycast renderer, gupta2014 sensor). Both methods are trained on half the
+frames with the default configurations and timed, in this one process, on the other half with the
+ground-truth boxes as detections:
+
+* superpixels: segmenting the frame (uncached), the region features of every box, the forest;
+* grid: the cell features of every box, the forest;
+* both end to end (``MaskForest.predict``, superpixels not cached);
+* the numpy forest (:class:`~synthrgbd.training.tree_arrays.ForestArrays`) against sklearn's
+  ``predict_proba`` on the same rows (the model files no longer hold sklearn objects).
+
+Prints the CPU, a table of milliseconds per frame and per detection (median over the frames) and
+the ratios. Timings are noisy on a shared machine: compare the rows of one run only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
+def _time(fn, repeat: int = 1):
+    best, out = None, None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        dt = time.perf_counter() - t
+        best = dt if best is None else min(best, dt)
+    return best, out
+
+
+def main(argv=None) -> int:
+    sys.path.insert(0, str(REPO))
+    from synthrgbd.datasets import RGBDSet
+    from synthrgbd.generate import GenerateConfig, generate
+    from synthrgbd.training.masks import MaskConfig, fit_mask_forest
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--set", default=None, help="an existing set (default: generate one)")
+    ap.add_argument("--size", default="640x480", help="image size of the generated set")
+    ap.add_argument("--frames", type=int, default=8, help="frames to time (and as many to train on)")
+    args = ap.parse_args(argv)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.set is None:
+            w, h = (int(v) for v in args.size.split("x"))
+            scenes = [REPO / "scenes" / "bathroom.json", REPO / "scenes" / "kitchen.json"]
+            generate(
+                scenes,
+                Path(tmp) / "set",
+                GenerateConfig(ratio=args.frames, seed=5, size=(w, h)),
+                progress=False,
+            )
+            root = Path(tmp) / "set"
+        else:
+            root = Path(args.set)
+        frames = [f for f in RGBDSet(root).frames if len(f.boxes)]
+        train, test = frames[0::2][: args.frames], frames[1::2][: args.frames]
+        sp_model = fit_mask_forest(train, MaskConfig(method="superpixels"))
+        grid_model = fit_mask_forest(train, MaskConfig(method="grid"))
+        rows = {k: [] for k in STAGES}
+        n_det = []
+        sk_vs_np = []
+        for f in test:
+            n_det.append(len(f.boxes))
+            for k, v in _time_frame(f, sp_model, grid_model).items():
+                rows[k].append(v)
+            sk_vs_np.append(_sklearn_vs_numpy(grid_model))
+    print(
+        f"CPU: {_cpu()}, {os.cpu_count()} cores visible (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')})"
+    )
+    print(
+        f"{len(test)} frames of {test[0].width}x{test[0].height}, {int(np.median(n_det))} detections a frame "
+        f"(median; the ground-truth boxes), {len(train)} training frames; medians over the frames\n"
+    )
+    dets = np.array(n_det, float)
+    print("| stage | ms / frame | ms / detection |")
+    print("|---|---:|---:|")
+    for k, v in rows.items():
+        v = np.array(v)
+        print(f"| {k} | {1000 * np.median(v):.1f} | {1000 * np.median(v / dets):.2f} |")
+    sp_t, g_t = np.median(rows["sp_total"]), np.median(rows["grid_total"])
+    print(f"\nsuperpixel / grid, end to end: {sp_t / g_t:.2f}x")
+    print(
+        f"segmentation share of the superpixel method: {np.median(rows['sp_segment']) / sp_t:.0%} "
+        "(cached by content: paid once per frame across models and runs)"
+    )
+    sk = np.median([a for a, _ in sk_vs_np])
+    npt = np.median([b for _, b in sk_vs_np])
+    print(
+        f"a 30-tree forest (depth 16) on 20000 rows: sklearn predict_proba {1000 * sk:.1f} ms, "
+        f"numpy ForestArrays "
+        f"{1000 * npt:.1f} ms (numpy / sklearn {npt / sk:.2f}x)"
+    )
+    return 0
+
+
+STAGES = ("sp_segment", "sp_features", "sp_forest", "sp_total", "grid_features", "grid_forest", "grid_total")
+
+
+def _time_frame(f, sp_model, grid_model) -> dict:
+    """Seconds of each stage on one frame, its ground-truth boxes as the detections."""
+    from synthrgbd.training.masks import _box_regions, _clip_box, _frame_images, _grid_features
+    from synthrgbd.training.superpixels import SuperpixelCache, segment, superpixel_channels
+
+    boxes, labels = f.boxes, f.labels
+    bounds = [_clip_box(b, f.width, f.height) for b in boxes]
+    cfg, gcfg = sp_model.config, grid_model.config
+    hha, depth = f.hha(), f.depth().astype(np.float32)
+    out = {}
+    out["sp_segment"], _ = _time(
+        lambda: segment(superpixel_channels(hha, depth, f.K, None, cfg.superpixel), cfg.superpixel)
+    )
+    cache = SuperpixelCache(None, cfg.superpixel)
+    _frame_images(f, cfg, cache)  # segment once: the feature timing reads the cache
+
+    def sp_feats():
+        images = _frame_images(f, cfg, cache)
+        return [_box_regions(images, bd, cfg).raw.shape[0] for bd in bounds]
+
+    out["sp_features"], n_regions = _time(sp_feats)
+    forest = sp_model.forests["all"]
+    X = np.random.default_rng(0).normal(size=(int(sum(n_regions)), forest.n_features)).astype(np.float32)
+    out["sp_forest"], _ = _time(lambda: forest.predict_proba(X))
+    out["sp_total"], _ = _time(lambda: sp_model.use_cache(None).predict(f, boxes, labels))
+
+    def grid_feats():
+        images = _frame_images(f, gcfg)
+        return [_grid_features(images, bd, gcfg) for bd in bounds]
+
+    out["grid_features"], _ = _time(grid_feats)
+    gforest = grid_model.forests["all"]
+    Xg = np.random.default_rng(1).normal(size=(len(boxes) * gcfg.grid**2, gforest.n_features))
+    out["grid_forest"], _ = _time(lambda: gforest.predict_proba(Xg))
+    out["grid_total"], _ = _time(lambda: grid_model.predict(f, boxes, labels))
+    return out
+
+
+_SK = {}
+
+
+def _sklearn_vs_numpy(grid_model):
+    """sklearn's predict_proba and ForestArrays on the same fitted forest and 20000 rows."""
+    from sklearn.ensemble import RandomForestClassifier
+
+    from synthrgbd.training.tree_arrays import ForestArrays
+
+    if "rf" not in _SK:
+        rng = np.random.default_rng(2)
+        Xt = rng.normal(size=(60000, grid_model.forests["all"].n_features)).astype(np.float32)
+        y = (Xt[:, 0] + Xt[:, 1] ** 2 + 0.3 * rng.normal(size=len(Xt)) > 0.7).astype(int)
+        rf = RandomForestClassifier(30, max_depth=16, min_samples_leaf=5, random_state=0, n_jobs=1).fit(Xt, y)
+        _SK["rf"], _SK["fa"] = rf, ForestArrays.from_sklearn(rf)
+        _SK["X"] = rng.normal(size=(20000, Xt.shape[1])).astype(np.float32)
+    X = _SK["X"]
+    a, _ = _time(lambda: _SK["rf"].predict_proba(X), repeat=2)
+    b, _ = _time(lambda: _SK["fa"].predict_proba(X), repeat=2)
+    return a, b
+
+
+if __name__ == "__main__":
+    sys.exit(main())
