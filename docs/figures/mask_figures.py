@@ -1,15 +1,20 @@
-"""Make docs/figures/masks.png: random-forest instance masks on held-out shipped scenes.
+"""Make docs/figures/superpixels.png and docs/figures/masks.png (held-out shipped rooms).
 
-    .venv/bin/python docs/figures/mask_figures.py
+    .venv/bin/python docs/figures/mask_figures.py [--set SET --sp-model SP.npz --grid-model GRID.npz]
 
-Generates a small set from the shipped scenes in a temporary folder (320x240, 12 views each),
-trains the mask forest on the frames of five rooms and shows, for frames of the other two
-(bathroom, kitchen), the ground-truth masks, the forest's masks for the ground-truth boxes and the
-filled boxes, with the mean mask IoU of each. Writes the PNG beside this script, atomically.
+Without arguments it generates a small set from the shipped scenes in a temporary folder (320x240,
+12 views each) and trains both mask forests on the frames of the five rooms that are not bathroom
+or kitchen (as docs/figures/mask_study.py does with 24 views; pass its set and models to draw
+those instead). ``superpixels.png``: one held-out frame's HHA, camera normals and superpixels, and
+the superpixel forest's per-region probability inside one box. ``masks.png``: for held-out
+frames, the ground-truth masks, the superpixel forest's and the grid forest's masks for the
+ground-truth boxes and the filled boxes, with the mean mask IoU of each. PNGs are written beside
+this script, atomically.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import tempfile
@@ -39,41 +44,101 @@ def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (a & b).sum((1, 2)) / np.maximum((a | b).sum((1, 2)), 1)
 
 
-def main() -> int:
+def _save(fig, name: str) -> None:
+    out = HERE / name
+    tmp_png = out.with_name(f".{out.name}.tmp{os.getpid()}.png")
+    fig.savefig(tmp_png, dpi=80)
+    os.replace(tmp_png, out)
+    print(f"wrote {out}")
+
+
+def _superpixel_figure(frame, model) -> None:
+    from skimage.segmentation import mark_boundaries
+
+    from synthrgbd.training.superpixels import camera_normals
+
+    hha = frame.hha()
+    labels = model._cache().get(frame)
+    normals = camera_normals(frame.depth(), frame.K)
+    # the box of the instance with the most pixels
+    k = int(np.argmax([m.sum() for m in frame.masks()]))
+    x1, y1, x2, y2 = np.round(frame.boxes[k]).astype(int)
+    prob = model.box_probabilities(frame, frame.boxes[k : k + 1], frame.labels[k : k + 1])[0]
+    fig, ax = plt.subplots(1, 4, figsize=(15, 3.4))
+    ax[0].imshow(hha)
+    ax[0].set_title(f"{frame.name}: HHA", fontsize=9)
+    ax[1].imshow(((normals + 1) / 2).clip(0, 1))
+    ax[1].set_title("camera-frame normals (from depth)", fontsize=9)
+    ax[2].imshow(mark_boundaries(hha, labels, color=(1, 1, 0)))
+    sp = model.config.superpixel
+    ax[2].set_title(
+        f"{labels.max() + 1} superpixels ({sp.algorithm}, scale {sp.scale:g}, "
+        f"min {sp.min_size} px at 640x480)",
+        fontsize=9,
+    )
+    ax[2].add_patch(plt.Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, color="red", lw=1.5))
+    im = ax[3].imshow(prob, vmin=0, vmax=1, cmap="magma")
+    ax[3].contour(frame.masks()[k][y1:y2, x1:x2], levels=[0.5], colors="cyan", linewidths=1)
+    ax[3].set_title("forest's region probabilities in the red box\n(cyan: ground truth)", fontsize=9)
+    fig.colorbar(im, ax=ax[3], fraction=0.046)
+    for a in ax:
+        a.set_axis_off()
+    fig.tight_layout()
+    _save(fig, "superpixels.png")
+
+
+def main(argv=None) -> int:
     sys.path.insert(0, str(REPO))
     from synthrgbd.datasets import RGBDSet
     from synthrgbd.generate import GenerateConfig, generate
-    from synthrgbd.training.masks import MaskConfig, fit_mask_forest
+    from synthrgbd.training.masks import MaskConfig, MaskForest, fit_mask_forest
 
-    scenes = sorted((REPO / "scenes").glob("*.json"))
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--set", default=None)
+    ap.add_argument("--sp-model", default=None)
+    ap.add_argument("--grid-model", default=None)
+    args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
-        generate(scenes, Path(tmp) / "set", GenerateConfig(ratio=12, seed=3, size=(320, 240)), progress=False)
-        frames = list(RGBDSet(Path(tmp) / "set"))
+        root = args.set
+        if root is None:
+            scenes = sorted((REPO / "scenes").glob("*.json"))
+            root = Path(tmp) / "set"
+            generate(scenes, root, GenerateConfig(ratio=12, seed=3, size=(320, 240)), progress=False)
+        frames = list(RGBDSet(root))
         train = [f for f in frames if f.scene_id not in TEST_ROOMS]
         test = [f for f in frames if f.scene_id in TEST_ROOMS and len(f.boxes) >= 3]
-        model = fit_mask_forest(train, MaskConfig(n_estimators=20))
+        sp = MaskForest.load(args.sp_model) if args.sp_model else fit_mask_forest(train, MaskConfig())
+        grid = (
+            MaskForest.load(args.grid_model)
+            if args.grid_model
+            else fit_mask_forest(train, MaskConfig(method="grid"))
+        )
         shown = test[:: max(1, len(test) // 4)][:4]
-        fig, axes = plt.subplots(len(shown), 3, figsize=(10.5, 2.75 * len(shown)))
+        _superpixel_figure(shown[1], sp)
+        fig, axes = plt.subplots(len(shown), 4, figsize=(14, 2.75 * len(shown)))
         for row, f in zip(np.atleast_2d(axes), shown, strict=True):
             hha, gt = f.hha(), f.masks()
-            pred = model.predict(f, f.boxes, f.labels)
             boxes = np.zeros_like(gt)
             for k, (x1, y1, x2, y2) in enumerate(np.round(f.boxes).astype(int)):
                 boxes[k, y1:y2, x1:x2] = True
-            panels = (("ground truth", gt), ("forest, from the true boxes", pred), ("filled boxes", boxes))
+            panels = (
+                ("ground truth", gt),
+                ("superpixel forest", sp.predict(f, f.boxes, f.labels)),
+                ("grid forest", grid.predict(f, f.boxes, f.labels)),
+                ("filled boxes", boxes),
+            )
             for ax, (title, masks) in zip(row, panels, strict=True):
                 ax.imshow(_overlay(hha, masks))
                 iou = "" if masks is gt else f": mean IoU {_iou(masks, gt).mean():.2f}"
                 ax.set_title(f"{f.name} {title}{iou}", fontsize=8)
                 ax.set_axis_off()
-    fig.suptitle(f"random-forest instance masks; trained on {len(train)} frames of 5 other shipped rooms "
-                 "(grid 50, 20 trees)", fontsize=9)
-    fig.tight_layout()
-    out = HERE / "masks.png"
-    tmp_png = out.with_name(f".{out.name}.tmp{os.getpid()}.png")
-    fig.savefig(tmp_png, dpi=80)
-    os.replace(tmp_png, out)
-    print(f"wrote {out}")
+        fig.suptitle(
+            f"instance masks from the ground-truth boxes on held-out rooms; forests trained on {len(train)} "
+            "frames of the 5 other shipped rooms",
+            fontsize=9,
+        )
+        fig.tight_layout()
+        _save(fig, "masks.png")
     return 0
 
 

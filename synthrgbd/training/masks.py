@@ -1015,14 +1015,17 @@ def segment_detections(
         if iid not in by_id:
             raise InputError(f"{where}: field 'image_id' {iid} is not an image of the chosen frames")
         x, y, w, h = _check_box(d["bbox"], where)
-        boxes.append((x, y, x + w, y + h, cid))
+        score = d.get("score", 1.0)
+        if isinstance(score, bool) or not isinstance(score, (int, float)) or not np.isfinite(score):
+            raise InputError(f"{where}: field 'score' must be a finite number, got {score!r}")
+        boxes.append((x, y, x + w, y + h, cid, float(score)))
         per_image.setdefault(iid, []).append(k)
     out = [dict(d) for d in detections]
     for iid, idx in tqdm(per_image.items(), desc="masks", unit="img", disable=not progress):
         frame = by_id[iid]
         b = np.array([boxes[k][:4] for k in idx], np.float64)
         lab = np.array([boxes[k][4] for k in idx], np.int64)
-        masks = model.predict(frame, b, lab)
+        masks = model.predict(frame, b, lab, np.array([boxes[k][5] for k in idx]))
         for k, m in zip(idx, masks, strict=True):
             out[k]["segmentation"] = mask_to_rle(m)
     return out
