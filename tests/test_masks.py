@@ -239,6 +239,7 @@ def test_forest_beats_box_and_prior_baselines(rooms, forest):
     assert evaluate_detections(rooms.coco, box_dets, image_ids=ids).mean_ap == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_sensor_depth_features(rooms):
     """depth_kind="sensor_depth": the depth features come from the set's sensor depth (in this
     fixture the render quantised to 5 mm) instead of the clean render; the forest still beats the
@@ -254,6 +255,7 @@ def test_sensor_depth_features(rooms):
     assert np.mean(ious) > np.mean(boxes) + 0.1, (np.mean(ious), np.mean(boxes))
 
 
+@pytest.mark.slow
 def test_prior_is_the_mean_training_mask(rooms, forest):
     cfg = forest.config
     assert sorted(forest.priors) == forest.categories
@@ -265,6 +267,7 @@ def test_prior_is_the_mean_training_mask(rooms, forest):
     assert forest.predict(f, f.boxes[:1], np.array([999])).shape == (1, f.height, f.width)
 
 
+@pytest.mark.slow
 def test_same_seed_same_masks_and_save_load(rooms, forest, tmp_path):
     train = rooms.split("train")[:9]
     f = rooms.split("test")[0]
@@ -417,6 +420,7 @@ def test_bad_config(kw, field):
         MaskConfig(**kw)
 
 
+@pytest.mark.slow
 def test_bad_boxes_and_missing_rgb(rooms, forest, tmp_path):
     f = rooms.split("test")[0]
     with pytest.raises(InputError, match="boxes must be"):
@@ -432,6 +436,7 @@ def test_bad_boxes_and_missing_rgb(rooms, forest, tmp_path):
         segment_detections(forest, [f], [{"image_id": f.image_id, "category_id": 1, "score": 1}], "d.json")
 
 
+@pytest.mark.slow
 def test_rgb_feature_when_the_set_has_it(tmp_path):
     root = write_fixture_set(tmp_path / "rgb", n_scenes=2, views=2, seed=4, rgb=True)
     frames = RGBDSet(root).frames
@@ -453,6 +458,7 @@ def _predict(model, root, detections, out, *extra) -> int:
                  str(detections), "--out", str(out), *extra])
 
 
+@pytest.mark.slow
 def test_cli_train_predict_evaluate(rooms, tmp_path, capsys):
     test = rooms.split("test")
     dets = [
@@ -636,6 +642,7 @@ def test_superpixel_forest_on_rendered_rooms(rooms, sp_forest, forest):
     assert per.predict(f, f.boxes, f.labels).shape == (len(f.boxes), f.height, f.width)
 
 
+@pytest.mark.slow
 def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     from synthrgbd.training.mask_compare import compare_masks, detections_from_gt
 
@@ -653,6 +660,12 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     ref = evaluate_detections(rooms.coco, box_dets, iou_threshold=0.7, image_ids=[f.image_id for f in test],
                               iou_type="segm")
     assert cmp.mean_ap["box"][0.7] == pytest.approx(ref.mean_ap)
+    # detections with their own masks (as a Mask R-CNN writes them) are scored as they are: the
+    # filled boxes given that way score what the box baseline scores
+    given = compare_masks(rooms.coco, test, dets, {"grid": forest}, segmented={"given": box_dets})
+    assert given.methods[-1] == "given"
+    assert given.mean_iou["given"] == pytest.approx(given.mean_iou["box"])
+    assert given.mean_ap["given"] == pytest.approx(given.mean_ap["box"])
     assert cmp.mean_iou["grid"] > cmp.mean_iou["box"]
     jit = detections_from_gt(test, "jitter", seed=1)
     assert len(jit) == len(dets) and all(0.5 <= d["score"] < 1 for d in jit)
@@ -669,6 +682,7 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_train_mixes_synthetic_frames_by_ratio(rooms, tmp_path, capsys):
     synth = write_fixture_set(tmp_path / "synth", n_scenes=3, views=3, seed=9)
     small = write_fixture_set(tmp_path / "real", n_scenes=2, views=2, seed=8)

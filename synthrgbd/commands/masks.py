@@ -127,6 +127,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="gt",
         help="COCO results JSON, or 'gt' (the ground-truth boxes) or 'jitter' (them moved once, IoU >= 0.5)",
     )
+    c.add_argument(
+        "--segm",
+        action="append",
+        default=[],
+        help="NAME=FILE: COCO results with their own masks (e.g. a Mask R-CNN's), scored beside (repeat)",
+    )
     c.add_argument("--iou", default="0.5,0.7", help="comma-separated mask IoU thresholds of region AP")
     c.add_argument(
         "--min-gt", type=int, default=1, help="table rows: classes with at least this many instances"
@@ -276,7 +282,13 @@ def _compare(args) -> int:
     else:
         path, dets = _read_detections(args.detections)
         _check_images(dets, frames, path, s, args.split)
-    cmp = compare_masks(s.coco, frames, dets, models, thresholds, progress=args.progress)
+    segmented = {}
+    for spec in args.segm:
+        name, sep, file = spec.partition("=")
+        if not sep or not name or not file:
+            raise InputError(f"--segm must be NAME=FILE, got {spec!r}")
+        segmented[name] = _read_detections(file)[1]
+    cmp = compare_masks(s.coco, frames, dets, models, thresholds, progress=args.progress, segmented=segmented)
     table = cmp.to_markdown(min_gt=args.min_gt)
     print(table, end="")
     if args.out:

@@ -7,6 +7,8 @@ the tool computes, for one set of detections:
 * ``box``: the filled box;
 * ``prior``: the category's mean training mask, thresholded (from the first model given);
 * every model given (``grid``, ``superpixels``, ...), by name;
+* any detections that carry their own masks (``segmented``: e.g. a Mask R-CNN's COCO results), by
+  name, scored as they are (their own boxes and scores);
 
 each scored with region AP (:func:`synthrgbd.training.evaluate.evaluate_detections`,
 ``iou_type="segm"``) at each IoU threshold, and the mean mask IoU of every detection with the
@@ -138,6 +140,7 @@ def compare_masks(
     models: dict[str, MaskForest],
     thresholds: Sequence[float] = (0.5, 0.7),
     progress: bool = False,
+    segmented: dict[str, list[dict]] | None = None,
 ) -> MaskComparison:
     """Score the baselines and ``models`` on the same detections.
 
@@ -155,6 +158,8 @@ def compare_masks(
         Mask IoU thresholds of region AP.
     progress : bool
         A tqdm bar over the frames.
+    segmented : dict name -> list of dict, optional
+        COCO results with their own ``segmentation`` (RLE), scored beside the models.
 
     Returns
     -------
@@ -168,7 +173,8 @@ def compare_masks(
 
     if not models:
         raise InputError("compare_masks: give at least one mask model")
-    methods = list(BASELINES) + list(models)
+    segmented = dict(segmented or {})
+    methods = list(BASELINES) + list(models) + list(segmented)
     if len(set(methods)) != len(methods):
         raise InputError(f"compare_masks: model names must differ from {BASELINES} and each other")
     first = next(iter(models.values()))
@@ -221,6 +227,8 @@ def compare_masks(
                 else:
                     best = 0.0
                 ious[m].setdefault(names.get(int(labels[j]), str(labels[j])), []).append(best)
+    for name, sdets in segmented.items():
+        _score_segmented(name, sdets, frames, names, results, ious)
     image_ids = sorted(ids)
     classes = sorted(c for c in n_gt)
     ap, mean_ap = {}, {}
@@ -251,3 +259,32 @@ def compare_masks(
         n_det=sum(len(v) for v in by_image.values()),
         seconds=seconds,
     )
+
+
+def _score_segmented(name, dets, frames, names, results, ious) -> None:
+    """Mask IoU of detections that carry their own RLE masks, and their results for region AP."""
+    from pycocotools import mask as mask_utils
+
+    by_id = {int(f.image_id): f for f in frames}
+    per_image: dict[int, list[dict]] = {}
+    for k, d in enumerate(dets):
+        if not isinstance(d, dict) or not isinstance(d.get("segmentation"), dict):
+            raise InputError(f"{name}: [{k}] field 'segmentation' (COCO RLE) is missing")
+        if int(d.get("image_id", -1)) in by_id:
+            per_image.setdefault(int(d["image_id"]), []).append(d)
+    for iid, ds in per_image.items():
+        f = by_id[iid]
+        gmask = f.masks()
+        keep = ~np.asarray(f.crowd, bool)
+        for d in ds:
+            rle = dict(d["segmentation"])
+            if isinstance(rle.get("counts"), str):
+                rle["counts"] = rle["counts"].encode("ascii")
+            mk = mask_utils.decode(rle).astype(bool)
+            results[name].append(d)
+            same = keep & (np.asarray(f.labels) == int(d["category_id"]))
+            best = 0.0
+            if same.any() and mk.shape == gmask.shape[1:]:
+                g = gmask[same]
+                best = float(((g & mk).sum((1, 2)) / np.maximum((g | mk).sum((1, 2)), 1)).max())
+            ious[name].setdefault(names.get(int(d["category_id"]), str(d["category_id"])), []).append(best)
