@@ -53,8 +53,8 @@ def _time(fn, repeat: int = 1):
 
 def main(argv=None) -> int:
     sys.path.insert(0, str(REPO))
-    from synthrgbd.datasets import RGBDSet
     from synthrgbd.generate import GenerateConfig, generate
+    from synthrgbd.sets import RGBDSet
     from synthrgbd.training.masks import MaskConfig, fit_mask_forest
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

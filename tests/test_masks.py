@@ -22,8 +22,8 @@ pytest.importorskip("sklearn")
 mask_utils = pytest.importorskip("pycocotools.mask")
 
 from synthrgbd.cli import main  # noqa: E402
-from synthrgbd.datasets import RGBDSet  # noqa: E402
 from synthrgbd.errors import InputError  # noqa: E402
+from synthrgbd.sets import RGBDSet  # noqa: E402
 from synthrgbd.training.evaluate import evaluate_detections  # noqa: E402
 from synthrgbd.training.masks import (  # noqa: E402
     MaskConfig,
@@ -673,12 +673,12 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     assert "| **mean** |" in table and "grid AP@0.7" in table
     # the CLI: the same table from model files
     path = forest.save(tmp_path / "grid.npz")
-    argv = ["masks", "compare", "--model", f"grid={path}", "--set", str(rooms.root), "--split", "test",
+    argv = ["masks", "compare", f"grid={path}", "--set", str(rooms.root), "--split", "test",
             "--no-progress", "--out", str(tmp_path / "cmp")]
     assert main(argv) == 0
     out = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert out["methods"] == ["box", "prior", "grid"] and "chair" in out["classes"]
-    assert main(argv[:3] + ["nope.npz"] + argv[4:]) == 2
+    assert main(argv[:2] + ["nope.npz"] + argv[3:]) == 2
     assert "does not exist" in capsys.readouterr().err
 
 

@@ -89,8 +89,8 @@ def _superpixel_figure(frame, model) -> None:
 
 def main(argv=None) -> int:
     sys.path.insert(0, str(REPO))
-    from synthrgbd.datasets import RGBDSet
     from synthrgbd.generate import GenerateConfig, generate
+    from synthrgbd.sets import RGBDSet
     from synthrgbd.training.masks import MaskConfig, MaskForest, fit_mask_forest
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

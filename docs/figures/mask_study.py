@@ -3,7 +3,7 @@
     .venv/bin/python docs/figures/mask_study.py --set SET [--variants grid,sp,...] [--out JSON]
 
 SET is a set generated from the shipped scenes, e.g.
-``synthrgbd generate scenes/*.json --ratio 24 --size 320x240 --seed 3 --out SET`` (7 rooms x 24
+``synthrgbd generate scenes/*.json --views 24 --size 320x240 --seed 3 --out SET`` (7 rooms x 24
 views). Every variant is trained on the frames of the five rooms that are not ``bathroom`` or
 ``kitchen`` and compared (:func:`synthrgbd.training.mask_compare.compare_masks`, the same code as
 ``synthrgbd masks compare``) on the frames of those two rooms, with two kinds of detections: the
@@ -45,7 +45,7 @@ def variants():
 
 def main(argv=None) -> int:
     sys.path.insert(0, str(REPO))
-    from synthrgbd.datasets import RGBDSet
+    from synthrgbd.sets import RGBDSet
     from synthrgbd.training.mask_compare import compare_masks, detections_from_gt
     from synthrgbd.training.masks import fit_mask_forest
 

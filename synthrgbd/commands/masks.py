@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_model_file, add_progress, add_seed, add_workers, deprecated, progress_enabled
+
 NAME = "masks"
 HELP = "instance masks from detection boxes (random forest on RGB-D superpixels or a grid)"
 DESCRIPTION = (
@@ -27,8 +29,7 @@ def _split_args(p: argparse.ArgumentParser, default: str) -> None:
         default=None,
         help="superpixel cache folder (default: none; entries keyed by frame content)",
     )
-    p.add_argument("--progress", dest="progress", action="store_true", default=True, help="progress bar")
-    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    add_progress(p)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -101,12 +102,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=d.depth_kind,
         help="depth image for the depth features",
     )
-    t.add_argument("--seed", type=int, default=d.seed, help="seed of the jitter, synthetic draw and forest")
-    t.add_argument("--jobs", type=int, default=d.n_jobs, help="forest threads (results do not depend on it)")
+    add_seed(t, default=d.seed, what="the jitter, the synthetic draw and the forest")
+    add_workers(t, default=d.n_jobs, what="forest threads")
+    deprecated(t, "--jobs", "--workers", dest="workers", type=int)
     p = sub.add_parser(
         "predict", help="add a COCO RLE 'segmentation' to every detection", formatter_class=fmt
     )
-    p.add_argument("--model", required=True, help="model file written by `synthrgbd masks train`")
+    add_model_file(p, "model file written by `synthrgbd masks train`")
     _split_args(p, "test")
     p.add_argument("--detections", required=True, help="COCO results JSON (as `synthrgbd detect` writes)")
     p.add_argument("--out", required=True, help="detections with 'segmentation' to write (COCO results JSON)")
@@ -116,10 +118,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         formatter_class=fmt,
     )
     c.add_argument(
-        "--model",
-        action="append",
-        required=True,
-        help="a model file (repeat for several; NAME=PATH names its column, default its method)",
+        "models",
+        nargs="+",
+        metavar="[NAME=]MODEL",
+        help="model files written by `synthrgbd masks train`; NAME= names a column (default: its method)",
     )
     _split_args(c, "test")
     c.add_argument(
@@ -133,7 +135,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         help="NAME=FILE: COCO results with their own masks (e.g. a Mask R-CNN's), scored beside (repeat)",
     )
-    c.add_argument("--iou", default="0.5,0.7", help="comma-separated mask IoU thresholds of region AP")
+    c.add_argument(
+        "--iou-thresholds", default="0.5,0.7", help="comma-separated mask IoU thresholds of region AP"
+    )
     c.add_argument(
         "--min-gt", type=int, default=1, help="table rows: classes with at least this many instances"
     )
@@ -141,8 +145,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _frames(args):
-    from ..datasets import RGBDSet
     from ..errors import InputError
+    from ..sets import RGBDSet
 
     s = RGBDSet(args.set, args.split_file)
     frames = s.frames if args.split == "all" else s.split(args.split)
@@ -152,8 +156,8 @@ def _frames(args):
 
 
 def _train(args) -> int:
-    from ..datasets import RGBDSet, mix_frames
     from ..errors import InputError
+    from ..sets import RGBDSet, mix_frames
     from ..training.masks import MaskConfig, fit_mask_forest
     from ..training.superpixels import SuperpixelConfig
 
@@ -180,7 +184,7 @@ def _train(args) -> int:
         features=args.features,
         depth_kind=args.depth_kind,
         seed=args.seed,
-        n_jobs=args.jobs,
+        n_jobs=args.workers,
     )
     if args.ratio and args.split != "train":
         raise InputError(f"--ratio mixes synthetic frames into the train split; got --split {args.split!r}")
@@ -191,7 +195,7 @@ def _train(args) -> int:
     else:
         _, frames = _frames(args)
         n_real = len(frames)
-    model = fit_mask_forest(frames, config, progress=args.progress, cache_dir=args.cache)
+    model = fit_mask_forest(frames, config, progress=progress_enabled(args), cache_dir=args.cache)
     model.stats["real_frames"] = n_real
     model.stats["synthetic_frames"] = len(frames) - n_real
     model.save(args.out)
@@ -245,7 +249,7 @@ def _predict(args) -> int:
     s, frames = _frames(args)
     path, dets = _read_detections(args.detections)
     _check_images(dets, frames, path, s, args.split)
-    out = segment_detections(model, frames, dets, source=str(path), progress=args.progress)
+    out = segment_detections(model, frames, dets, source=str(path), progress=progress_enabled(args))
     atomic_write_json(args.out, out)
     print(
         f"wrote {len(out)} detections with masks on {len({d['image_id'] for d in out})} images to {args.out}"
@@ -263,19 +267,21 @@ def _compare(args) -> int:
     from ..training.masks import MaskForest
 
     models = {}
-    for spec in args.model:
+    for spec in args.models:
         name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
         m = MaskForest.load(path).use_cache(args.cache)
         name = name or m.method
         if name in models:
-            raise InputError(f"--model {spec}: a second model named {name!r}: name them NAME=PATH")
+            raise InputError(f"{spec}: a second model named {name!r}: name them NAME=PATH")
         models[name] = m
     try:
-        thresholds = [float(v) for v in args.iou.split(",") if v.strip()]
+        thresholds = [float(v) for v in args.iou_thresholds.split(",") if v.strip()]
     except ValueError as exc:
-        raise InputError(f"--iou must be comma-separated numbers, got {args.iou!r}") from exc
+        raise InputError(
+            f"--iou-thresholds must be comma-separated numbers, got {args.iou_thresholds!r}"
+        ) from exc
     if not thresholds or not all(0 < t <= 1 for t in thresholds):
-        raise InputError(f"--iou thresholds must lie in (0, 1], got {args.iou!r}")
+        raise InputError(f"--iou-thresholds must lie in (0, 1], got {args.iou_thresholds!r}")
     s, frames = _frames(args)
     if args.detections in ("gt", "jitter"):
         dets = detections_from_gt(frames, args.detections)
@@ -288,7 +294,9 @@ def _compare(args) -> int:
         if not sep or not name or not file:
             raise InputError(f"--segm must be NAME=FILE, got {spec!r}")
         segmented[name] = _read_detections(file)[1]
-    cmp = compare_masks(s.coco, frames, dets, models, thresholds, progress=args.progress, segmented=segmented)
+    cmp = compare_masks(
+        s.coco, frames, dets, models, thresholds, progress=progress_enabled(args), segmented=segmented
+    )
     table = cmp.to_markdown(min_gt=args.min_gt)
     print(table, end="")
     if args.out:

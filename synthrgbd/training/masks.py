@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..imageio import encode_rle
 from .boxes import box_iou
 from .superpixels import SuperpixelCache, SuperpixelConfig, camera_normals
 from .tree_arrays import ForestArrays
@@ -833,7 +834,7 @@ def fit_mask_forest(
     ----------
     frames : sequence of FrameRecord
         Training frames (their HHA, depth and instance masks are read); crowd instances are skipped.
-        Real and synthetic frames mixed by ratio come from :func:`synthrgbd.datasets.mix_frames`.
+        Real and synthetic frames mixed by ratio come from :func:`synthrgbd.sets.mix_frames`.
     config : MaskConfig, optional
         Defaults to ``MaskConfig()``.
     progress : bool
@@ -962,10 +963,7 @@ def fit_mask_forest(
 
 def mask_to_rle(mask: np.ndarray) -> dict:
     """COCO RLE ``{"size": [H, W], "counts": str}`` of a bool (H, W) mask (JSON-ready)."""
-    from pycocotools import mask as mask_utils
-
-    rle = mask_utils.encode(np.asfortranarray(np.asarray(mask, dtype=np.uint8)))
-    return {"size": [int(s) for s in rle["size"]], "counts": rle["counts"].decode("ascii")}
+    return encode_rle(np.asarray(mask, dtype=bool))
 
 
 def segment_detections(
