@@ -187,7 +187,7 @@ def rooms(tmp_path_factory):
 @pytest.fixture(scope="module")
 def forest(rooms):
     # the grid method's defaults: 50 x 50 grid, 30 trees
-    return fit_mask_forest(rooms.split("train"), MaskConfig(method="grid"))
+    return fit_mask_forest(rooms.split("train"), MaskConfig(method="grid", per_category=False))
 
 
 @pytest.fixture(scope="module")

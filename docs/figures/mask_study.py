@@ -33,13 +33,13 @@ def variants():
     sp = DEFAULT_FEATURES["superpixels"]
     return {
         "grid": MaskConfig(method="grid"),
+        "grid_shared": MaskConfig(method="grid", per_category=False),
         "sp": MaskConfig(method="superpixels"),
-        "sp_percat": MaskConfig(method="superpixels", per_category=True),
+        "sp_shared": MaskConfig(method="superpixels", per_category=False),
         "sp_smooth": MaskConfig(method="superpixels", smoothing=0.3),
         "sp_score": MaskConfig(method="superpixels", features=(*sp, "score")),
         "sp_cells2": MaskConfig(method="superpixels", sp_cells=2),
         "sp_slic": MaskConfig(method="superpixels", superpixel=SuperpixelConfig(algorithm="slic")),
-        "grid_percat": MaskConfig(method="grid", per_category=True),
     }
 
 

@@ -70,7 +70,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=d.smoothing,
         help="weight of the neighbouring regions' mean, [0, 1)",
     )
-    t.add_argument("--per-category", action="store_true", help="one forest per category with enough boxes")
+    t.add_argument(
+        "--per-category",
+        action=argparse.BooleanOptionalAction,
+        default=d.per_category,
+        help="one forest per category with enough training instances (the others share one)",
+    )
     t.add_argument(
         "--min-category-boxes",
         type=int,

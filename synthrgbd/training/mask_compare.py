@@ -204,7 +204,7 @@ def compare_masks(
         scores = np.array([float(d.get("score", 1.0)) for d in dets])
         gmask = f.masks()
         keep = ~np.asarray(f.crowd, bool)
-        for m in methods:
+        for m in [*BASELINES, *models]:
             t0 = time.perf_counter()
             if m == "box":
                 masks = np.zeros((len(boxes), f.height, f.width), bool)

@@ -116,7 +116,7 @@ class MaskConfig:
     superpixel: SuperpixelConfig = field(default_factory=SuperpixelConfig)
     sp_cells: int = 1
     smoothing: float = 0.0
-    per_category: bool = False
+    per_category: bool = True
     min_category_boxes: int = 20
     n_estimators: int = 30
     max_depth: int | None = 16
