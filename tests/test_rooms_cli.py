@@ -7,9 +7,9 @@ import json
 import pytest
 
 from synthrgbd.cli import main
-from synthrgbd.sets import RGBDSet
 from synthrgbd.scene import Cuboid, MeshShape, load_scene
 from synthrgbd.scene.room_sets import RoomBatch, check_disjoint, make_rooms, read_index
+from synthrgbd.sets import RGBDSet
 
 
 @pytest.mark.slow

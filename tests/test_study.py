@@ -45,12 +45,19 @@ def _numbers(out: Path) -> dict:
     }
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for t in Path(f"/proc/{pid}/task").glob("*/children"):
+        out += [int(x) for x in t.read_text().split()]
+    return out
+
+
 @pytest.mark.slow
 def test_study_outputs_kill_resume_and_workers(tmp_path):
     cfg = tmp_path / "tiny.json"
     cfg.write_text(json.dumps(TINY))
     a = tmp_path / "a"
-    assert main(["study", str(cfg), "--out", str(a), "--no-progress", "--workers", "2"]) == 0
+    assert main(["study", str(cfg), "--out", str(a), "--no-progress", "--workers", "1"]) == 0
     for name in ("study.json", "study.md", "study_map.png", "study_classes.png", "timings.json"):
         assert (a / name).stat().st_size > 0, name
     study = json.loads((a / "study.json").read_text())
@@ -66,7 +73,18 @@ def test_study_outputs_kill_resume_and_workers(tmp_path):
     b = tmp_path / "b"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "synthrgbd.cli", "study", str(cfg), "--out", str(b), "--no-progress"],
+        [
+            sys.executable,
+            "-m",
+            "synthrgbd.cli",
+            "study",
+            str(cfg),
+            "--out",
+            str(b),
+            "--no-progress",
+            "--workers",
+            "2",
+        ],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -76,9 +94,15 @@ def test_study_outputs_kill_resume_and_workers(tmp_path):
         if list(b.glob("cells/*/result.json")):
             break
         time.sleep(0.2)
+    kids = _children(proc.pid)
     if proc.poll() is None:
         os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    # the pool's workers notice and exit: no orphan writes on into the folder
+    deadline = time.time() + 30
+    while time.time() < deadline and any(Path(f"/proc/{k}").exists() for k in kids):
+        time.sleep(0.2)
+    assert not [k for k in kids if Path(f"/proc/{k}").exists()]
     assert not (b / "study.json").exists()
     assert main(["study", str(cfg), "--out", str(b), "--no-progress"]) == 0
     assert _numbers(b) == _numbers(a)

@@ -202,8 +202,17 @@ def to_markdown(study: dict) -> str:
     t = study["timings"]
     L += ["", "## Wall time per stage (this run)", "", "| stage | s |", "|---|---:|"]
     for k, v in t.items():
-        if k.endswith("_s"):
+        if k.endswith("_s") and k != "cpu_s_this_run":
             L.append(f"| {k[:-2]} | {v:.1f} |")
+    if "cpu_s_this_run" in t:
+        L.append("")
+        L.append(
+            f"CPU time (all processes) {t['cpu_s_this_run']:.0f} s on {t.get('cpus', '?')} CPUs; "
+            "load average "
+            f"{t.get('load_average_start', float('nan')):.1f} at the start, "
+            f"{t.get('load_average_end', float('nan')):.1f} at the end (a shared machine's wall times "
+            "stretch with the load). A resumed run counts only its own stages."
+        )
     L.append("")
     return "\n".join(L)
 
@@ -257,7 +266,7 @@ def _plots(out: Path, study: dict) -> None:
     classes = study["classes"]
     M = np.array([[g["change_vs_0x"]["per_class"][c]["change"] * 100 for g in cols] for c in classes])
     v = max(1.0, float(np.nanmax(np.abs(M))))
-    fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(cols), 1.0 + 0.4 * len(classes)))
+    fig, ax = plt.subplots(figsize=(max(5.0, 2.5 + 1.1 * len(cols)), 1.4 + 0.4 * len(classes)))
     im = ax.imshow(M, cmap="RdBu", vmin=-v, vmax=v, aspect="auto")
     ax.set_xticks(range(len(cols)))
     ax.set_xticklabels([f"{g['detector']}\n{g['mode']} {g['ratio']:g}x" for g in cols], fontsize=8)
@@ -273,9 +282,13 @@ def _plots(out: Path, study: dict) -> None:
                 ha="center",
                 va="center",
                 fontsize=7,
+                color="white" if abs(M[i, j]) > 0.6 * v else "black",
             )
-    fig.colorbar(im, ax=ax, label="AP change against 0x (points)")
-    ax.set_title("per-class AP change vs 0x (* = 95 % CI excludes 0)", fontsize=9)
+    fig.colorbar(im, ax=ax, label="AP change (points)")
+    ax.set_title(
+        f"{study['name']}: per-class AP change against 0x, seed mean\n(* = paired 95 % CI excludes 0)",
+        fontsize=9,
+    )
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)

@@ -181,6 +181,14 @@ def run_cell(spec: dict) -> dict:
     return result
 
 
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished children (the pool's workers)."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _cell_weight(spec: dict, n_real: int, n_test: int) -> float:
     """Rough relative cost of a cell, for the one progress bar's ETA (a two-stream cell reuses its
     streams' networks and features, so it costs about one stream's SVM pass)."""
@@ -204,11 +212,30 @@ def _proposals_job(args) -> int:
     return n
 
 
+def _watch_parent(parent: int) -> None:
+    """In a pool worker: exit when the study's process is gone (killed with SIGKILL, say), so that
+    no orphan goes on writing into a folder that a resumed run is using."""
+    import threading
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(3)
+            time.sleep(0.5)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
 def _pool(workers: int):
     import multiprocessing as mp
 
     # spawn: a forked child would inherit the driver's threads (torch, OpenCV, Embree) in unknown states
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=mp.get_context("spawn"),
+        initializer=_watch_parent,
+        initargs=(os.getpid(),),
+    )
 
 
 def _map_unordered(fn, jobs: list, workers: int, executor: str):
@@ -284,6 +311,7 @@ def run_study(cfg: StudyConfig, out: str | Path, progress: bool = True) -> dict:
     _claim(out, cfg)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
+    load_start = os.getloadavg()[0]
     tr_batch, te_batch = cfg.batches()
     gcfgs = cfg.generate_configs()
     n_real = tr_batch.n * cfg.views_train
@@ -402,6 +430,11 @@ def run_study(cfg: StudyConfig, out: str | Path, progress: bool = True) -> dict:
         bar.set_postfix_str("report")
         ordered = [results[s["name"]] for s in specs]
         timings["total_s_this_run"] = time.perf_counter() - t_all
+        timings["cpu_s_this_run"] = _cpu_seconds()
+        # the machine may be shared: the load says how far wall times are from an idle machine's
+        timings["load_average_start"] = load_start
+        timings["load_average_end"] = os.getloadavg()[0]
+        timings["cpus"] = os.cpu_count() or 0
         study = write_report(cfg, out, ordered, real_test, classes, counts, timings, summaries)
         timings["report_s"] = time.perf_counter() - t
         atomic_write_json(out / "timings.json", timings)
