@@ -141,3 +141,35 @@ def test_shipped_configs_are_valid():
         p = ROOT / "studies" / f"{name}.json"
         if p.is_file():
             StudyConfig.load(p)
+
+
+@pytest.mark.slow
+def test_a_failing_cell_is_reported_and_the_rest_goes_on(tmp_path, capsys):
+    from synthrgbd.study import register_detector
+    from synthrgbd.study.detectors import DETECTORS
+
+    def boom(cfg, test_frames, work):
+        raise RuntimeError("this detector always fails")
+
+    register_detector("boom", boom)
+    try:
+        cfg = tmp_path / "c.json"
+        cfg.write_text(
+            json.dumps(
+                {
+                    **TINY,
+                    "grid": {"modes": ["hha"], "ratios": [0], "seeds": [0], "detectors": ["rcnn", "boom"]},
+                }
+            )
+        )
+        assert main(["study", str(cfg), "--out", str(tmp_path / "s"), "--no-progress"]) == 1
+        assert (
+            "failed cell boom_hha_0x_s0: RuntimeError: this detector always fails" in capsys.readouterr().err
+        )
+        study = json.loads((tmp_path / "s" / "study.json").read_text())
+        assert [c["name"] for c in study["cells"]] == ["rcnn_hha_0x_s0"]
+        assert "boom_hha_0x_s0" in study["failed_cells"]
+        assert "Failed cells" in (tmp_path / "s" / "study.md").read_text()
+        assert not (tmp_path / "s" / "cells" / "boom_hha_0x_s0" / "result.json").exists()
+    finally:
+        DETECTORS.pop("boom", None)

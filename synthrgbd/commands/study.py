@@ -47,4 +47,8 @@ def run(args: argparse.Namespace) -> int:
         f"wrote {args.out}/study.json, study.md, study_map.png, study_classes.png "
         f"({len(study['cells'])} cells, classes: {', '.join(study['classes'])})"
     )
-    return 0
+    import sys
+
+    for name, err in study.get("failed_cells", {}).items():
+        print(f"  failed cell {name}: {err}", file=sys.stderr)
+    return 1 if study.get("failed_cells") else 0

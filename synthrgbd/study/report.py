@@ -100,7 +100,9 @@ def analyse(cfg, out: Path, results: list[dict], test_set, classes: list[str]) -
     return {"groups": summary}
 
 
-def write_report(cfg, out: Path, results, test_set, classes, counts, timings, summaries) -> dict:
+def write_report(
+    cfg, out: Path, results, test_set, classes, counts, timings, summaries, failed: dict | None = None
+) -> dict:
     t0 = time.perf_counter()
     an = analyse(cfg, out, results, test_set, classes)
     study = {
@@ -113,6 +115,7 @@ def write_report(cfg, out: Path, results, test_set, classes, counts, timings, su
         "bootstrap": {"resamples": cfg.n_boot, "level": LEVEL, "over": "test images", "paired": True},
         "groups": an["groups"],
         "cells": results,
+        "failed_cells": failed or {},
         "sets": summaries,
         "timings": timings,
         "paper_nyud2_map_percent": [{"mode": m, "ratio": r, "map": v} for (m, r), v in PAPER_NYUD2.items()],
@@ -149,8 +152,13 @@ def to_markdown(study: dict) -> str:
     )
     for det in dets:
         L += ["", f"## Mean AP, detector `{det}`", ""]
-        L.append("| mode | " + " | ".join(_rk(r) for r in ratios) + " |")
-        L.append("|---|" + "---:|" * len(ratios))
+        paper = cfg.get("paper", True)
+        L.append(
+            "| mode | "
+            + " | ".join(_rk(r) for r in ratios)
+            + (" | NYUD2, the paper (not comparable) |" if paper else " |")
+        )
+        L.append("|---|" + "---:|" * len(ratios) + ("---|" if paper else ""))
         for m in modes:
             row = [m]
             for r in ratios:
@@ -160,6 +168,8 @@ def to_markdown(study: dict) -> str:
                     continue
                 lo, hi = g["map_interval"]
                 row.append(f"{_fmt(g['map']['mean'])} +- {_fmt(g['map']['std'])} [{_fmt(lo)}, {_fmt(hi)}]")
+            if paper:
+                row.append(", ".join(f"{r}x: {v}" for (pm, r), v in PAPER_NYUD2.items() if pm == m) or "-")
             L.append("| " + " | ".join(row) + " |")
         L += ["", f"### Change against 0x (paired bootstrap over the same test images), `{det}`", ""]
         L.append("| mode | ratio | change | 95 % interval | outside the interval of no change? |")
@@ -188,6 +198,9 @@ def to_markdown(study: dict) -> str:
                 L.append("| " + " | ".join(row) + " |")
             L.append("")
             L.append("`*`: the paired 95 % bootstrap interval of the change excludes 0.")
+    if study.get("failed_cells"):
+        L += ["", "**Failed cells** (left out of every figure above; re-run the command to retry them):", ""]
+        L += [f"* `{k}`: {v}" for k, v in study["failed_cells"].items()]
     L += ["", "![mean AP against ratio](study_map.png)", "", "![per-class change](study_classes.png)", ""]
     if cfg.get("paper", True):
         L += ["## For orientation only: the paper's NYUD2 figures", ""]

@@ -189,6 +189,14 @@ def _cpu_seconds() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+def _run_cell_safe(spec: dict) -> dict:
+    """:func:`run_cell`, with a failure returned as ``{"name", "error"}`` instead of raised."""
+    try:
+        return run_cell(spec)
+    except Exception as exc:  # noqa: BLE001 - one bad cell must not stop the grid
+        return {"name": spec["name"], "error": f"{type(exc).__name__}: {exc}"}
+
+
 def _cell_weight(spec: dict, n_real: int, n_test: int) -> float:
     """Rough relative cost of a cell, for the one progress bar's ETA (a two-stream cell reuses its
     streams' networks and features, so it costs about one stream's SVM pass)."""
@@ -420,22 +428,29 @@ def run_study(cfg: StudyConfig, out: str | Path, progress: bool = True) -> dict:
         # single-stream cells first (a two-stream cell then reuses their networks), the costliest
         # first among them: the last worker to finish then holds a short cell
         todo.sort(key=lambda s: (len(mode_streams(s["mode"])), -weights[s["name"]]))
-        for r in _map_unordered(run_cell, todo, cfg.workers, cfg.executor):
-            results[r["name"]] = r
+        failed = {}
+        for r in _map_unordered(_run_cell_safe, todo, cfg.workers, cfg.executor):
+            if "error" in r:  # the study goes on past a failed cell and says so at the end
+                failed[r["name"]] = r["error"]
+                log.warning("cell %s failed: %s", r["name"], r["error"])
+            else:
+                results[r["name"]] = r
             bar.update(weights[r["name"]] * scale)
-            bar.set_postfix_str(f"cells ({len(results)}/{len(specs)} done)")
+            bar.set_postfix_str(f"cells ({len(results)}/{len(specs)} done, {len(failed)} failed)")
         timings["cells_s"] = time.perf_counter() - t
 
         t = time.perf_counter()
         bar.set_postfix_str("report")
-        ordered = [results[s["name"]] for s in specs]
+        ordered = [results[s["name"]] for s in specs if s["name"] in results]
+        if not ordered:
+            raise InputError(f"study: every cell failed: {failed}")
         timings["total_s_this_run"] = time.perf_counter() - t_all
         timings["cpu_s_this_run"] = _cpu_seconds()
         # the machine may be shared: the load says how far wall times are from an idle machine's
         timings["load_average_start"] = load_start
         timings["load_average_end"] = os.getloadavg()[0]
         timings["cpus"] = os.cpu_count() or 0
-        study = write_report(cfg, out, ordered, real_test, classes, counts, timings, summaries)
+        study = write_report(cfg, out, ordered, real_test, classes, counts, timings, summaries, failed)
         timings["report_s"] = time.perf_counter() - t
         atomic_write_json(out / "timings.json", timings)
     finally:
