@@ -173,3 +173,12 @@ def test_a_failing_cell_is_reported_and_the_rest_goes_on(tmp_path, capsys):
         assert not (tmp_path / "s" / "cells" / "boom_hha_0x_s0" / "result.json").exists()
     finally:
         DETECTORS.pop("boom", None)
+
+
+@pytest.mark.slow
+def test_ray_executor_maps_jobs():
+    pytest.importorskip("ray")
+    from synthrgbd.study.runner import _map_unordered
+
+    got = sorted(_map_unordered(json.loads, ["3", "1", "2"], 2, "ray"))
+    assert got == [1, 2, 3]
