@@ -11,10 +11,10 @@ import pytest
 from synthrgbd.camera import Intrinsics
 from synthrgbd.cli import main
 from synthrgbd.hha import encode_disparity, encode_hha
-from tests.conftest import need
+from tests.conftest import SHARED_DATA, need
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared" / "data"
+SHARED = SHARED_DATA  # defined once, in tests/conftest.py
 ORACLE_DEPTH = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0.png"
 ORACLE_RAW = SHARED / "real_depth" / "nyu_labeled_depth2hha" / "0_raw.png"
 ORACLE_HHA = SHARED / "reference_hha" / "matlab_hha.png"
@@ -84,7 +84,7 @@ def test_camera_crop_gravity_and_disparity_options(tmp_path):
                  "--gravity", "0,-1,0", "--camera-height", "1.1"]) == 0
     np.testing.assert_array_equal(read_rgb(out), encode_hha(d_mm, K, gravity=[0, -1, 0], camera_height=1.1))
     assert main(["hha", str(src), "--out", str(out), "--camera", "50,55,30,20", "--disparity",
-                 "--holes", "matlab"]) == 0
+                 "--holes", "matlab", "--overwrite"]) == 0  # an existing output is kept without it
     np.testing.assert_array_equal(read_rgb(out), encode_disparity(d_mm, holes="matlab"))
 
 

@@ -65,34 +65,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def read_depth(path: str | os.PathLike, depth_scale: float):
-    """Depth in float64 metres from a 16-bit (or 8-bit) PNG in ``depth_scale`` units per metre or a .npy
-    of metres. Raises InputError naming the file and what was expected."""
+    """Depth in float64 metres from a 16-bit PNG in ``depth_scale`` units per metre or a .npy of
+    metres; the checks every depth-reading verb makes (:mod:`synthrgbd.depth_input`)."""
+    from ..depth_input import load_depth
+
+    return load_depth(path, depth_scale)
+
+
+def _load(src: str, raw: str | None, options: dict):
+    """Read one input (and its raw file): ``(depth, missing, K)``."""
     import numpy as np
 
     from ..errors import InputError
-    from ..imageio import read_depth_png
-
-    path = Path(path)
-    if path.suffix.lower() == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{path}: not a readable .npy array ({exc})") from None
-        numeric = np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
-        if arr.ndim != 2 or not numeric:
-            raise InputError(f"{path}: expected a 2-D numeric array of metres, got {arr.dtype} {arr.shape}")
-        return arr.astype(np.float64)
-    # float64: the authors' oracle was made from the PNG in double precision.
-    return read_depth_png(path, depth_scale, dtype=np.float64, allow_8bit=True)
-
-
-def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
-    """Encode one depth file to ``dst`` (atomic write); returns ``dst``. Module level so it pickles."""
-    import numpy as np
-
-    from ..errors import InputError
-    from ..hha import encode_disparity, encode_hha
-    from ..imageio import atomic_write_bytes, encode_png
 
     depth = read_depth(src, options["depth_scale"])
     missing = None
@@ -101,7 +85,26 @@ def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
         if raw_depth.shape != depth.shape:
             raise InputError(f"{raw}: raw depth shape {raw_depth.shape} differs from {src}'s {depth.shape}")
         missing = ~(np.nan_to_num(raw_depth) > 0)
-    K = camera_intrinsics(options["camera"], depth.shape[1], depth.shape[0], src)
+    return depth, missing, camera_intrinsics(options["camera"], depth.shape[1], depth.shape[0], src)
+
+
+def _save(dst: str, img) -> str:
+    from ..imageio import atomic_write_bytes, encode_png
+
+    atomic_write_bytes(dst, encode_png(img))
+    return dst
+
+
+def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
+    """Encode one depth file to ``dst`` (atomic write); returns ``dst``. Module level so it pickles."""
+    return _save(dst, _encode(src, *_load(src, raw, options), options))
+
+
+def _encode(src: str, depth, missing, K, options: dict):
+    """The HHA (or disparity) image of one loaded input."""
+    from ..errors import InputError
+    from ..hha import encode_disparity, encode_hha
+
     try:
         if options["disparity"]:
             img = encode_disparity(depth, K, missing, holes=options["holes"])
@@ -111,8 +114,49 @@ def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
                              holes=options["holes"])
     except InputError as exc:
         raise InputError(f"{src}: {exc}") from None
-    atomic_write_bytes(dst, encode_png(img))
-    return dst
+    return img
+
+
+def _pipelined(jobs: list[tuple[str, str, str | None]], options: dict, record, bar, interrupt=None) -> None:
+    """One worker, three stages overlapped: while this thread encodes frame i, one I/O thread
+    reads frame i+1 and another PNG-encodes and writes frame i-1 (OpenCV's PNG codec and file
+    I/O release the GIL, as do the HHA kernels). Same files, same order of writes per file, a
+    failure still skips only its own input. At most two finished frames wait to be written, so
+    memory stays bounded."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as reader, ThreadPoolExecutor(max_workers=1) as writer:
+        nxt = reader.submit(_load, jobs[0][0], jobs[0][2], options) if jobs else None
+        pending: deque = deque()
+
+        def drain(limit: int) -> None:
+            while len(pending) > limit or (pending and pending[0][1].done()):
+                src, fut = pending.popleft()
+                try:
+                    fut.result()
+                except Exception as exc:
+                    if interrupt is not None:
+                        interrupt.check(exc)
+                    record(src, exc)
+                bar.update(1)
+
+        for i, (src, dst, _raw) in enumerate(jobs):
+            loading, nxt = nxt, None
+            if i + 1 < len(jobs):
+                nxt = reader.submit(_load, jobs[i + 1][0], jobs[i + 1][2], options)
+            try:
+                img = _encode(src, *loading.result(), options)
+            except Exception as exc:  # one bad file must not stop the batch
+                # Ctrl-C inside a compiled kernel surfaces as another exception: stop, do not record it
+                if interrupt is not None:
+                    interrupt.check(exc)
+                record(src, exc)
+                bar.update(1)
+                continue
+            pending.append((src, writer.submit(_save, dst, img)))
+            drain(2)
+        drain(0)
 
 
 def _expand(inputs: list[str]) -> list[Path]:
@@ -142,16 +186,29 @@ def _expand(inputs: list[str]) -> list[Path]:
     return unique
 
 
+def _hha_worker_init() -> None:
+    from ..hha.encode import tune_malloc
+    from ..workers import die_with_parent, ignore_sigint
+
+    ignore_sigint()  # the driver handles Ctrl-C and ends the workers itself
+    die_with_parent()
+    tune_malloc()
+
+
 def run(args: argparse.Namespace) -> int:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     from tqdm import tqdm
 
+    from ..depth_input import check_depth_scale
     from ..errors import InputError
     from ..hha.encode import _check_gravity, _check_height, tune_malloc
+    from ..outputs import refuse_overwrite
+    from ..workers import InterruptFlag, stop_pool
 
     tune_malloc()  # this process only encodes: keep freed heap for the next frame (see its docstring)
 
+    check_depth_scale(args.depth_scale)
     options = {
         "depth_scale": float(args.depth_scale),
         "camera": camera_spec(args.camera, args.crop_origin, args.matlab_pixels),
@@ -165,6 +222,9 @@ def run(args: argparse.Namespace) -> int:
     if single:
         if args.raw is not None and not Path(args.raw).is_file():
             raise InputError(f"--raw {args.raw}: not a file")
+        refuse_overwrite(args.out, [args.inputs[0]] + ([args.raw] if args.raw else []))
+        if Path(args.out).exists() and not args.overwrite:
+            raise InputError(f"--out {args.out}: exists; give --overwrite to replace it")
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         encode_file(args.inputs[0], args.out, args.raw, options)
         print(f"wrote {args.out}")
@@ -188,6 +248,9 @@ def run(args: argparse.Namespace) -> int:
         if dst in outs:
             raise InputError(f"{f}: its output {dst} clashes with {outs[dst]}'s; encode them separately")
         outs[dst] = f
+    # an output over an input (--out the inputs' own folder) or over a set's own files is refused
+    for dst, f in outs.items():
+        refuse_overwrite(dst, [f] if args.raw is None else [f, Path(args.raw) / rel[f]])
     jobs = []
     skipped = 0
     for dst, f in outs.items():
@@ -208,22 +271,24 @@ def run(args: argparse.Namespace) -> int:
         failures.append((src, msg))
         tqdm.write(f"synthrgbd hha: skipped {src}: {msg}", file=sys.stderr)
 
-    if args.workers == 1 or len(jobs) <= 1:
-        for src, dst, raw in jobs:
+    with InterruptFlag() as interrupt:
+        if args.workers == 1 or len(jobs) <= 1:
+            _pipelined(jobs, options, record, bar, interrupt)
+        else:
+            pool = ProcessPoolExecutor(max_workers=args.workers, initializer=_hha_worker_init)
             try:
-                encode_file(src, dst, raw, options)
-            except Exception as exc:  # one bad file must not stop the batch
-                record(src, exc)
-            bar.update(1)
-    else:
-        with ProcessPoolExecutor(max_workers=args.workers, initializer=tune_malloc) as pool:
-            futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
-            for fut in as_completed(futures):
-                try:
-                    fut.result()
-                except Exception as exc:
-                    record(futures[fut], exc)
-                bar.update(1)
+                futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
+                for fut in as_completed(futures):
+                    try:
+                        fut.result()
+                    except Exception as exc:
+                        interrupt.check(exc)
+                        record(futures[fut], exc)
+                    bar.update(1)
+            except BaseException:
+                stop_pool(pool)  # cancel what is pending and end the workers now, not after the batch
+                raise
+            pool.shutdown()
     bar.close()
     done = len(jobs) - len(failures)
     print(f"synthrgbd hha: {done} written, {skipped} skipped (exist), {len(failures)} failed, to {out_dir}",

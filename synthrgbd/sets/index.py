@@ -51,6 +51,7 @@ def write_index(
     failed_views: list[str] | None = None,
     skipped: list[dict] | None = None,
     info: dict | None = None,
+    platform: dict | None = None,
 ) -> tuple[dict, dict]:
     """Write ``annotations.json`` and ``manifest.json`` of the set ``out``, each atomically.
 
@@ -73,6 +74,9 @@ def write_index(
         Views without a frame (no valid viewpoint).
     skipped : list of dict, optional
         ``{"source", "reason"}`` of each input that was skipped (a bad scene, an unreadable image).
+    platform : dict, optional
+        The CPU paths of the process that assembled the set (:func:`synthrgbd.hostinfo.platform_tag`);
+        frames whose frame.json has a ``platform`` string carry it into their manifest entry.
 
     Returns
     -------
@@ -125,6 +129,7 @@ def write_index(
                 "K": meta["K"],
                 "sensor": meta["sensor"],
                 "renderer": meta.get("renderer"),
+                **({"platform": meta["platform"]} if "platform" in meta else {}),
                 "files": meta["hashes"],
             }
         )
@@ -140,6 +145,7 @@ def write_index(
         "config": config,
         "seed": seed,
         "versions": package_versions(),
+        **({"platform": platform} if platform is not None else {}),
         "scenes": list(scenes or []),
         "frames": entries,
         "failed_views": list(failed_views or []),
