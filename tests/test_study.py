@@ -137,10 +137,12 @@ def test_config_validation():
 
 
 def test_shipped_configs_are_valid():
-    for name in ("smoke", "full"):
-        p = ROOT / "studies" / f"{name}.json"
-        if p.is_file():
-            StudyConfig.load(p)
+    StudyConfig.load(ROOT / "studies" / "smoke.json")
+    full = json.loads((ROOT / "studies" / "full.json").read_text())
+    assert full["train"]["finetune"]["device"] == "cuda"
+    full["train"]["finetune"]["device"] = "cpu"  # the GPU recipe, checked on a machine without one
+    cfg = StudyConfig.from_dict(full)
+    assert cfg.generate_configs()["real_test"].renderer == "pyrender" and cfg.synthetic_views() == 60
 
 
 @pytest.mark.slow
