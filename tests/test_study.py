@@ -45,12 +45,19 @@ def _numbers(out: Path) -> dict:
     }
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for t in Path(f"/proc/{pid}/task").glob("*/children"):
+        out += [int(x) for x in t.read_text().split()]
+    return out
+
+
 @pytest.mark.slow
 def test_study_outputs_kill_resume_and_workers(tmp_path):
     cfg = tmp_path / "tiny.json"
     cfg.write_text(json.dumps(TINY))
     a = tmp_path / "a"
-    assert main(["study", str(cfg), "--out", str(a), "--no-progress", "--workers", "2"]) == 0
+    assert main(["study", str(cfg), "--out", str(a), "--no-progress", "--workers", "1"]) == 0
     for name in ("study.json", "study.md", "study_map.png", "study_classes.png", "timings.json"):
         assert (a / name).stat().st_size > 0, name
     study = json.loads((a / "study.json").read_text())
@@ -66,7 +73,18 @@ def test_study_outputs_kill_resume_and_workers(tmp_path):
     b = tmp_path / "b"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "synthrgbd.cli", "study", str(cfg), "--out", str(b), "--no-progress"],
+        [
+            sys.executable,
+            "-m",
+            "synthrgbd.cli",
+            "study",
+            str(cfg),
+            "--out",
+            str(b),
+            "--no-progress",
+            "--workers",
+            "2",
+        ],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -76,9 +94,15 @@ def test_study_outputs_kill_resume_and_workers(tmp_path):
         if list(b.glob("cells/*/result.json")):
             break
         time.sleep(0.2)
+    kids = _children(proc.pid)
     if proc.poll() is None:
         os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    # the pool's workers notice and exit: no orphan writes on into the folder
+    deadline = time.time() + 30
+    while time.time() < deadline and any(Path(f"/proc/{k}").exists() for k in kids):
+        time.sleep(0.2)
+    assert not [k for k in kids if Path(f"/proc/{k}").exists()]
     assert not (b / "study.json").exists()
     assert main(["study", str(cfg), "--out", str(b), "--no-progress"]) == 0
     assert _numbers(b) == _numbers(a)
@@ -113,7 +137,50 @@ def test_config_validation():
 
 
 def test_shipped_configs_are_valid():
-    for name in ("smoke", "full"):
-        p = ROOT / "studies" / f"{name}.json"
-        if p.is_file():
-            StudyConfig.load(p)
+    StudyConfig.load(ROOT / "studies" / "smoke.json")
+    full = json.loads((ROOT / "studies" / "full.json").read_text())
+    assert full["train"]["finetune"]["device"] == "cuda"
+    full["train"]["finetune"]["device"] = "cpu"  # the GPU recipe, checked on a machine without one
+    cfg = StudyConfig.from_dict(full)
+    assert cfg.generate_configs()["real_test"].renderer == "pyrender" and cfg.synthetic_views() == 60
+
+
+@pytest.mark.slow
+def test_a_failing_cell_is_reported_and_the_rest_goes_on(tmp_path, capsys):
+    from synthrgbd.study import register_detector
+    from synthrgbd.study.detectors import DETECTORS
+
+    def boom(cfg, test_frames, work):
+        raise RuntimeError("this detector always fails")
+
+    register_detector("boom", boom)
+    try:
+        cfg = tmp_path / "c.json"
+        cfg.write_text(
+            json.dumps(
+                {
+                    **TINY,
+                    "grid": {"modes": ["hha"], "ratios": [0], "seeds": [0], "detectors": ["rcnn", "boom"]},
+                }
+            )
+        )
+        assert main(["study", str(cfg), "--out", str(tmp_path / "s"), "--no-progress"]) == 1
+        assert (
+            "failed cell boom_hha_0x_s0: RuntimeError: this detector always fails" in capsys.readouterr().err
+        )
+        study = json.loads((tmp_path / "s" / "study.json").read_text())
+        assert [c["name"] for c in study["cells"]] == ["rcnn_hha_0x_s0"]
+        assert "boom_hha_0x_s0" in study["failed_cells"]
+        assert "Failed cells" in (tmp_path / "s" / "study.md").read_text()
+        assert not (tmp_path / "s" / "cells" / "boom_hha_0x_s0" / "result.json").exists()
+    finally:
+        DETECTORS.pop("boom", None)
+
+
+@pytest.mark.slow
+def test_ray_executor_maps_jobs():
+    pytest.importorskip("ray")
+    from synthrgbd.study.runner import _map_unordered
+
+    got = sorted(_map_unordered(json.loads, ["3", "1", "2"], 2, "ray"))
+    assert got == [1, 2, 3]
