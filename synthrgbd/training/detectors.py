@@ -146,8 +146,7 @@ class DetectorConfig(Config):
     def _check(self) -> None:
         if self.min_size > self.max_size:
             raise InputError(f"torchvision.min_size {self.min_size} must not exceed max_size {self.max_size}")
-        if self.device != "cpu":  # cpu always works; anything else asks torch (imported only then)
-            check_device(self.device)
+        check_device(self.device, here=False)  # usable here: checked when training or detection runs
 
 
 def resolve_device(name: str):
