@@ -42,7 +42,9 @@ def main(out: Path) -> dict:
     dets = detect_frames(model, test, cache, progress=False)
     ev = evaluate_detections(out / "set" / "annotations.json", dets, image_ids=[f.image_id for f in test])
     print(ev.to_markdown(only_with_gt=True))
-    return ev.to_dict()
+    result = ev.to_dict()
+    result["trained"] = list(cfg.classes)  # the other categories have ground truth but no detector
+    return result
 
 
 if __name__ == "__main__":

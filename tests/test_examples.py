@@ -42,6 +42,7 @@ def test_make_2x_set(tmp_path):
 def test_train_and_evaluate(tmp_path):
     pytest.importorskip("torch")
     ev = _main("train_and_evaluate.py")(tmp_path)
-    with_gt = {n: c for n, c in ev["classes"].items() if c["n_gt"] > 0}
-    assert with_gt and all(c["n_det"] > 0 for c in with_gt.values())
-    assert ev["mean_ap"] is not None and 0.0 <= ev["mean_ap"] <= 1.0 and np.isfinite(ev["mean_ap"])
+    trained = {n: c for n, c in ev["classes"].items() if n in ev["trained"] and c["n_gt"] > 0}
+    assert trained and all(c["n_det"] > 0 for c in trained.values())
+    aps = [c["ap"] for c in trained.values()]
+    assert all(0.0 <= ap <= 1.0 and np.isfinite(ap) for ap in aps) and max(aps) > 0.0

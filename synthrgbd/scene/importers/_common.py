@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ...camera import Intrinsics
 from ...classes import DETECTION_CLASSES, NYU40_CLASSES, canonical_name
 from ...errors import InputError
 from ...imageio import atomic_write_text, safe_name
@@ -283,3 +284,46 @@ def h5_cell_strings(f, name: str, file) -> list[str]:
         raise fail(file, name, "expected a cell array of strings (object references)")
     refs = np.asarray(ds[()]).T.ravel()  # column-major order, as MATLAB indexes it
     return [h5_string(f, r, file, f"{name}{{{i + 1}}}") for i, r in enumerate(refs)]
+
+
+# --- helpers shared by the SUN RGB-D and NYUCAD importers -------------------------------------------
+
+FALLBACK_CLASS = "otherprop"  # the class of a name no table maps
+
+
+def intrinsics_from_K(K: np.ndarray, width: int, height: int, file=None, where: str = "K") -> Intrinsics:
+    """synthrgbd intrinsics (0-based) from a SUN RGB-D ``K`` (MATLAB, 1-based pixel centres)."""
+    K = np.asarray(K, dtype=np.float64)
+    if (
+        K.shape != (3, 3)
+        or abs(K[0, 1]) > 1e-6
+        or np.abs(K[1, 0]) + np.abs(K[2, :2]).sum() > 1e-9
+        or abs(K[2, 2] - 1.0) > 1e-9
+        or K[0, 0] <= 0
+        or K[1, 1] <= 0
+    ):
+        raise fail(
+            file,
+            where,
+            f"expected a pinhole matrix [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, "
+            f"got {np.round(K, 4).tolist()}",
+        )
+    return Intrinsics(
+        float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) - 1.0, float(K[1, 2]) - 1.0, int(width), int(height)
+    )
+
+
+def ccw_polygon(poly: np.ndarray) -> np.ndarray:
+    """The polygon (N, 2) in counter-clockwise order (reversed when its signed area is negative)."""
+    poly = np.asarray(poly, dtype=np.float64)
+    x, y = poly[:, 0], poly[:, 1]
+    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    return poly[::-1].copy() if area < 0 else poly.copy()
+
+
+def convex_hull_2d(points: np.ndarray) -> np.ndarray:
+    """The 2-D convex hull of ``points`` (N, 2), counter-clockwise (scipy)."""
+    from scipy.spatial import ConvexHull
+
+    pts = np.asarray(points, dtype=np.float64)
+    return pts[ConvexHull(pts).vertices]  # counter-clockwise in 2D

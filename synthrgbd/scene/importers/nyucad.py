@@ -30,11 +30,13 @@ from ...camera import Camera, Intrinsics
 from ..io import save_scene
 from ..model import MeshShape, Room, Scene, SceneObject
 from ._common import (
+    FALLBACK_CLASS,
     ImportReport,
     as_list,
     class_from_894,
     exact_class,
     fail,
+    intrinsics_from_K,
     item_error,
     load_mat_v5,
     mfield,
@@ -43,7 +45,8 @@ from ._common import (
     progress,
     safe_id,
 )
-from .sunrgbd import FALLBACK_CLASS, _ccw, _hull, intrinsics_from_K
+from ._common import ccw_polygon as _ccw
+from ._common import convex_hull_2d as _hull
 
 _YUP_TO_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 _GL_TO_CV = np.diag([1.0, -1.0, -1.0])

@@ -30,17 +30,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ...camera import Camera, Intrinsics
+from ...camera import Camera
 from ...errors import InputError
 from ..geometry import triangulate_polygon
 from ..io import save_scene
 from ..model import Cuboid, Room, Scene, SceneObject, yaw_matrix
 from ._common import (
+    FALLBACK_CLASS,
     ImportReport,
     as_list,
     class_from_894,
     exact_class,
     fail,
+    intrinsics_from_K,
     item_error,
     load_mat_v5,
     mfield,
@@ -49,6 +51,8 @@ from ._common import (
     progress,
     safe_id,
 )
+from ._common import ccw_polygon as _ccw
+from ._common import convex_hull_2d as _hull
 
 log = logging.getLogger("synthrgbd.import")
 
@@ -238,8 +242,6 @@ CLASS_MAP: dict[str, str] = {
     "couch": "sofa",
 }
 
-FALLBACK_CLASS = "otherprop"
-
 # Image size by SUN RGB-D camera, used when the image itself is not at hand. The NYUD2 part
 # (kv1/NYUdata) holds the toolbox's 561x427 projection crop.
 _SENSOR_SIZE = {"kv1": (640, 480), "kv2": (730, 530), "realsense": (640, 480), "xtion": (640, 480)}
@@ -344,28 +346,6 @@ def _nearest_rotation(M: np.ndarray, file, where: str, tol: float = 1e-3) -> np.
         )
     u, _, vt = np.linalg.svd(M)
     return u @ vt
-
-
-def intrinsics_from_K(K: np.ndarray, width: int, height: int, file=None, where: str = "K") -> Intrinsics:
-    """synthrgbd intrinsics (0-based) from a SUN RGB-D ``K`` (MATLAB, 1-based pixel centres)."""
-    K = np.asarray(K, dtype=np.float64)
-    if (
-        K.shape != (3, 3)
-        or abs(K[0, 1]) > 1e-6
-        or np.abs(K[1, 0]) + np.abs(K[2, :2]).sum() > 1e-9
-        or abs(K[2, 2] - 1.0) > 1e-9
-        or K[0, 0] <= 0
-        or K[1, 1] <= 0
-    ):
-        raise fail(
-            file,
-            where,
-            f"expected a pinhole matrix [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0, "
-            f"got {np.round(K, 4).tolist()}",
-        )
-    return Intrinsics(
-        float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) - 1.0, float(K[1, 2]) - 1.0, int(width), int(height)
-    )
 
 
 def camera_from_sunrgbd(
@@ -510,20 +490,6 @@ def scene_from_boxes(
     if metadata:
         meta.update(metadata)
     return Scene(scene_id, room, objects, [camera], ["original"], source=source, metadata=meta)
-
-
-def _ccw(poly: np.ndarray) -> np.ndarray:
-    poly = np.asarray(poly, dtype=np.float64)
-    x, y = poly[:, 0], poly[:, 1]
-    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-    return poly[::-1].copy() if area < 0 else poly.copy()
-
-
-def _hull(points: np.ndarray) -> np.ndarray:
-    from scipy.spatial import ConvexHull
-
-    pts = np.asarray(points, dtype=np.float64)
-    return pts[ConvexHull(pts).vertices]  # counter-clockwise in 2D
 
 
 # --- the VoteNet / mmdetection3d text export -------------------------------------------------------
