@@ -327,3 +327,19 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
 
     pts = np.asarray(points, dtype=np.float64)
     return pts[ConvexHull(pts).vertices]  # counter-clockwise in 2D
+
+
+def read_class_mapping(path: str | os.PathLike) -> dict[str, int]:
+    """894-name -> NYU-40 id from ``classMapping40.mat`` (``allClassName``, ``mapClass``)."""
+    data = load_mat_v5(path, required=("allClassName", "mapClass"))
+    names = [
+        mstring(n, path, f"allClassName{{{i + 1}}}") for i, n in enumerate(np.ravel(data["allClassName"]))
+    ]
+    ids = mnumeric(data["mapClass"], path, "mapClass").ravel()
+    if len(names) != ids.size:
+        raise fail(
+            path, "mapClass", f"expected one id per name in allClassName ({len(names)}), got {ids.size}"
+        )
+    if ((ids < 1) | (ids > 40) | (ids != np.round(ids))).any():
+        raise fail(path, "mapClass", "expected NYU-40 ids 1..40")
+    return {n.strip().lower(): int(i) for n, i in zip(names, ids, strict=True)}

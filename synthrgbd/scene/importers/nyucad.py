@@ -60,7 +60,7 @@ def nyucad_class(label: str, nyu894: dict[str, int] | None = None) -> tuple[str,
     ----------
     label : str
     nyu894 : dict, optional
-        The NYUD2 894 -> 40 mapping (``nyud2.read_class_mapping``).
+        The NYUD2 894 -> 40 mapping (``_common.read_class_mapping``).
 
     Returns
     -------
@@ -292,7 +292,7 @@ def import_nyucad(
     files = files[:limit]
     nyu894 = None
     if mapping is not None:
-        from .nyud2 import read_class_mapping
+        from ._common import read_class_mapping
 
         nyu894 = read_class_mapping(mapping)
     report = ImportReport("nyucad", str(source), str(out))

@@ -42,8 +42,8 @@ from ._common import (
     item_error,
     load_mat_v5,
     mnumeric,
-    mstring,
     progress,
+    read_class_mapping,
     safe_id,
 )
 
@@ -67,22 +67,6 @@ def read_splits(path: str | os.PathLike) -> dict[str, np.ndarray]:
     if np.intersect1d(out["train"], out["test"]).size:
         raise fail(path, "trainNdxs/testNdxs", "expected disjoint train and test indices")
     return out
-
-
-def read_class_mapping(path: str | os.PathLike) -> dict[str, int]:
-    """894-name -> NYU-40 id from ``classMapping40.mat`` (``allClassName``, ``mapClass``)."""
-    data = load_mat_v5(path, required=("allClassName", "mapClass"))
-    names = [
-        mstring(n, path, f"allClassName{{{i + 1}}}") for i, n in enumerate(np.ravel(data["allClassName"]))
-    ]
-    ids = mnumeric(data["mapClass"], path, "mapClass").ravel()
-    if len(names) != ids.size:
-        raise fail(
-            path, "mapClass", f"expected one id per name in allClassName ({len(names)}), got {ids.size}"
-        )
-    if ((ids < 1) | (ids > 40) | (ids != np.round(ids))).any():
-        raise fail(path, "mapClass", "expected NYU-40 ids 1..40")
-    return {n.strip().lower(): int(i) for n, i in zip(names, ids, strict=True)}
 
 
 @dataclass

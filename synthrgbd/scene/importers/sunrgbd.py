@@ -259,7 +259,7 @@ def map_class(name: str, nyu894: dict[str, int] | None = None) -> tuple[str, boo
     name : str
         A SUN RGB-D class name (any of the 37 / 10 / 19 lists, or a raw 3D-box name).
     nyu894 : dict, optional
-        The NYUD2 894-name -> NYU-40 mapping (``nyud2.read_class_mapping``): consulted for names not in
+        The NYUD2 894-name -> NYU-40 mapping (``_common.read_class_mapping``): consulted for names not in
         :data:`CLASS_MAP` (many raw SUN RGB-D names are NYUD2 names).
 
     Returns
@@ -782,7 +782,7 @@ def import_sunrgbd(
     report = ImportReport("sunrgbd", str(source), str(out))
     nyu894 = None
     if mapping is not None:
-        from .nyud2 import read_class_mapping
+        from ._common import read_class_mapping
 
         nyu894 = read_class_mapping(mapping)
     if source.is_dir():
