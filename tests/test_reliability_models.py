@@ -229,3 +229,39 @@ def test_save_model_needs_json_header(tmp_path):
     p = save_model(tmp_path / "x.pt", {"a": np.arange(3)}, {"format": "t/1"})
     header, tensors = load_model(p, "t/1")
     assert header == {"format": "t/1"} and tensors["a"].tolist() == [0, 1, 2]
+
+
+def test_forged_pickle_is_refused_by_masks_predict_cli(tmp_path, capsys):
+    # the mask model format is issue 19's (npz + JSON header); this holds the CLI path end to end
+    set_dir = write_fixture_set(tmp_path / "set", n_scenes=1, views=1, seed=0)
+    dets = tmp_path / "dets.json"
+    dets.write_text("[]")
+    marker = tmp_path / "PWNED"
+    for name, data in (
+        ("raw.npz", pickle.dumps({"format": "synthrgbd.maskforest", "x": _Payload(marker)})),
+        ("zip.npz", None),
+    ):
+        p = tmp_path / name
+        if data is None:
+            torch.save({"format": "synthrgbd.maskforest", "x": _Payload(marker)}, p)
+        else:
+            p.write_bytes(data)
+        rc = main(
+            [
+                "masks",
+                "predict",
+                "--model",
+                str(p),
+                "--set",
+                str(set_dir),
+                "--split",
+                "all",
+                "--detections",
+                str(dets),
+                "--out",
+                str(tmp_path / "out.json"),
+            ]
+        )
+        assert rc == 2 and str(p) in capsys.readouterr().err
+    assert not marker.exists()
+    assert not (tmp_path / "out.json").exists()
