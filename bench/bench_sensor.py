@@ -30,7 +30,32 @@ from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, load_scene, yaw_ma
 from synthrgbd.sensor import components as C  # noqa: E402
 from synthrgbd.sensor import get_model, list_components, list_presets  # noqa: E402
 
-TARGETS_MS = {"gupta2014": 10.0, "handa2014": 60.0}
+TARGETS_MS = {"gupta2014": 10.0, "handa2014": 60.0, "kinect_v1": 60.0}
+
+
+def kinect_v1_before_issue17():
+    """The kinect_v1 preset as it was before the fitted missing-data model (issue #17): range clip,
+    projector shadow, grazing dropout 75-85 deg, 1-px edge dropout at 50%, lateral shifts, gupta2014
+    noise, quantization. Timed side by side with today's preset."""
+    from synthrgbd.sensor.presets import SensorModel
+
+    lat = C.DisparityLattice()
+    steps = [C.RangeClip(), C.ProjectorShadow(), C.GrazingDropout(75.0, 85.0), C.EdgeDropout(0.05, 1, 0.5),
+             C.LateralNoise(0.25), C.Quantize(lat, (C.LowResDisparityNoise(0.12, 0.2), C.DisparityNoise(0.0))),
+             C.RangeClip()]
+    return SensorModel("kinect_v1 (before #17)", {}, steps)
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or platform.machine()
 
 
 def frame_for_bench():
@@ -60,6 +85,23 @@ def time_model(model, frame, repeats: int) -> tuple[float, float]:
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return 1000 * float(np.median(wall)), 1000 * float(np.median(cpu))
+
+
+def interleaved(models, frame, repeats: int) -> list[tuple[float, float]]:
+    """(median wall ms, median CPU ms) of each model, the models' runs alternating so that a change
+    of machine load hits them alike."""
+    kw = dict(camera=frame.camera.intrinsics, normals=frame.normals)
+    for m in models:
+        m.apply(frame.depth, rng=np.random.default_rng(0), **kw)
+    wall = [[] for _ in models]
+    cpu = [[] for _ in models]
+    for i in range(repeats):
+        for k, m in enumerate(models):
+            t, c = time.perf_counter(), time.process_time()
+            m.apply(frame.depth, rng=np.random.default_rng(i), **kw)
+            wall[k].append(time.perf_counter() - t)
+            cpu[k].append(time.process_time() - c)
+    return [(1000 * float(np.median(w)), 1000 * float(np.median(c))) for w, c in zip(wall, cpu)]
 
 
 def simkinect_loop(disp: np.ndarray, pat: np.ndarray) -> np.ndarray:
@@ -106,15 +148,23 @@ def main(argv=None) -> int:
     H, W = frame.depth.shape
     print(f"frame: {label}, {W}x{H}; one thread (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
           f"cv2 threads {cv2.getNumThreads()}); medians of {args.repeats} runs: wall ms (CPU ms); "
-          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; CPU: {cpu_name()}")
     print("presets:")
-    for name in list_presets():
-        med, cpu = time_model(get_model(name), frame, args.repeats)
+    models = [(name, get_model(name)) for name in list_presets()]
+    models.insert([n for n, _ in models].index("kinect_v1"), ("kinect_v1 (before #17)", kinect_v1_before_issue17()))
+    times = {}
+    for name, model in models:
+        med, cpu = time_model(model, frame, args.repeats)
+        times[name] = (med, cpu)
         extra = ""
         if name in TARGETS_MS:
             extra = (f"   target <= {TARGETS_MS[name]:.0f} ms: ratio {med / TARGETS_MS[name]:.2f} wall, "
                      f"{cpu / TARGETS_MS[name]:.2f} CPU")
         print(f"  {name:24s} {med:7.1f} ms ({cpu:.1f}){extra}")
+    old, new = interleaved([kinect_v1_before_issue17(), get_model("kinect_v1")], frame, args.repeats)
+    print(f"kinect_v1 before #17 vs now, interleaved runs: {old[0]:.1f} ms ({old[1]:.1f}) vs "
+          f"{new[0]:.1f} ms ({new[1]:.1f}): {new[0] / old[0]:.2f}x wall, {new[1] / old[1]:.2f}x CPU; "
+          f"target <= 60 ms: ratio {new[0] / 60:.2f} wall, {new[1] / 60:.2f} CPU")
     print("components alone:")
     for name in list_components():
         med, cpu = time_model(get_model(name), frame, args.repeats)

@@ -59,6 +59,11 @@ class GenerateConfig:
         HHA with the gravity and camera height known from the pose, estimated from depth as the
         authors do for real frames (``estimate``), or that estimate refined by a floor-plane fit
         (``floor``; :func:`synthrgbd.hha.encode_hha`'s ``estimator``).
+    depth_fill : "none", "holes" or "colorization"
+        Also write ``sensor_depth_filled.png``, the sensor depth with its holes filled by the NYU
+        toolbox's colorization fill (``colorization``) or its fast stand-in (``holes``;
+        :func:`synthrgbd.sensor.fill.fill_depth`), and encode HHA from it with the holes as the mask,
+        as NYUD2's HHA was made from ``depths`` + ``rawDepths``. ``none``: HHA of the raw depth.
     """
 
     ratio: int = 2
@@ -71,6 +76,7 @@ class GenerateConfig:
     hha_gravity: str = "pose"
     min_area: int = 200
     viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
+    depth_fill: str = "none"
 
     def __post_init__(self) -> None:
         if int(self.ratio) != self.ratio or self.ratio < 1:
@@ -78,6 +84,10 @@ class GenerateConfig:
         if self.hha_gravity not in ("pose", "estimate", "floor"):
             raise InputError(
                 f"hha_gravity: expected 'pose', 'estimate' or 'floor', got {self.hha_gravity!r}"
+            )
+        if self.depth_fill not in ("none", "holes", "colorization"):
+            raise InputError(
+                f"depth_fill: expected 'none', 'holes' or 'colorization', got {self.depth_fill!r}"
             )
         if self.size is not None:
             w, h = self.size
@@ -91,6 +101,8 @@ class GenerateConfig:
         d = asdict(self)
         d["size"] = list(self.size) if self.size else None
         d["viewpoints"] = self.viewpoints.to_dict()
+        if d["depth_fill"] == "none":  # sets made before the option existed keep their identity
+            del d["depth_fill"]
         return json.loads(json.dumps(d))
 
     @classmethod
@@ -201,6 +213,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     """Compute the frames of ``views`` of ``scene``: a list of {"name", "files": {name: bytes}} or
     {"name", "failed": reason}. Pure: writes nothing."""
     from .hha import encode_disparity, encode_hha
+    from .sensor.fill import fill_depth
 
     renderer, sensor = _worker_tools(config)
     K = intrinsics_for(scene, config)
@@ -222,12 +235,15 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             normals=frame.normals,
         )
         missing = ~(noisy > 0)
+        # NYUD2's recipe: HHA of the filled depth, the raw holes as the mask
+        hha_in = noisy if config.depth_fill == "none" else fill_depth(noisy, frame.rgb,
+                                                                      method=config.depth_fill)
         if config.hha_gravity == "pose":
             hha = encode_hha(
-                noisy, K, missing, gravity=cam.gravity_in_camera(), camera_height=float(cam.pose[2, 3])
+                hha_in, K, missing, gravity=cam.gravity_in_camera(), camera_height=float(cam.pose[2, 3])
             )
         else:  # what a real frame without a pose gets: the authors' estimate, or its floor-plane fit
-            hha = encode_hha(noisy, K, missing,
+            hha = encode_hha(hha_in, K, missing,
                              estimator="floor" if config.hha_gravity == "floor" else "gupta2014")
         files = {
             "depth.png": encode_png(depth_to_mm(frame.depth)),
@@ -237,6 +253,8 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "instance.png": encode_png(frame.instance.astype(np.uint16)),
             "class.png": encode_png(frame.class_id.astype(np.uint16)),
         }
+        if config.depth_fill != "none":
+            files["sensor_depth_filled.png"] = encode_png(depth_to_mm(hha_in))
         if frame.rgb is not None:
             files["rgb.png"] = encode_png(frame.rgb)
         anns = []

@@ -51,6 +51,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="HHA with gravity/camera height from the pose (default), estimated from depth as the "
         "authors do (estimate), or that estimate refined by a floor-plane fit (floor)",
     )
+    p.add_argument(
+        "--depth-fill",
+        choices=("none", "holes", "colorization"),
+        default=None,
+        help="also write sensor_depth_filled.png (the NYU toolbox's colorization fill, or its fast "
+        "stand-in 'holes') and encode HHA from it with the holes as the mask, as NYUD2 did (default none)",
+    )
     p.add_argument("--workers", type=int, default=1, help="parallel workers")
     p.add_argument(
         "--executor", choices=("local", "ray"), default="local", help="local processes or Ray tasks"
@@ -87,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"{args.config}: cannot read the config: {exc}") from None
         if not isinstance(base, dict):
             raise InputError(f"{args.config}: expected a JSON object of config fields")
-    for key in ("ratio", "seed", "renderer", "sensor", "cuboids", "hha_gravity"):
+    for key in ("ratio", "seed", "renderer", "sensor", "cuboids", "hha_gravity", "depth_fill"):
         value = getattr(args, key)
         if value is not None:
             base[key] = value

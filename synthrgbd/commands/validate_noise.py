@@ -32,6 +32,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="parameters to search with --fit (default: every numeric one but range, "
                              "lattice layout and seeds)")
     parser.add_argument("--fit-evals", type=int, default=60, help="model evaluations per --fit search")
+    parser.add_argument("--fit-stats", default=None, metavar="S[,S...]",
+                        help="statistics of the --fit objective (default: all); only missing* ones: "
+                             "a fast fit of the missing-data parameters")
+    parser.add_argument("--holdout", nargs="+", default=None, metavar="PATH",
+                        help="real frames held out from --fit: the report's summary, tables and plots "
+                             "are measured on them with the fitted parameters (the fit's own frames "
+                             "are --real)")
+    parser.add_argument("--per-frame-plots", action="store_true",
+                        help="also draw one small panel per frame (plots/frames/<statistic>.png)")
     parser.add_argument("--crop", default=None, metavar="WxH",
                         help="use the central WxH crop of every frame (faster)")
     parser.add_argument("--fuse", action="store_true",
@@ -98,21 +107,33 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--crop {args.crop!r}: expected WxH, e.g. 320x240") from None
         crop = (cw, ch)
 
-    frames = []
-    for p in _expand(args.real):
-        fr = read_real_depth(p, args.format, depth_scale=args.depth_scale)
-        if args.intrinsics:
-            h, w = fr.depth.shape
-            fr.intrinsics = parse_intrinsics(args.intrinsics, w, h)
-            fr.intrinsics_source = "--intrinsics"
-        if fr.detected:
-            print(f"{p}: format {fr.format} ({fr.detected})")
-        if crop:
-            fr = crop_center(fr, *crop)
-        frames.append(fr)
+    if args.holdout and not args.fit:
+        raise InputError("--holdout: only with --fit (frames held out from the fit)")
+    fit_stats = [t.strip() for t in args.fit_stats.split(",") if t.strip()] if args.fit_stats else None
+    if fit_stats:
+        bad = [t for t in fit_stats if t not in STATISTICS]
+        if bad:
+            raise InputError(f"--fit-stats: {bad} are not statistics: expected some of {', '.join(STATISTICS)}")
 
-    prepared = prepare_frames(frames, fuse=args.fuse)
+    def read_frames(paths):
+        frames = []
+        for p in _expand(paths):
+            fr = read_real_depth(p, args.format, depth_scale=args.depth_scale)
+            if args.intrinsics:
+                h, w = fr.depth.shape
+                fr.intrinsics = parse_intrinsics(args.intrinsics, w, h)
+                fr.intrinsics_source = "--intrinsics"
+            if fr.detected:
+                print(f"{p}: format {fr.format} ({fr.detected})")
+            if crop:
+                fr = crop_center(fr, *crop)
+            frames.append(fr)
+        return frames
+
+    prepared = prepare_frames(read_frames(args.real), fuse=args.fuse)
+    held = prepare_frames(read_frames(args.holdout), fuse=args.fuse) if args.holdout else None
     result = validate_models(prepared, models, seed=args.seed)
+    extra = {}
 
     if args.fit:
         to_fit = [n for n in names if n != "clean"]
@@ -125,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         fitted = {}
         for n in to_fit:
             fit = fit_model(n, prepared, make_model=get_model, baseline=clean, seed=args.seed,
-                            params=fit_params, max_evals=args.fit_evals, log=print)
+                            params=fit_params, max_evals=args.fit_evals, log=print, statistics=fit_stats)
             result.fits.append(fit)
             fitted[n] = fit["params"]
             print(f"fitted {n}: objective {fit['objective_start']:.4f} -> {fit['objective']:.4f} "
@@ -134,8 +155,36 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "fitted_presets.json", json.dumps(_jsonable(fitted), indent=1) + "\n")
         print(json.dumps({"fitted_presets": _jsonable(fitted)}, indent=1))
+        if held is not None:
+            # the figures that count are measured on frames the fit never saw
+            fitted_models = [get_model(n, **fitted[n]) if n in fitted else get_model(n) for n in names]
+            start = validate_models(held, models, seed=args.seed)
+            train_fitted = validate_models(prepared, fitted_models, seed=args.seed)
+            extra["fit_split"] = {
+                "train": [fr.real.path for fr in prepared],
+                "holdout": [fr.real.path for fr in held],
+                "summary_is": "held-out frames, fitted parameters",
+                "train_summary_start": result.summary,
+                "train_summary_fitted": train_fitted.summary,
+                "holdout_summary_start": start.summary,
+            }
+            fits = result.fits
+            result = validate_models(held, fitted_models, seed=args.seed)
+            result.fits = fits
+            print("held-out frames, start parameters:")
+            _print_table(start, names)
+            print("held-out frames, fitted parameters (report.json summary):")
 
-    write_report(result, args.out, plots=not args.no_plots)
+    write_report(result, args.out, plots=not args.no_plots, per_frame_plots=args.per_frame_plots,
+                 extra=extra)
+    _print_table(result, names)
+    print(f"wrote {Path(args.out) / 'report.json'}, {Path(args.out) / 'summary.md'}")
+    return 0
+
+
+def _print_table(result, names) -> None:
+    from ..validate.distances import STATISTICS
+
     width = max(len(n) for n in names) + 2
     print("distance to real (mean over frames, rank):")
     print(" " * width + " ".join(f"{s[:16]:>17}" for s in STATISTICS))
@@ -145,5 +194,3 @@ def run(args: argparse.Namespace) -> int:
             v = result.summary[n][s]
             cells.append(f"{v:>11.4g} ({result.ranks[n][s]})" if v == v else f"{'n/a':>17}")
         print(f"{n:<{width}}" + " ".join(f"{c:>17}" for c in cells))
-    print(f"wrote {Path(args.out) / 'report.json'}, {Path(args.out) / 'summary.md'}")
-    return 0

@@ -18,6 +18,7 @@ from ..camera import Camera, Intrinsics
 from ..errors import InputError
 from . import components as C
 from . import kinect
+from . import missing as M
 
 #: gupta2014 defaults, tuned against ../shared/data/real_depth (docs/sensor.md, "Tuning gupta2014").
 GUPTA_SIGMA_PX = 0.12
@@ -59,14 +60,34 @@ def _nguyen(p: dict) -> list[C.Component]:
             C.Quantize(_lattice(p)), _clip(p)]
 
 
+def _missing_parts(p: dict) -> list[C.Component]:
+    """kinect_v1's missing data (synthrgbd.sensor.missing): edge band, range and incidence losses in
+    one coherent draw, then isolated speckle."""
+    parts = (M.EdgeBand(p["edge_peak"], p["edge_width_px"], p["edge_width_per_px"], p["edge_power"],
+                        p["edge_threshold"], focal_baseline=p["focal_baseline"]),
+             M.RangeDropout(p["z_min"], p["near_m"], p["near_probability"], p["far_m"], p["far_probability"],
+                            p["z_max"]),
+             M.IncidenceDropout(p["angle_start_deg"], p["angle_p90"], p["angle_power"]))
+    return [M.MissingData(parts, p["blob_px"]), M.SpeckleDropout(p["speckle_probability"])]
+
+
 def _kinect_v1(p: dict) -> list[C.Component]:
     fb = p["focal_baseline"]
-    return [_clip(p), C.ProjectorShadow(tuple(p["baseline"]), p["shadow_tolerance"]),
-            C.GrazingDropout(p["grazing_start_deg"], p["grazing_end_deg"]),
-            C.EdgeDropout(p["edge_threshold"], p["edge_width_px"], p["edge_probability"]),
+    return [_clip(p), C.ProjectorShadow(tuple(p["baseline"]), p["shadow_tolerance"]), *_missing_parts(p),
             C.LateralNoise(p["lateral_sigma_px"]),
             C.Quantize(_lattice(p), (C.LowResDisparityNoise(p["noise_sigma_px"], p["noise_factor"], fb),
                                      C.DisparityNoise(p["disparity_sigma_px"], fb))), _clip(p)]
+
+
+#: kinect_v1's missing-data constants, fitted with ``validate-noise --fit`` on the shared real frames
+#: (NYU raw, TUM, SUN, 7-Scenes 150-154; held out: 7-Scenes 155-159). docs/sensor.md, "Missing data".
+KINECT_V1_MISSING = {
+    "edge_peak": 0.35, "edge_width_px": 6.0, "edge_width_per_px": 0.5, "edge_power": 1.5,
+    "edge_threshold": 0.04,
+    "near_m": 1.0, "near_probability": 0.3, "far_m": 4.0, "far_probability": 0.3,
+    "angle_start_deg": 70.0, "angle_p90": 0.15, "angle_power": 2.0, "speckle_probability": 0.01,
+    "blob_px": 1.5,
+}
 
 
 @dataclass(frozen=True)
@@ -94,12 +115,12 @@ _PRESETS: dict[str, _Spec] = {
         "1/8-px quantization"),
     "kinect_v1": _Spec(
         {**_GEOMETRY, "baseline": [kinect.BASELINE_M, 0.0, 0.0], "shadow_tolerance": 0.02,
-         "grazing_start_deg": 75.0, "grazing_end_deg": 85.0, "edge_threshold": 0.05, "edge_width_px": 1,
-         "edge_probability": 0.5, "lateral_sigma_px": 0.25, "noise_sigma_px": GUPTA_SIGMA_PX,
+         **KINECT_V1_MISSING, "lateral_sigma_px": 0.25, "noise_sigma_px": GUPTA_SIGMA_PX,
          "noise_factor": GUPTA_FACTOR, "disparity_sigma_px": 0.0},
         _kinect_v1,
-        "everything together: projector shadow, grazing and edge dropout, lateral shifts, gupta2014 "
-        "low-resolution noise plus per-pixel disparity noise, 1/8-px quantization"),
+        "everything together: projector shadow, fitted missing data (edge band, near/far range, "
+        "incidence, speckle), lateral shifts, gupta2014 low-resolution noise plus per-pixel disparity "
+        "noise, 1/8-px quantization"),
 }
 
 
@@ -138,6 +159,24 @@ _COMPONENTS: dict[str, _Spec] = {
     "edge_dropout": _component_spec(
         C.EdgeDropout, {"threshold": 0.05, "width_px": 1, "probability": 0.5},
         lambda p: [C.EdgeDropout(p["threshold"], p["width_px"], p["probability"])]),
+    "edge_band": _component_spec(
+        M.EdgeBand, {"peak": 0.45, "width_px": 3.0, "width_per_px": 0.5, "power": 1.0, "threshold": 0.04,
+                     "max_px": 60.0, "focal_baseline": kinect.FOCAL_BASELINE, "blob_px": 1.5},
+        lambda p: [M.EdgeBand(p["peak"], p["width_px"], p["width_per_px"], p["power"], p["threshold"],
+                              p["max_px"], p["focal_baseline"], p["blob_px"])]),
+    "range_dropout": _component_spec(
+        M.RangeDropout, {"z_min": kinect.Z_MIN, "near_m": 1.0, "near_probability": 0.3, "far_m": 4.0,
+                         "far_probability": 0.0, "far_end_m": kinect.Z_MAX, "blob_px": 1.5},
+        lambda p: [M.RangeDropout(p["z_min"], p["near_m"], p["near_probability"], p["far_m"],
+                                  p["far_probability"], p["far_end_m"], p["blob_px"])]),
+    "incidence_dropout": _component_spec(
+        M.IncidenceDropout, {"start_deg": 60.0, "p90": 0.3, "power": 2.0, "blob_px": 1.5},
+        lambda p: [M.IncidenceDropout(p["start_deg"], p["p90"], p["power"], p["blob_px"])]),
+    "albedo_dropout": _component_spec(
+        M.AlbedoDropout, {"dark": 0.1, "probability_dark": 0.5, "blob_px": 1.5},
+        lambda p: [M.AlbedoDropout(p["dark"], p["probability_dark"], p["blob_px"])]),
+    "speckle_dropout": _component_spec(
+        M.SpeckleDropout, {"probability": 0.01}, lambda p: [M.SpeckleDropout(p["probability"])]),
     "dot_window": _component_spec(
         C.DotWindowFilter, {"inlier_px": 0.1, "valid_ratio": 1.2, "dot_spacing": 3, "dot_seed": 2014,
                             "focal_baseline": kinect.FOCAL_BASELINE},

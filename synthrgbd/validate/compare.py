@@ -17,9 +17,9 @@ import numpy as np
 
 from ..camera import Intrinsics
 from ..errors import InputError
-from .distances import STATISTICS, rank_models, statistic_distances
+from .distances import MISSING_STATISTICS, STATISTICS, missing_distances, rank_models, statistic_distances
 from .readers import RealDepth
-from .stats import FrameStatistics, StatsConfig, compute_statistics
+from .stats import FrameStatistics, StatsConfig, compute_statistics, missing_statistics
 from .surface import CleanSurface, fit_clean_surface, fuse_depth
 
 
@@ -284,12 +284,13 @@ def searchable_params(params: dict, include_fixed: bool = False) -> dict[str, fl
     return out
 
 
-def fit_objective(distances: dict[str, float], baseline: dict[str, float]) -> float:
-    """Mean over statistics of ``distance / baseline distance`` (the baseline is the clean model:
+def fit_objective(distances: dict[str, float], baseline: dict[str, float],
+                  statistics: Sequence[str] = STATISTICS) -> float:
+    """Mean over ``statistics`` of ``distance / baseline distance`` (the baseline is the clean model:
     1.0 = no better than no sensor model, 0 = matches the real frames). Statistics whose baseline is
     0 or NaN are left out; a NaN distance counts as 10x the baseline."""
     terms = []
-    for s in STATISTICS:
+    for s in statistics:
         b = baseline.get(s, np.nan)
         if not np.isfinite(b) or b <= 1e-12:
             continue
@@ -310,6 +311,7 @@ def fit_model(
     max_evals: int = 60,
     start: dict | None = None,
     log: Callable[[str], None] | None = None,
+    statistics: Sequence[str] | None = None,
 ) -> dict:
     """Coordinate search of a model's numeric parameters minimising :func:`fit_objective`.
 
@@ -339,6 +341,9 @@ def fit_model(
         Parameter overrides to start from.
     log : callable, optional
         Receives one line per accepted move.
+    statistics : sequence of str, optional
+        The statistics of the objective (default: all of :data:`STATISTICS`). When they are all
+        missing-data statistics only those are computed (about 10x faster: no plane fits).
 
     Returns
     -------
@@ -347,6 +352,11 @@ def fit_model(
         ``objective_start``, ``objective``, ``distances``, ``evaluations``, ``history``.
     """
     cfg = cfg or StatsConfig()
+    stats_used = tuple(statistics) if statistics else STATISTICS
+    bad_stats = [x for x in stats_used if x not in STATISTICS]
+    if bad_stats:
+        raise InputError(f"--fit-stats: {bad_stats} are not statistics: expected some of {', '.join(STATISTICS)}")
+    missing_only = set(stats_used) <= set(MISSING_STATISTICS)
     model0 = make_model(name, **(start or {}))
     full = dict(model0.params())
     cand = searchable_params(full, include_fixed=bool(params))
@@ -368,11 +378,15 @@ def fit_model(
         evals += 1
         try:
             m = make_model(name, **p)
-            res = evaluate_model(m, frames, seed, cfg)
+            if missing_only:
+                per = [missing_distances(fr.stats.missing, missing_statistics(simulate(m, fr, seed), fr.surface))
+                       for fr in frames]
+            else:
+                per = [r.distances for r in evaluate_model(m, frames, seed, cfg)]
         except ValueError:  # InputError included: an invalid parameter set
             return float("inf"), {}
-        d = _mean_distances([r.distances for r in res])
-        return fit_objective(d, baseline), d
+        d = _mean_distances(per)
+        return fit_objective(d, baseline, stats_used), d
 
     best = dict(full)
     f_best, d_best = evaluate(best)
@@ -406,5 +420,5 @@ def fit_model(
             break
     changed = {k: best[k] for k in cand if best[k] != full[k]}
     return {"model": name, "start_params": full, "params": best, "changed": changed,
-            "searched": sorted(cand), "objective_start": f_start, "objective": f_best,
+            "searched": sorted(cand), "statistics": list(stats_used), "objective_start": f_start, "objective": f_best,
             "distances": d_best, "evaluations": evals, "history": history}

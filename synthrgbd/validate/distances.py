@@ -33,6 +33,8 @@ from .stats import FrameStatistics
 
 STATISTICS = ("level_spacing", "noise", "missing", "missing_vs_depth", "missing_vs_edge", "missing_vs_angle",
               "autocorr", "gradient")
+#: The statistics :func:`missing_distances` gives (cheap: no plane fits).
+MISSING_STATISTICS = ("missing", "missing_vs_depth", "missing_vs_edge", "missing_vs_angle")
 NOISE_FLOOR_MM = 1e-3
 #: Real level spacings below this (mm/m^2) are not a sensor lattice (a Kinect v1 has 2.85).
 MIN_LATTICE_SPACING = 0.5
@@ -49,6 +51,27 @@ def _weighted_curve_diff(real: dict, sim: dict) -> float:
     if not ok.any():
         return float("nan")
     return float(np.sum(w[ok] * np.abs(r[ok] - s[ok])) / np.sum(w[ok]))
+
+
+def missing_distances(real: dict, sim: dict) -> dict[str, float]:
+    """The four missing-data distances between two ``missing_statistics`` dicts (same surface).
+
+    Parameters
+    ----------
+    real, sim : dict
+        ``FrameStatistics.missing`` of the real frame and of a simulation.
+
+    Returns
+    -------
+    dict
+        ``missing``, ``missing_vs_depth``, ``missing_vs_edge``, ``missing_vs_angle``.
+    """
+    return {
+        "missing": float(abs(sim["overall"] - real["overall"])),
+        "missing_vs_depth": _weighted_curve_diff(real["vs_depth"], sim["vs_depth"]),
+        "missing_vs_edge": _weighted_curve_diff(real["vs_edge_distance"], sim["vs_edge_distance"]),
+        "missing_vs_angle": _weighted_curve_diff(real["vs_angle"], sim["vs_angle"]),
+    }
 
 
 def statistic_distances(real: FrameStatistics, sim: FrameStatistics) -> dict[str, float]:
@@ -88,11 +111,7 @@ def statistic_distances(real: FrameStatistics, sim: FrameStatistics) -> dict[str
         lr = np.abs(np.log(np.maximum(sn[ok], NOISE_FLOOR_MM) / np.maximum(rn[ok], NOISE_FLOOR_MM)))
         out["noise"] = float(np.sum(w[ok] * lr) / np.sum(w[ok]))
 
-    out["missing"] = float(abs(sim.missing["overall"] - real.missing["overall"]))
-    out["missing_vs_depth"] = _weighted_curve_diff(real.missing["vs_depth"], sim.missing["vs_depth"])
-    out["missing_vs_edge"] = _weighted_curve_diff(real.missing["vs_edge_distance"],
-                                                  sim.missing["vs_edge_distance"])
-    out["missing_vs_angle"] = _weighted_curve_diff(real.missing["vs_angle"], sim.missing["vs_angle"])
+    out.update(missing_distances(real.missing, sim.missing))
 
     diffs = []
     for key in ("horizontal", "vertical"):

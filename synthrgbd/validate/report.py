@@ -185,15 +185,110 @@ def _series(st, which: str):
 
 PLOTTED = ("level_spacing", "noise", "missing_vs_depth", "missing_vs_edge", "missing_vs_angle", "autocorr",
            "gradient")
+_MISSING_PLOTS = ("missing_vs_depth", "missing_vs_edge", "missing_vs_angle")
+_MISSING_KEY = {"missing_vs_depth": "vs_depth", "missing_vs_edge": "vs_edge_distance", "missing_vs_angle": "vs_angle"}
+_DATASET_OF_FORMAT = {"nyu-pgm": "NYU raw", "tum": "TUM", "sun": "SUN RGB-D"}
+#: The clean model's missing curves are 0 like every model without dropout: it is drawn last, dashed
+#: and with open markers so that it stays visible on top of them.
+_CLEAN_STYLE = dict(color="magenta", ls="--", lw=2.2, marker="o", mfc="none", ms=5, zorder=10)
 
 
-def write_plots(result: ValidationResult, out_dir: Path) -> list[str]:
-    """One PNG per statistic: a panel per real frame, the real curve in black, one line per model.
+def dataset_label(real) -> str:
+    """The dataset a real frame belongs to, for pooling: its format's dataset, or for millimetre PNGs
+    the name of the folder holding them."""
+    fmt = getattr(real, "format", "")
+    if fmt in _DATASET_OF_FORMAT:
+        return _DATASET_OF_FORMAT[fmt]
+    parent = Path(str(real.path)).parent.name
+    return parent or fmt or "frames"
+
+
+def _pooled(stats_list, which: str, weights_list=None):
+    """(x, centre, low, high, labels) of one statistic over several frames: missing fractions pooled
+    over all pixels (sum of missing / sum of pixels per bin, the real frames' pixel counts), other
+    curves the median over frames; the band is the min..max over the frames."""
+    xs, ys = [], []
+    x = xl = yl = None
+    for st in stats_list:
+        x, y, xl, yl = _series(st, which)
+        ys.append(y)
+    Y = np.array(ys, dtype=np.float64)
+    with np.errstate(invalid="ignore"), _quiet():
+        lo, hi = np.nanmin(Y, axis=0), np.nanmax(Y, axis=0)
+        if which in _MISSING_PLOTS and weights_list is not None:
+            W = np.array(weights_list, dtype=np.float64)
+            W = np.where(np.isfinite(Y), W, 0.0)
+            tot = W.sum(axis=0)
+            centre = np.where(tot > 0, np.nansum(np.nan_to_num(Y) * W, axis=0) / np.maximum(tot, 1), np.nan)
+        else:
+            centre = np.nanmedian(Y, axis=0)
+    del xs
+    return x, centre, lo, hi, (xl, yl)
+
+
+class _quiet:
+    def __enter__(self):
+        import warnings
+
+        self._w = warnings.catch_warnings()
+        self._w.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        return self._w.__exit__(*exc)
+
+
+def _model_colors(names):
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    out, k = {}, 0
+    for n in names:
+        if n == "clean":
+            out[n] = _CLEAN_STYLE["color"]
+        else:
+            out[n] = cmap(k % 10)
+            k += 1
+    return out
+
+
+def _style_axis(ax, which: str, xl: str, yl: str) -> None:
+    if which == "gradient":
+        ax.set_xlim(-15, 15)
+        ax.set_yscale("log")
+    if which == "noise":
+        ax.set_yscale("log")
+    if which == "missing_vs_edge":
+        ax.set_xscale("symlog", linthresh=3)
+    if which in _MISSING_PLOTS:
+        ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(xl, fontsize=8)
+    ax.set_ylabel(yl, fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def write_plots(result: ValidationResult, out_dir: Path, *, per_frame: bool = False) -> list[str]:
+    """One PNG per statistic with one pooled panel per dataset (all its frames together: the real
+    curve in black with a grey band for the spread across frames, each model in its colour with its
+    own band), a legend on every figure and the ``clean`` model drawn on top, dashed. With
+    ``per_frame`` also ``plots/frames/<statistic>.png``: one small panel per frame.
 
     Returns
     -------
     list of str
-        The PNG paths relative to ``out_dir``.
+        The PNG paths relative to ``out_dir`` (pooled first).
     """
     import matplotlib
 
@@ -202,44 +297,77 @@ def write_plots(result: ValidationResult, out_dir: Path) -> list[str]:
 
     plot_dir = Path(out_dir) / "plots"
     plot_dir.mkdir(parents=True, exist_ok=True)
-    n = len(result.frames)
-    ncols = min(4, n)
-    nrows = -(-n // ncols)
+    groups: dict[str, list] = {}
+    for fr in result.frames:
+        groups.setdefault(dataset_label(fr.frame.real), []).append(fr)
+    names = list(result.frames[0].models) if result.frames else []
+    # clean last: drawn on top of the other zero-missing curves
+    order = [n for n in names if n != "clean"] + [n for n in names if n == "clean"]
+    colors = _model_colors(names)
     written = []
     for which in PLOTTED:
-        fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
-        for ax, fr in zip(axes.ravel(), result.frames, strict=False):
-            x, y, xl, yl = _series(fr.frame.stats, which)
+        ng = len(groups)
+        fig, axes = plt.subplots(1, ng, figsize=(4.6 * ng, 3.6), squeeze=False)
+        for ax, (label, frs) in zip(axes.ravel(), groups.items(), strict=False):
+            w = None
+            if which in _MISSING_PLOTS:
+                w = [fr.frame.stats.missing[_MISSING_KEY[which]]["pixels"] for fr in frs]
             style = "-" if which == "gradient" else "o-"
-            ax.plot(x, y, style, color="black", lw=2, ms=3, label="real")
-            for name, m in fr.models.items():
-                xs, ys, _, _ = _series(m.stats, which)
-                ax.plot(xs, ys, style, lw=1, ms=2, label=name)
-            if which == "gradient":
-                ax.set_xlim(-15, 15)
-                ax.set_yscale("log")
-            if which == "noise":
-                ax.set_yscale("log")
-            ax.set_title(fr.frame.real.name, fontsize=9)
-            ax.set_xlabel(xl, fontsize=8)
-            ax.set_ylabel(yl, fontsize=8)
-            ax.tick_params(labelsize=7)
-        for ax in axes.ravel()[n:]:
-            ax.axis("off")
-        axes.ravel()[0].legend(fontsize=7)
-        fig.suptitle(which)
+            x, c, lo, hi, (xl, yl) = _pooled([fr.frame.stats for fr in frs], which, w)
+            ax.fill_between(x, lo, hi, color="0.6", alpha=0.35, lw=0, label="real: spread over frames")
+            ax.plot(x, c, style, color="black", lw=2.4, ms=4, label="real (pooled)", zorder=5)
+            for n in order:
+                x, c, lo, hi, _ = _pooled([fr.models[n].stats for fr in frs], which, w)
+                if n == "clean":
+                    kw = dict(_CLEAN_STYLE)
+                    if which == "gradient":
+                        kw.pop("marker")
+                    ax.plot(x, c, label="clean (no sensor model)", **kw)
+                    continue
+                ax.fill_between(x, lo, hi, color=colors[n], alpha=0.15, lw=0)
+                ax.plot(x, c, style, color=colors[n], lw=1.4, ms=3, label=n, zorder=6)
+            _style_axis(ax, which, xl, yl)
+            ax.set_title(f"{label}: {len(frs)} frame{'s' if len(frs) > 1 else ''} pooled", fontsize=9)
+        handles, labels = axes.ravel()[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
+        fig.suptitle(f"{which}: real vs simulated (band: min..max over a dataset's frames)", fontsize=10)
         fig.tight_layout()
-        buf = io.BytesIO()
-        try:
-            fig.savefig(buf, format="png", dpi=80)
-        finally:
-            plt.close(fig)
-        atomic_write_bytes(plot_dir / f"{which}.png", buf.getvalue())
+        _save(fig, plot_dir / f"{which}.png")
         written.append(f"plots/{which}.png")
+    if per_frame:
+        (plot_dir / "frames").mkdir(exist_ok=True)
+        n = len(result.frames)
+        ncols = min(5, n)
+        nrows = -(-n // ncols)
+        for which in PLOTTED:
+            fig, axes = plt.subplots(nrows, ncols, figsize=(3.0 * ncols, 2.4 * nrows), squeeze=False,
+                                     sharex=True, sharey=True)
+            for ax, fr in zip(axes.ravel(), result.frames, strict=False):
+                x, y, xl, yl = _series(fr.frame.stats, which)
+                style = "-" if which == "gradient" else "o-"
+                ax.plot(x, y, style, color="black", lw=2, ms=3, label="real", zorder=5)
+                for name in order:
+                    xs, ys, _, _ = _series(fr.models[name].stats, which)
+                    if name == "clean":
+                        kw = dict(_CLEAN_STYLE, lw=1.6, ms=3)
+                        ax.plot(xs, ys, label="clean (no sensor model)", **kw)
+                    else:
+                        ax.plot(xs, ys, style, color=colors[name], lw=1, ms=2, label=name, zorder=6)
+                _style_axis(ax, which, xl, yl)
+                ax.set_title(fr.frame.real.name, fontsize=7)
+            for ax in axes.ravel()[n:]:
+                ax.axis("off")
+            handles, labels = axes.ravel()[0].get_legend_handles_labels()
+            fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
+            fig.suptitle(f"{which}, per frame", fontsize=10)
+            fig.tight_layout()
+            _save(fig, plot_dir / "frames" / f"{which}.png")
+            written.append(f"plots/frames/{which}.png")
     return written
 
 
-def write_report(result: ValidationResult, out_dir: str | os.PathLike, *, plots: bool = True) -> dict:
+def write_report(result: ValidationResult, out_dir: str | os.PathLike, *, plots: bool = True,
+                 per_frame_plots: bool = False, extra: dict | None = None) -> dict:
     """Write ``report.json``, ``summary.md`` and (unless ``plots`` is False) ``plots/*.png``.
 
     Parameters
@@ -247,6 +375,11 @@ def write_report(result: ValidationResult, out_dir: str | os.PathLike, *, plots:
     result : ValidationResult
     out_dir : path-like
     plots : bool
+    per_frame_plots : bool
+        Also the per-frame small multiples (``plots/frames/``).
+    extra : dict, optional
+        More top-level entries of ``report.json`` (``validate-noise --holdout`` puts the fit's
+        train / held-out split there).
 
     Returns
     -------
@@ -255,8 +388,9 @@ def write_report(result: ValidationResult, out_dir: str | os.PathLike, *, plots:
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    pngs = write_plots(result, out) if plots else []
+    pngs = write_plots(result, out, per_frame=per_frame_plots) if plots else []
     rep = report_dict(result)
+    rep.update(_jsonable(extra or {}))
     rep["plots"] = pngs
     atomic_write_text(out / "report.json", json.dumps(rep, indent=1, allow_nan=False) + "\n")
     atomic_write_text(out / "summary.md", summary_markdown(result, pngs))

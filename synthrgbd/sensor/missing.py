@@ -1,0 +1,330 @@
+"""Missing-data components of a structured-light Kinect v1, fitted to real frames (docs/sensor.md).
+
+A Kinect v1 computes disparity by correlating a window of its IR image with the known projector
+pattern; a pixel is left without a value where that match fails. Each component here models one
+cause as a per-pixel *drop probability* ``probability(z, ctx)``; used alone it drops pixels with
+that probability, and :class:`MissingData` combines several of them (``1 - prod(1 - p_i)``) and
+draws once, from one spatially coherent field, so that dropouts come as blobs as on real frames:
+
+``edge_band``
+    The correlation window straddles two depths near a discontinuity: pixels within a few pixels of
+    a depth edge fail, over a band that grows with the disparity jump (the pattern on the two sides
+    is displaced by the jump, so windows that far from the edge still see a mixture).
+``range_dropout``
+    Nothing below the minimum range (the IR image of the pattern is over-exposed and the disparity
+    runs off the code range), a loss rising towards it (``near_m`` .. ``z_min``), and a loss rising
+    with distance beyond ``far_m`` (the dots grow faint).
+``incidence_dropout``
+    At grazing incidence the dots are smeared along the surface and the match fails; the curve
+    starts at ``start_deg`` and reaches ``p90`` at 90 degrees (not 1: real frames keep most pixels
+    even at 80-90 degrees).
+``speckle_dropout``
+    Isolated single-pixel dropouts anywhere (independent per pixel).
+``albedo_dropout``
+    Dark / specular surfaces return too little IR; needs a reflectance map (``ctx.albedo``), so it is
+    off (probability 0) for frames without one.
+
+Every component is a frozen dataclass like those of :mod:`synthrgbd.sensor.components`, draws all
+randomness from ``ctx.rng`` and is vectorised (OpenCV distance transforms, box/Gaussian filters).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import cv2
+import numpy as np
+from scipy.special import ndtr
+
+from . import kinect
+from .components import Component, Context, _check
+
+
+# ------------------------------------------------------------------------------------ random fields
+def coherent_uniform(shape: tuple[int, int], rng: np.random.Generator, blob_px: float) -> np.ndarray:
+    """A (H, W) float32 field whose every pixel is uniform on [0, 1), spatially correlated over about
+    ``blob_px`` pixels (``blob_px <= 0``: independent pixels).
+
+    A white Gaussian field is blurred by a Gaussian of standard deviation ``blob_px``, rescaled to unit
+    variance (a unit white field blurred by a 2-D Gaussian of std s has std ``1 / (2 sqrt(pi) s)``) and
+    mapped through the normal CDF. Thresholding it at ``p`` drops each pixel with probability ``p``
+    exactly, in blobs rather than salt-and-pepper.
+    """
+    if blob_px <= 0:
+        return rng.random(shape, dtype=np.float32)
+    return ndtr(coherent_normal(shape, rng, blob_px)).astype(np.float32, copy=False)
+
+
+def coherent_normal(shape: tuple[int, int], rng: np.random.Generator, blob_px: float) -> np.ndarray:
+    """The standard normal field behind :func:`coherent_uniform` (``blob_px > 0``)."""
+    H, W = shape
+    pad = int(np.ceil(3 * blob_px))
+    k = 2 * pad + 1
+    white = rng.standard_normal((H + 2 * pad, W + 2 * pad), dtype=np.float32)
+    g = cv2.GaussianBlur(white, (k, k), blob_px, borderType=cv2.BORDER_REFLECT)[pad:pad + H, pad:pad + W]
+    # the truncated kernel's own norm, not the continuous formula: exact unit variance
+    k1 = cv2.getGaussianKernel(k, blob_px, cv2.CV_64F).ravel()
+    g *= np.float32(1.0 / np.sqrt(np.sum(k1 ** 2) ** 2))
+    return g
+
+
+def drop(z: np.ndarray, p: np.ndarray, rng: np.random.Generator, blob_px: float) -> np.ndarray:
+    """``z`` with each pixel set to 0 with probability ``p`` (a coherent field, see
+    :func:`coherent_uniform`; the same draw and the same result, but the normal CDF is only
+    evaluated where ``p > 0``)."""
+    if blob_px <= 0:
+        return np.where(rng.random(z.shape, dtype=np.float32) < p, np.float32(0), z)
+    g = coherent_normal(z.shape, rng, blob_px)
+    live = p > 0
+    out = z.copy()
+    gone = np.zeros(z.shape, bool)
+    gone[live] = ndtr(g[live]) < p[live]
+    out[gone] = 0
+    return out
+
+
+class DropProbability(Component):
+    """A component given by a per-pixel drop probability. Alone it drops with it (``blob_px`` sets
+    the blob size); :class:`MissingData` combines several and draws once."""
+
+    blob_px: float
+
+    def probability(self, z: np.ndarray, ctx: Context) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        return drop(z, self.probability(z, ctx), ctx.rng, self.blob_px)
+
+
+# ----------------------------------------------------------------------------------------- the parts
+def edge_jumps(z: np.ndarray, threshold: float, focal_baseline: float) -> np.ndarray:
+    """(H, W) float32: at each pixel with a 4-neighbour farther than ``threshold`` (relative) in depth,
+    the largest such disparity jump ``f b (1/z_near - 1/z_far)`` in IR pixels; 0 elsewhere. Both sides
+    of a discontinuity are edge pixels (a missing neighbour is no edge).
+
+    In disparity ``d = f b / z`` the test ``|z1 - z2| > t min(z1, z2)`` is ``max(d) / min(d) > 1 + t``,
+    so one dilation and one erosion with the 4-neighbour cross find the largest jump up and down."""
+    z = np.asarray(z, dtype=np.float32)
+    valid = z > 0
+    with np.errstate(divide="ignore"):
+        d = np.float32(focal_baseline) / z  # +inf where missing
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    d_lo = np.where(valid, d, np.float32(0))
+    up = cv2.dilate(d_lo, cross, borderType=cv2.BORDER_REPLICATE)        # largest neighbour disparity
+    down = cv2.erode(d, cross, borderType=cv2.BORDER_REPLICATE)          # smallest (inf = missing)
+    r = np.float32(1.0 + threshold)
+    jump = np.where(up > r * d_lo, up - d_lo, np.float32(0))
+    np.maximum(jump, np.where(d_lo > r * down, d_lo - down, np.float32(0)), out=jump)
+    jump[~valid] = 0
+    return jump
+
+
+@dataclass(frozen=True)
+class EdgeBand(DropProbability):
+    """Invalid band along depth discontinuities: at distance ``r`` px from the nearest edge pixel,
+    whose disparity jump is ``j`` IR px, the drop probability is
+
+        p(r) = peak * exp(-(r / w) ** power),   w = width_px + width_per_px * j
+
+    (``w`` is the band's e-folding width: ``p(w) = peak / e``; ``r = 0`` on the edge pixels of both
+    sides; ``power`` 1 is an exponential fall-off, 2 a Gaussian one). Edges are
+    4-neighbour jumps above ``threshold`` of the smaller depth; pixels farther than ``max_px`` from
+    every edge are untouched."""
+
+    peak: float = 0.45
+    width_px: float = 3.0
+    width_per_px: float = 0.5
+    power: float = 1.0
+    threshold: float = 0.04
+    max_px: float = 60.0
+    focal_baseline: float = kinect.FOCAL_BASELINE
+    blob_px: float = 1.5
+    kind: ClassVar[str] = "edge_band"
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.peak <= 1, self.kind, "peak", "in [0, 1]", self.peak)
+        _check(self.width_px > 0, self.kind, "width_px", "> 0 (px)", self.width_px)
+        _check(self.width_per_px >= 0, self.kind, "width_per_px", ">= 0 (px per px of disparity jump)",
+               self.width_per_px)
+        _check(self.power > 0, self.kind, "power", "> 0", self.power)
+        _check(self.threshold > 0, self.kind, "threshold", "> 0", self.threshold)
+        _check(self.max_px > 0, self.kind, "max_px", "> 0 (px)", self.max_px)
+        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+
+    def distance_and_width(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(distance to the nearest edge pixel in px, band width ``w`` of that edge) per pixel, or None
+        when the frame has no edge."""
+        jump = edge_jumps(z, self.threshold, self.focal_baseline)
+        is_edge = jump > 0
+        if not is_edge.any():
+            return None
+        # labels number the zero pixels of the source 1..N in raster order: the nearest edge pixel's
+        # jump is one gather away
+        dist, lab = cv2.distanceTransformWithLabels((~is_edge).view(np.uint8), cv2.DIST_L2, 5,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+        width = np.concatenate([[np.float32(self.width_px)],
+                                np.float32(self.width_px) + np.float32(self.width_per_px) * jump[is_edge]])
+        return dist, width[lab]
+
+    def probability(self, z: np.ndarray, ctx: Context | None = None) -> np.ndarray:
+        got = self.distance_and_width(z) if self.peak > 0 else None
+        if got is None:
+            return np.zeros(z.shape, np.float32)
+        dist, width = got
+        r = dist / width
+        if self.power == 2:
+            r *= r
+        elif self.power != 1:
+            np.power(r, np.float32(self.power), out=r)
+        p = np.exp(-r)
+        p *= np.float32(self.peak)
+        # the band ends where it has fallen below 0.1% (or at max_px): saves the draw there
+        p[(dist > self.max_px) | (p < np.float32(1e-3))] = 0
+        return p
+
+
+@dataclass(frozen=True)
+class RangeDropout(DropProbability):
+    """Loss with depth: everything below ``z_min`` (m); from ``near_m`` down to ``z_min`` the
+    probability rises linearly from 0 to ``near_probability`` (IR over-exposure close up); beyond
+    ``far_m`` it rises linearly to ``far_probability`` at ``far_end_m`` and stays there (faint dots)."""
+
+    z_min: float = kinect.Z_MIN
+    near_m: float = 1.0
+    near_probability: float = 0.3
+    far_m: float = 4.0
+    far_probability: float = 0.0
+    far_end_m: float = 8.0
+    blob_px: float = 1.5
+    kind: ClassVar[str] = "range_dropout"
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.z_min <= self.near_m, self.kind, "z_min/near_m", "0 <= z_min <= near_m",
+               (self.z_min, self.near_m))
+        _check(0 < self.far_m < self.far_end_m, self.kind, "far_m/far_end_m", "0 < far_m < far_end_m",
+               (self.far_m, self.far_end_m))
+        for f in ("near_probability", "far_probability"):
+            _check(0 <= getattr(self, f) <= 1, self.kind, f, "in [0, 1]", getattr(self, f))
+        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+
+    def curve(self, z: np.ndarray) -> np.ndarray:
+        """The drop probability of depth ``z`` (m) alone (float32; 0 at missing input)."""
+        z = np.asarray(z, dtype=np.float32)
+        span = max(self.near_m - self.z_min, 1e-9)
+        near = np.float32(self.near_probability) * np.clip((self.near_m - z) / np.float32(span), 0, 1)
+        far = np.float32(self.far_probability) * np.clip(
+            (z - self.far_m) / np.float32(self.far_end_m - self.far_m), 0, 1)
+        p = np.maximum(near, far).astype(np.float32)
+        p[z < self.z_min] = 1
+        p[~(z > 0)] = 0
+        return p
+
+    def probability(self, z: np.ndarray, ctx: Context | None = None) -> np.ndarray:
+        return self.curve(z)
+
+
+@dataclass(frozen=True)
+class IncidenceDropout(DropProbability):
+    """Loss at grazing incidence: ``p = p90 * clip((theta - start_deg) / (90 - start_deg), 0, 1) **
+    power`` with ``theta`` the angle between the surface normal and the viewing ray (from the given
+    normals or normals estimated from the input depth)."""
+
+    start_deg: float = 60.0
+    p90: float = 0.3
+    power: float = 2.0
+    blob_px: float = 1.5
+    kind: ClassVar[str] = "incidence_dropout"
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.start_deg < 90, self.kind, "start_deg", "in [0, 90)", self.start_deg)
+        _check(0 <= self.p90 <= 1, self.kind, "p90", "in [0, 1]", self.p90)
+        _check(self.power > 0, self.kind, "power", "> 0", self.power)
+        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+
+    def curve(self, theta_deg: np.ndarray) -> np.ndarray:
+        """The drop probability at incidence ``theta_deg`` (degrees), float32."""
+        t = np.clip((np.asarray(theta_deg, np.float32) - np.float32(self.start_deg))
+                    / np.float32(90.0 - self.start_deg), 0, 1)
+        return (np.float32(self.p90) * t ** np.float32(self.power)).astype(np.float32)
+
+    def probability(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        if self.p90 == 0:
+            return np.zeros(z.shape, np.float32)
+        return self.curve(np.degrees(np.arccos(ctx.cos_incidence())))
+
+
+@dataclass(frozen=True)
+class AlbedoDropout(DropProbability):
+    """Loss on dark or specular surfaces: with a reflectance map ``ctx.albedo`` in [0, 1] (e.g. the
+    rendered RGB's luminance), ``p = probability * clip((dark - albedo) / dark, 0, 1)``; without one it
+    drops nothing."""
+
+    dark: float = 0.1
+    probability_dark: float = 0.5
+    blob_px: float = 1.5
+    kind: ClassVar[str] = "albedo_dropout"
+
+    def __post_init__(self) -> None:
+        _check(0 < self.dark <= 1, self.kind, "dark", "in (0, 1]", self.dark)
+        _check(0 <= self.probability_dark <= 1, self.kind, "probability_dark", "in [0, 1]",
+               self.probability_dark)
+        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+
+    def probability(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        albedo = getattr(ctx, "albedo", None)
+        if albedo is None or self.probability_dark == 0:
+            return np.zeros(z.shape, np.float32)
+        a = np.asarray(albedo, np.float32)
+        return (np.float32(self.probability_dark)
+                * np.clip((np.float32(self.dark) - a) / np.float32(self.dark), 0, 1)).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class SpeckleDropout(Component):
+    """Isolated dropouts: every valid pixel independently with ``probability``."""
+
+    probability: float = 0.01
+    kind: ClassVar[str] = "speckle_dropout"
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.probability <= 1, self.kind, "probability", "in [0, 1]", self.probability)
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        if self.probability == 0:
+            return z
+        return np.where(ctx.rng.random(z.shape, dtype=np.float32) < self.probability, np.float32(0), z)
+
+
+@dataclass(frozen=True)
+class MissingData(Component):
+    """Several :class:`DropProbability` parts in one draw: a pixel survives all of them
+    independently, ``p = 1 - prod(1 - p_i)``, and is dropped where one coherent uniform field with
+    blobs of ``blob_px`` falls below ``p``."""
+
+    parts: tuple = ()
+    blob_px: float = 1.5
+    kind: ClassVar[str] = "missing_data"
+
+    def __post_init__(self) -> None:
+        for part in self.parts:
+            _check(isinstance(part, DropProbability), self.kind, "parts", "DropProbability components", part)
+        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+
+    def probability(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        keep = np.ones(z.shape, np.float32)
+        for part in self.parts:
+            keep *= np.float32(1) - part.probability(z, ctx)
+        return np.float32(1) - keep
+
+    def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
+        if not self.parts:
+            return z
+        return drop(z, self.probability(z, ctx), ctx.rng, self.blob_px)
+
+
+__all__ = [
+    "AlbedoDropout", "DropProbability", "EdgeBand", "IncidenceDropout", "MissingData", "RangeDropout",
+    "SpeckleDropout", "coherent_normal", "coherent_uniform", "drop", "edge_jumps",
+]

@@ -1,0 +1,202 @@
+"""synthrgbd.sensor.missing: known answers of each missing-data component, seeding, composition."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from synthrgbd.camera import Intrinsics
+from synthrgbd.errors import InputError
+from synthrgbd.sensor import get_model, list_presets
+from synthrgbd.sensor import missing as M
+from synthrgbd.sensor.components import Context
+from synthrgbd.sensor.kinect import FOCAL_BASELINE
+
+CAM = Intrinsics()
+H, W = CAM.shape
+
+
+def _step(z_left: float, z_right: float, col: int = 320) -> np.ndarray:
+    z = np.full((H, W), z_right, np.float32)
+    z[:, :col] = z_left
+    return z
+
+
+def _ctx(z, seed=0, normals=None):
+    return Context(np.random.default_rng(seed), CAM, normals, z)
+
+
+def _fraction_by_column(z_in, z_out):
+    return ((z_in > 0) & ~(z_out > 0)).mean(axis=0)
+
+
+@pytest.mark.parametrize("z_far", [2.0, 3.0, 6.0])
+def test_edge_band_width_follows_the_disparity_jump(z_far):
+    """A vertical step from 1.5 m to ``z_far``: the drop fraction at ``r`` px from the edge is
+    ``peak exp(-r / w)`` with ``w = width_px + width_per_px * f b (1/1.5 - 1/z_far)``, on both sides."""
+    comp = M.EdgeBand(peak=0.8, width_px=2.0, width_per_px=0.5, power=1.0, blob_px=0.0)
+    z = _step(1.5, z_far)
+    jump = FOCAL_BASELINE * (1 / 1.5 - 1 / z_far)
+    w = 2.0 + 0.5 * jump
+    p = comp.probability(z, _ctx(z))
+    # the analytic curve on the rows (the edge pixels are columns 319 and 320)
+    r = np.concatenate([np.arange(319, -1, -1), np.arange(0, W - 320)]).astype(np.float64)
+    expected = 0.8 * np.exp(-r / w)
+    expected[(r > comp.max_px) | (expected < 1e-3)] = 0
+    np.testing.assert_allclose(p[240], expected, rtol=1e-4, atol=1e-6)
+    # and the drawn pixels follow it: the band's e-folding width, measured, is w
+    frac = np.zeros(W)
+    for seed in range(4):
+        frac += _fraction_by_column(z, comp(z, _ctx(z, seed))) / 4
+    right = frac[320:]
+    rr = np.arange(right.size)
+    fit = (rr < 2 * w) & (right > 0.05)
+    slope = np.polyfit(rr[fit], np.log(right[fit]), 1)[0]
+    assert -1 / slope == pytest.approx(w, rel=0.06), (w, -1 / slope)
+    assert right[0] == pytest.approx(0.8, abs=0.04) and frac[319] == pytest.approx(0.8, abs=0.04)
+    # nothing far from the edge
+    assert frac[320 + int(comp.max_px) + 2:].max() == 0
+
+
+def test_edge_band_needs_a_jump_above_the_threshold():
+    comp = M.EdgeBand(peak=1.0, blob_px=0.0, threshold=0.04)
+    smooth = _step(2.0, 2.06)  # 3%: a crease, not an edge
+    assert comp.probability(smooth, _ctx(smooth)).max() == 0
+    assert (comp(smooth, _ctx(smooth)) == smooth).all()
+    flat = np.full((H, W), 2.0, np.float32)
+    assert comp.probability(flat, _ctx(flat)).max() == 0
+    # a missing neighbour is no edge
+    holed = flat.copy()
+    holed[100:120, 100:120] = 0
+    assert comp.probability(holed, _ctx(holed)).max() == 0
+
+
+def test_edge_band_gaussian_power():
+    comp = M.EdgeBand(peak=1.0, width_px=4.0, width_per_px=0.0, power=2.0, blob_px=0.0)
+    z = _step(1.0, 2.0)
+    p = comp.probability(z, _ctx(z))
+    r = np.arange(0, 20)
+    expected = np.exp(-(r / 4.0) ** 2)
+    expected[expected < 1e-3] = 0  # where the band ends
+    np.testing.assert_allclose(p[10, 320:340], expected, rtol=1e-4, atol=1e-7)
+    assert p[10, 324] == pytest.approx(np.exp(-1), rel=1e-4)  # p(w) = peak / e
+
+
+def test_plane_closer_than_the_minimum_range_is_all_missing():
+    near = np.full((H, W), 0.45, np.float32)
+    comp = M.RangeDropout(z_min=0.5, near_m=1.0, near_probability=0.4)
+    assert (comp(near, _ctx(near)) == 0).all()
+    for name in ("kinect_v1", "range_dropout"):
+        out = get_model(name).apply(near, rng=np.random.default_rng(0), camera=CAM)
+        assert (out == 0).all(), name
+
+
+def test_range_dropout_curve_near_and_far():
+    comp = M.RangeDropout(z_min=0.5, near_m=1.0, near_probability=0.4, far_m=4.0, far_probability=0.2,
+                          far_end_m=8.0, blob_px=0.0)
+    z = np.array([0.0, 0.3, 0.5, 0.75, 1.0, 2.0, 4.0, 6.0, 8.0, 9.0], np.float32)
+    np.testing.assert_allclose(comp.curve(z), [0, 1, 0.4, 0.2, 0, 0, 0, 0.1, 0.2, 0.2], atol=1e-6)
+    plane = np.full((H, W), 0.75, np.float32)
+    frac = (comp(plane, _ctx(plane)) == 0).mean()
+    assert frac == pytest.approx(0.2, abs=0.01)
+
+
+@pytest.mark.parametrize("theta", [50.0, 75.0, 85.0])
+def test_incidence_dropout_follows_its_curve(theta):
+    comp = M.IncidenceDropout(start_deg=60.0, p90=0.4, power=2.0, blob_px=0.0)
+    # normals that make the given angle with the optical axis, on a frame seen through a narrow
+    # central crop: the ray is (nearly) the optical axis, so the incidence is theta
+    small = Intrinsics(2000.0, 2000.0, 63.5, 63.5, 128, 128)
+    z = np.full(small.shape, 2.0, np.float32)
+    t = np.radians(theta)
+    n = np.zeros(small.shape + (3,))
+    n[..., 0], n[..., 2] = np.sin(t), -np.cos(t)
+    ctx = Context(np.random.default_rng(1), small, n, z)
+    expected = 0.4 * max(0.0, (theta - 60) / 30) ** 2
+    p = comp.probability(z, ctx)
+    assert np.median(p) == pytest.approx(expected, abs=2e-3)
+    frac = (comp(z, ctx) == 0).mean()
+    assert frac == pytest.approx(expected, abs=0.02)
+
+
+def test_speckle_is_isolated_and_at_its_rate():
+    comp = M.SpeckleDropout(probability=0.05)
+    z = np.full((H, W), 2.0, np.float32)
+    gone = comp(z, _ctx(z, 3)) == 0
+    assert gone.mean() == pytest.approx(0.05, abs=0.003)
+    # independent pixels: the right neighbour of a dropped pixel is dropped at the base rate
+    assert gone[:, 1:][gone[:, :-1]].mean() == pytest.approx(0.05, abs=0.01)
+
+
+def test_coherent_field_is_uniform_and_blobby():
+    rng = np.random.default_rng(0)
+    for blob in (0.0, 1.5, 4.0):
+        u = M.coherent_uniform((H, W), rng, blob)
+        assert u.dtype == np.float32 and u.min() >= 0 and u.max() < 1
+        assert u.mean() == pytest.approx(0.5, abs=0.01 + 0.005 * blob)
+        assert u.var() == pytest.approx(1 / 12, rel=0.03 + 0.01 * blob)
+        # thresholding keeps the rate exactly in expectation
+        assert (u < 0.2).mean() == pytest.approx(0.2, abs=0.01 + 0.005 * blob)
+        c = np.corrcoef(u[:, 1:].ravel(), u[:, :-1].ravel())[0, 1]
+        if blob == 0:
+            assert abs(c) < 0.01
+        else:
+            assert c > 0.7
+
+
+def test_missing_data_combines_independent_parts():
+    z = _step(1.0, 0.6)  # an edge, and near range on the right
+    ctx = _ctx(z)
+    edge = M.EdgeBand(peak=0.5, blob_px=0.0)
+    rng_part = M.RangeDropout(near_m=1.0, near_probability=0.5, blob_px=0.0)
+    both = M.MissingData((edge, rng_part), blob_px=0.0)
+    pe, pr = edge.probability(z, ctx), rng_part.probability(z, ctx)
+    np.testing.assert_allclose(both.probability(z, ctx), 1 - (1 - pe) * (1 - pr), atol=1e-6)
+    with pytest.raises(InputError, match="parts"):
+        M.MissingData((M.SpeckleDropout(),))
+
+
+def test_albedo_dropout_needs_a_reflectance_map():
+    comp = M.AlbedoDropout(dark=0.2, probability_dark=0.6, blob_px=0.0)
+    z = np.full((H, W), 2.0, np.float32)
+    ctx = _ctx(z)
+    assert comp.probability(z, ctx).max() == 0  # no map: nothing to go on
+    albedo = np.full((H, W), 0.5, np.float32)
+    albedo[:, :100] = 0.0   # black: p = 0.6
+    albedo[:, 100:200] = 0.1  # half-dark: p = 0.3
+    ctx.albedo = albedo
+    gone = comp(z, ctx) == 0
+    assert gone[:, :100].mean() == pytest.approx(0.6, abs=0.02)
+    assert gone[:, 100:200].mean() == pytest.approx(0.3, abs=0.02)
+    assert gone[:, 200:].mean() == 0
+
+
+@pytest.mark.parametrize("name", ["kinect_v1", "edge_band", "range_dropout", "incidence_dropout",
+                                  "speckle_dropout"])
+def test_seeded_and_pure(name):
+    z = _step(1.5, 3.0)
+    z[:, 500:] = 0.7
+    m = get_model(name)
+    a = m.apply(z, rng=np.random.default_rng(5), camera=CAM)
+    b = m.apply(z, rng=np.random.default_rng(5), camera=CAM)
+    c = m.apply(z, rng=np.random.default_rng(6), camera=CAM)
+    assert a.tobytes() == b.tobytes()
+    assert a.tobytes() != c.tobytes()
+    assert (a[~(z > 0)] == 0).all()
+
+
+def test_bad_parameters_name_the_field():
+    for name, kw, field in (("edge_band", {"peak": 1.5}, "peak"), ("edge_band", {"width_px": 0}, "width_px"),
+                            ("range_dropout", {"near_m": 0.2}, "near_m"),
+                            ("incidence_dropout", {"start_deg": 90}, "start_deg"),
+                            ("speckle_dropout", {"probability": -0.1}, "probability")):
+        with pytest.raises(InputError, match=field):
+            get_model(name, **kw)
+
+
+def test_gupta2014_is_the_papers_model_unchanged():
+    assert list_presets()["gupta2014"] == {
+        "z_min": 0.5, "z_max": 8.0, "focal_baseline": 43.9125, "subpixel": 8, "raw_offset": 1092.5,
+        "noise_sigma_px": 0.12, "noise_factor": 0.2}
+    steps = get_model("gupta2014").steps
+    assert not any(isinstance(s, (M.DropProbability, M.MissingData, M.SpeckleDropout)) for s in steps)
