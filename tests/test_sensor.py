@@ -152,8 +152,11 @@ def test_pure_seeded_and_missing_stays_missing(name):
         np.testing.assert_array_equal(a, np.nan_to_num(z))
         return
     c = m.apply(z, rng=np.random.default_rng(12), camera=CAM)
-    # no randomness, or (grazing) none of this scene's incidence angles falls inside the random ramp
-    deterministic = {"quantize", "range_clip", "projector_shadow", "dot_window", "grazing_dropout"}
+    # no randomness, or (grazing) none of this scene's incidence angles falls inside the random ramp;
+    # range_dropout: the scene lies within 1.2-4 m, where the component's default curve is 0;
+    # albedo_dropout: no reflectance map, nothing to drop
+    deterministic = {"quantize", "range_clip", "projector_shadow", "dot_window", "grazing_dropout",
+                     "range_dropout", "albedo_dropout"}
     if name in deterministic:
         np.testing.assert_array_equal(a, c)
     else:

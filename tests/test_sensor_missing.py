@@ -59,8 +59,9 @@ def test_edge_band_width_follows_the_disparity_jump(z_far):
 
 
 def test_edge_band_needs_a_jump_above_the_threshold():
-    comp = M.EdgeBand(peak=1.0, blob_px=0.0, threshold=0.04)
-    smooth = _step(2.0, 2.06)  # 3%: a crease, not an edge
+    comp = M.EdgeBand(peak=1.0, blob_px=0.0, min_jump_px=1.0)
+    smooth = _step(2.0, 2.09)  # 0.94 px of disparity: a crease, not an edge
+    assert comp.probability(_step(2.0, 2.11), _ctx(smooth)).max() == 1  # 1.1 px: an edge
     assert comp.probability(smooth, _ctx(smooth)).max() == 0
     assert (comp(smooth, _ctx(smooth)) == smooth).all()
     flat = np.full((H, W), 2.0, np.float32)

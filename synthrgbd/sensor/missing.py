@@ -98,45 +98,42 @@ class DropProbability(Component):
 
 
 # ----------------------------------------------------------------------------------------- the parts
-def edge_jumps(z: np.ndarray, threshold: float, focal_baseline: float) -> np.ndarray:
-    """(H, W) float32: at each pixel with a 4-neighbour farther than ``threshold`` (relative) in depth,
-    the largest such disparity jump ``f b (1/z_near - 1/z_far)`` in IR pixels; 0 elsewhere. Both sides
-    of a discontinuity are edge pixels (a missing neighbour is no edge).
-
-    In disparity ``d = f b / z`` the test ``|z1 - z2| > t min(z1, z2)`` is ``max(d) / min(d) > 1 + t``,
-    so one dilation and one erosion with the 4-neighbour cross find the largest jump up and down."""
+def edge_jumps(z: np.ndarray, min_jump_px: float, focal_baseline: float) -> np.ndarray:
+    """(H, W) float32: at each pixel with a 4-neighbour whose disparity ``f b / z`` differs by more
+    than ``min_jump_px`` IR pixels, the largest such jump; 0 elsewhere. Both sides of a
+    discontinuity are edge pixels (a missing neighbour is no edge). One dilation and one erosion with
+    the 4-neighbour cross give the largest jump up and down."""
     z = np.asarray(z, dtype=np.float32)
     valid = z > 0
     with np.errstate(divide="ignore"):
         d = np.float32(focal_baseline) / z  # +inf where missing
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
     d_lo = np.where(valid, d, np.float32(0))
-    up = cv2.dilate(d_lo, cross, borderType=cv2.BORDER_REPLICATE)        # largest neighbour disparity
-    down = cv2.erode(d, cross, borderType=cv2.BORDER_REPLICATE)          # smallest (inf = missing)
-    r = np.float32(1.0 + threshold)
-    jump = np.where(up > r * d_lo, up - d_lo, np.float32(0))
-    np.maximum(jump, np.where(d_lo > r * down, d_lo - down, np.float32(0)), out=jump)
-    jump[~valid] = 0
+    up = cv2.dilate(d_lo, cross, borderType=cv2.BORDER_REPLICATE) - d_lo   # to the nearest neighbour
+    down = d_lo - cv2.erode(d, cross, borderType=cv2.BORDER_REPLICATE)     # to the farthest (-inf: missing)
+    jump = np.maximum(up, down)
+    jump[~valid | ~(jump > np.float32(min_jump_px))] = 0
     return jump
 
 
 @dataclass(frozen=True)
 class EdgeBand(DropProbability):
     """Invalid band along depth discontinuities: at distance ``r`` px from the nearest edge pixel,
-    whose disparity jump is ``j`` IR px, the drop probability is
+    whose disparity jump is ``j`` IR pixels, the drop probability is
 
         p(r) = peak * exp(-(r / w) ** power),   w = width_px + width_per_px * j
 
     (``w`` is the band's e-folding width: ``p(w) = peak / e``; ``r = 0`` on the edge pixels of both
-    sides; ``power`` 1 is an exponential fall-off, 2 a Gaussian one). Edges are
-    4-neighbour jumps above ``threshold`` of the smaller depth; pixels farther than ``max_px`` from
-    every edge are untouched."""
+    sides; ``power`` 1 is an exponential fall-off, 2 a Gaussian one). Edge pixels are those whose
+    disparity differs from a 4-neighbour's by more than ``min_jump_px`` (a window straddling two
+    surfaces whose patterns are displaced by less still correlates); the band ends where ``p`` falls
+    below 0.1% or at ``max_px``."""
 
     peak: float = 0.45
     width_px: float = 3.0
     width_per_px: float = 0.5
     power: float = 1.0
-    threshold: float = 0.04
+    min_jump_px: float = 1.0
     max_px: float = 60.0
     focal_baseline: float = kinect.FOCAL_BASELINE
     blob_px: float = 1.5
@@ -148,7 +145,7 @@ class EdgeBand(DropProbability):
         _check(self.width_per_px >= 0, self.kind, "width_per_px", ">= 0 (px per px of disparity jump)",
                self.width_per_px)
         _check(self.power > 0, self.kind, "power", "> 0", self.power)
-        _check(self.threshold > 0, self.kind, "threshold", "> 0", self.threshold)
+        _check(self.min_jump_px > 0, self.kind, "min_jump_px", "> 0 (IR px of disparity)", self.min_jump_px)
         _check(self.max_px > 0, self.kind, "max_px", "> 0 (px)", self.max_px)
         _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
         _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
@@ -156,7 +153,7 @@ class EdgeBand(DropProbability):
     def distance_and_width(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(distance to the nearest edge pixel in px, band width ``w`` of that edge) per pixel, or None
         when the frame has no edge."""
-        jump = edge_jumps(z, self.threshold, self.focal_baseline)
+        jump = edge_jumps(z, self.min_jump_px, self.focal_baseline)
         is_edge = jump > 0
         if not is_edge.any():
             return None

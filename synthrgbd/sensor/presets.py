@@ -64,7 +64,7 @@ def _missing_parts(p: dict) -> list[C.Component]:
     """kinect_v1's missing data (synthrgbd.sensor.missing): edge band, range and incidence losses in
     one coherent draw, then isolated speckle."""
     parts = (M.EdgeBand(p["edge_peak"], p["edge_width_px"], p["edge_width_per_px"], p["edge_power"],
-                        p["edge_threshold"], focal_baseline=p["focal_baseline"]),
+                        p["edge_min_jump_px"], focal_baseline=p["focal_baseline"]),
              M.RangeDropout(p["z_min"], p["near_m"], p["near_probability"], p["far_m"], p["far_probability"],
                             p["z_max"]),
              M.IncidenceDropout(p["angle_start_deg"], p["angle_p90"], p["angle_power"]))
@@ -82,11 +82,10 @@ def _kinect_v1(p: dict) -> list[C.Component]:
 #: kinect_v1's missing-data constants, fitted with ``validate-noise --fit`` on the shared real frames
 #: (NYU raw, TUM, SUN, 7-Scenes 150-154; held out: 7-Scenes 155-159). docs/sensor.md, "Missing data".
 KINECT_V1_MISSING = {
-    "edge_peak": 0.35, "edge_width_px": 6.0, "edge_width_per_px": 0.5, "edge_power": 1.5,
-    "edge_threshold": 0.04,
-    "near_m": 1.0, "near_probability": 0.3, "far_m": 4.0, "far_probability": 0.3,
-    "angle_start_deg": 70.0, "angle_p90": 0.15, "angle_power": 2.0, "speckle_probability": 0.01,
-    "blob_px": 1.5,
+    "edge_peak": 0.5, "edge_width_px": 8.0, "edge_width_per_px": 0.3, "edge_power": 1.5,
+    "edge_min_jump_px": 1.0, "near_m": 1.1, "near_probability": 0.5, "far_m": 4.0, "far_probability": 0.05,
+    "angle_start_deg": 70.0, "angle_p90": 0.05, "angle_power": 2.0, "speckle_probability": 0.002,
+    "blob_px": 3.0,
 }
 
 
@@ -160,9 +159,9 @@ _COMPONENTS: dict[str, _Spec] = {
         C.EdgeDropout, {"threshold": 0.05, "width_px": 1, "probability": 0.5},
         lambda p: [C.EdgeDropout(p["threshold"], p["width_px"], p["probability"])]),
     "edge_band": _component_spec(
-        M.EdgeBand, {"peak": 0.45, "width_px": 3.0, "width_per_px": 0.5, "power": 1.0, "threshold": 0.04,
+        M.EdgeBand, {"peak": 0.45, "width_px": 3.0, "width_per_px": 0.5, "power": 1.0, "min_jump_px": 1.0,
                      "max_px": 60.0, "focal_baseline": kinect.FOCAL_BASELINE, "blob_px": 1.5},
-        lambda p: [M.EdgeBand(p["peak"], p["width_px"], p["width_per_px"], p["power"], p["threshold"],
+        lambda p: [M.EdgeBand(p["peak"], p["width_px"], p["width_per_px"], p["power"], p["min_jump_px"],
                               p["max_px"], p["focal_baseline"], p["blob_px"])]),
     "range_dropout": _component_spec(
         M.RangeDropout, {"z_min": kinect.Z_MIN, "near_m": 1.0, "near_probability": 0.3, "far_m": 4.0,

@@ -99,7 +99,7 @@ def _fmt(v) -> str:
     return f"{v:.3g}" if isinstance(v, float) else str(v)
 
 
-def summary_markdown(result: ValidationResult, plots: list[str]) -> str:
+def summary_markdown(result: ValidationResult, plots: list[str], extra: dict | None = None) -> str:
     """A readable summary: frames, distances and ranks per model, fitted parameters, plots.
 
     Parameters
@@ -107,6 +107,8 @@ def summary_markdown(result: ValidationResult, plots: list[str]) -> str:
     result : ValidationResult
     plots : list of str
         PNG paths relative to the summary.
+    extra : dict, optional
+        ``fit_split`` (from ``validate-noise --holdout``): the tables are then of the held-out frames.
 
     Returns
     -------
@@ -116,6 +118,17 @@ def summary_markdown(result: ValidationResult, plots: list[str]) -> str:
     lines = ["# Sensor-model validation against real depth", ""]
     lines.append(f"Seed {result.seed}; {len(result.frames)} real frame(s); models: "
                  + ", ".join(f"`{m}`" for m in result.summary) + ".")
+    split = (extra or {}).get("fit_split")
+    if split:
+        lines += ["", f"**Held-out frames.** The parameters were fitted on {len(split['train'])} frame(s) "
+                  f"({', '.join(f'`{Path(p).name}`' for p in split['train'])}); the tables and plots below "
+                  f"are measured on the {len(split['holdout'])} held-out frame(s) with the fitted "
+                  "parameters. Held out, start parameters:", ""]
+        start = split["holdout_summary_start"]
+        lines.append("| model | " + " | ".join(STATISTICS) + " |")
+        lines.append("|---" * (len(STATISTICS) + 1) + "|")
+        for n, row in start.items():
+            lines.append(f"| `{n}` | " + " | ".join(_fmt(row.get(s)) for s in STATISTICS) + " |")
     lines += ["", "## Real frames", "",
               "| frame | format | size | level spacing (mm/m^2) | noise (mm, median) | missing "
               "| clean-fit error (mm) |", "|---|---|---|---|---|---|---|"]
@@ -393,5 +406,5 @@ def write_report(result: ValidationResult, out_dir: str | os.PathLike, *, plots:
     rep.update(_jsonable(extra or {}))
     rep["plots"] = pngs
     atomic_write_text(out / "report.json", json.dumps(rep, indent=1, allow_nan=False) + "\n")
-    atomic_write_text(out / "summary.md", summary_markdown(result, pngs))
+    atomic_write_text(out / "summary.md", summary_markdown(result, pngs, extra))
     return rep
