@@ -41,7 +41,8 @@ def kinect_v1_before_issue17():
 
     lat = C.DisparityLattice()
     steps = [C.RangeClip(), C.ProjectorShadow(), C.GrazingDropout(75.0, 85.0), C.EdgeDropout(0.05, 1, 0.5),
-             C.LateralNoise(0.25), C.Quantize(lat, (C.LowResDisparityNoise(0.12, 0.2), C.DisparityNoise(0.0))),
+             C.LateralNoise(0.25),
+             C.Quantize(lat, (C.LowResDisparityNoise(0.12, 0.2), C.DisparityNoise(0.0))),
              C.RangeClip()]
     return SensorModel("kinect_v1 (before #17)", {}, steps)
 

@@ -74,6 +74,7 @@ def test_fill_edge_cases_and_errors():
         fill_depth(full, np.zeros((5, 5, 3)))
 
 
+@pytest.mark.slow
 def test_generate_writes_the_raw_and_filled_pair(tmp_path):
     from synthrgbd.generate import GenerateConfig, generate
     from synthrgbd.hha import encode_hha
@@ -110,3 +111,30 @@ def test_generate_writes_the_raw_and_filled_pair(tmp_path):
     assert (read_png(frame2 / "sensor_depth.png") == read_png(frame / "sensor_depth.png")).all()
     with pytest.raises(InputError, match="depth_fill"):
         GenerateConfig(depth_fill="telea")
+
+
+@pytest.mark.slow
+def test_hha_of_a_filled_raw_frame_matches_the_authors_recipe(shared_data):
+    """NYUD2 labeled frame 0: the authors' HHA is made from the toolbox-filled ``depths`` with the
+    ``rawDepths`` holes as the mask. Filling ``rawDepths`` with ``fill_depth`` (no RGB here) and
+    encoding it the same way comes within a few grey levels of it, holes included; HHA of the raw
+    frame alone (holes 0) is off by 100+ levels in the holes. Measured: hole pixels in the NYU crop
+    3.0 / 3.8 / 4.0 against 110 / 119 / 165; the whole crop 0.2 / 3.2 / 1.6."""
+    import cv2
+
+    from synthrgbd.hha import NYU_MATLAB, encode_hha
+
+    d = shared_data("real_depth", "nyu_labeled_depth2hha")
+    raw = cv2.imread(str(d / "0_raw.png"), cv2.IMREAD_UNCHANGED).astype(np.float64) / 1e4
+    toolbox = cv2.imread(str(d / "0.png"), cv2.IMREAD_UNCHANGED).astype(np.float64) / 1e4
+    holes = raw == 0
+    authors = encode_hha(toolbox, NYU_MATLAB, holes).astype(int)
+    ours = encode_hha(fill_depth(raw, method="holes"), NYU_MATLAB, holes).astype(int)
+    alone = encode_hha(raw, NYU_MATLAB, holes).astype(int)
+    crop = (slice(44, 471), slice(40, 601))
+    h = holes[crop]
+    d_ours = np.abs(ours - authors)[crop]
+    d_alone = np.abs(alone - authors)[crop]
+    assert (d_ours[h].mean(axis=0) < 8).all(), d_ours[h].mean(axis=0)
+    assert (d_alone[h].mean(axis=0) > 60).all(), d_alone[h].mean(axis=0)
+    assert (d_ours.reshape(-1, 3).mean(axis=0) < 5).all()

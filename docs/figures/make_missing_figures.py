@@ -98,11 +98,13 @@ def hha_check(out: Path) -> None:
         derr = np.abs(ours - filled)[holes & in_crop]
         print(f"  fill {method:12s} ({dt:5.1f} s): hole depth |error| vs toolbox in the crop: median "
               f"{1e3 * np.median(derr):.0f} mm; HHA all pixels {diff.reshape(-1, 3).mean(0).round(2)}, "
-              f"hole pixels {diff[holes].mean(0).round(2)}, NYU crop {diff[crop].reshape(-1, 3).mean(0).round(2)}")
+              f"hole pixels {diff[holes].mean(0).round(2)}, "
+              f"NYU crop {diff[crop].reshape(-1, 3).mean(0).round(2)}")
         rows.append(titled(hha, f"fill '{method}' + raw mask"))
     rawonly = encode_hha(raw, NYU_MATLAB, holes)
     diff = np.abs(rawonly.astype(int) - authors.astype(int))
-    print(f"  raw alone (holes 0)          : HHA all pixels {diff.reshape(-1, 3).mean(0).round(2)}, hole pixels "
+    print(f"  raw alone (holes 0)          : HHA all pixels {diff.reshape(-1, 3).mean(0).round(2)}, "
+          "hole pixels "
           f"{diff[holes].mean(0).round(2)}, NYU crop {diff[crop].reshape(-1, 3).mean(0).round(2)}")
     rows.append(titled(rawonly, "raw alone: holes (0, 0, 0)"))
     small = [cv2.resize(r, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA) for r in rows]

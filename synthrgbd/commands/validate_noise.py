@@ -113,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
     if fit_stats:
         bad = [t for t in fit_stats if t not in STATISTICS]
         if bad:
-            raise InputError(f"--fit-stats: {bad} are not statistics: expected some of {', '.join(STATISTICS)}")
+            raise InputError(f"--fit-stats: {bad} are not statistics: expected some of "
+                             f"{', '.join(STATISTICS)}")
 
     def read_frames(paths):
         frames = []

@@ -355,7 +355,8 @@ def fit_model(
     stats_used = tuple(statistics) if statistics else STATISTICS
     bad_stats = [x for x in stats_used if x not in STATISTICS]
     if bad_stats:
-        raise InputError(f"--fit-stats: {bad_stats} are not statistics: expected some of {', '.join(STATISTICS)}")
+        raise InputError(f"--fit-stats: {bad_stats} are not statistics: expected some of "
+                         f"{', '.join(STATISTICS)}")
     missing_only = set(stats_used) <= set(MISSING_STATISTICS)
     model0 = make_model(name, **(start or {}))
     full = dict(model0.params())
@@ -379,7 +380,8 @@ def fit_model(
         try:
             m = make_model(name, **p)
             if missing_only:
-                per = [missing_distances(fr.stats.missing, missing_statistics(simulate(m, fr, seed), fr.surface))
+                per = [missing_distances(fr.stats.missing,
+                                         missing_statistics(simulate(m, fr, seed), fr.surface))
                        for fr in frames]
             else:
                 per = [r.distances for r in evaluate_model(m, frames, seed, cfg)]
@@ -420,5 +422,6 @@ def fit_model(
             break
     changed = {k: best[k] for k in cand if best[k] != full[k]}
     return {"model": name, "start_params": full, "params": best, "changed": changed,
-            "searched": sorted(cand), "statistics": list(stats_used), "objective_start": f_start, "objective": f_best,
+            "searched": sorted(cand), "statistics": list(stats_used), "objective_start": f_start,
+            "objective": f_best,
             "distances": d_best, "evaluations": evals, "history": history}

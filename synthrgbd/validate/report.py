@@ -199,7 +199,8 @@ def _series(st, which: str):
 PLOTTED = ("level_spacing", "noise", "missing_vs_depth", "missing_vs_edge", "missing_vs_angle", "autocorr",
            "gradient")
 _MISSING_PLOTS = ("missing_vs_depth", "missing_vs_edge", "missing_vs_angle")
-_MISSING_KEY = {"missing_vs_depth": "vs_depth", "missing_vs_edge": "vs_edge_distance", "missing_vs_angle": "vs_angle"}
+_MISSING_KEY = {"missing_vs_depth": "vs_depth", "missing_vs_edge": "vs_edge_distance",
+                "missing_vs_angle": "vs_angle"}
 _DATASET_OF_FORMAT = {"nyu-pgm": "NYU raw", "tum": "TUM", "sun": "SUN RGB-D"}
 #: The clean model's missing curves are 0 like every model without dropout: it is drawn last, dashed
 #: and with open markers so that it stays visible on top of them.
@@ -371,7 +372,8 @@ def write_plots(result: ValidationResult, out_dir: Path, *, per_frame: bool = Fa
             for ax in axes.ravel()[n:]:
                 ax.axis("off")
             handles, labels = axes.ravel()[0].get_legend_handles_labels()
-            fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
+            fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8,
+                       frameon=False)
             fig.suptitle(f"{which}, per frame", fontsize=10)
             fig.tight_layout()
             _save(fig, plot_dir / "frames" / f"{which}.png")
