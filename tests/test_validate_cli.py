@@ -61,6 +61,32 @@ def test_validate_noise_fit_writes_a_usable_preset(tmp_path, capsys):
     assert not (out / "plots").exists()
 
 
+def test_validate_noise_fit_on_some_frames_reports_held_out_ones(tmp_path, capsys):
+    """--holdout: the fit sees the --real frames only; the summary, tables and plots are of the
+    held-out frames with the fitted parameters; the missing-only objective is the fast path."""
+    folder = real("7scenes_redkitchen_tsdf_fusion")
+    out = tmp_path / "fit"
+    rc = main(["validate-noise", "--real", str(folder / "frame-000150.depth.png"),
+               "--holdout", str(folder / "frame-000155.depth.png"), str(folder / "frame-000156.depth.png"),
+               "--model", "clean,kinect_v1", "--fit", "--fit-stats", "missing,missing_vs_edge",
+               "--fit-params", "edge_peak", "--fit-evals", "4", "--crop", "160x120", "--per-frame-plots",
+               "--out", str(out)])
+    assert rc == 0
+    assert "held-out frames, fitted parameters" in capsys.readouterr().out
+    rep = json.loads((out / "report.json").read_text())
+    split = rep["fit_split"]
+    assert [Path(p).name for p in split["train"]] == ["frame-000150.depth.png"]
+    assert [Path(f["path"]).name for f in rep["frames"]] == ["frame-000155.depth.png", "frame-000156.depth.png"]
+    fit = rep["fits"][0]
+    assert fit["statistics"] == ["missing", "missing_vs_edge"] and fit["searched"] == ["edge_peak"]
+    assert rep["frames"][0]["models"]["kinect_v1"]["params"] == fit["params"]
+    assert set(split["holdout_summary_start"]) == {"clean", "kinect_v1"}
+    # pooled plots (one per statistic) and the per-frame small multiples
+    assert sum(not p.startswith("plots/frames/") for p in rep["plots"]) == 7
+    assert sum(p.startswith("plots/frames/") for p in rep["plots"]) == 7
+    assert "Held-out frames" in (out / "summary.md").read_text()
+
+
 def test_validate_noise_fuse_option(tmp_path):
     folder = real("7scenes_redkitchen_tsdf_fusion")
     frames = [str(folder / f"frame-{i:06d}.depth.png") for i in range(150, 153)]
@@ -80,6 +106,8 @@ def test_validate_noise_fuse_option(tmp_path):
     ("intr", ["--intrinsics", "1,2,3"], "--intrinsics '1,2,3': expected four comma-separated numbers"),
     ("fit", ["--model", "clean", "--fit"], "--fit: name a model other than 'clean'"),
     ("fitparam", ["--model", "gupta2014", "--fit", "--fit-params", "zz"], "not parameters of 'gupta2014'"),
+    ("fitstats", ["--model", "gupta2014", "--fit", "--fit-stats", "holes"], "--fit-stats: ['holes']"),
+    ("holdout", ["--model", "gupta2014", "--holdout", "x.png"], "--holdout: only with --fit"),
 ])
 def test_validate_noise_bad_options(tmp_path, capsys, case, args, message):
     mm = np.random.default_rng(0).integers(1000, 3000, size=(64, 64)).astype(np.uint16)
