@@ -76,7 +76,8 @@ def test_validate_noise_fit_on_some_frames_reports_held_out_ones(tmp_path, capsy
     rep = json.loads((out / "report.json").read_text())
     split = rep["fit_split"]
     assert [Path(p).name for p in split["train"]] == ["frame-000150.depth.png"]
-    assert [Path(f["path"]).name for f in rep["frames"]] == ["frame-000155.depth.png", "frame-000156.depth.png"]
+    assert [Path(f["path"]).name for f in rep["frames"]] == ["frame-000155.depth.png",
+                                                            "frame-000156.depth.png"]
     fit = rep["fits"][0]
     assert fit["statistics"] == ["missing", "missing_vs_edge"] and fit["searched"] == ["edge_peak"]
     assert rep["frames"][0]["models"]["kinect_v1"]["params"] == fit["params"]

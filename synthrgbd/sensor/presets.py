@@ -83,7 +83,8 @@ def _kinect_v1(p: dict) -> list[C.Component]:
 #: (NYU raw, TUM, SUN, 7-Scenes 150-154; held out: 7-Scenes 155-159). docs/sensor.md, "Missing data".
 KINECT_V1_MISSING = {
     "edge_peak": 0.5, "edge_width_px": 8.0, "edge_width_per_px": 0.3, "edge_power": 0.75,
-    "edge_min_jump_px": 1.0, "near_m": 1.1, "near_probability": 1.0, "far_m": 5.657, "far_probability": 0.0125,
+    "edge_min_jump_px": 1.0, "near_m": 1.1, "near_probability": 1.0, "far_m": 5.657,
+    "far_probability": 0.0125,
     "angle_start_deg": 17.5, "angle_p90": 0.0707, "angle_power": 2.0, "speckle_probability": 0.0005,
     "blob_px": 3.0,
 }
