@@ -6,7 +6,7 @@ the driver writes, each frame into a temporary folder renamed into place, so an 
 leaves no partial frame and a re-run resumes. Every random draw is seeded from (seed, scene id,
 view index), so the files are byte-identical whatever the worker count or executor.
 
-Layout of a set: see docs/architecture.md ("Augmentation sets").
+Layout of a set: docs/set-format.md; every file of it is written through :mod:`synthrgbd.sets`.
 """
 
 from __future__ import annotations
@@ -15,27 +15,38 @@ import glob
 import hashlib
 import json
 import os
-import re
-import shutil
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .annotate import SET_FORMAT, annotate, encode_rle, scaled_min_area, write_set_index
+from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
 from .errors import InputError
-from .imageio import depth_to_mm, encode_png, write_json
+from .generate_guard import changed_scenes, check_frame_names, preflight, scene_digest, verify_frame
+from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
+from .limits import check_pixels
+from .outputs import OutputLock, check_new_set_folder
 from .scene import Scene, load_scene
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
+from .sets import FORMAT as SET_FORMAT
+from .sets import (
+    SPLITS,
+    annotation_records,
+    frame_files,
+    write_failed_view,
+    write_frame,
+    write_index,
+)
+from .sets.writer import failed_views, remove_stale
 from .viewpoints import ViewpointConfig, ViewpointSampler
+from .workers import die_with_parent
 
 EXECUTORS = ("local", "ray")
-SPLITS = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
@@ -146,6 +157,9 @@ class Summary:
     failed_views: list[str] = field(default_factory=list)
     bad_scenes: list[tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
+    #: seconds spent per stage over the frames made in this run, summed over workers (see
+    #: :data:`STAGES`); "driver_write" is the driver's own writing of frame folders
+    stage_seconds: dict[str, float] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -183,11 +197,9 @@ def expand_scene_args(args: list[str]) -> list[Path]:
     return out
 
 
-_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
-
-
 def frame_name(scene_id: str, view_index: int) -> str:
-    return f"{_SAFE.sub('_', scene_id)}__v{view_index:04d}"
+    """The frame folder's name of view ``view_index`` of scene ``scene_id``: ``<id>__vNNNN``."""
+    return f"{safe_name(scene_id, 'scene')}__v{view_index:04d}"
 
 
 # ----------------------------------------------------------------------------- worker side
@@ -209,6 +221,43 @@ def _worker_tools(config: GenerateConfig):
     return _WORKER["renderer"], _WORKER["sensor"]
 
 
+#: the per-frame stages timed by render_chunk (worker side) and generate (driver side)
+STAGES = ("viewpoint", "render", "sensor", "hha", "png", "annotations", "driver_write")
+
+
+class _TimedRenderer:
+    """The worker's renderer, timing each render: the viewpoint sampler's rejected candidates and
+    the accepted view are told apart for the per-stage breakdown."""
+
+    def __init__(self, renderer) -> None:
+        self._renderer = renderer
+        self.seconds = 0.0
+        self.last = 0.0
+
+    def __getattr__(self, name):
+        return getattr(self._renderer, name)
+
+    def render(self, scene, camera):
+        t = time.perf_counter()
+        try:
+            return self._renderer.render(scene, camera)
+        finally:
+            self.last = time.perf_counter() - t
+            self.seconds += self.last
+
+
+def _platform_id() -> str:
+    """This worker's CPU paths in one short string (synthrgbd.hostinfo), cached per process."""
+    if "platform" not in _WORKER:
+        from .hostinfo import platform_tag
+
+        t = platform_tag()
+        packet = "x".join(map(str, t["packet"])) if t.get("packet") else "none"
+        simd = "+".join(t["numpy_simd"]) or "baseline"
+        _WORKER["platform"] = f"{t['machine']}/{t['cpu_isa']}/numpy-{simd}/embree-{t['embree_isa']}-{packet}"
+    return _WORKER["platform"]
+
+
 def intrinsics_for(scene: Scene, config: GenerateConfig) -> Intrinsics:
     K = scene.cameras[0].intrinsics if scene.cameras else Intrinsics()
     if config.size is not None and (K.width, K.height) != tuple(config.size):
@@ -223,24 +272,34 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     from .sensor.fill import fill_depth
 
     renderer, sensor = _worker_tools(config)
+    renderer = _TimedRenderer(renderer)
     K = intrinsics_for(scene, config)
     sampler = ViewpointSampler(scene, K, config.viewpoints, renderer)
-    results = []
+    results: list[dict] = []
+    clock = time.perf_counter
     for view in views:
         name = frame_name(scene.id, view)
+        t0 = clock()
         got = sampler.sample(rng_for(config.seed, scene.id, view, STREAM_VIEWPOINT))
+        t_sample = clock() - t0
         if got is None:
             results.append(
-                {"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries"}
+                {"name": name, "failed": f"no valid viewpoint in {config.viewpoints.max_tries} tries",
+                 "timing": {"viewpoint": t_sample}}
             )
             continue
         cam, frame, tries = got
+        # the accepted render is the sampler's last; the rejected candidates count as sampling
+        timing = {"viewpoint": t_sample - renderer.last, "render": renderer.last}
+        t0 = clock()
         noisy = sensor.apply(
             frame.depth,
             rng=rng_for(config.seed, scene.id, view, STREAM_SENSOR),
             camera=K,
             normals=frame.normals,
         )
+        timing["sensor"] = clock() - t0
+        t0 = clock()
         missing = ~(noisy > 0)
         # NYUD2's recipe: HHA of the filled depth, the raw holes as the mask
         hha_in = noisy if config.depth_fill == "none" else fill_depth(noisy, frame.rgb,
@@ -252,21 +311,25 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         else:  # what a real frame without a pose gets: the authors' estimate, or its floor-plane fit
             hha = encode_hha(hha_in, K, missing,
                              estimator="floor" if config.hha_gravity == "floor" else "gupta2014")
-        files = {
+        disparity = encode_disparity(noisy, K, missing)
+        timing["hha"] = clock() - t0
+        t0 = clock()
+        images = {
             "depth.png": encode_png(depth_to_mm(frame.depth)),
             "sensor_depth.png": encode_png(depth_to_mm(noisy)),
             "hha.png": encode_png(hha),
-            "disparity.png": encode_png(encode_disparity(noisy, K, missing)),
+            "disparity.png": encode_png(disparity),
             "instance.png": encode_png(frame.instance.astype(np.uint16)),
             "class.png": encode_png(frame.class_id.astype(np.uint16)),
         }
         if config.depth_fill != "none":
             files["sensor_depth_filled.png"] = encode_png(depth_to_mm(hha_in))
         if frame.rgb is not None:
-            files["rgb.png"] = encode_png(frame.rgb)
-        anns = []
-        for a in annotate(frame, min_area=scaled_min_area(K.shape, config.min_area)):
-            anns.append({**a.to_dict(), "segmentation": encode_rle(a.mask)})
+            images["rgb.png"] = encode_png(frame.rgb)
+        timing["png"] = clock() - t0
+        t0 = clock()
+        anns = annotation_records(annotate(frame, min_area=scaled_min_area(K.shape, config.min_area)))
+        timing["annotations"] = clock() - t0
         meta = {
             "frame": name,
             "scene_id": scene.id,
@@ -281,10 +344,12 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "sensor": {"name": sensor.name, "params": sensor.params()},
             "instances": [i.to_dict() for i in frame.instances],
             "annotations": anns,
-            "hashes": {k: hashlib.sha256(v).hexdigest() for k, v in sorted(files.items())},
+            # the CPU paths that made this frame (docs/reproducibility.md): equal on one machine, so
+            # sets stay byte-identical across worker counts and executors there
+            "platform": _platform_id(),
         }
-        files["frame.json"] = (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode()
-        results.append({"name": name, "files": files})
+        files = frame_files(images, meta)
+        results.append({"name": name, "files": files, "timing": timing})
     return results
 
 
@@ -299,51 +364,35 @@ def _chunk_task(scene, views, config_dict):
         from .hha import tune_malloc
 
         _WORKER["malloc_tuned"] = tune_malloc()
-    return render_chunk(scene, views, GenerateConfig.from_dict(config_dict))
+    return _guarded_chunk(scene, views, GenerateConfig.from_dict(config_dict))
+
+
+def _guarded_chunk(scene, views, config: GenerateConfig) -> list[dict]:
+    """:func:`render_chunk`, with an error of this scene (sampling, rendering, memory) returned as
+    ``{"name", "scene_error"}`` entries: one bad scene must not stop the others."""
+    try:
+        return render_chunk(scene, views, config)
+    except Exception as exc:  # noqa: BLE001 - any failure of this scene is reported, the run goes on
+        why = f"{type(exc).__name__}: {exc}".strip()
+        return [{"name": frame_name(scene.id, v), "scene_id": scene.id, "scene_error": why} for v in views]
 
 
 # ----------------------------------------------------------------------------- driver side
 
 
 def _write_frame(frames_dir: Path, result: dict) -> None:
-    name = result["name"]
     if "failed" in result:
-        write_json(frames_dir / f"{name}.failed.json", {"frame": name, "reason": result["failed"]})
-        return
-    tmp = frames_dir / f".tmp-{name}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    for fname, data in result["files"].items():
-        (tmp / fname).write_bytes(data)
-    final = frames_dir / name
-    if final.exists():
-        shutil.rmtree(tmp)
+        write_failed_view(frames_dir, result["name"], result["failed"])
     else:
-        os.rename(tmp, final)
-
-
-def _frame_complete(fdir: Path) -> bool:
-    """A frame folder from an earlier run counts when its frame.json parses and every file it lists
-    is there and non-empty; otherwise it is removed and made again (a
-    rename survives a killed process, but a power loss may leave files unflushed)."""
-    if not fdir.is_dir():
-        return False
-    try:
-        meta = json.loads((fdir / "frame.json").read_text())
-        if all((fdir / name).stat().st_size > 0 for name in meta["hashes"]):
-            return True
-    except (OSError, ValueError, KeyError):
-        pass
-    shutil.rmtree(fdir, ignore_errors=True)
-    return False
+        write_frame(frames_dir, result["name"], result["files"])
 
 
 def _identity(config: GenerateConfig, scenes: list[tuple[Path, Scene]]) -> dict:
+    # the content hash (scene file + its meshes) makes an edited scene a different set
     return {
         "format": SET_FORMAT,
         "config": config.to_dict(),
-        "scenes": [{"id": s.id, "file": str(p)} for p, s in scenes],
+        "scenes": [{"id": s.id, "file": str(p), "sha256": scene_digest(p, s)} for p, s in scenes],
     }
 
 
@@ -352,10 +401,14 @@ def _check_or_claim(out: Path, identity: dict) -> None:
     (out / "frames").mkdir(exist_ok=True)
     marker = out / "config.json"
     if marker.exists():
-        try:
-            old = json.loads(marker.read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{marker}: unreadable ({exc}); this folder is not a synthrgbd set") from None
+        old = read_json(marker, "set claim (config.json)")
+        changed = changed_scenes(old, identity) if isinstance(old, dict) else []
+        if changed:
+            raise InputError(
+                f"{out}: scene(s) {', '.join(repr(c) for c in changed)} changed since this set was made "
+                "(their file or meshes have another content hash); use another --out folder, or delete "
+                "the set to remake it"
+            )
         if old != identity:
             diff = sorted(
                 k
@@ -374,15 +427,15 @@ def _check_or_claim(out: Path, identity: dict) -> None:
         )
     else:
         write_json(marker, identity)
-    for stale in (out / "frames").glob(".tmp-*"):
-        shutil.rmtree(stale, ignore_errors=True)
+    remove_stale(out / "frames")
 
 
 def load_scenes(paths: list[Path], cuboids: bool, summary: Summary) -> list[tuple[Path, Scene]]:
     """Load every scene; bad ones are reported in ``summary`` and skipped. Scene ids must be unique."""
     from .scene.cuboids import cuboidify
 
-    out, ids = [], {}
+    out: list[tuple[Path, Scene]] = []
+    ids: dict[str, Path] = {}
     for p in paths:
         try:
             scene = load_scene(p)
@@ -400,7 +453,7 @@ def load_scenes(paths: list[Path], cuboids: bool, summary: Summary) -> list[tupl
 
 
 def generate(
-    scene_paths: list[str | os.PathLike],
+    scene_paths: Sequence[str | os.PathLike],
     out: str | os.PathLike,
     config: GenerateConfig,
     *,
@@ -435,16 +488,39 @@ def generate(
     """
     if executor not in EXECUTORS:
         raise InputError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {executor!r}")
-    if int(workers) != workers or workers < 1:
-        raise InputError(f"--workers: expected an integer >= 1, got {workers!r}")
-    from .sensor import get_model
-
-    get_model(config.sensor, **config.sensor_params)  # fail early on a bad preset or parameter
+    # everything is checked before the folder is claimed: a bad option must not lock it
+    preflight(config, executor, workers, chunk_size)
     out = Path(out)
     summary = Summary(out)
     t0 = time.perf_counter()
     scenes = load_scenes([Path(p) for p in scene_paths], config.cuboids, summary)
-    _check_or_claim(out, _identity(config, scenes))
+    scenes = check_frame_names(scenes, frame_name, summary)
+    scenes = _scenes_within_limits(scenes, config, summary)
+    identity = _identity(config, scenes)
+    check_new_set_folder(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):
+        _check_or_claim(out, identity)
+        _make(out, scenes, config, summary, workers, executor, ray_address, chunk_size, progress)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _scenes_within_limits(scenes, config: GenerateConfig, summary: Summary) -> list:
+    """Scenes whose camera fits the pixel limit; the others are reported and skipped."""
+    keep = []
+    for path, scene in scenes:
+        K = intrinsics_for(scene, config)
+        try:
+            check_pixels(K.width, K.height, f"$.cameras[0] of {path}")
+        except InputError as exc:
+            summary.bad_scenes.append((str(path), str(exc)))
+            continue
+        keep.append((path, scene))
+    return keep
+
+
+def _make(out, scenes, config, summary, workers, executor, ray_address, chunk_size, progress) -> None:
     frames_dir = out / "frames"
 
     todo: list[tuple[Scene, list[int]]] = []
@@ -455,7 +531,7 @@ def generate(
         views = [
             v
             for v in range(config.ratio)
-            if not _frame_complete(frames_dir / frame_name(scene.id, v))
+            if not verify_frame(frames_dir / frame_name(scene.id, v))
             and not (frames_dir / f"{frame_name(scene.id, v)}.failed.json").exists()
         ]
         summary.resumed += config.ratio - len(views)
@@ -464,10 +540,21 @@ def generate(
             todo.append((scene, views[i : i + size]))
 
     bar = _progress(n_todo, progress)
+    file_of = {s.id: str(p) for p, s in scenes}
+    broken: dict[str, str] = {}
     try:
+        stages = summary.stage_seconds
         for results in _run(todo, config, workers, executor, ray_address):
             for r in results:
+                if "scene_error" in r:
+                    # nothing of a broken scene is written: a re-run tries it again
+                    broken.setdefault(r["scene_id"], r["scene_error"])
+                    continue
+                for k, v in r.get("timing", {}).items():
+                    stages[k] = stages.get(k, 0.0) + v
+                t_write = time.perf_counter()
                 _write_frame(frames_dir, r)
+                stages["driver_write"] = stages.get("driver_write", 0.0) + time.perf_counter() - t_write
                 if "failed" in r:
                     summary.failed_views.append(r["name"])
                 else:
@@ -475,9 +562,51 @@ def generate(
             bar.update(len(results))
     finally:
         bar.close()
+    summary.bad_scenes += [(file_of[sid], why) for sid, why in sorted(broken.items())]
     _assemble(out, config, scenes, summary)
-    summary.seconds = time.perf_counter() - t0
-    return summary
+
+
+_RUN_OPTIONS = ("workers", "executor", "ray_address", "chunk_size", "progress")
+
+
+def generate_set(scenes, out: str | os.PathLike, **options) -> Summary:
+    """Make (or resume) an augmentation set: the one-call form of :func:`generate`.
+
+    Parameters
+    ----------
+    scenes : path-like or list of path-like
+        Scene files, folders (their ``*.json``) and globs, in any mix (:func:`expand_scene_args`).
+    out : path-like
+        The set's folder (docs/set-format.md).
+    **options
+        Any :class:`GenerateConfig` field (``views`` is ``ratio``: views per scene; ``seed``,
+        ``renderer``, ``sensor``, ``sensor_params``, ``cuboids``, ``size``, ``hha_gravity``,
+        ``min_area``, ``viewpoints``) and the run options of :func:`generate` (``workers``,
+        ``executor``, ``ray_address``, ``chunk_size``, ``progress``, default False here).
+
+    Returns
+    -------
+    Summary
+
+    Raises
+    ------
+    InputError
+        An unknown option, an invalid value or no scene file, before anything is written.
+    """
+    if isinstance(scenes, (str, os.PathLike)):
+        scenes = [scenes]
+    options = dict(options)
+    if "views" in options:
+        if "ratio" in options:
+            raise InputError("generate_set: give views (views per scene) or ratio, not both")
+        options["ratio"] = options.pop("views")
+    run = {k: options.pop(k) for k in _RUN_OPTIONS if k in options}
+    run.setdefault("progress", False)
+    config = GenerateConfig.from_dict(options, source="generate_set")
+    paths = expand_scene_args([str(s) for s in scenes])
+    if not paths:
+        raise InputError(f"generate_set: no scene files match {', '.join(map(str, scenes))}")
+    return generate(paths, out, config, **run)
 
 
 def _progress(total: int, enabled: bool):
@@ -500,12 +629,15 @@ def _run(todo, config: GenerateConfig, workers: int, executor: str, ray_address:
         yield from _run_ray(todo, cfg, workers, ray_address)
     elif workers == 1:
         for scene, views in todo:
-            yield render_chunk(scene, views, config)
+            yield _guarded_chunk(scene, views, config)
     else:
         import multiprocessing as mp
 
         # spawn: a forked child would inherit the driver's threads (OpenCV, Embree) in unknown states
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        # die_with_parent: a driver killed with kill -9 must not leave its workers running
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent
+        ) as pool:
             pending = {pool.submit(_chunk_job, (scene, views, cfg)) for scene, views in todo}
             try:
                 while pending:
@@ -548,83 +680,33 @@ def _run_ray(todo, cfg: dict, workers: int, ray_address: str | None):
 
 def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> None:
     """Write annotations.json (COCO) and manifest.json from the frames on disk, in a fixed order."""
-    images, annotations, frames = [], [], []
-    for path, scene in scenes:
-        for view in range(config.ratio):
-            name = frame_name(scene.id, view)
-            meta_path = out / "frames" / name / "frame.json"
-            if not meta_path.exists():
-                continue
-            meta = json.loads(meta_path.read_text())
-            image_id = len(images) + 1
-            images.append(
-                {
-                    "id": image_id,
-                    "file_name": f"frames/{name}/hha.png",
-                    "width": meta["width"],
-                    "height": meta["height"],
-                    "frame_dir": f"frames/{name}",
-                    "scene_id": scene.id,
-                    "view_index": view,
-                    "split": meta["split"],
-                }
-            )
-            for a in meta["annotations"]:
-                annotations.append(
-                    {
-                        "id": len(annotations) + 1,
-                        "image_id": image_id,
-                        "category_id": a["category_id"],
-                        "bbox": a["bbox"],
-                        "area": a["area"],
-                        "iscrowd": 0,
-                        "segmentation": a["segmentation"],
-                        "instance_id": a["instance_id"],
-                        "truncated": a["truncated"],
-                    }
-                )
-            frames.append(
-                {
-                    "frame": name,
-                    "scene_id": scene.id,
-                    "scene_file": str(path),
-                    "view_index": view,
-                    "pose": meta["pose"],
-                    "K": meta["K"],
-                    "sensor": meta["sensor"],
-                    "renderer": meta["renderer"],
-                    "files": meta["hashes"],
-                }
-            )
-    write_set_index(
+
+    def frames():
+        for path, scene in scenes:
+            for view in range(config.ratio):
+                meta_path = out / "frames" / frame_name(scene.id, view) / "frame.json"
+                if meta_path.exists():
+                    yield read_json(meta_path, "frame.json"), str(path)
+
+    write_index(
         out,
         kind="synthetic",
         description="synthrgbd augmentation set",
-        images=images,
-        annotations=annotations,
-        manifest={
-            "config": config.to_dict(),
-            "seed": config.seed,
-            "versions": _versions(),
-            "frames": frames,
-            "scenes": [
-                {"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
-                for p, s in scenes
-            ],
-            "failed_views": sorted(
-                p.name[: -len(".failed.json")] for p in (out / "frames").glob("*.failed.json")
-            ),
-        },
+        frames=frames(),
+        config=config.to_dict(),
+        seed=config.seed,
+        scenes=[
+            {"id": s.id, "file": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+            for p, s in scenes
+        ],
+        failed_views=failed_views(out / "frames"),
+        skipped=[{"source": p, "reason": why} for p, why in summary.bad_scenes],
+        platform=_platform_tag(),
     )
 
 
-def _versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
+def _platform_tag() -> dict:
+    """The driver's CPU paths (synthrgbd.hostinfo.platform_tag); each frame records its worker's."""
+    from .hostinfo import platform_tag
 
-    out = {"synthrgbd": __version__, "python": ".".join(map(str, sys.version_info[:3]))}
-    for pkg in ("numpy", "trimesh", "embreex", "opencv-python-headless", "pycocotools"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = None
-    return out
+    return platform_tag()

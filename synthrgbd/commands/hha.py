@@ -8,6 +8,17 @@ import os
 import sys
 from pathlib import Path
 
+from ._options import (
+    add_camera,
+    add_depth_scale,
+    add_progress,
+    add_workers,
+    camera_intrinsics,
+    camera_spec,
+    floats,
+    progress_enabled,
+)
+
 NAME = "hha"
 HELP = "encode depth images as HHA (disparity, height, angle) PNGs, one file or a batch"
 DESCRIPTION = (
@@ -32,17 +43,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--raw", default=None,
                    help="raw depth whose zeros mark missing pixels: a file (one input) or a folder holding "
                         "files at the inputs' relative paths (batch)")
-    p.add_argument("--depth-scale", type=float, default=1000.0,
-                   help="PNG depth units per metre (1000 = mm, 10000 = NYUD2 0.1 mm, 5000 = TUM)")
-    p.add_argument("--camera", default="nyu",
-                   help="intrinsics: 'nyu' (the toolkit's NYUD2 colour camera, 0-based), 'nyu-matlab' "
-                        "(the NYU toolbox numbers as the authors' 1-based MATLAB code reads them) or "
-                        "'fx,fy,cx,cy'")
+    add_depth_scale(p)
+    add_camera(p)
     p.add_argument("--matlab-pixels", action="store_true",
                    help="the cx,cy given with --camera fx,fy,cx,cy are 1-based (MATLAB); subtract 1")
-    p.add_argument("--crop-origin", default=None, metavar="X0,Y0",
-                   help="the inputs are crops whose top-left pixel is (X0, Y0) of the camera's full image: "
-                        "the principal point shifts by it")
     p.add_argument("--gravity", default=None, metavar="GX,GY,GZ",
                    help="known world-up direction in the OpenCV camera frame (default: estimated)")
     p.add_argument("--camera-height", type=float, default=None,
@@ -55,98 +59,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="pixels without depth: 0 in all channels, or what the MATLAB code gives a zero depth")
     p.add_argument("--disparity", action="store_true",
                    help="write the disparity-only encoding (31000/Z in all three channels) instead of HHA")
-    p.add_argument("--workers", type=int, default=1, help="worker processes for a batch")
+    add_workers(p, what="worker processes for a batch")
+    add_progress(p)
     p.add_argument("--overwrite", action="store_true", help="replace outputs that exist (default: skip them)")
 
 
-def _floats(text: str, n: int, option: str) -> list[float]:
-    from ..errors import InputError
-
-    parts = [t.strip() for t in str(text).split(",")]
-    try:
-        vals = [float(t) for t in parts]
-    except ValueError:
-        vals = []
-    if len(vals) != n or not all(v == v and abs(v) != float("inf") for v in vals):
-        raise InputError(f"{option} {text!r}: expected {n} comma-separated numbers")
-    return vals
-
-
-def _camera_spec(args: argparse.Namespace) -> dict:
-    """Validated camera options, as plain data that pickles to worker processes."""
-    from ..errors import InputError
-
-    spec: dict = {"kind": args.camera, "matlab": bool(args.matlab_pixels), "origin": (0, 0)}
-    if args.camera not in ("nyu", "nyu-matlab"):
-        spec["kind"] = "custom"
-        fx, fy, cx, cy = _floats(args.camera, 4, "--camera")
-        if fx <= 0 or fy <= 0:
-            raise InputError(f"--camera {args.camera!r}: focal lengths must be > 0")
-        spec["values"] = (fx, fy, cx, cy)
-    elif args.matlab_pixels:
-        raise InputError("--matlab-pixels applies to --camera fx,fy,cx,cy only "
-                         "('nyu-matlab' already is 1-based)")
-    if args.crop_origin is not None:
-        x0, y0 = _floats(args.crop_origin, 2, "--crop-origin")
-        if x0 != int(x0) or y0 != int(y0) or x0 < 0 or y0 < 0:
-            raise InputError(f"--crop-origin {args.crop_origin!r}: expected two non-negative integers")
-        spec["origin"] = (int(x0), int(y0))
-    return spec
-
-
-def _intrinsics(spec: dict, shape: tuple[int, int], path: str):
-    from ..camera import NYU_CX, NYU_CY, NYU_FX, NYU_FY, Intrinsics
-    from ..errors import InputError
-    from ..hha import matlab_intrinsics
-
-    H, W = shape
-    x0, y0 = spec["origin"]
-    if spec["kind"] in ("nyu", "nyu-matlab"):
-        full = (matlab_intrinsics(NYU_FX, NYU_FY, NYU_CX, NYU_CY) if spec["kind"] == "nyu-matlab"
-                else Intrinsics())
-        if x0 + W > full.width or y0 + H > full.height:
-            raise InputError(f"{path}: a {W}x{H} image at crop origin ({x0}, {y0}) does not fit the 640x480 "
-                             f"NYUD2 camera; give --crop-origin or --camera fx,fy,cx,cy")
-        return full.crop(x0, y0, W, H)
-    fx, fy, cx, cy = spec["values"]
-    if spec["matlab"]:
-        cx, cy = cx - 1.0, cy - 1.0
-    return Intrinsics(fx, fy, cx - x0, cy - y0, W, H)
-
-
 def read_depth(path: str | os.PathLike, depth_scale: float):
-    """Depth in float64 metres from a 16-bit (or 8-bit) PNG in ``depth_scale`` units per metre or a .npy
-    of metres. Raises InputError naming the file and what was expected."""
+    """Depth in float64 metres from a 16-bit PNG in ``depth_scale`` units per metre or a .npy of
+    metres; the checks every depth-reading verb makes (:mod:`synthrgbd.depth_input`)."""
+    from ..depth_input import load_depth
+
+    return load_depth(path, depth_scale)
+
+
+def _load(src: str, raw: str | None, options: dict):
+    """Read one input (and its raw file): ``(depth, missing, K)``."""
     import numpy as np
 
     from ..errors import InputError
-    from ..imageio import read_png
-
-    path = Path(path)
-    if path.suffix.lower() == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{path}: not a readable .npy array ({exc})") from None
-        numeric = np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
-        if arr.ndim != 2 or not numeric:
-            raise InputError(f"{path}: expected a 2-D numeric array of metres, got {arr.dtype} {arr.shape}")
-        return arr.astype(np.float64)
-    img = read_png(path)
-    if img.ndim != 2 or img.dtype not in (np.uint16, np.uint8):
-        raise InputError(f"{path}: expected a single-channel 16-bit depth PNG, got {img.dtype} with shape "
-                         f"{img.shape}")
-    # float64 division: the authors' oracle was made from the PNG in double precision.
-    return img.astype(np.float64) / float(depth_scale)
-
-
-def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
-    """Encode one depth file to ``dst`` (atomic write); returns ``dst``. Module level so it pickles."""
-    import numpy as np
-
-    from ..errors import InputError
-    from ..hha import encode_disparity, encode_hha
-    from ..imageio import atomic_write_bytes, encode_png
 
     depth = read_depth(src, options["depth_scale"])
     missing = None
@@ -155,7 +85,26 @@ def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
         if raw_depth.shape != depth.shape:
             raise InputError(f"{raw}: raw depth shape {raw_depth.shape} differs from {src}'s {depth.shape}")
         missing = ~(np.nan_to_num(raw_depth) > 0)
-    K = _intrinsics(options["camera"], depth.shape, src)
+    return depth, missing, camera_intrinsics(options["camera"], depth.shape[1], depth.shape[0], src)
+
+
+def _save(dst: str, img) -> str:
+    from ..imageio import atomic_write_bytes, encode_png
+
+    atomic_write_bytes(dst, encode_png(img))
+    return dst
+
+
+def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
+    """Encode one depth file to ``dst`` (atomic write); returns ``dst``. Module level so it pickles."""
+    return _save(dst, _encode(src, *_load(src, raw, options), options))
+
+
+def _encode(src: str, depth, missing, K, options: dict):
+    """The HHA (or disparity) image of one loaded input."""
+    from ..errors import InputError
+    from ..hha import encode_disparity, encode_hha
+
     try:
         if options["disparity"]:
             img = encode_disparity(depth, K, missing, holes=options["holes"])
@@ -165,8 +114,49 @@ def encode_file(src: str, dst: str, raw: str | None, options: dict) -> str:
                              holes=options["holes"])
     except InputError as exc:
         raise InputError(f"{src}: {exc}") from None
-    atomic_write_bytes(dst, encode_png(img))
-    return dst
+    return img
+
+
+def _pipelined(jobs: list[tuple[str, str, str | None]], options: dict, record, bar, interrupt=None) -> None:
+    """One worker, three stages overlapped: while this thread encodes frame i, one I/O thread
+    reads frame i+1 and another PNG-encodes and writes frame i-1 (OpenCV's PNG codec and file
+    I/O release the GIL, as do the HHA kernels). Same files, same order of writes per file, a
+    failure still skips only its own input. At most two finished frames wait to be written, so
+    memory stays bounded."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as reader, ThreadPoolExecutor(max_workers=1) as writer:
+        nxt = reader.submit(_load, jobs[0][0], jobs[0][2], options) if jobs else None
+        pending: deque = deque()
+
+        def drain(limit: int) -> None:
+            while len(pending) > limit or (pending and pending[0][1].done()):
+                src, fut = pending.popleft()
+                try:
+                    fut.result()
+                except Exception as exc:
+                    if interrupt is not None:
+                        interrupt.check(exc)
+                    record(src, exc)
+                bar.update(1)
+
+        for i, (src, dst, _raw) in enumerate(jobs):
+            loading, nxt = nxt, None
+            if i + 1 < len(jobs):
+                nxt = reader.submit(_load, jobs[i + 1][0], jobs[i + 1][2], options)
+            try:
+                img = _encode(src, *loading.result(), options)
+            except Exception as exc:  # one bad file must not stop the batch
+                # Ctrl-C inside a compiled kernel surfaces as another exception: stop, do not record it
+                if interrupt is not None:
+                    interrupt.check(exc)
+                record(src, exc)
+                bar.update(1)
+                continue
+            pending.append((src, writer.submit(_save, dst, img)))
+            drain(2)
+        drain(0)
 
 
 def _expand(inputs: list[str]) -> list[Path]:
@@ -196,24 +186,35 @@ def _expand(inputs: list[str]) -> list[Path]:
     return unique
 
 
+def _hha_worker_init() -> None:
+    from ..hha.encode import tune_malloc
+    from ..workers import die_with_parent, ignore_sigint
+
+    ignore_sigint()  # the driver handles Ctrl-C and ends the workers itself
+    die_with_parent()
+    tune_malloc()
+
+
 def run(args: argparse.Namespace) -> int:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     from tqdm import tqdm
 
+    from ..depth_input import check_depth_scale
     from ..errors import InputError
-    from ..hha import _check_gravity, _check_height, tune_malloc
+    from ..hha.encode import _check_gravity, _check_height, tune_malloc
+    from ..outputs import refuse_overwrite
+    from ..workers import InterruptFlag, stop_pool
 
     tune_malloc()  # this process only encodes: keep freed heap for the next frame (see its docstring)
 
-    if not args.depth_scale > 0:
-        raise InputError(f"--depth-scale {args.depth_scale}: expected a positive number of units per metre")
-    if args.workers < 1:
-        raise InputError(f"--workers {args.workers}: expected >= 1")
+    check_depth_scale(args.depth_scale)
     options = {
-        "depth_scale": float(args.depth_scale), "camera": _camera_spec(args), "holes": args.holes,
+        "depth_scale": float(args.depth_scale),
+        "camera": camera_spec(args.camera, args.crop_origin, args.matlab_pixels),
+        "holes": args.holes,
         "disparity": bool(args.disparity),
-        "gravity": None if args.gravity is None else _check_gravity(_floats(args.gravity, 3, "--gravity")),
+        "gravity": None if args.gravity is None else _check_gravity(floats(args.gravity, 3, "--gravity")),
         "camera_height": _check_height(args.camera_height), "estimator": args.estimator,
     }
     single = (len(args.inputs) == 1 and Path(args.inputs[0]).is_file() and not Path(args.out).is_dir()
@@ -221,6 +222,9 @@ def run(args: argparse.Namespace) -> int:
     if single:
         if args.raw is not None and not Path(args.raw).is_file():
             raise InputError(f"--raw {args.raw}: not a file")
+        refuse_overwrite(args.out, [args.inputs[0]] + ([args.raw] if args.raw else []))
+        if Path(args.out).exists() and not args.overwrite:
+            raise InputError(f"--out {args.out}: exists; give --overwrite to replace it")
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         encode_file(args.inputs[0], args.out, args.raw, options)
         print(f"wrote {args.out}")
@@ -244,6 +248,9 @@ def run(args: argparse.Namespace) -> int:
         if dst in outs:
             raise InputError(f"{f}: its output {dst} clashes with {outs[dst]}'s; encode them separately")
         outs[dst] = f
+    # an output over an input (--out the inputs' own folder) or over a set's own files is refused
+    for dst, f in outs.items():
+        refuse_overwrite(dst, [f] if args.raw is None else [f, Path(args.raw) / rel[f]])
     jobs = []
     skipped = 0
     for dst, f in outs.items():
@@ -256,29 +263,32 @@ def run(args: argparse.Namespace) -> int:
         jobs.append((str(f), str(dst), raw))
 
     failures: list[tuple[str, str]] = []
-    bar = tqdm(total=len(jobs), desc="hha", unit="frame", file=sys.stderr, disable=not jobs)
+    bar = tqdm(total=len(jobs), desc="hha", unit="frame", file=sys.stderr,
+               disable=not jobs or not progress_enabled(args))
 
     def record(src: str, exc: BaseException) -> None:
         msg = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
         failures.append((src, msg))
         tqdm.write(f"synthrgbd hha: skipped {src}: {msg}", file=sys.stderr)
 
-    if args.workers == 1 or len(jobs) <= 1:
-        for src, dst, raw in jobs:
+    with InterruptFlag() as interrupt:
+        if args.workers == 1 or len(jobs) <= 1:
+            _pipelined(jobs, options, record, bar, interrupt)
+        else:
+            pool = ProcessPoolExecutor(max_workers=args.workers, initializer=_hha_worker_init)
             try:
-                encode_file(src, dst, raw, options)
-            except Exception as exc:  # one bad file must not stop the batch
-                record(src, exc)
-            bar.update(1)
-    else:
-        with ProcessPoolExecutor(max_workers=args.workers, initializer=tune_malloc) as pool:
-            futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
-            for fut in as_completed(futures):
-                try:
-                    fut.result()
-                except Exception as exc:
-                    record(futures[fut], exc)
-                bar.update(1)
+                futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
+                for fut in as_completed(futures):
+                    try:
+                        fut.result()
+                    except Exception as exc:
+                        interrupt.check(exc)
+                        record(futures[fut], exc)
+                    bar.update(1)
+            except BaseException:
+                stop_pool(pool)  # cancel what is pending and end the workers now, not after the batch
+                raise
+            pool.shutdown()
     bar.close()
     done = len(jobs) - len(failures)
     print(f"synthrgbd hha: {done} written, {skipped} skipped (exist), {len(failures)} failed, to {out_dir}",

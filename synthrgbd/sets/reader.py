@@ -1,8 +1,8 @@
 """Read an RGB-D set on disk (generated or real, one layout) and mix real with synthetic frames.
 
-Layout (see docs/training.md)::
+Layout: docs/set-format.md (``synthrgbd.set/1``)::
 
-    DIR/manifest.json      {"format": "synthrgbd.set/1", "kind": "synthetic"|"real", "config", "frames"}
+    DIR/manifest.json      {"format": "synthrgbd.set/1", "kind": "synthetic"|"real", "config", "frames", ...}
     DIR/annotations.json   COCO with RLE masks; images carry "frame_dir" and "split"
     DIR/frames/<name>/     depth.png sensor_depth.png hha.png disparity.png instance.png class.png
                            [rgb.png] frame.json
@@ -14,36 +14,16 @@ field, the manifest's frame entry, the frame's ``frame.json``; a frame with none
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
-from ..annotate import SET_FORMAT
 from ..errors import InputError
-
-FORMAT = SET_FORMAT
-SPLITS = ("train", "val", "test")
-IMAGE_FILES = {
-    "depth": "depth.png",
-    "sensor_depth": "sensor_depth.png",
-    "hha": "hha.png",
-    "disparity": "disparity.png",
-    "instance": "instance.png",
-    "class": "class.png",
-    "rgb": "rgb.png",
-}
-
-
-def _read_json(path: Path, what: str):
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise InputError(f"{path}: {what} is missing") from exc
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from exc
+from ..imageio import decode_rle, read_depth_png
+from ..imageio import read_json as _read_json
+from .format import FORMAT, IMAGE_FILES, SPLITS
 
 
 def read_png(path: Path, kind: str) -> np.ndarray:
@@ -63,16 +43,11 @@ def read_png(path: Path, kind: str) -> np.ndarray:
     """
     import cv2
 
+    if kind in ("depth", "sensor_depth"):
+        return read_depth_png(path, 1000.0)  # a set's depth PNGs are millimetres
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(f"{path}: cannot read the {kind} image (missing or not a PNG)")
-    if kind in ("depth", "sensor_depth"):
-        if img.dtype != np.uint16 or img.ndim != 2:
-            raise InputError(
-                f"{path}: {kind} must be a 16-bit single-channel PNG in mm, got {img.dtype} "
-                f"with shape {img.shape}"
-            )
-        return img.astype(np.float32) / 1000.0
     if kind in ("hha", "disparity", "rgb"):
         if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
             raise InputError(
@@ -173,8 +148,6 @@ class FrameRecord:
 
     def masks(self) -> np.ndarray:
         """(N, H, W) bool masks decoded from the annotations' COCO RLE."""
-        from pycocotools import mask as mask_utils
-
         out = np.zeros((len(self.annotations), self.height, self.width), dtype=bool)
         for k, a in enumerate(self.annotations):
             seg = a.get("segmentation")
@@ -183,10 +156,7 @@ class FrameRecord:
                     f"{self.set_root}/annotations.json: annotation {a.get('id')} field "
                     "'segmentation' must be a COCO RLE {size, counts}"
                 )
-            rle = dict(seg)
-            if isinstance(rle["counts"], str):
-                rle["counts"] = rle["counts"].encode("ascii")
-            out[k] = mask_utils.decode(rle).astype(bool)
+            out[k] = decode_rle(seg)
         return out
 
 
@@ -200,9 +170,11 @@ class RGBDSet:
     split_file : str or Path, optional
         JSON ``{"train": [frame names or image ids], "val": [...], "test": [...]}`` overriding the
         splits stored in the set.
+    verify : bool
+        Check every file against its recorded SHA-256 on opening (see :meth:`verify`).
     """
 
-    def __init__(self, root: str | Path, split_file: str | Path | None = None) -> None:
+    def __init__(self, root: str | Path, split_file: str | Path | None = None, verify: bool = False) -> None:
         self.root = Path(root)
         if not self.root.is_dir():
             raise InputError(f"{self.root}: the set folder does not exist")
@@ -219,6 +191,38 @@ class RGBDSet:
         self.categories = [(int(c["id"]), str(c["name"])) for c in self.coco["categories"]]
         self._overrides = self._read_split_file(Path(split_file)) if split_file else {}
         self.frames = self._build_frames()
+        if verify:
+            self.verify()
+
+    def verify(self) -> None:
+        """Check every frame's files against the SHA-256 the manifest (else ``frame.json``) records.
+
+        Raises
+        ------
+        InputError
+            Naming the first file that is missing or whose content differs (truncated, zeroed, edited).
+        """
+        import hashlib
+
+        recorded = {
+            e["frame"]: e["files"]
+            for e in self.manifest.get("frames", []) or []
+            if isinstance(e, dict) and isinstance(e.get("files"), dict) and "frame" in e
+        }
+        for f in self.frames:
+            hashes = recorded.get(f.name) or f.meta.get("hashes") or {}
+            for fname, digest in sorted(hashes.items()):
+                p = f.frame_dir / fname
+                try:
+                    got = hashlib.sha256(p.read_bytes()).hexdigest()
+                except OSError as exc:
+                    why = exc.strerror or exc
+                    raise InputError(f"{p}: cannot read ({why}); the set is damaged") from None
+                if got != digest:
+                    raise InputError(
+                        f"{p}: SHA-256 {got[:12]}... differs from the recorded {str(digest)[:12]}...: "
+                        "the file was changed or damaged after it was written"
+                    )
 
     @property
     def kind(self) -> str:
