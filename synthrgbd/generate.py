@@ -323,7 +323,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "class.png": encode_png(frame.class_id.astype(np.uint16)),
         }
         if config.depth_fill != "none":
-            files["sensor_depth_filled.png"] = encode_png(depth_to_mm(hha_in))
+            images["sensor_depth_filled.png"] = encode_png(depth_to_mm(hha_in))
         if frame.rgb is not None:
             images["rgb.png"] = encode_png(frame.rgb)
         timing["png"] = clock() - t0

@@ -6,7 +6,8 @@ FORMAT = "synthrgbd.set/1"  # manifest.json's "format"; bump the number on an in
 KINDS = ("synthetic", "real")
 SPLITS = ("train", "val", "test")
 
-#: image kind -> file name inside a frame folder (``rgb`` is optional; the others are always written)
+#: image kind -> file name inside a frame folder (``rgb`` and ``sensor_depth_filled`` are optional; the
+#: others are always written)
 IMAGE_FILES = {
     "depth": "depth.png",
     "sensor_depth": "sensor_depth.png",
@@ -15,6 +16,7 @@ IMAGE_FILES = {
     "instance": "instance.png",
     "class": "class.png",
     "rgb": "rgb.png",
+    "sensor_depth_filled": "sensor_depth_filled.png",  # generate --depth-fill (issue 17)
 }
 REQUIRED_IMAGES = ("depth", "sensor_depth", "hha", "disparity", "instance", "class")
 FRAME_JSON = "frame.json"

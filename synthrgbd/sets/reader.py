@@ -43,7 +43,7 @@ def read_png(path: Path, kind: str) -> np.ndarray:
     """
     import cv2
 
-    if kind in ("depth", "sensor_depth"):
+    if kind in ("depth", "sensor_depth", "sensor_depth_filled"):
         return read_depth_png(path, 1000.0)  # a set's depth PNGs are millimetres
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
