@@ -77,6 +77,11 @@ class GenerateConfig(Config):
     split : "train", "val" or "test"
         The split written into every frame's ``frame.json`` and the COCO index (what
         :class:`synthrgbd.datasets.RGBDSet` reads).
+    depth_fill : "none", "holes" or "colorization"
+        Also write ``sensor_depth_filled.png``, the sensor depth with its holes filled by the NYU
+        toolbox's colorization fill (``colorization``) or its fast stand-in (``holes``;
+        :func:`synthrgbd.sensor.fill.fill_depth`), and encode HHA from it with the holes as the mask,
+        as NYUD2's HHA was made from ``depths`` + ``rawDepths``. ``none``: HHA of the raw depth.
     """
 
     ratio: int = 2
@@ -90,6 +95,7 @@ class GenerateConfig(Config):
     min_area: int = 200
     viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
     split: str = "train"
+    depth_fill: str = "none"
 
     _constraints: ClassVar[dict] = {
         "ratio": Interval(int, 1, None),
@@ -103,7 +109,14 @@ class GenerateConfig(Config):
         "min_area": Interval(int, 1, None),
         "viewpoints": Instance((ViewpointConfig,)),
         "split": Options(SPLITS),
+        "depth_fill": Options(("none", "holes", "colorization")),
     }
+
+    def to_dict(self) -> dict:
+        d = super().to_dict()
+        if d.get("depth_fill") == "none":  # sets made before the option existed keep their identity
+            del d["depth_fill"]
+        return d
 
     def __post_init__(self) -> None:
         if self.size is not None:  # WxH; integral floats from JSON are fine
@@ -245,6 +258,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     """Compute the frames of ``views`` of ``scene``: a list of {"name", "files": {name: bytes}} or
     {"name", "failed": reason}. Pure: writes nothing."""
     from .hha import encode_disparity, encode_hha
+    from .sensor.fill import fill_depth
 
     renderer, sensor = _worker_tools(config)
     renderer = _TimedRenderer(renderer)
@@ -276,12 +290,15 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
         timing["sensor"] = clock() - t0
         t0 = clock()
         missing = ~(noisy > 0)
+        # NYUD2's recipe: HHA of the filled depth, the raw holes as the mask
+        hha_in = noisy if config.depth_fill == "none" else fill_depth(noisy, frame.rgb,
+                                                                      method=config.depth_fill)
         if config.hha_gravity == "pose":
             hha = encode_hha(
-                noisy, K, missing, gravity=cam.gravity_in_camera(), camera_height=float(cam.pose[2, 3])
+                hha_in, K, missing, gravity=cam.gravity_in_camera(), camera_height=float(cam.pose[2, 3])
             )
         else:  # what a real frame without a pose gets: the authors' estimate, or its floor-plane fit
-            hha = encode_hha(noisy, K, missing,
+            hha = encode_hha(hha_in, K, missing,
                              estimator="floor" if config.hha_gravity == "floor" else "gupta2014")
         disparity = encode_disparity(noisy, K, missing)
         timing["hha"] = clock() - t0
@@ -294,6 +311,8 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
             "instance.png": encode_png(frame.instance.astype(np.uint16)),
             "class.png": encode_png(frame.class_id.astype(np.uint16)),
         }
+        if config.depth_fill != "none":
+            images["sensor_depth_filled.png"] = encode_png(depth_to_mm(hha_in))
         if frame.rgb is not None:
             images["rgb.png"] = encode_png(frame.rgb)
         timing["png"] = clock() - t0
