@@ -30,11 +30,13 @@ from ...camera import Camera, Intrinsics
 from ..io import save_scene
 from ..model import MeshShape, Room, Scene, SceneObject
 from ._common import (
+    FALLBACK_CLASS,
     ImportReport,
     as_list,
     class_from_894,
     exact_class,
     fail,
+    intrinsics_from_K,
     item_error,
     load_mat_v5,
     mfield,
@@ -43,7 +45,8 @@ from ._common import (
     progress,
     safe_id,
 )
-from .sunrgbd import FALLBACK_CLASS, _ccw, _hull, intrinsics_from_K
+from ._common import ccw_polygon as _ccw
+from ._common import convex_hull_2d as _hull
 
 _YUP_TO_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 _GL_TO_CV = np.diag([1.0, -1.0, -1.0])
@@ -57,7 +60,7 @@ def nyucad_class(label: str, nyu894: dict[str, int] | None = None) -> tuple[str,
     ----------
     label : str
     nyu894 : dict, optional
-        The NYUD2 894 -> 40 mapping (``nyud2.read_class_mapping``).
+        The NYUD2 894 -> 40 mapping (``_common.read_class_mapping``).
 
     Returns
     -------
@@ -289,7 +292,7 @@ def import_nyucad(
     files = files[:limit]
     nyu894 = None
     if mapping is not None:
-        from .nyud2 import read_class_mapping
+        from ._common import read_class_mapping
 
         nyu894 = read_class_mapping(mapping)
     report = ImportReport("nyucad", str(source), str(out))
