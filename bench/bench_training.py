@@ -11,6 +11,7 @@ Usage: ``python bench/bench_training.py [--device cuda] [--threads N] [--alexnet
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -81,12 +82,23 @@ def svm_seconds(n_images: int, per_image: int, dim: int, n_pos: int) -> tuple[fl
 
 def detector_rates(detector: str, backbone: str, modes, device: str, frames, iters: int, size: int):
     """(training images/s, inference images/s) of a torchvision detector on ``frames``, batch 2,
-    random initialisation, the short side at ``size``; one warm-up step is not counted."""
+    random initialisation, the short side at ``size``, 300 RPN proposals and 128 sampled RoIs an
+    image; one warm-up step is not counted."""
     import torch
 
     from synthrgbd.training.detectors import DetectionData, DetectorConfig, Schedule, build_detector
 
-    cfg = DetectorConfig(backbone=backbone, weights="none", min_size=size, max_size=size * 4 // 3)
+    # the CPU settings of docs/training.md: fewer RPN proposals and sampled RoIs than torchvision's
+    # 2000 / 512 (the box head's cost is linear in them; the backbone's is not touched)
+    cfg = DetectorConfig(
+        backbone=backbone,
+        weights="none",
+        min_size=size,
+        max_size=size * 4 // 3,
+        proposals_train=300,
+        proposals_test=300,
+        rois_per_image=128,
+    )
     cats = sorted({int(c) for f in frames for c in f.labels})
     label_map = {c: k + 1 for k, c in enumerate(cats)}
     torch.manual_seed(0)
@@ -174,9 +186,9 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     dev = args.device
     name = torch.cuda.get_device_name(0) if dev.startswith("cuda") else f"CPU, {args.threads} torch thread(s)"
-    import platform
+    from synthrgbd.hostinfo import cpu_model
 
-    print(f"device: {name}; torch {torch.__version__}; {platform.processor() or platform.machine()}")
+    print(f"device: {name}; torch {torch.__version__}; CPU {cpu_model()}, {os.cpu_count()} cores (shared)")
     if args.only == "detectors":
         with tempfile.TemporaryDirectory() as tmp:
             s = RGBDSet(

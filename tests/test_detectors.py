@@ -234,9 +234,9 @@ def _initial_model(path: Path) -> TorchvisionDetector:
     return TorchvisionDetector(m.eval(), header)
 
 
-def _train(tiny_set, out, detector, *extra):
+def _train(tiny_set, out, detector, *extra, torchvision=None):
     cfg = Path(out).parent / f"{Path(out).name}_config.json"
-    cfg.write_text(json.dumps(TINY_CONFIG))
+    cfg.write_text(json.dumps({"torchvision": {**TINY_CONFIG["torchvision"], **(torchvision or {})}}))
     args = ["train", "--config", str(cfg), "--real", str(tiny_set), "--out", str(out), "--detector", detector]
     args += TINY
     args += ["--classes", "bed,table,chair", "--no-progress", *extra]
@@ -319,7 +319,20 @@ def test_resume_continues_bit_for_bit(tiny_set, tmp_path):
 def test_rgb_hha_fusions_train_save_load_detect(fusion, tiny_set, tmp_path):
     torch.set_num_threads(1)
     out = tmp_path / fusion
-    _train(tiny_set, out, "faster-rcnn", "--modes", "rgb+hha", "--fusion", fusion, "--iters", "2")
+    names = [f.name for f in RGBDSet(tiny_set).frames]
+    split = tmp_path / "split.json"
+    split.write_text(json.dumps({"val": names[:2]}))  # the other 4 frames stay train
+    _train(
+        tiny_set,
+        out,
+        "faster-rcnn",
+        *("--modes", "rgb+hha", "--fusion", fusion, "--iters", "2", "--split-file", str(split)),
+        torchvision={"eval_every": 1},
+    )
+    # the AP curve: VOC mAP on the val frames after each iteration
+    rows = (out / "faster-rcnn" / "ap.csv").read_text().splitlines()
+    assert rows[0] == "iter,map" and [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
+    assert json.loads((out / "train_frames.json").read_text())["n_real"] == 4
     m = TorchvisionDetector.load(out / "model.pt", score_thresh=0.0)
     assert m.modes == ("rgb", "hha") and m.header["config"]["fusion"] == fusion
     assert len(m.header["mean"]) == 6

@@ -107,6 +107,7 @@ class DetectorConfig(Config):
     snapshot_every: int = 1000
     keep_checkpoints: int = 3
     log_every: int = 20
+    eval_every: int = 0  # ours: VOC mAP on the real set's val split every this many iterations (0: never)
     workers: int = 1  # processes loading images; 1 = the training process (results do not depend on it)
     progress: bool = True
 
@@ -135,6 +136,7 @@ class DetectorConfig(Config):
             )
         },
         "warmup_iters": Interval(int, 0, None),
+        "eval_every": Interval(int, 0, None),
         **{n: Interval(float, 0, None) for n in ("lr", "lr_gamma", "momentum", "weight_decay")},
         "score_thresh": Interval(float, 0, 1),
         "flip": Instance((bool,)),
@@ -609,6 +611,13 @@ def train_detector(cfg) -> Path:
     fieldnames = None
     if resume and curve.is_file():
         fieldnames = next(csv.reader(curve.open()), None)
+    ap_csv = run_dir / "ap.csv"
+    val = _val_frames(cfg) if dc.eval_every else []
+    if dc.eval_every and not val:
+        log.info("eval_every %d: %s has no val split, no AP curve", dc.eval_every, cfg.real)
+    ap_curve = _read_ap_curve(ap_csv) if resume else {}
+    if val and not (resume and ap_csv.is_file()):
+        ap_csv.write_text("iter,map\n")
 
     model.train()
     bar = tqdm(
@@ -653,12 +662,19 @@ def train_detector(cfg) -> Path:
             with curve.open("a", newline="") as fh:
                 csv.DictWriter(fh, fieldnames, extrasaction="ignore").writerow(row)
             running, n_run = {}, 0
+        if val and (done % dc.eval_every == 0 or done == dc.iters):
+            header = {"modes": list(modes), "category_ids": cats}
+            evaluated = TorchvisionDetector(model.eval(), header, device=str(dev))
+            ap_curve[done] = _val_map(evaluated, val, cfg)
+            with ap_csv.open("a") as fh:
+                fh.write(f"{done},{ap_curve[done]:.5f}\n")
+            model.train()
         if done % dc.snapshot_every == 0 or done == dc.iters:
             checkpoint(done)
     bar.close()
     ips = seen / max(time.perf_counter() - t0, 1e-9)
     if curve.is_file():
-        _plot_curve(curve, run_dir / "curve.png")
+        _plot_curve(curve, run_dir / "curve.png", ap_curve or None)
     model.eval()
     header = {
         "format": FORMAT,
@@ -680,6 +696,29 @@ def train_detector(cfg) -> Path:
         },
     }
     return save_model(out / "model.pt", {"model": model.to("cpu").state_dict()}, header)
+
+
+def _val_frames(cfg) -> list:
+    from ..sets import RGBDSet
+
+    return RGBDSet(cfg.real, cfg.split_file).split("val")
+
+
+def _val_map(model, frames, cfg) -> float:
+    """VOC mAP (IoU 0.5) of ``model`` on ``frames`` of the real set, over the trained classes."""
+    from .evaluate import evaluate_detections
+
+    ev = evaluate_detections(
+        Path(cfg.real) / "annotations.json", model.detect(frames), image_ids=[f.image_id for f in frames]
+    )
+    aps = [c.ap for c in ev.classes if c.ap is not None and c.category_id in model.category_ids]
+    return float(np.mean(aps)) if aps else 0.0
+
+
+def _read_ap_curve(path: Path) -> dict:
+    if not path.is_file():
+        return {}
+    return {int(r["iter"]): float(r["map"]) for r in csv.DictReader(path.open())}
 
 
 # -------------------------------------------------------------------------------------------- detection
