@@ -425,9 +425,9 @@ def run_study(cfg: StudyConfig, out: str | Path, progress: bool = True) -> dict:
                 todo.append(s)
         t = time.perf_counter()
         bar.set_postfix_str(f"cells ({len(results)}/{len(specs)} done)")
-        # single-stream cells first (a two-stream cell then reuses their networks), the costliest
-        # first among them: the last worker to finish then holds a short cell
-        todo.sort(key=lambda s: (len(mode_streams(s["mode"])), -weights[s["name"]]))
+        # baselines first, then ratio by ratio, single-stream before two-stream (which reuses their
+        # networks): a study cut short still has whole rows of the table, the 0x ones above all
+        todo.sort(key=lambda s: (s["ratio"], len(mode_streams(s["mode"])), s["seed"]))
         failed = {}
         for r in _map_unordered(_run_cell_safe, todo, cfg.workers, cfg.executor):
             if "error" in r:  # the study goes on past a failed cell and says so at the end
