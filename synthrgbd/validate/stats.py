@@ -28,10 +28,12 @@ frames can be compared bin by bin, plotted and stored in ``report.json``:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from ..camera import Intrinsics
+from ..config import Config, Interval
 from .planes import TilePlanes, fit_tile_planes
 from .surface import CleanSurface
 
@@ -43,8 +45,8 @@ MAX_LAG = 8
 MIN_SIGMA_M = 1e-5
 
 
-@dataclass
-class StatsConfig:
+@dataclass(frozen=True)
+class StatsConfig(Config):
     """Parameters of :func:`compute_statistics` (the same for real and simulated frames).
 
     Attributes
@@ -69,6 +71,16 @@ class StatsConfig:
     min_tiles_per_bin: int = 5
     edge_rel_jump: float = 0.04
     max_gradient_samples: int = 200_000
+
+    _section: ClassVar[str] = "stats."
+    _constraints: ClassVar[dict] = {
+        "tile": Interval(int, 2, None),
+        "min_level_count": Interval(int, 1, None),
+        "min_gaps_per_bin": Interval(int, 1, None),
+        "min_tiles_per_bin": Interval(int, 1, None),
+        "edge_rel_jump": Interval(float, 0, None, closed="neither"),
+        "max_gradient_samples": Interval(int, 1, None),
+    }
 
 
 @dataclass
