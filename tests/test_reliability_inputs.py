@@ -200,3 +200,14 @@ def test_validate_noise_reads_depth_through_the_same_checks(tmp_path, capsys):
     rc = main(["validate-noise", "--real", str(src), "--sensor", "clean", "--out", str(tmp_path / "val")])
     assert rc == 2 and "16-bit" in capsys.readouterr().err
     assert not (tmp_path / "val").exists()
+
+
+@pytest.mark.parametrize("verb", ["noise", "hha"])
+def test_negative_seed_and_out_of_range_options_are_refused(tmp_path, capsys, verb):
+    src = _depth_png(tmp_path / "d.png")
+    out = tmp_path / "o.png"
+    bad = ["--seed", "-1"] if verb == "noise" else ["--workers", "0"]
+    rc = main([verb, str(src), "--out", str(out), *bad])
+    err = capsys.readouterr().err
+    assert rc == 2 and bad[0] in err and "Traceback" not in err
+    assert not out.exists()

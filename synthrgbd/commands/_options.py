@@ -68,6 +68,17 @@ positive_float = _positive_float("value")
 positive_int = _positive_int
 
 
+def _seed(text: str) -> int:
+    # numpy's generators take 0..2**63-1 (a negative seed is a ValueError deep inside a run)
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"expected an integer in 0..2**63-1, got {text!r}")
+    return v
+
+
 class _Deprecated(argparse.Action):
     """An old spelling: stores into the new option's ``dest`` after a DeprecationWarning (shown on
     stderr) that names the new spelling."""
@@ -300,7 +311,7 @@ def progress_enabled(args: argparse.Namespace) -> bool:
 def add_seed(p: argparse.ArgumentParser, default: int | None = 0, what: str = "every random draw"
              ) -> argparse.Action:
     """``--seed N``."""
-    return _tag(p.add_argument("--seed", type=int, default=default, metavar="N", help=f"seed of {what}"),
+    return _tag(p.add_argument("--seed", type=_seed, default=default, metavar="N", help=f"seed of {what}"),
                 "--seed")
 
 
