@@ -20,6 +20,7 @@ from ..errors import InputError
 from ..sets import RGBDSet, mix_frames
 from ._io import atomic_write_json, check_device, check_finite_state, load_model, save_model
 from .boxes import nms, xyxy_to_xywh
+from .detectors import DETECTORS, DetectorConfig
 from .finetune import FinetuneConfig, finetune
 from .proposals import ProposalCache, ProposalConfig
 from .svm import SVMConfig, train_svms
@@ -31,7 +32,7 @@ log = logging.getLogger("synthrgbd.training")
 @dataclass(frozen=True)
 class TrainConfig(Config):
     """Everything ``synthrgbd train`` needs; JSON config files hold these fields (nested for
-    ``finetune``, ``svm`` and ``proposals``)."""
+    ``finetune``, ``svm``, ``proposals`` and, for the torchvision detectors, ``torchvision``)."""
 
     real: str = ""
     out: str = "train_out"
@@ -50,9 +51,11 @@ class TrainConfig(Config):
     nms_iou: float = 0.3
     max_per_class: int = 100
     resume: bool = False
+    detector: str = "rcnn"  # the paper's R-CNN, or a torchvision detector (faster-rcnn, mask-rcnn)
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     svm: SVMConfig = field(default_factory=SVMConfig)
     proposals: ProposalConfig = field(default_factory=ProposalConfig)
+    torchvision: DetectorConfig = field(default_factory=DetectorConfig)  # faster-rcnn / mask-rcnn
 
     _constraints: ClassVar[dict] = {
         "real": Instance((str,)),
@@ -72,24 +75,32 @@ class TrainConfig(Config):
         "finetune": Instance((FinetuneConfig,)),
         "svm": Instance((SVMConfig,)),
         "proposals": Instance((ProposalConfig,)),
+        "detector": Options(("rcnn", *DETECTORS)),
+        "torchvision": Instance((DetectorConfig,)),
     }
 
     def __post_init__(self) -> None:
-        for name in ("modes", "classes"):  # "rgb,hha" and ["rgb", "hha"] both mean two streams
+        for name in ("modes", "classes"):  # "rgb,hha", "rgb+hha" and ["rgb", "hha"] all mean two streams
             v = getattr(self, name)
             if isinstance(v, str):
-                v = tuple(x.strip() for x in v.split(",") if x.strip())
+                v = split_modes(v)
             object.__setattr__(self, name, tuple(v))
-        for name, cls in (("finetune", FinetuneConfig), ("svm", SVMConfig), ("proposals", ProposalConfig)):
+        for name, cls in (
+            ("finetune", FinetuneConfig),
+            ("svm", SVMConfig),
+            ("proposals", ProposalConfig),
+            ("torchvision", DetectorConfig),
+        ):
             if isinstance(getattr(self, name), dict):
                 object.__setattr__(self, name, cls.from_dict(getattr(self, name), name))
         super().__post_init__()
 
     def _check(self) -> None:
         bad = [m for m in self.modes if m not in INPUT_MODES]
-        if bad or not self.modes:
+        if bad or not self.modes or len(set(self.modes)) != len(self.modes):
             raise InputError(
-                f"field 'modes' must list input modes among {', '.join(INPUT_MODES)}, got {list(self.modes)}"
+                f"field 'modes' must list distinct input modes among {', '.join(INPUT_MODES)} "
+                f"(rgb,hha or rgb+hha for two), got {list(self.modes)}"
             )
         for c in self.classes:
             if coco_category_id(c) is None:
@@ -101,6 +112,11 @@ class TrainConfig(Config):
         """What a run needs beyond a valid config: the real set."""
         if not self.real:
             raise InputError("train: field 'real' (the real set folder, --real) is required")
+
+
+def split_modes(text: str) -> tuple[str, ...]:
+    """``"rgb,hha"`` or ``"rgb+hha"`` -> ``("rgb", "hha")`` (also for ``classes``: no name holds ``+``)."""
+    return tuple(x.strip() for x in text.replace("+", ",").split(",") if x.strip())
 
 
 @dataclass
@@ -323,23 +339,9 @@ def detect_frames(model: RCNNModel, frames, cache: ProposalCache, progress: bool
     return dets
 
 
-def train(cfg: TrainConfig) -> Path:
-    """Run the whole training; returns the path of ``<out>/model.pt``.
-
-    Writes under ``cfg.out``: ``config.json``, ``train_frames.json`` (the frames used, real and
-    synthetic), ``proposals/`` (cache), ``<mode>/`` (checkpoints, ``curve.csv``, ``curve.png``),
-    ``svm.json`` (per-class statistics) and ``model.pt``.
-    """
-    import torch
-    from tqdm import tqdm
-
-    from .features import FeatureCache, Stream, frame_features, norm_scale
-
-    cfg.check_ready()
-    check_device(cfg.finetune.device)  # usable on this machine: before anything is written
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "config.json", asdict(cfg))
+def training_frames(cfg: TrainConfig, out: Path) -> tuple[list, int]:
+    """The real train frames + ``ratio`` x as many synthetic ones (seeded draw, :func:`mix_frames`),
+    listed in ``<out>/train_frames.json``; returns ``(frames, n_real)``. Every detector trains on these."""
     real = RGBDSet(cfg.real, cfg.split_file)
     synth = RGBDSet(cfg.synthetic) if cfg.synthetic else None
     frames = mix_frames(real, synth, cfg.ratio, cfg.seed)
@@ -356,7 +358,11 @@ def train(cfg: TrainConfig) -> Path:
     )
     log.info("training on %d real + %d synthetic frames", n_real, len(frames) - n_real)
     check_inputs(frames, cfg.modes)
+    return frames, n_real
 
+
+def training_categories(cfg: TrainConfig, frames) -> list[int]:
+    """COCO ids of the trained classes: ``cfg.classes``, or every category with a non-crowd box."""
     if cfg.classes:
         cats = [coco_category_id(c) for c in cfg.classes]
     else:
@@ -365,6 +371,35 @@ def train(cfg: TrainConfig) -> Path:
         )
     if not cats:
         raise InputError(f"{cfg.real}: the training frames hold no ground-truth box")
+    return cats
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run the whole training; returns the path of ``<out>/model.pt``.
+
+    ``cfg.detector`` other than ``rcnn`` trains a torchvision detector instead
+    (:func:`synthrgbd.training.detectors.train_detector`).
+
+    Writes under ``cfg.out``: ``config.json``, ``train_frames.json`` (the frames used, real and
+    synthetic), ``proposals/`` (cache), ``<mode>/`` (checkpoints, ``curve.csv``, ``curve.png``),
+    ``svm.json`` (per-class statistics) and ``model.pt``.
+    """
+    import torch
+    from tqdm import tqdm
+
+    from .features import FeatureCache, Stream, frame_features, norm_scale
+
+    if cfg.detector != "rcnn":
+        from .detectors import train_detector
+
+        return train_detector(cfg)
+    cfg.check_ready()
+    check_device(cfg.finetune.device)  # usable on this machine: before anything is written
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "config.json", asdict(cfg))
+    frames, n_real = training_frames(cfg, out)
+    cats = training_categories(cfg, frames)
     label_map = {c: k + 1 for k, c in enumerate(cats)}
 
     proposal_seed = cfg.seed if cfg.proposal_seed is None else cfg.proposal_seed
