@@ -10,7 +10,7 @@ import sys
 
 from . import __version__, commands
 from .commands._options import HelpFormatter
-from .errors import InputError
+from .errors import InputError, RunError
 
 
 def _command_modules():
@@ -56,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"synthrgbd {args.command}: interrupted", file=sys.stderr)
         return 130
+    except RunError as exc:
+        print(f"synthrgbd {args.command}: error: {exc}", file=sys.stderr)
+        return 1
     except OSError as exc:
         # an ordinary fault of the machine (read-only or full disk, a file where a folder should be):
         # one line naming the path; the writes are atomic, so nothing already written is corrupted

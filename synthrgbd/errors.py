@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 
+class RunError(RuntimeError):
+    """A run could not finish for a reason outside its input (a worker process killed by the OS, say).
+    The CLI prints it on one line and exits 1; what the run already wrote is kept."""
+
+
 class InputError(ValueError):
     """Bad input. The message names the file (when there is one), the field and what was expected."""
 

@@ -19,6 +19,7 @@ import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
@@ -28,7 +29,7 @@ import numpy as np
 from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
 from .config import Config, Instance, Interval, Options, Tuple
-from .errors import InputError
+from .errors import InputError, RunError
 from .generate_guard import changed_scenes, check_frame_names, preflight, scene_digest, verify_frame
 from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
 from .limits import check_pixels
@@ -632,7 +633,16 @@ def _run(todo, config: GenerateConfig, workers: int, executor: str, ray_address:
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for fut in done:
-                        yield fut.result()
+                        try:
+                            result = fut.result()
+                        except BrokenProcessPool as exc:
+                            # a worker was killed (the OS's out-of-memory killer, kill -9): every frame
+                            # written so far is whole, and a re-run resumes from them
+                            raise RunError(
+                                f"a worker process died ({exc}); the frames written so far are kept: "
+                                "re-run the same command to resume"
+                            ) from None
+                        yield result
             except BaseException:
                 for fut in pending:
                     fut.cancel()

@@ -284,3 +284,53 @@ def test_resume_with_verification_rewrites_nothing(tmp_path):
     s = generate([scene], out, cfg, progress=False)
     assert s.resumed == 2 and s.written == 0
     assert {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in out.rglob("*.png")} == digest
+
+
+@pytest.mark.slow
+def test_a_killed_worker_ends_the_run_with_one_line_and_whole_frames(tmp_path):
+    psutil = pytest.importorskip("psutil")
+    from synthrgbd.generate_guard import verify_frame
+
+    files = [str(_scene_file(tmp_path, f"room{k}", k)) for k in range(2)]
+    out = tmp_path / "set"
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "synthrgbd.cli",
+        "generate",
+        *files,
+        "--out",
+        str(out),
+        "--views",
+        "40",
+        "--size",
+        "160x120",
+        "--workers",
+        "2",
+        "--chunk-size",
+        "1",
+        "--no-progress",
+    ]
+    driver = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        workers: list = []
+        while time.time() < deadline:
+            kids = psutil.Process(driver.pid).children(recursive=True)
+            workers = [k for k in kids if "resource_tracker" not in " ".join(k.cmdline())]
+            frames = out / "frames"
+            if len(workers) >= 2 and frames.is_dir() and any(p.is_dir() for p in frames.iterdir()):
+                break
+            time.sleep(0.3)
+        assert workers, "the workers did not start"
+        os.kill(workers[0].pid, signal.SIGKILL)
+        _, err = driver.communicate(timeout=60)
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+    assert driver.returncode == 1, err
+    assert "worker process died" in err and "Traceback" not in err
+    assert not (out / LOCK_NAME).exists()
+    present = [p for p in (out / "frames").iterdir() if p.is_dir() and not p.name.startswith(".")]
+    assert present and all(verify_frame(p) for p in present)
