@@ -42,17 +42,17 @@ class Interval:
     high: float | None = None
     closed: str = "both"
 
-    def check(self, value) -> bool:
-        if isinstance(value, bool):
+    def check(self, value: Any) -> bool:
+        if isinstance(value, bool) or not isinstance(value, Integral if self.type is int else Real):
             return False
-        kind = Integral if self.type is int else Real
-        if not isinstance(value, kind) or (self.type is float and not math.isfinite(value)):
+        if self.type is float and not math.isfinite(value):  # type: ignore[arg-type]
             return False
         open_low = self.closed in ("right", "neither")
         open_high = self.closed in ("left", "neither")
-        if self.low is not None and (value < self.low or (open_low and value == self.low)):
+        v: Any = value  # a Real: comparable with the bounds
+        if self.low is not None and (v < self.low or (open_low and v == self.low)):
             return False
-        return self.high is None or not (value > self.high or (open_high and value == self.high))
+        return self.high is None or not (v > self.high or (open_high and v == self.high))
 
     def __str__(self) -> str:
         name = "an integer" if self.type is int else "a finite number"

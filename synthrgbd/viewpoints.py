@@ -152,7 +152,7 @@ class ViewpointSampler:
     def _candidate(self, rng: np.random.Generator) -> np.ndarray | None:
         cfg = self.config
         orig = self.scene.cameras[0].pose if (cfg.near_original and self.scene.cameras) else None
-        if orig is not None:
+        if orig is not None and cfg.near_original is not None:
             max_t, max_r = cfg.near_original
             d = rng.normal(size=3)
             p = orig[:3, 3] + d / np.linalg.norm(d) * max_t * rng.uniform() ** (1 / 3)
