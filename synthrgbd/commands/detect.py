@@ -1,4 +1,5 @@
-"""``synthrgbd detect``: run a trained RGB-D R-CNN on a set's frames, COCO results out."""
+"""``synthrgbd detect``: run a trained detector (the paper's R-CNN or a torchvision Faster / Mask
+R-CNN) on a set's frames, COCO results out."""
 
 from __future__ import annotations
 
@@ -7,7 +8,10 @@ import argparse
 from ._options import add_model_file, add_progress, progress_enabled
 
 NAME = "detect"
-HELP = "score every proposal with a trained detector, per-class NMS at IoU 0.3, write COCO results JSON"
+HELP = (
+    "run a trained detector on a set, write COCO results JSON (R-CNN: every proposal scored, per-class "
+    "NMS 0.3; mask-rcnn: boxes and RLE masks)"
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,9 +22,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--split-file", default=None, help="JSON {train|val|test: [frame names]} overriding splits"
     )
     parser.add_argument("--out", required=True, help="detections file to write (COCO results JSON)")
-    parser.add_argument("--cache", default=None, help="proposal cache folder (default: beside --out)")
+    parser.add_argument("--cache", default=None, help="rcnn: proposal cache folder (default: beside --out)")
     parser.add_argument(
-        "--feature-cache", default=None, help="fc6 feature cache folder (as train --feature-cache)"
+        "--feature-cache", default=None, help="rcnn: fc6 feature cache folder (as train --feature-cache)"
+    )
+    parser.add_argument(
+        "--score-thresh",
+        type=float,
+        default=None,
+        help="faster-rcnn / mask-rcnn: drop detections scoring below this (default: the model's, 0.05)",
     )
     parser.add_argument("--device", default="cpu", help="torch device for the networks (cpu, cuda)")
     add_progress(parser)
@@ -38,12 +48,22 @@ def run(args: argparse.Namespace) -> int:
     from ..training.proposals import ProposalCache
 
     check_device(args.device)
-    model = RCNNModel.load(args.model, device=args.device)
     s = RGBDSet(args.set, args.split_file)
     frames = s.frames if args.split == "all" else s.split(args.split)
     if not frames:
         raise InputError(f"{s.root}: no frame in split {args.split!r}")
+    from ..training.detectors import FORMAT, TorchvisionDetector, model_format
     from ..training.pipeline import check_inputs
+
+    if model_format(args.model) == FORMAT:
+        # a torchvision Faster / Mask R-CNN: whole images in, no proposals
+        tv = TorchvisionDetector.load(args.model, device=args.device, score_thresh=args.score_thresh)
+        check_inputs(frames, tv.modes)
+        dets = tv.detect(frames, progress=progress_enabled(args))
+        atomic_write_json(Path(args.out), dets)
+        print(f"wrote {len(dets)} detections on {len(frames)} images to {args.out}")
+        return 0
+    model = RCNNModel.load(args.model, device=args.device)
 
     check_inputs(frames, [st.mode for st in model.streams])
     if args.feature_cache:

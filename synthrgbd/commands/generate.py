@@ -66,6 +66,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         d.hha_gravity,
     )
     p.add_argument(
+        "--depth-fill",
+        choices=("none", "holes", "colorization"),
+        default=None,
+        help="also write sensor_depth_filled.png (the NYU toolbox's colorization fill, or its fast "
+        "stand-in 'holes') and encode HHA from it with the holes as the mask, as NYUD2 did (default none)",
+    )
+    p.add_argument(
         "--split",
         choices=("train", "val", "test"),
         default=None,
@@ -106,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
         if not isinstance(base, dict):
             raise InputError(f"{args.config}: expected a JSON object of config fields")
     for key, field in (("views", "ratio"), ("seed", "seed"), ("renderer", "renderer"), ("sensor", "sensor"),
-                       ("cuboids", "cuboids"), ("hha_gravity", "hha_gravity"), ("split", "split")):
+                       ("cuboids", "cuboids"), ("hha_gravity", "hha_gravity"), ("split", "split"),
+                       ("depth_fill", "depth_fill")):
         value = getattr(args, key)
         if value is not None:
             base[field] = value

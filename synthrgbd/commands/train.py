@@ -1,18 +1,25 @@
-"""``synthrgbd train``: the RGB-D R-CNN pipeline on a real set plus N x synthetic frames."""
+"""``synthrgbd train``: the RGB-D R-CNN pipeline (or a torchvision Faster / Mask R-CNN) on a real set
+plus N x synthetic frames."""
 
 from __future__ import annotations
 
 import argparse
 
-from ._options import add_progress, add_seed, progress_enabled
+from ._options import add_progress, add_seed, add_workers, progress_enabled
 
 NAME = "train"
-HELP = "finetune CNNs on HHA / disparity / RGB windows, train fc6 SVMs with hard negatives (RGB-D R-CNN)"
+HELP = (
+    "train a detector: the paper's RGB-D R-CNN (CNN finetuning on windows, fc6 SVMs) or a torchvision "
+    "Faster / Mask R-CNN"
+)
 DESCRIPTION = (
-    "Trains the paper's detector: proposals for every training image, CNN finetuning per input mode "
-    "(R-CNN windows, SGD), fc6 features, one linear SVM per class with hard-negative mining. "
-    "--synthetic DIR --ratio N adds N x |real train| synthetic images drawn deterministically by --seed. "
-    "Options given here override the config file; writes <out>/model.pt for `synthrgbd detect`."
+    "--detector rcnn (default) trains the paper's detector: proposals for every training image, CNN "
+    "finetuning per input mode (R-CNN windows, SGD), fc6 features, one linear SVM per class with "
+    "hard-negative mining. --detector faster-rcnn|mask-rcnn trains torchvision's FPN detectors "
+    "(--backbone resnet50|mobilenet_v3) end to end on whole images of the same frames; two --modes are "
+    "fused by --fusion early|late. --synthetic DIR --ratio N adds N x |real train| synthetic images "
+    "drawn deterministically by --seed. Options given here override the config file; writes "
+    "<out>/model.pt for `synthrgbd detect`."
 )
 
 
@@ -42,9 +49,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="fc6 feature cache folder, keyed by image, proposals and network weights (default: none)",
     )
     parser.add_argument(
+        "--detector",
+        default=None,
+        choices=["rcnn", "faster-rcnn", "mask-rcnn"],
+        help="rcnn: the paper's R-CNN (default); faster-rcnn / mask-rcnn: torchvision's, FPN",
+    )
+    parser.add_argument(
         "--modes",
         default=None,
-        help="comma-separated input modes: hha, disparity, rgb (rgb,hha = the paper's two-stream model)",
+        help="input modes: hha, disparity, rgb, or two joined by , or + (rgb,hha = the paper's two streams)",
     )
     parser.add_argument(
         "--classes", default=None, help="comma-separated categories (default: all with boxes)"
@@ -55,7 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--weights",
         default=None,
-        help="alexnet weights: auto (torchvision's local ImageNet cache), a state-dict path, or none",
+        help="ImageNet weights of alexnet or the --backbone: auto (torch's local hub cache, never "
+        "downloaded), a state-dict path, or none",
     )
     parser.add_argument("--iters", type=int, default=None, help="finetuning iterations (default 40000)")
     parser.add_argument("--lr", type=float, default=None, help="base learning rate (default 0.001)")
@@ -75,9 +89,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--layer", default=None, choices=["pool5", "fc6", "fc7"], help="SVM features (default fc6)"
     )
-    parser.add_argument("--device", default=None, help="torch device for finetuning (cpu, cuda)")
-    parser.add_argument("--resume", action="store_true", help="continue finetuning from <out>/<mode>/last.pt")
+    parser.add_argument("--device", default=None, help="torch device for training (cpu, cuda)")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the last checkpoint (<out>/<mode>/last.pt; <out>/<detector>/last.pt)",
+    )
     add_progress(parser)
+    tv = parser.add_argument_group("faster-rcnn / mask-rcnn (see docs/training.md)")
+    tv.add_argument(
+        "--backbone",
+        default=None,
+        choices=["resnet50", "mobilenet_v3"],
+        help="resnet50 (default) or mobilenet_v3 (MobileNetV3-Large, for CPUs)",
+    )
+    tv.add_argument(
+        "--fusion",
+        default=None,
+        choices=["early", "late"],
+        help="two modes: early (6-channel first conv) or late (two backbones, FPN maps concatenated)",
+    )
+    tv.add_argument(
+        "--min-size", type=int, default=None, help="resize the short image side to this (default 480)"
+    )
+    tv.add_argument("--max-size", type=int, default=None, help="cap on the long image side (default 640)")
+    tv.add_argument(
+        "--amp",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="mixed precision (default: on with --device cuda, off on the CPU)",
+    )
+    add_workers(tv, default=None, what="processes loading images (default 1: the training process itself)")
 
 
 # flag -> TrainConfig field, and flag -> FinetuneConfig field
@@ -88,31 +130,50 @@ _TRAIN_FIELDS = (("real", "real"), ("synthetic", "synthetic"), ("ratio", "ratio"
 _FINETUNE_FIELDS = (("arch", "arch"), ("weights", "weights"), ("iters", "max_iter"), ("lr", "lr"),
                     ("lr_step", "lr_step"), ("batch_size", "batch_size"), ("fg_per_batch", "fg_per_batch"),
                     ("input_size", "input_size"), ("device", "device"))
+# flag -> DetectorConfig field (--detector faster-rcnn | mask-rcnn)
+_TORCHVISION_FIELDS = (("backbone", "backbone"), ("fusion", "fusion"), ("weights", "weights"),
+                       ("iters", "iters"), ("lr", "lr"), ("lr_step", "lr_step"), ("batch_size", "batch_size"),
+                       ("min_size", "min_size"), ("max_size", "max_size"), ("amp", "amp"),
+                       ("workers", "workers"), ("device", "device"))
+# flags that mean nothing to the other kind of detector: refused rather than ignored
+_RCNN_ONLY = ("arch", "fg_per_batch", "input_size", "layer", "feature_cache")
+_TORCHVISION_ONLY = ("backbone", "fusion", "min_size", "max_size", "amp", "workers")
 
 
 def build_config(args: argparse.Namespace):
     """The TrainConfig of --config (or the defaults) with the flags given on top: one mapping."""
+    from ..errors import InputError
     from ..training.pipeline import TrainConfig
 
     cfg = TrainConfig.load(args.config) if args.config else TrainConfig()
+    detector = args.detector or cfg.detector
+    rcnn = detector == "rcnn"
+    wrong = [a for a in (_TORCHVISION_ONLY if rcnn else _RCNN_ONLY) if getattr(args, a, None) is not None]
+    if wrong:
+        given = ", ".join(f"--{a.replace('_', '-')}" for a in wrong)
+        raise InputError(f"{given}: not an option of --detector {detector}")
     changes = {f: getattr(args, a) for a, f in _TRAIN_FIELDS if getattr(args, a, None) not in (None, "")}
-    ft = {f: getattr(args, a) for a, f in _FINETUNE_FIELDS if getattr(args, a, None) is not None}
+    changes["detector"] = detector
+    fields = _FINETUNE_FIELDS if rcnn else _TORCHVISION_FIELDS
+    ft = {f: getattr(args, a) for a, f in fields if getattr(args, a, None) is not None}
     if args.resume:
         changes["resume"] = True
     if args.progress is not None or not progress_enabled(args):
         ft["progress"] = progress_enabled(args)
     if ft:
-        changes["finetune"] = ft
+        changes["finetune" if rcnn else "torchvision"] = ft
     return cfg.replace(**changes)
 
 
 def run(args: argparse.Namespace) -> int:
     import logging
 
+    from ..training.detectors import resolve_device
     from ..training.pipeline import train
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     cfg = build_config(args)
+    resolve_device(cfg.finetune.device if cfg.detector == "rcnn" else cfg.torchvision.device)
     path = train(cfg)
     print(f"wrote {path}")
     return 0
