@@ -7,6 +7,15 @@ annotations, and the driver's writes), and the peak resident memory of the worke
 the run, split into the first and the last fifth of the frames: it must not grow with the frame
 count. Issue 13's target: >= 20 frames/s with 2 workers on a 2-core machine.
 
+The stage figures are CPU time of the thread doing the work, and the run's total CPU (driver and
+workers, from getrusage) is printed too: on a shared machine wall time counts the waits for a core,
+CPU time does not, so "CPU-bound frames/s" (workers / CPU seconds per frame) is what this code does
+on that many idle cores. ``--baseline DIR`` also runs another checkout of synthrgbd (e.g. the code
+before a change: ``git archive REV | tar -x -C DIR``) in the same session, alternating with this
+one, each in a fresh process, and prints both and their ratio.
+
+    .venv/bin/python bench/bench_generate.py [--frames 500] [--workers 2] [--baseline DIR --repeats 2]
+
     .venv/bin/python bench/bench_generate.py [--frames 500] [--workers 2]
 """
 
@@ -20,6 +29,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import psutil
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,16 +38,71 @@ sys.path.insert(0, str(REPO))
 from synthrgbd.generate import STAGES, GenerateConfig, expand_scene_args, generate  # noqa: E402
 from synthrgbd.hostinfo import describe  # noqa: E402
 
+_CHILD = """
+import sys, time
+from synthrgbd.generate import GenerateConfig, expand_scene_args, generate
+scenes = expand_scene_args([sys.argv[1]])
+t = time.perf_counter()
+s = generate(scenes, sys.argv[2], GenerateConfig(ratio=int(sys.argv[3]), seed=0), workers=int(sys.argv[4]),
+             progress=False)
+print(s.written, time.perf_counter() - t)
+"""
+
+
+def run_tree(tree: Path, out: Path, ratio: int, workers: int) -> tuple[int, float, float]:
+    """(frames, wall s, CPU s of driver + workers) of one generate run of the checkout ``tree``."""
+    import os
+    import resource
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cmd = [sys.executable, "-c", _CHILD, str(tree / "scenes"), str(out), str(ratio), str(workers)]
+    proc = subprocess.run(cmd, env=env, cwd=tree, check=True, capture_output=True, text=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    n, wall = proc.stdout.split()[-2:]
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    shutil.rmtree(out, ignore_errors=True)
+    return int(n), float(wall), cpu
+
+
+def compare(baseline: Path, frames: int, workers: int, repeats: int) -> None:
+    ratio = max(1, -(-frames // len(expand_scene_args([str(REPO / "scenes")]))))
+    tmp = Path(tempfile.mkdtemp(prefix="bench_generate_ab_"))
+    res: dict[str, list] = {"this": [], "baseline": []}
+    for k in range(repeats + 1):  # the first round fills each tree's numba cache: not counted
+        for name, tree in (("this", REPO), ("baseline", baseline)):
+            got = run_tree(tree, tmp / name, ratio, workers)
+            if k:
+                res[name].append(got)
+    print(f"\nside by side, {repeats} alternating runs each after a warm-up round, {workers} workers:")
+    med = {}
+    for name, runs in res.items():
+        fps = [n / w for n, w, _ in runs]
+        cpu = [c / n for n, _, c in runs]
+        med[name] = (float(np.median(fps)), float(np.median(cpu)))
+        print(f"  {name:8s} {med[name][0]:6.2f} frames/s wall; {1000 * med[name][1]:6.1f} CPU ms/frame "
+              f"(driver + workers) -> CPU-bound {workers / med[name][1]:5.1f} frames/s on {workers} "
+              "idle cores")
+    print(f"  this/baseline: wall frames/s {med['this'][0] / med['baseline'][0]:.2f}, "
+          f"CPU per frame {med['this'][1] / med['baseline'][1]:.2f}")
+    shutil.rmtree(tmp, ignore_errors=True)
+
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=500)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--baseline", type=Path, default=None, help="another checkout to run side by side")
+    ap.add_argument("--repeats", type=int, default=2, help="alternating runs per tree with --baseline")
     args = ap.parse_args()
     print(describe())
     import os
 
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    if args.baseline is not None:
+        compare(args.baseline.resolve(), args.frames, args.workers, args.repeats)
+        return
     scenes = expand_scene_args([str(REPO / "scenes")])
     ratio = max(1, -(-args.frames // len(scenes)))
     out = Path(tempfile.mkdtemp(prefix="bench_generate_")) / "set"
@@ -69,11 +134,12 @@ def main() -> None:
     st = summary.stage_seconds
     total = sum(st.get(k, 0.0) for k in STAGES)
     if n and total:
-        print("per frame, summed over workers (ms, share of the stages' total):")
+        print("CPU per frame, summed over workers (ms, share of the stages' total):")
         for k in STAGES:
             v = st.get(k, 0.0)
             print(f"  {k:12s} {1000 * v / n:7.1f} ms  {100 * v / total:5.1f}%")
-        print(f"  {'all stages':12s} {1000 * total / n:7.1f} ms; wall per frame x workers "
+        print(f"  {'all stages':12s} {1000 * total / n:7.1f} ms -> CPU-bound {args.workers * n / total:.1f} "
+              f"frames/s on {args.workers} idle cores; measured wall per frame x workers "
               f"{1000 * dt * args.workers / n:.1f} ms")
     if samples:
         total = max(f for f, _ in samples) or 1

@@ -133,8 +133,9 @@ class Summary:
     failed_views: list[str] = field(default_factory=list)
     bad_scenes: list[tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
-    #: seconds spent per stage over the frames made in this run, summed over workers (see
-    #: :data:`STAGES`); "driver_write" is the driver's own writing of frame folders
+    #: CPU seconds (of the thread doing the work) per stage over the frames made in this run, summed
+    #: over workers (see :data:`STAGES`); "driver_write" is the driver's own writing of frame folders.
+    #: CPU time, not wall time: on a machine shared with other work it does not count the waits
     stage_seconds: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -214,11 +215,11 @@ class _TimedRenderer:
         return getattr(self._renderer, name)
 
     def render(self, scene, camera):
-        t = time.perf_counter()
+        t = time.thread_time()
         try:
             return self._renderer.render(scene, camera)
         finally:
-            self.last = time.perf_counter() - t
+            self.last = time.thread_time() - t
             self.seconds += self.last
 
 
@@ -251,7 +252,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     K = intrinsics_for(scene, config)
     sampler = ViewpointSampler(scene, K, config.viewpoints, renderer)
     results: list[dict] = []
-    clock = time.perf_counter
+    clock = time.thread_time  # CPU time of this thread: stage figures that hold on a busy machine
     for view in views:
         name = frame_name(scene.id, view)
         t0 = clock()
@@ -522,9 +523,9 @@ def _make(out, scenes, config, summary, workers, executor, ray_address, chunk_si
                     continue
                 for k, v in r.get("timing", {}).items():
                     stages[k] = stages.get(k, 0.0) + v
-                t_write = time.perf_counter()
+                t_write = time.thread_time()
                 _write_frame(frames_dir, r)
-                stages["driver_write"] = stages.get("driver_write", 0.0) + time.perf_counter() - t_write
+                stages["driver_write"] = stages.get("driver_write", 0.0) + time.thread_time() - t_write
                 if "failed" in r:
                     summary.failed_views.append(r["name"])
                 else:
