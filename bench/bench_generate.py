@@ -67,20 +67,24 @@ def run_tree(tree: Path, out: Path, ratio: int, workers: int) -> tuple[int, floa
 
 
 def compare(baseline: Path, frames: int, workers: int, repeats: int) -> None:
-    ratio = max(1, -(-frames // len(expand_scene_args([str(REPO / "scenes")]))))
+    """Each tree at 1 view per scene and at ``frames``, alternating; per frame = the difference of
+    the two runs over the difference of their frame counts, so that start-up (imports, worker
+    spawn, numba cache loads, scene loading) is subtracted."""
+    n_scenes = len(expand_scene_args([str(REPO / "scenes")]))
+    ratio = max(2, -(-frames // n_scenes))
     tmp = Path(tempfile.mkdtemp(prefix="bench_generate_ab_"))
     res: dict[str, list] = {"this": [], "baseline": []}
     for k in range(repeats + 1):  # the first round fills each tree's numba cache: not counted
         for name, tree in (("this", REPO), ("baseline", baseline)):
-            got = run_tree(tree, tmp / name, ratio, workers)
+            n1, w1, c1 = run_tree(tree, tmp / name, 1, workers)
+            n, w, c = run_tree(tree, tmp / name, ratio, workers)
             if k:
-                res[name].append(got)
-    print(f"\nside by side, {repeats} alternating runs each after a warm-up round, {workers} workers:")
+                res[name].append(((n - n1) / (w - w1), (c - c1) / (n - n1)))
+    print(f"\nside by side, {repeats} alternating runs each after a warm-up round, {workers} workers, "
+          f"{n_scenes * ratio} frames vs {n_scenes}, start-up subtracted:")
     med = {}
     for name, runs in res.items():
-        fps = [n / w for n, w, _ in runs]
-        cpu = [c / n for n, _, c in runs]
-        med[name] = (float(np.median(fps)), float(np.median(cpu)))
+        med[name] = (float(np.median([r[0] for r in runs])), float(np.median([r[1] for r in runs])))
         print(f"  {name:8s} {med[name][0]:6.2f} frames/s wall; {1000 * med[name][1]:6.1f} CPU ms/frame "
               f"(driver + workers) -> CPU-bound {workers / med[name][1]:5.1f} frames/s on {workers} "
               "idle cores")
