@@ -100,7 +100,9 @@ def analyse(cfg, out: Path, results: list[dict], test_set, classes: list[str]) -
     return {"groups": summary}
 
 
-def write_report(cfg, out: Path, results, test_set, classes, counts, timings, summaries) -> dict:
+def write_report(
+    cfg, out: Path, results, test_set, classes, counts, timings, summaries, failed: dict | None = None
+) -> dict:
     t0 = time.perf_counter()
     an = analyse(cfg, out, results, test_set, classes)
     study = {
@@ -113,6 +115,7 @@ def write_report(cfg, out: Path, results, test_set, classes, counts, timings, su
         "bootstrap": {"resamples": cfg.n_boot, "level": LEVEL, "over": "test images", "paired": True},
         "groups": an["groups"],
         "cells": results,
+        "failed_cells": failed or {},
         "sets": summaries,
         "timings": timings,
         "paper_nyud2_map_percent": [{"mode": m, "ratio": r, "map": v} for (m, r), v in PAPER_NYUD2.items()],
@@ -149,8 +152,13 @@ def to_markdown(study: dict) -> str:
     )
     for det in dets:
         L += ["", f"## Mean AP, detector `{det}`", ""]
-        L.append("| mode | " + " | ".join(_rk(r) for r in ratios) + " |")
-        L.append("|---|" + "---:|" * len(ratios))
+        paper = cfg.get("paper", True)
+        L.append(
+            "| mode | "
+            + " | ".join(_rk(r) for r in ratios)
+            + (" | NYUD2, the paper (not comparable) |" if paper else " |")
+        )
+        L.append("|---|" + "---:|" * len(ratios) + ("---|" if paper else ""))
         for m in modes:
             row = [m]
             for r in ratios:
@@ -160,6 +168,8 @@ def to_markdown(study: dict) -> str:
                     continue
                 lo, hi = g["map_interval"]
                 row.append(f"{_fmt(g['map']['mean'])} +- {_fmt(g['map']['std'])} [{_fmt(lo)}, {_fmt(hi)}]")
+            if paper:
+                row.append(", ".join(f"{r}x: {v}" for (pm, r), v in PAPER_NYUD2.items() if pm == m) or "-")
             L.append("| " + " | ".join(row) + " |")
         L += ["", f"### Change against 0x (paired bootstrap over the same test images), `{det}`", ""]
         L.append("| mode | ratio | change | 95 % interval | outside the interval of no change? |")
@@ -188,6 +198,9 @@ def to_markdown(study: dict) -> str:
                 L.append("| " + " | ".join(row) + " |")
             L.append("")
             L.append("`*`: the paired 95 % bootstrap interval of the change excludes 0.")
+    if study.get("failed_cells"):
+        L += ["", "**Failed cells** (left out of every figure above; re-run the command to retry them):", ""]
+        L += [f"* `{k}`: {v}" for k, v in study["failed_cells"].items()]
     L += ["", "![mean AP against ratio](study_map.png)", "", "![per-class change](study_classes.png)", ""]
     if cfg.get("paper", True):
         L += ["## For orientation only: the paper's NYUD2 figures", ""]
@@ -202,8 +215,17 @@ def to_markdown(study: dict) -> str:
     t = study["timings"]
     L += ["", "## Wall time per stage (this run)", "", "| stage | s |", "|---|---:|"]
     for k, v in t.items():
-        if k.endswith("_s"):
+        if k.endswith("_s") and k != "cpu_s_this_run":
             L.append(f"| {k[:-2]} | {v:.1f} |")
+    if "cpu_s_this_run" in t:
+        L.append("")
+        L.append(
+            f"CPU time (all processes) {t['cpu_s_this_run']:.0f} s on {t.get('cpus', '?')} CPUs; "
+            "load average "
+            f"{t.get('load_average_start', float('nan')):.1f} at the start, "
+            f"{t.get('load_average_end', float('nan')):.1f} at the end (a shared machine's wall times "
+            "stretch with the load). A resumed run counts only its own stages."
+        )
     L.append("")
     return "\n".join(L)
 
@@ -257,7 +279,7 @@ def _plots(out: Path, study: dict) -> None:
     classes = study["classes"]
     M = np.array([[g["change_vs_0x"]["per_class"][c]["change"] * 100 for g in cols] for c in classes])
     v = max(1.0, float(np.nanmax(np.abs(M))))
-    fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(cols), 1.0 + 0.4 * len(classes)))
+    fig, ax = plt.subplots(figsize=(max(5.0, 2.5 + 1.1 * len(cols)), 1.4 + 0.4 * len(classes)))
     im = ax.imshow(M, cmap="RdBu", vmin=-v, vmax=v, aspect="auto")
     ax.set_xticks(range(len(cols)))
     ax.set_xticklabels([f"{g['detector']}\n{g['mode']} {g['ratio']:g}x" for g in cols], fontsize=8)
@@ -273,9 +295,13 @@ def _plots(out: Path, study: dict) -> None:
                 ha="center",
                 va="center",
                 fontsize=7,
+                color="white" if abs(M[i, j]) > 0.6 * v else "black",
             )
-    fig.colorbar(im, ax=ax, label="AP change against 0x (points)")
-    ax.set_title("per-class AP change vs 0x (* = 95 % CI excludes 0)", fontsize=9)
+    fig.colorbar(im, ax=ax, label="AP change (points)")
+    ax.set_title(
+        f"{study['name']}: per-class AP change against 0x, seed mean\n(* = paired 95 % CI excludes 0)",
+        fontsize=9,
+    )
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
