@@ -19,6 +19,7 @@ import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
@@ -28,7 +29,7 @@ import numpy as np
 from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
 from .config import Config, Instance, Interval, Options, Tuple
-from .errors import InputError
+from .errors import InputError, RunError
 from .generate_guard import changed_scenes, check_frame_names, preflight, scene_digest, verify_frame
 from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
 from .limits import check_pixels
@@ -146,8 +147,9 @@ class Summary:
     failed_views: list[str] = field(default_factory=list)
     bad_scenes: list[tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
-    #: seconds spent per stage over the frames made in this run, summed over workers (see
-    #: :data:`STAGES`); "driver_write" is the driver's own writing of frame folders
+    #: CPU seconds (of the thread doing the work) per stage over the frames made in this run, summed
+    #: over workers (see :data:`STAGES`); "driver_write" is the driver's own writing of frame folders.
+    #: CPU time, not wall time: on a machine shared with other work it does not count the waits
     stage_seconds: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -227,11 +229,11 @@ class _TimedRenderer:
         return getattr(self._renderer, name)
 
     def render(self, scene, camera):
-        t = time.perf_counter()
+        t = time.thread_time()
         try:
             return self._renderer.render(scene, camera)
         finally:
-            self.last = time.perf_counter() - t
+            self.last = time.thread_time() - t
             self.seconds += self.last
 
 
@@ -265,7 +267,7 @@ def render_chunk(scene: Scene, views: list[int], config: GenerateConfig) -> list
     K = intrinsics_for(scene, config)
     sampler = ViewpointSampler(scene, K, config.viewpoints, renderer)
     results: list[dict] = []
-    clock = time.perf_counter
+    clock = time.thread_time  # CPU time of this thread: stage figures that hold on a busy machine
     for view in views:
         name = frame_name(scene.id, view)
         t0 = clock()
@@ -541,9 +543,9 @@ def _make(out, scenes, config, summary, workers, executor, ray_address, chunk_si
                     continue
                 for k, v in r.get("timing", {}).items():
                     stages[k] = stages.get(k, 0.0) + v
-                t_write = time.perf_counter()
+                t_write = time.thread_time()
                 _write_frame(frames_dir, r)
-                stages["driver_write"] = stages.get("driver_write", 0.0) + time.perf_counter() - t_write
+                stages["driver_write"] = stages.get("driver_write", 0.0) + time.thread_time() - t_write
                 if "failed" in r:
                     summary.failed_views.append(r["name"])
                 else:
@@ -632,7 +634,16 @@ def _run(todo, config: GenerateConfig, workers: int, executor: str, ray_address:
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for fut in done:
-                        yield fut.result()
+                        try:
+                            result = fut.result()
+                        except BrokenProcessPool as exc:
+                            # a worker was killed (the OS's out-of-memory killer, kill -9): every frame
+                            # written so far is whole, and a re-run resumes from them
+                            raise RunError(
+                                f"a worker process died ({exc}); the frames written so far are kept: "
+                                "re-run the same command to resume"
+                            ) from None
+                        yield result
             except BaseException:
                 for fut in pending:
                     fut.cancel()
