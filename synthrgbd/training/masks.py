@@ -115,7 +115,7 @@ class MaskConfig:
     grid: int = 50
     superpixel: SuperpixelConfig = field(default_factory=SuperpixelConfig)
     sp_cells: int = 1
-    smoothing: float = 0.0
+    smoothing: float = 0.3
     per_category: bool = True
     min_category_boxes: int = 20
     n_estimators: int = 30
