@@ -622,24 +622,25 @@ def test_smoothing_pulls_a_region_towards_its_neighbours():
 @pytest.mark.slow
 def test_superpixel_forest_on_rendered_rooms(rooms, sp_forest, forest):
     """Measured on the fixture rooms (cuboids, 160x120, 40 test instances, ground-truth boxes):
-    mean mask IoU 0.885 for the superpixel forest, 0.897 for the grid forest, 0.700 for the
-    filled box. Cuboids at this size are the grid's best case; the held-out shipped rooms in
-    docs/masks.md are where superpixels pay."""
+    mean mask IoU 0.943 for the superpixel forest (the defaults: one forest per category,
+    smoothing 0.3), 0.897 for the grid forest (one forest), 0.700 for the filled box. The
+    held-out shipped rooms with mesh furniture are in docs/masks.md."""
     test = rooms.split("test")
-    sp, box = [], []
+    sp, grid, box = [], [], []
     for f in test:
         gt = f.masks()
         pred = sp_forest.predict(f, f.boxes, f.labels)
         assert not (pred & ~_filled_boxes(f.boxes, f.height, f.width)).any()
         sp += list(_mean_iou(pred, gt))
+        grid += list(_mean_iou(forest.predict(f, f.boxes, f.labels), gt))
         box += list(_mean_iou(_filled_boxes(f.boxes, f.height, f.width), gt))
-    assert np.mean(sp) > 0.85 and np.mean(sp) > np.mean(box) + 0.12, (np.mean(sp), np.mean(box))
-    # one forest per category (bed, table, chair each have >= 20 training instances)
-    per = fit_mask_forest(rooms.split("train"), MaskConfig(per_category=True, n_estimators=10))
-    assert sorted(per.forests) == ["17", "2", "5", "all"]
-    assert set(per.stats["per_category_forests"]) == {2, 5, 17}
-    f = test[0]
-    assert per.predict(f, f.boxes, f.labels).shape == (len(f.boxes), f.height, f.width)
+    m = {"sp": np.mean(sp), "grid": np.mean(grid), "box": np.mean(box)}
+    assert m["sp"] > 0.9 and m["sp"] > m["grid"] + 0.02 and m["sp"] > m["box"] + 0.2, m
+    # one forest per category by default (bed, table, chair each have >= 20 training instances)
+    assert sorted(sp_forest.forests) == ["17", "2", "5", "all"]
+    assert set(sp_forest.stats["per_category_forests"]) == {2, 5, 17}
+    shared = fit_mask_forest(rooms.split("train"), MaskConfig(per_category=False, n_estimators=5))
+    assert sorted(shared.forests) == ["all"]
 
 
 @pytest.mark.slow
