@@ -14,7 +14,9 @@ ground-truth boxes as detections:
   ``predict_proba`` on the same rows (the model files no longer hold sklearn objects).
 
 Prints the CPU, a table of milliseconds per frame and per detection (median over the frames) and
-the ratios. Timings are noisy on a shared machine: compare the rows of one run only.
+the ratios. By default the times are this process's CPU time (``--clock wall`` for wall time): on a
+machine shared with other jobs the wall time grows with the load, the CPU time much less. Compare
+the rows of one run only.
 """
 
 from __future__ import annotations
@@ -42,13 +44,18 @@ def _cpu() -> str:
 
 
 def _time(fn, repeat: int = 1):
+    """(seconds, result): CPU seconds of this process (``process_time``, which the other jobs on a
+    shared machine do not inflate the way they inflate wall time) with ``--clock cpu``, else wall."""
     best, out = None, None
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = CLOCK[0]()
         out = fn()
-        dt = time.perf_counter() - t
+        dt = CLOCK[0]() - t
         best = dt if best is None else min(best, dt)
     return best, out
+
+
+CLOCK = [time.process_time]
 
 
 def main(argv=None) -> int:
@@ -61,7 +68,11 @@ def main(argv=None) -> int:
     ap.add_argument("--set", default=None, help="an existing set (default: generate one)")
     ap.add_argument("--size", default="640x480", help="image size of the generated set")
     ap.add_argument("--frames", type=int, default=8, help="frames to time (and as many to train on)")
+    ap.add_argument(
+        "--clock", choices=("cpu", "wall"), default="cpu", help="CPU time of this process or wall"
+    )
     args = ap.parse_args(argv)
+    CLOCK[0] = time.process_time if args.clock == "cpu" else time.perf_counter
 
     with tempfile.TemporaryDirectory() as tmp:
         if args.set is None:
@@ -89,7 +100,9 @@ def main(argv=None) -> int:
                 rows[k].append(v)
             sk_vs_np.append(_sklearn_vs_numpy(grid_model))
     print(
-        f"CPU: {_cpu()}, {os.cpu_count()} cores visible (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')})"
+        f"CPU: {_cpu()}, {os.cpu_count()} cores visible "
+        f"(OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}), "
+        f"{args.clock} time, load average {os.getloadavg()[0]:.1f}"
     )
     print(
         f"{len(test)} frames of {test[0].width}x{test[0].height}, {int(np.median(n_det))} detections a frame "
