@@ -145,6 +145,20 @@ def test_coherent_field_is_uniform_and_blobby():
             assert c > 0.7
 
 
+@pytest.mark.parametrize("blob", [1.5, 3.0, 6.0])
+def test_coherent_normal_has_unit_variance_everywhere(blob):
+    """Full-resolution (blob < 2) and half-resolution + bilinear (blob >= 2) draws: every pixel is
+    standard normal, interpolation phases and borders included (pooled over draws per pixel class)."""
+    rng = np.random.default_rng(1)
+    g = np.stack([M.coherent_normal((120, 160), rng, blob) for _ in range(240)])
+    # about 240 x 120 x 160 / (4 pi blob^2) independent values: the mean's standard error is 0.007-0.02
+    assert abs(g.mean()) < 0.06
+    assert g.std() == pytest.approx(1.0, abs=0.03)
+    for rows, cols in ((slice(0, 1), slice(None)), (slice(None), slice(-1, None)),
+                       (slice(0, None, 2), slice(1, None, 2)), (slice(1, None, 2), slice(0, None, 2))):
+        assert g[:, rows, cols].std() == pytest.approx(1.0, abs=0.06), (blob, rows, cols)
+
+
 def test_missing_data_combines_independent_parts():
     z = _step(1.0, 0.6)  # an edge, and near range on the right
     ctx = _ctx(z)
