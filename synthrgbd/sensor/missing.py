@@ -94,10 +94,14 @@ def drop(z: np.ndarray, p: np.ndarray, rng: np.random.Generator, blob_px: float)
         return np.where(rng.random(z.shape, dtype=np.float32) < p, np.float32(0), z)
     g = coherent_normal(z.shape, rng, blob_px)
     live = p > 0
+    n_live = int(np.count_nonzero(live))
+    if n_live > p.size // 2:  # gathering most of the frame costs more than the CDF it saves
+        return np.where(ndtr(g) < p, np.float32(0), z)
     out = z.copy()
-    gone = np.zeros(z.shape, bool)
-    gone[live] = ndtr(g[live]) < p[live]
-    out[gone] = 0
+    if n_live:
+        gone = np.zeros(z.shape, bool)
+        gone[live] = ndtr(g[live]) < p[live]
+        out[gone] = 0
     return out
 
 
