@@ -516,8 +516,8 @@ def test_floor_estimator_on_simulated_kinect_depth(model):
       noisy point below the floor for the floor.
     - kinect_v1 (before issue 17's fitted missing data): 0.008-0.38 deg (median 0.05) against
       0.04-2.18 deg (median 0.34); floor |h| median 0.3-0.8 cm against 2.8-8.2 cm. With the fitted
-      missing data (5-14% missing in these views) the floor fit gives 0.01-0.21 deg in three views
-      and 2.10 deg in the kitchen one.
+      missing data (5-14% missing in these views) the floor fit gives 0.01-0.34 deg with these
+      draws; another draw of the kitchen view gave 2.10 deg (hence the looser bound below).
     """
     from synthrgbd.renderers import make_renderer
     from synthrgbd.scene import load_scene
@@ -549,8 +549,8 @@ def test_floor_estimator_on_simulated_kinect_depth(model):
         err = np.degrees(np.arccos(np.clip(fit.gravity @ up, -1, 1)))
         errs.append(err)
         if model == "kinect_v1":
-            # with the fitted missing data (issue 17) the floor fit has a failure mode: in the kitchen
-            # view this draw gives 2.10 deg (seeds 1-4: 0.29-0.43 deg); holes in the floor let
+            # with the fitted missing data (issue 17) the floor fit has a failure mode: one draw of
+            # the kitchen view gave 2.10 deg (four others 0.29-0.43 deg); holes in the floor let
             # another plane win
             assert err < 2.5, (name, err)
             if err >= 0.5:
