@@ -186,6 +186,18 @@ def test_albedo_dropout_needs_a_reflectance_map():
     assert gone[:, 200:].mean() == 0
 
 
+def test_albedo_through_apply():
+    z = np.full((H, W), 2.0, np.float32)
+    albedo = np.ones((H, W), np.float32)
+    albedo[:, :200] = 0.0
+    m = get_model("albedo_dropout", dark=0.2, probability_dark=0.5, blob_px=0.0)
+    out = m.apply(z, rng=np.random.default_rng(0), camera=CAM, albedo=albedo)
+    assert (out[:, :200] == 0).mean() == pytest.approx(0.5, abs=0.02) and (out[:, 200:] > 0).all()
+    assert (m.apply(z, rng=np.random.default_rng(0), camera=CAM) > 0).all()  # no map, no loss
+    with pytest.raises(InputError, match="albedo"):
+        m.apply(z, rng=np.random.default_rng(0), camera=CAM, albedo=albedo * 2)
+
+
 @pytest.mark.parametrize("name", ["kinect_v1", "edge_band", "range_dropout", "incidence_dropout",
                                   "speckle_dropout"])
 def test_seeded_and_pure(name):

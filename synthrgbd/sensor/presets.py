@@ -209,7 +209,7 @@ class SensorModel:
         return f"SensorModel({self.name!r}, {self._params!r})"
 
     def apply(self, depth: np.ndarray, *, rng: np.random.Generator, camera: Intrinsics,
-              normals: np.ndarray | None = None) -> np.ndarray:
+              normals: np.ndarray | None = None, albedo: np.ndarray | None = None) -> np.ndarray:
         """Simulate the sensor on a clean depth map.
 
         Parameters
@@ -224,6 +224,9 @@ class SensorModel:
         normals : (H, W, 3) array_like, optional
             Camera-frame surface normals (for the angle-dependent components); estimated from
             ``depth`` when absent.
+        albedo : (H, W) array_like, optional
+            IR reflectance in [0, 1] (e.g. the rendered RGB's luminance), read by ``albedo_dropout``
+            (dark / specular surfaces); without it that component drops nothing.
 
         Returns
         -------
@@ -260,6 +263,12 @@ class SensorModel:
                 raise InputError(f"sensor model {self.name!r}: normals must be numeric, got dtype {n.dtype}")
             # converted and cleaned (non-finite -> 0) by the Context when a component reads them
         ctx = C.Context(rng, camera, n, z)
+        if albedo is not None:
+            a = np.asarray(albedo, dtype=np.float32)
+            if a.shape != arr.shape or not np.isfinite(a).all() or a.min() < 0 or a.max() > 1:
+                raise InputError(f"sensor model {self.name!r}: albedo must be a finite (H, W) = {arr.shape} "
+                                 f"array in [0, 1], got shape {a.shape}")
+            ctx.albedo = a  # read by synthrgbd.sensor.missing.AlbedoDropout
         for step in self.steps:
             z = step(z, ctx)
         out = np.array(z, dtype=np.float32, copy=z is arr)
