@@ -695,3 +695,11 @@ def test_train_mixes_synthetic_frames_by_ratio(rooms, tmp_path, capsys):
     assert "of 12 images (4 of the set, 8 synthetic)" in out
     m = MaskForest.load(tmp_path / "m.npz")
     assert m.stats["synthetic_frames"] == 8
+
+
+def test_per_category_default_follows_the_method():
+    # measured on held-out rooms (docs/masks.md): one forest per category pays for superpixels and
+    # costs the grid, so each method's default is its better one
+    assert MaskConfig().per_category is True and MaskConfig(method="grid").per_category is False
+    assert MaskConfig(method="grid", per_category=True).per_category is True
+    assert MaskConfig(**{**MaskConfig(method="grid").to_dict(), "features": None}).per_category is False

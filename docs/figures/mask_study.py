@@ -33,13 +33,15 @@ def variants():
     sp = DEFAULT_FEATURES["superpixels"]
     return {
         "grid": MaskConfig(method="grid"),
-        "grid_shared": MaskConfig(method="grid", per_category=False),
+        "grid_percat": MaskConfig(method="grid", per_category=True),
         "sp": MaskConfig(method="superpixels"),
         "sp_shared": MaskConfig(method="superpixels", per_category=False),
-        "sp_smooth": MaskConfig(method="superpixels", smoothing=0.3),
-        "sp_score": MaskConfig(method="superpixels", features=(*sp, "score")),
-        "sp_cells2": MaskConfig(method="superpixels", sp_cells=2),
-        "sp_slic": MaskConfig(method="superpixels", superpixel=SuperpixelConfig(algorithm="slic")),
+        "sp_nosmooth": MaskConfig(method="superpixels", smoothing=0.0),
+        "sp_score": MaskConfig(method="superpixels", smoothing=0.0, features=(*sp, "score")),
+        "sp_cells2": MaskConfig(method="superpixels", smoothing=0.0, sp_cells=2),
+        "sp_slic": MaskConfig(
+            method="superpixels", smoothing=0.0, superpixel=SuperpixelConfig(algorithm="slic")
+        ),
     }
 
 

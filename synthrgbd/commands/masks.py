@@ -73,8 +73,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument(
         "--per-category",
         action=argparse.BooleanOptionalAction,
-        default=d.per_category,
-        help="one forest per category with enough training instances (the others share one)",
+        default=None,
+        help="one forest per category with enough training instances, the others sharing one "
+        "(default: on for superpixels, off for the grid)",
     )
     t.add_argument(
         "--min-category-boxes",

@@ -87,8 +87,10 @@ class MaskConfig:
         box (1 = the superpixel as it is).
     smoothing : float
         Superpixel method: weight in [0, 1) of the neighbours' mean probability.
-    per_category : bool
-        One forest per category with at least ``min_category_boxes`` training instances.
+    per_category : bool or None
+        One forest per category with at least ``min_category_boxes`` training instances. None =
+        the method's default: on for superpixels, off for the grid (measured: it pays for the
+        superpixel forest and costs the grid forest, docs/masks.md).
     min_category_boxes : int
         See ``per_category``.
     n_estimators, max_depth, min_samples_leaf, max_features :
@@ -116,7 +118,7 @@ class MaskConfig:
     superpixel: SuperpixelConfig = field(default_factory=SuperpixelConfig)
     sp_cells: int = 1
     smoothing: float = 0.3
-    per_category: bool = True
+    per_category: bool | None = None
     min_category_boxes: int = 20
     n_estimators: int = 30
     max_depth: int | None = 16
@@ -170,6 +172,8 @@ class MaskConfig:
         if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0.0 <= float(s) < 1.0:
             raise InputError(f"mask config: field 'smoothing' must be a number in [0, 1), got {s!r}")
         self.smoothing = float(s)
+        if self.per_category is None:
+            self.per_category = self.method == "superpixels"
         if not isinstance(self.per_category, bool):
             raise InputError(
                 f"mask config: field 'per_category' must be true or false, got {self.per_category!r}"
