@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -57,7 +58,19 @@ def _env(extra: dict[str, str]) -> dict[str, str]:
     return env
 
 
+_X86 = platform.machine().lower() in ("x86_64", "amd64")
+# the numpy and OpenBLAS switches name x86-64 kernels; elsewhere only the Embree one applies
+_X86_ONLY = {"numpy-no-avx512", "numpy-no-avx2", "openblas-sse"}
+
+
+def _skip_off_x86(switch: str) -> None:
+    if switch in _X86_ONLY and not _X86:
+        pytest.skip(f"{switch} names x86-64 kernels; this machine is {platform.machine()}")
+
+
 def test_switches_name_features_this_numpy_has():
+    if not _X86:
+        pytest.skip(f"the numpy switches name x86-64 features; this machine is {platform.machine()}")
     assert SWITCHES["numpy-no-avx512"]["NPY_DISABLE_CPU_FEATURES"], _DISPATCH
     assert set(SWITCHES["numpy-no-avx2"]["NPY_DISABLE_CPU_FEATURES"].split()) & _AVX2, _DISPATCH
 
@@ -65,6 +78,7 @@ def test_switches_name_features_this_numpy_has():
 @pytest.mark.slow
 @pytest.mark.parametrize("switch", list(SWITCHES))
 def test_platform_tests_pass_under_the_switch(switch):
+    _skip_off_x86(switch)
     env = _env(SWITCHES[switch])
     disabled = env.get("NPY_DISABLE_CPU_FEATURES", "").split()
     # the switch took: numpy in the child reports the features off
@@ -119,6 +133,7 @@ def reference_set(tmp_path_factory):
 def test_generated_set_is_the_same_under_the_switch(reference_set, tmp_path, switch):
     """docs/reproducibility.md: every image file is byte-identical, frame.json and the manifest
     differ in the platform fields only (which record the switch)."""
+    _skip_off_x86(switch)
     got = _generate(tmp_path / "set", SWITCHES[switch])
     frames = sorted(p.name for p in (reference_set / "frames").iterdir() if p.is_dir())
     assert frames and frames == sorted(p.name for p in (got / "frames").iterdir() if p.is_dir())
