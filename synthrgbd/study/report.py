@@ -167,7 +167,10 @@ def to_markdown(study: dict) -> str:
                     row.append("")
                     continue
                 lo, hi = g["map_interval"]
-                row.append(f"{_fmt(g['map']['mean'])} +- {_fmt(g['map']['std'])} [{_fmt(lo)}, {_fmt(hi)}]")
+                few = f" ({g['map']['n']} of {n_seeds} seeds)" if g["map"]["n"] < n_seeds else ""
+                row.append(
+                    f"{_fmt(g['map']['mean'])} +- {_fmt(g['map']['std'])} [{_fmt(lo)}, {_fmt(hi)}]{few}"
+                )
             if paper:
                 row.append(", ".join(f"{r}x: {v}" for (pm, r), v in PAPER_NYUD2.items() if pm == m) or "-")
             L.append("| " + " | ".join(row) + " |")
@@ -183,7 +186,7 @@ def to_markdown(study: dict) -> str:
                 lo, hi = c["interval"]
                 verdict = ("yes: better" if lo > 0 else "yes: worse") if c["outside"] else "no"
                 L.append(f"| {m} | {_rk(r)} | {_fmt(c['map'])} | [{_fmt(lo)}, {_fmt(hi)}] | {verdict} |")
-        cols = [(m, r) for m in modes for r in ratios if r != 0 and by.get((det, m, r))]
+        cols = [(m, r) for m in modes for r in ratios if r != 0 and "change_vs_0x" in by.get((det, m, r), {})]
         if cols:
             L += ["", f"### Per-class change of AP against 0x (seed mean), `{det}`", ""]
             L.append("| class | " + " | ".join(f"{m} {_rk(r)}" for m, r in cols) + " |")
