@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .camera import scaled_min_area
 from .classes import coco_category_id
 from .renderers.base import Frame
 
@@ -47,11 +48,6 @@ class Annotation:
             "area": self.area,
             "truncated": self.truncated,
         }
-
-
-def scaled_min_area(shape: tuple[int, int], min_area: int = DEFAULT_MIN_AREA) -> int:
-    """``min_area`` (given for 640x480) scaled to an image of ``shape`` (H, W)."""
-    return max(1, int(round(min_area * shape[0] * shape[1] / (640 * 480))))
 
 
 def annotate(frame: Frame, *, min_area: int | None = None) -> list[Annotation]:

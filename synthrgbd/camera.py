@@ -213,3 +213,8 @@ def pose_from_angles(position, yaw_deg: float, pitch_deg: float, roll_deg: float
     roll_m = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     pose[:3, :3] = matmul(pose[:3, :3], roll_m)
     return pose
+
+
+def scaled_min_area(shape: tuple[int, int], min_area: int = 200) -> int:
+    """A pixel count ``min_area`` given for 640x480, scaled to an image of ``shape`` (H, W)."""
+    return max(1, int(round(min_area * shape[0] * shape[1] / (640 * 480))))

@@ -36,6 +36,7 @@ from .limits import check_pixels
 from .outputs import OutputLock, check_new_set_folder
 from .renderers import RENDERERS
 from .scene import Scene, load_scene
+from .scene.viewpoints import ViewpointConfig, ViewpointSampler
 from .seeding import STREAM_SENSOR, STREAM_VIEWPOINT, rng_for
 from .sets import FORMAT as SET_FORMAT
 from .sets import (
@@ -47,7 +48,6 @@ from .sets import (
     write_index,
 )
 from .sets.writer import failed_views, remove_stale
-from .viewpoints import ViewpointConfig, ViewpointSampler
 from .workers import die_with_parent
 
 EXECUTORS = ("local", "ray")

@@ -12,7 +12,7 @@ import pytest
 from synthrgbd.cli import main
 from synthrgbd.errors import InputError
 from synthrgbd.generate import GenerateConfig
-from synthrgbd.viewpoints import ViewpointConfig
+from synthrgbd.scene.viewpoints import ViewpointConfig
 
 SCENE = str(Path(__file__).resolve().parents[1] / "scenes" / "bedroom.json")
 

@@ -7,8 +7,14 @@ from synthrgbd.camera import Intrinsics
 from synthrgbd.errors import InputError
 from synthrgbd.renderers import make_renderer
 from synthrgbd.scene import load_scene
+from synthrgbd.scene.viewpoints import (
+    PlacementPolicy,
+    ViewpointConfig,
+    ViewpointSampler,
+    _distance_to_edges,
+    _footprint_distance,
+)
 from synthrgbd.seeding import rng_for
-from synthrgbd.viewpoints import ViewpointConfig, ViewpointSampler, _distance_to_edges, _footprint_distance
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "living_room.json"
 K = Intrinsics().scaled(160, 120)
@@ -95,3 +101,38 @@ def test_bad_config_is_refused():
         ViewpointConfig(height=(1.7, 1.0))
     with pytest.raises(InputError, match="max_tries"):
         ViewpointConfig(max_tries=0)
+
+
+def test_the_old_module_path_is_the_same_sampler():
+    import synthrgbd.viewpoints as old
+
+    assert old.ViewpointSampler is ViewpointSampler and old.ViewpointConfig is ViewpointConfig
+
+
+def test_one_sampler_serves_both_policies():
+    from synthrgbd.scene.rooms import kinect_viewpoints
+
+    scene = load_scene(SCENE)
+    # the placement policy through the sampler is random_room's kinect_viewpoints, draw for draw
+    sampler = ViewpointSampler(scene, K, PlacementPolicy(n_candidates=12))
+    best = sampler.best(np.random.default_rng(4), n_cameras=2)
+    again = kinect_viewpoints(scene, np.random.default_rng(4), 2, K, n_candidates=12)
+    assert [s for _, s in best] == [s for _, s in again]
+    for (a, _), (b, _) in zip(best, again, strict=True):
+        np.testing.assert_array_equal(a.pose, b.pose)
+        assert sampler.policy.position_ok(a.position, PlacementPolicy.clearances[-1])
+        assert 1.0 <= a.position[2] <= 1.6
+    assert best[0][1] >= best[1][1]
+    # under the visibility policy, best() ranks by visible instances
+    vis = ViewpointSampler(scene, K, ViewpointConfig(max_tries=6), make_renderer("raycast"))
+    got = vis.best(np.random.default_rng(4), n_cameras=1)
+    frame = make_renderer("raycast").render(scene, got[0][0])
+    assert got[0][1] == vis.policy.visible_instances(frame)
+
+
+def test_a_policy_must_be_one_of_the_sampler_policies():
+    scene = load_scene(SCENE)
+    with pytest.raises(InputError, match="policy"):
+        ViewpointSampler(scene, K, {"min_instances": 3})
+    with pytest.raises(InputError, match="renderer"):
+        ViewpointSampler(scene, K, ViewpointConfig())

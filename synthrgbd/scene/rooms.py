@@ -23,12 +23,15 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from ..camera import Camera, Intrinsics, pose_from_angles
+from ..camera import Intrinsics
 from ..errors import InputError
-from ..portable import dot_last, matmul, norm_last, transform_points
+from ..portable import dot_last, matmul, norm_last
 from .furniture import make_furniture, size_range, styles, support_surface
-from .geometry import scene_geometry
 from .model import Cuboid, MeshShape, Room, Scene, SceneObject, yaw_matrix
+
+# random_room's cameras come from the one viewpoint sampler (its placement policy)
+from .viewpoints import kinect_viewpoints
+from .viewpoints import near_any as _near_any
 
 ROOM_KINDS: tuple[str, ...] = ("bedroom", "living_room", "office", "kitchen", "bathroom", "classroom")
 
@@ -188,7 +191,6 @@ _CLEARANCE = 0.05  # between floor footprints (m)
 _DOOR_SWING = 0.9  # free floor in front of a door (m)
 _WALL_GAP = 0.01  # between a wall and the back of what stands against it (m)
 _DOOR_GAP = 0.008  # a door stands closer, yet clear of the 5 mm margin that every footprint keeps
-_MIN_VISIBLE_PX = 200  # at 640x480: the shipped scenes' visibility rule
 
 
 @dataclass
@@ -615,176 +617,6 @@ def _on_support(oid, cls, cuboid, spec, placed, supports, H, rng) -> _Placed | N
             continue
         return p
     return None
-
-
-def kinect_viewpoints(
-    scene: Scene,
-    rng: np.random.Generator,
-    n_cameras: int = 1,
-    intrinsics: Intrinsics | None = None,
-    *,
-    footprints: list[np.ndarray] | None = None,
-    n_candidates: int = 48,
-) -> list[tuple[Camera, float]]:
-    """Kinect-like cameras for a furnished room, best first.
-
-    Candidates stand 1.0-1.6 m high, at least 0.3 m from walls and 0.45 m from floor furniture (0.3 or
-    0.15 m in a room too crowded for that), and look slightly down (pitch -5..-30 degrees) towards the
-    objects. Each is ray cast at a quarter of the
-    resolution and scored by the number of detection-class instances it sees with at least 200 pixels
-    (scaled to 640x480), plus the share of the image they cover, less penalties for views of which
-    more than 5 % lies closer than 0.8 m (the Kinect's useful range starts at 0.5-0.8 m) and for
-    views where one object covers more than 30 % of the image.
-
-    Parameters
-    ----------
-    scene : Scene
-        A scene with a room (its floor polygon bounds the candidates' positions).
-    rng : numpy.random.Generator
-    n_cameras : int
-        How many to return; later ones keep 1 m from earlier ones where the candidates allow.
-    intrinsics : Intrinsics, optional
-        NYUD2 colour camera by default.
-    footprints : list of (4, 2) arrays, optional
-        Floor footprints to keep clear of; by default every object's axis-aligned box from above.
-    n_candidates : int
-        Candidates drawn.
-
-    Returns
-    -------
-    list of (Camera, score)
-    """
-    from matplotlib.path import Path as _MplPath
-
-    if scene.room is None:
-        raise InputError(f"kinect_viewpoints: scene {scene.id!r}: room: expected a room to place cameras in")
-    K = intrinsics or Intrinsics()
-    floor = np.asarray(scene.room.floor, dtype=np.float64)
-    if footprints is None:
-        footprints = []
-        for obj in scene.objects:
-            lo, hi = _world_bounds(obj)
-            footprints.append(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]))
-    polygon = _MplPath(floor)
-    rects = np.asarray(footprints, dtype=np.float64).reshape(-1, 4, 2)
-    geo = scene_geometry(scene)
-    from ..renderers.embree_packets import PacketScene, device_config, trace_rays
-
-    # Embree 4 through the packet API, not embreex's EmbreeScene: the same hits (a packet and
-    # rtcIntersect1 differ only at exact ties between coplanar faces of one object, which give the
-    # same instance), and $SYNTHRGBD_EMBREE_ISA can cap its ISA, so tests/test_portability.py
-    # regenerates the shipped scenes under Embree's SSE kernels as well
-    tracer = PacketScene(geo.triangles, config=device_config())
-    det = np.array([False] + [i.category is not None for i in geo.instances])
-    is_obj = np.array([False] + [i.kind == "object" for i in geo.instances])
-    small = K.scaled(max(K.width // 4, 1), max(K.height // 4, 1))
-    min_px = _MIN_VISIBLE_PX * small.width * small.height / (K.width * K.height)
-    rays = small.rays().reshape(-1, 3)
-    centres = (
-        np.array([_world_bounds(obj).mean(axis=0) for obj in scene.objects])
-        if scene.objects
-        else floor.mean(axis=0)[None].repeat(1, 0)
-    )
-    if centres.shape[1] == 2:
-        centres = np.column_stack([centres, np.full(len(centres), 0.5)])
-    lo, hi = floor.min(axis=0), floor.max(axis=0)
-    cands = []
-    # crowded rooms: relax the distance kept from furniture until there is room for the cameras
-    for clearance in (0.45, 0.3, 0.15):
-        if len(cands) >= n_cameras:
-            break
-        cands += _candidates(rng, K, polygon, rects, lo, hi, centres, clearance, n_candidates)
-    scored = []
-    for cam in cands:
-        R, t = cam.pose[:3, :3], cam.pose[:3, 3]
-        dirs = matmul(rays, R.T)
-        origins = np.ascontiguousarray(np.broadcast_to(t, dirs.shape), dtype=np.float32)
-        prim, tfar = trace_rays(tracer, origins, dirs, coherent=True)
-        hit = prim >= 0
-        inst = np.zeros(len(rays), dtype=np.int64)
-        inst[hit] = geo.face_instance[prim[hit]]
-        # the rays have camera z = 1, so the ray parameter is the z-depth
-        depth = np.where(hit, tfar, 0.0)
-        counts = np.bincount(inst, minlength=len(det))
-        visible = int(np.count_nonzero((counts >= min_px) & det))
-        cover = float(counts[is_obj].sum()) / len(rays)
-        near = float(np.count_nonzero((depth > 0) & (depth < 0.8))) / len(rays)
-        # one object filling the view (standing over the bed) hides the rest of the room
-        dominant = float(counts[is_obj].max(initial=0)) / len(rays)
-        score = visible + cover - 10.0 * max(near - 0.05, 0.0) - 10.0 * max(dominant - 0.3, 0.0)
-        scored.append((score, cam))
-    if not scored:
-        raise InputError(f"kinect_viewpoints: scene {scene.id!r}: no free place for a camera in the room")
-    order = sorted(range(len(scored)), key=lambda i: -scored[i][0])
-    chosen: list[int] = []
-    for i in order:
-        if len(chosen) >= n_cameras:
-            break
-        if all(norm_last(scored[i][1].position[:2] - scored[j][1].position[:2]) >= 1.0 for j in chosen):
-            chosen.append(i)
-    for i in order:  # fewer well-separated candidates than asked: take the next best
-        if len(chosen) >= n_cameras:
-            break
-        if i not in chosen:
-            chosen.append(i)
-    return [(scored[i][1], scored[i][0]) for i in chosen]
-
-
-def _candidates(rng, K, polygon, rects, lo, hi, centres, clearance, n_candidates) -> list[Camera]:
-    """Up to ``n_candidates`` camera candidates ``clearance`` metres from every floor footprint."""
-    cands: list[Camera] = []
-    for _ in range(n_candidates * 4):
-        if len(cands) >= n_candidates:
-            break
-        xy = rng.uniform(lo, hi)
-        # 0.3 m from the walls: the points of a small ring round the candidate must all be inside
-        ring = xy + 0.3 * np.array(
-            [[1, 0], [-1, 0], [0, 1], [0, -1], [0.7, 0.7], [-0.7, -0.7], [0.7, -0.7], [-0.7, 0.7]]
-        )
-        if not polygon.contains_points(ring).all():
-            continue
-        if _near_any(xy, rects, clearance):
-            continue
-        z = rng.uniform(1.0, 1.6)
-        target = centres[int(rng.integers(len(centres)))] * 0.5 + centres.mean(axis=0) * 0.5
-        delta = target - [xy[0], xy[1], z]
-        yaw = math.degrees(math.atan2(delta[1], delta[0])) + rng.normal(0.0, 10.0)
-        pitch = math.degrees(math.atan2(delta[2], math.hypot(delta[0], delta[1])))
-        pitch = float(np.clip(pitch + rng.normal(0.0, 4.0), -30.0, -5.0))
-        roll = rng.normal(0.0, 1.5)
-        pose = pose_from_angles([xy[0], xy[1], z], yaw, pitch, roll)
-        cands.append(Camera(K, pose))
-    return cands
-
-
-def _world_bounds(obj: SceneObject) -> np.ndarray:
-    """(2, 3) world bounds of an object's vertices, computed without BLAS (synthrgbd.portable):
-    camera targets come from them and camera poses are written to the scene file."""
-    s = obj.shape
-    if isinstance(s, Cuboid):
-        signs = np.array(
-            [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64
-        )
-        v = matmul(signs * (np.asarray(s.size, dtype=np.float64) / 2.0), np.asarray(s.rotation).T) + s.center
-    else:
-        v = np.asarray(s.mesh.vertices, dtype=np.float64)
-        if s.scale != 1.0:
-            v = v * s.scale
-        v = transform_points(v, s.transform)
-    return np.stack([v.min(axis=0), v.max(axis=0)])
-
-
-def _near_any(p: np.ndarray, rects: np.ndarray, dist: float) -> bool:
-    """Whether point p lies inside, or within ``dist`` of, any of the convex quadrilaterals (F, 4, 2)."""
-    if len(rects) == 0:
-        return False
-    a, b = rects, np.roll(rects, -1, axis=1)
-    e, ap = b - a, p - a
-    t = np.clip(dot_last(ap, e) / np.maximum(dot_last(e, e), 1e-12), 0.0, 1.0)
-    d = norm_last(ap - t[..., None] * e).min(axis=1)
-    cross = e[..., 0] * ap[..., 1] - e[..., 1] * ap[..., 0]
-    inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)  # either winding
-    return bool((inside | (d < dist)).any())
 
 
 __all__ = ["ROOM_KINDS", "kinect_viewpoints", "random_room"]
