@@ -134,13 +134,16 @@ def read_png(path: str | os.PathLike) -> np.ndarray:
 
 
 def read_depth_units(path: str | os.PathLike, *, allow_8bit: bool = False) -> np.ndarray:
-    """The stored integer units of a single-channel 16-bit depth PNG (8-bit too with ``allow_8bit``)."""
+    """The stored integer units of a single-channel 16-bit depth PNG (8-bit too with ``allow_8bit``).
+
+    The pixel type is checked before the channels, so an 8-bit colour image is named by its type."""
     img = read_png(path)
     kinds = (np.uint16, np.uint8) if allow_8bit else (np.uint16,)
-    if img.ndim != 2 or img.dtype not in kinds:
-        raise InputError(
-            f"{path}: expected a single-channel 16-bit depth PNG, got {img.dtype} with shape {img.shape}"
-        )
+    if img.dtype not in kinds:
+        want = "uint16 or uint8" if allow_8bit else "uint16"
+        raise InputError(f"{path}: pixel type is {img.dtype}: expected {want} (a 16-bit depth PNG)")
+    if img.ndim != 2:
+        raise InputError(f"{path}: image has shape {img.shape}: expected one channel (H, W)")
     return img
 
 

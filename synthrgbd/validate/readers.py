@@ -129,24 +129,16 @@ def _read_pgm_le(path: Path) -> np.ndarray:
 
 
 def _read_png16(path: Path) -> np.ndarray:
-    import cv2
-
+    from ..imageio import read_depth_units
     from ..limits import check_pixels, png_size
 
     try:
         w, h, _, _ = png_size(path)
     except InputError:
-        pass  # not a PNG: cv2 below says so
+        pass  # not a PNG: the reader below says so
     else:
-        check_pixels(w, h, f"{path} (depth)")  # from the header, before decoding
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise InputError(f"{path}: cannot be read as an image: expected a 16-bit single-channel PNG")
-    if img.dtype != np.uint16:
-        raise InputError(f"{path}: pixel type is {img.dtype}: expected uint16 (a 16-bit depth PNG)")
-    if img.ndim != 2:
-        raise InputError(f"{path}: image has shape {img.shape}: expected one channel (H, W)")
-    return img
+        check_pixels(w, h, f"{path} (depth)")  # from the header, before decoding, whatever the suffix
+    return read_depth_units(path)  # the toolkit's one depth-PNG reader
 
 
 def detect_format(raw: np.ndarray, path: str | os.PathLike = "") -> tuple[str, str]:
