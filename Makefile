@@ -28,7 +28,7 @@ test: $(STAMP)
 	$(MAKE) typecheck
 	$(BIN)/python -m pytest -q tests
 
-# everything but the tests marked slow (each over 5 s): under 90 s on 2 cores
+# everything but the tests marked slow (each over 5 s); target under 90 s, measured 104 s on 2 idle cores
 test-fast: $(STAMP)
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q -m "not slow" tests
