@@ -164,25 +164,9 @@ def resolve_device(name: str):
 
 def _imagenet_state(backbone: str, weights: str | None):
     """The backbone's ImageNet state dict from a path or torch's hub cache, or None; and the reason."""
-    import torch
+    from .nets import imagenet_state
 
-    if weights in (None, "none", "random"):
-        return None, "random initialisation (weights=none)"
-    if weights not in ("auto", "imagenet"):
-        p = Path(weights)
-        if not p.is_file():
-            raise InputError(
-                f"weights file {p} does not exist (expected a torchvision {backbone} ImageNet state "
-                "dict, 'auto' or 'none')"
-            )
-        return torch.load(p, map_location="cpu", weights_only=True), f"ImageNet weights from {p}"
-    cache = Path(torch.hub.get_dir()) / "checkpoints" / _IMAGENET_FILES[backbone]
-    if not cache.is_file():
-        return (
-            None,
-            f"random initialisation: torchvision's ImageNet {backbone} weights are not on disk ({cache})",
-        )
-    return torch.load(cache, map_location="cpu", weights_only=True), f"ImageNet weights from {cache}"
+    return imagenet_state(weights, backbone, _IMAGENET_FILES[backbone])
 
 
 def _widen_first_conv(conv, n_inputs: int):

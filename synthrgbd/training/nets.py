@@ -73,28 +73,34 @@ def _small_body() -> tuple[nn.Module, int]:
     return body, 64 * 4 * 4
 
 
-def _load_alexnet_imagenet(weights: str | None):
-    """The ImageNet state dict from a local path or torchvision's cache, or None (with the reason)."""
-    from torchvision.models import AlexNet_Weights
+def imagenet_state(weights: str | None, name: str, cache_file: str):
+    """The ImageNet state dict of torchvision's ``name`` network by the ``--weights`` rules, or None;
+    and the reason, for the log.
 
+    ``weights`` is ``none``/``random``/None (no weights), ``auto``/``imagenet`` (torch's hub cache,
+    ``checkpoints/<cache_file>``, when it is there) or the path of a state dict. Nothing is
+    downloaded."""
     if weights in (None, "none", "random"):
         return None, "random initialisation (weights=none)"
     if weights not in ("imagenet", "auto"):
         p = Path(weights)
         if not p.is_file():
             raise InputError(
-                f"weights file {p} does not exist (expected a torchvision AlexNet state dict, "
-                "'imagenet' or 'none')"
+                f"weights file {p} does not exist (expected a torchvision {name} ImageNet state dict, "
+                "'auto', 'imagenet' or 'none')"
             )
         return torch.load(p, map_location="cpu", weights_only=True), f"ImageNet weights from {p}"
-    w = AlexNet_Weights.IMAGENET1K_V1
-    cache = Path(torch.hub.get_dir()) / "checkpoints" / Path(w.url).name
+    cache = Path(torch.hub.get_dir()) / "checkpoints" / cache_file
     if not cache.is_file():
-        return (
-            None,
-            f"random initialisation: torchvision's ImageNet AlexNet weights are not on disk ({cache})",
-        )
+        return None, f"random initialisation: torchvision's ImageNet {name} weights are not on disk ({cache})"
     return torch.load(cache, map_location="cpu", weights_only=True), f"ImageNet weights from {cache}"
+
+
+def _load_alexnet_imagenet(weights: str | None):
+    """The ImageNet state dict from a local path or torchvision's cache, or None (with the reason)."""
+    from torchvision.models import AlexNet_Weights
+
+    return imagenet_state(weights, "AlexNet", Path(AlexNet_Weights.IMAGENET1K_V1.url).name)
 
 
 def build_network(arch: str, num_classes: int, weights: str | None = "auto", dropout: float = 0.5) -> RCNNNet:
