@@ -534,6 +534,30 @@ def test_superpixels_respect_a_depth_step(algorithm):
     assert not both
 
 
+def test_depth_edges_mark_the_far_side_of_a_step_only():
+    from synthrgbd.training.superpixels import depth_edges
+
+    h, w = 30, 40
+    K = np.array([[40.0, 0, 20], [0, 40.0, 15], [0, 0, 1]])
+    u = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]
+    v = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
+    # a tilted plane n . X = 1 (n = (0.1, 0.2, 0.4)): depth 1 / (n . (u, v, 1)); no edge anywhere
+    plane = 1.0 / (0.1 * u[None, :] + 0.2 * v[:, None] + 0.4)
+    assert depth_edges(plane, 0.01).max() < 1e-3
+    # a slab 3 % nearer than the wall in columns 10..19: the wall pixels at columns 9 and 20 are
+    # the far side (full strength at step 0.01), the slab's own pixels are not marked
+    wall = np.full((h, w), 3.0)
+    wall[:, 10:20] = 3.0 * 0.97
+    e = depth_edges(wall, 0.01)
+    assert np.all(e[1:-1, [9, 20]] == 1.0)
+    assert np.all(e[:, 10:20] == 0.0) and np.all(e[:, :9] == 0.0) and np.all(e[:, 21:] == 0.0)
+    # below full strength: the relative step (1 / 2.91 - 1 / 3) * 3 over `step`; holes mark nothing
+    assert depth_edges(wall, 0.06)[5, 9] == pytest.approx((1 / 2.91 - 1 / 3) * 3 / 0.06, rel=1e-5)
+    holes = wall.copy()
+    holes[:, 8] = 0.0
+    assert np.all(depth_edges(holes, 0.01)[:, 7:10] == 0.0)
+
+
 def test_superpixel_cache_is_keyed_by_content(tmp_path):
     from synthrgbd.training.superpixels import SuperpixelCache, SuperpixelConfig
 

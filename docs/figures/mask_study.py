@@ -1,15 +1,20 @@
-"""Instance masks on held-out shipped rooms: superpixel forest against grid forest and baselines.
+"""Instance masks on held-out procedural rooms with mesh furniture, cross-validated over rooms.
 
-    .venv/bin/python docs/figures/mask_study.py --set SET [--variants grid,sp,...] [--out JSON]
+    .venv/bin/python docs/figures/mask_study.py [--work DIR] [--variants grid,sp,...] [--out JSON]
 
-SET is a set generated from the shipped scenes, e.g.
-``synthrgbd generate scenes/*.json --views 24 --size 320x240 --seed 3 --out SET`` (7 rooms x 24
-views). Every variant is trained on the frames of the five rooms that are not ``bathroom`` or
-``kitchen`` and compared (:func:`synthrgbd.training.mask_compare.compare_masks`, the same code as
-``synthrgbd masks compare``) on the frames of those two rooms, with two kinds of detections: the
+The set: ``synthrgbd rooms --n 54 --seed 100 --cuboid-fraction 0`` (54 procedural rooms, all
+furniture meshes, the six room kinds cycled, each room its own seed) rendered with
+``synthrgbd generate WORK/rooms/scenes --views 6 --size 320x240 --seed 3`` (324 frames), both made
+under ``--work`` when missing. The rooms are split into 3 folds by blocks of six consecutive rooms
+(room ``i`` in fold ``(i // 6) % 3``: every fold has 3 rooms of every kind). Every variant is
+trained 3 times, each time on the frames of two folds' rooms, and every frame is segmented by the
+model that did not see its room; mean mask IoU and region AP are computed once over the pooled
+detections of all folds (:func:`synthrgbd.training.mask_compare.compare_masks`, the code of
+``synthrgbd masks compare``, with a per-image model), with two kinds of detections: the
 ground-truth boxes (score 1) and the boxes jittered once (IoU >= 0.5, scored by their IoU).
-Results go to a JSON file (merged with what it already holds, so variants can be run apart) and
-the tables to stdout. Superpixels are cached under ``<SET>/../spcache``.
+Per-fold mean IoUs give the spread. Classes with at least ``--min-instances`` (40) instances are
+the ones the tables report. Results go to a JSON file (merged with what it holds, so variants can
+be run apart) and the tables to stdout. Superpixels are cached under ``WORK/spcache``.
 """
 
 from __future__ import annotations
@@ -17,13 +22,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
-TEST_ROOMS = ("bathroom", "kitchen")
+ROOMS = {"n": 54, "seed": 100, "cuboid_fraction": 0.0}
+VIEWS, SIZE, GEN_SEED = 6, "320x240", 3
+FOLDS = 3
+KIND_BLOCK = 6  # rooms cycle the six kinds: a block of six consecutive rooms has one of each
 
 
 def variants():
@@ -38,11 +47,42 @@ def variants():
         "sp_shared": MaskConfig(method="superpixels", per_category=False),
         "sp_nosmooth": MaskConfig(method="superpixels", smoothing=0.0),
         "sp_score": MaskConfig(method="superpixels", smoothing=0.0, features=(*sp, "score")),
-        "sp_cells2": MaskConfig(method="superpixels", smoothing=0.0, sp_cells=2),
-        "sp_slic": MaskConfig(
-            method="superpixels", smoothing=0.0, superpixel=SuperpixelConfig(algorithm="slic")
-        ),
+        "sp_cells2": MaskConfig(method="superpixels", sp_cells=2),
+        "sp_slic": MaskConfig(method="superpixels", superpixel=SuperpixelConfig(algorithm="slic")),
     }
+
+
+def make_set(work: Path) -> Path:
+    """The study's rooms and set under ``work`` (made when missing; the commands resume)."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    cli = [sys.executable, "-m", "synthrgbd.cli"]
+    rooms, set_dir = work / "rooms", work / "set"
+    if not (rooms / "rooms.json").is_file():
+        subprocess.run(
+            [*cli, "rooms", "--n", str(ROOMS["n"]), "--seed", str(ROOMS["seed"]),
+             "--cuboid-fraction", str(ROOMS["cuboid_fraction"]), "--out", str(rooms)],
+            check=True, env=env,
+        )  # fmt: skip
+    if not (set_dir / "annotations.json").is_file():
+        subprocess.run(
+            [*cli, "generate", str(rooms / "scenes"), "--views", str(VIEWS), "--size", SIZE,
+             "--seed", str(GEN_SEED), "--out", str(set_dir), "--no-progress"],
+            check=True, env=env,
+        )  # fmt: skip
+    return set_dir
+
+
+def room_folds(work: Path) -> dict[str, int]:
+    """Scene id -> fold, by blocks of one room of each kind."""
+    from synthrgbd.scene.room_sets import check_disjoint, read_index
+
+    idx = read_index(work / "rooms")
+    fold = {r["id"]: (i // KIND_BLOCK) % FOLDS for i, r in enumerate(idx["rooms"])}
+    # the folds' rooms come from disjoint seeds (each room has its own; say so from the index)
+    check_disjoint(
+        [(f"fold {k}", {"rooms": [r for r in idx["rooms"] if fold[r["id"]] == k]}) for k in range(FOLDS)]
+    )
+    return fold
 
 
 def main(argv=None) -> int:
@@ -52,43 +92,72 @@ def main(argv=None) -> int:
     from synthrgbd.training.masks import fit_mask_forest
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--set", required=True)
+    ap.add_argument("--work", default="/tmp/synthrgbd_mask_study", help="rooms, set, cache and models")
     ap.add_argument("--variants", default="grid,sp")
+    ap.add_argument("--min-instances", type=int, default=40, help="classes reported in the tables")
     ap.add_argument("--out", default=str(HERE / "mask_study.json"))
     args = ap.parse_args(argv)
-    s = RGBDSet(args.set)
-    train = [f for f in s.frames if f.scene_id not in TEST_ROOMS]
-    test = [f for f in s.frames if f.scene_id in TEST_ROOMS]
-    cache = Path(args.set).resolve().parent / "spcache"
+    work = Path(args.work).resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    t_set = time.perf_counter()
+    s = RGBDSet(make_set(work))
+    fold_of_room = room_folds(work)
+    fold = {int(f.image_id): fold_of_room[f.scene_id] for f in s.frames}
+    cache = work / "spcache"
     out = Path(args.out)
     results = json.loads(out.read_text()) if out.is_file() else {}
+    if results.get("setup", {}).get("design") != "rooms-cv":
+        results = {}  # a file of the earlier single-split study: start afresh
     results["setup"] = {
-        "set": str(args.set),
-        "train_rooms": sorted({f.scene_id for f in train}),
-        "test_rooms": list(TEST_ROOMS),
-        "train_frames": len(train),
-        "test_frames": len(test),
+        "design": "rooms-cv",
+        "rooms": ROOMS,
+        "views": VIEWS,
+        "size": SIZE,
+        "generate_seed": GEN_SEED,
+        "folds": FOLDS,
+        "frames": len(s.frames),
+        "frames_per_fold": [sum(v == k for v in fold.values()) for k in range(FOLDS)],
+        "min_instances": args.min_instances,
         "cpu": _cpu(),
+        "set_seconds": time.perf_counter() - t_set,
     }
     all_variants = variants()
-    dets = {kind: detections_from_gt(test, kind, seed=11) for kind in ("gt", "jitter")}
+    dets = {kind: detections_from_gt(s.frames, kind, seed=11) for kind in ("gt", "jitter")}
     for name in args.variants.split(","):
         cfg = all_variants[name]
-        t0 = time.perf_counter()
-        model = fit_mask_forest(train, cfg, cache_dir=cache)
-        fit_s = time.perf_counter() - t0
-        entry = {"config": cfg.to_dict(), "fit_seconds": fit_s, "stats": model.stats}
-        model.save(Path(args.set).resolve().parent / f"mask_{name}.npz")
+        t0, c0 = time.perf_counter(), time.process_time()
+        per_image, fit = {}, []
+        for k in range(FOLDS):
+            train = [f for f in s.frames if fold[int(f.image_id)] != k]
+            t1 = time.perf_counter()
+            model = fit_mask_forest(train, cfg, cache_dir=cache)
+            fit.append({"seconds": time.perf_counter() - t1, "stats": model.stats})
+            per_image.update({iid: model for iid, kk in fold.items() if kk == k})
+            print(f"{name}: fold {k} fitted on {len(train)} frames in {fit[-1]['seconds']:.0f} s", flush=True)
+        entry = {
+            "config": cfg.to_dict(),
+            "fit": fit,
+            "fit_wall_seconds": time.perf_counter() - t0,
+            "fit_cpu_seconds": time.process_time() - c0,
+        }
         for kind, d in dets.items():
-            cmp = compare_masks(s.coco, test, d, {name: model})
+            cmp = compare_masks(s.coco, s.frames, d, {name: per_image})
             entry[kind] = cmp.to_dict()
-            print(f"\n## {name}, detections: {kind} (fit {fit_s:.0f} s)\n")
-            print(cmp.to_markdown())
+            entry[kind]["fold_mean_iou"] = {
+                m: [_mean([v for iid, _, v in cmp.detection_ious[m] if fold[iid] == k]) for k in range(FOLDS)]
+                for m in cmp.methods
+            }
+            print(f"\n## {name}, detections: {kind}\n")
+            print(cmp.to_markdown(min_gt=args.min_instances))
         results[name] = entry
         tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
         tmp.write_text(json.dumps(results, indent=1) + "\n")
         os.replace(tmp, out)
     return 0
+
+
+def _mean(v: list[float]) -> float | None:
+    return float(sum(v) / len(v)) if v else None
 
 
 def _cpu() -> str:

@@ -21,7 +21,7 @@ that IoU: a detector whose better boxes score higher).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,6 +47,8 @@ class MaskComparison:
     mean_iou: dict[str, float]
     n_det: int = 0
     seconds: dict[str, float] = field(default_factory=dict)
+    # method -> (image id, class, IoU) of every detection, for splits of the pooled result
+    detection_ious: dict[str, list[tuple[int, str, float]]] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
         return {
@@ -137,7 +139,7 @@ def compare_masks(
     gt: dict,
     frames: Sequence,
     detections: list[dict],
-    models: dict[str, MaskForest],
+    models: Mapping[str, MaskForest | Mapping[int, MaskForest]],
     thresholds: Sequence[float] = (0.5, 0.7),
     progress: bool = False,
     segmented: dict[str, list[dict]] | None = None,
@@ -152,8 +154,11 @@ def compare_masks(
         The frames evaluated (detections on other images are ignored).
     detections : list of dict
         COCO results with ``bbox`` (x, y, w, h) and ``score``.
-    models : dict name -> MaskForest
-        The models to compare; the first one's priors give the ``prior`` baseline.
+    models : dict name -> MaskForest or dict image_id -> MaskForest
+        The models to compare; the first one's priors give the ``prior`` baseline. A model may be
+        a mapping from image id to the model that segments that image (cross-validation: each
+        frame is segmented by the model of its fold, and region AP is computed once over the
+        pooled detections); every evaluated frame must then have one.
     thresholds : sequence of float
         Mask IoU thresholds of region AP.
     progress : bool
@@ -177,7 +182,20 @@ def compare_masks(
     methods = list(BASELINES) + list(models) + list(segmented)
     if len(set(methods)) != len(methods):
         raise InputError(f"compare_masks: model names must differ from {BASELINES} and each other")
-    first = next(iter(models.values()))
+    for name, m in models.items():
+        if not isinstance(m, MaskForest):
+            missing = [int(f.image_id) for f in frames if int(f.image_id) not in m]
+            if missing:
+                raise InputError(
+                    f"compare_masks: model {name!r} has no fold model for image ids {missing[:5]}"
+                    + (" ..." if len(missing) > 5 else "")
+                )
+
+    def model_of(name: str, image_id: int) -> MaskForest:
+        m = models[name]
+        return m if isinstance(m, MaskForest) else m[image_id]
+
+    first = next(iter(models))
     by_image: dict[int, list[int]] = {}
     ids = {int(f.image_id) for f in frames}
     for k, d in enumerate(detections):
@@ -188,6 +206,7 @@ def compare_masks(
     names = {int(c["id"]): str(c["name"]) for c in gt["categories"]}
     results = {m: [] for m in methods}
     ious = {m: {} for m in methods}
+    det_ious: dict[str, list[tuple[int, str, float]]] = {m: [] for m in methods}
     seconds = dict.fromkeys(methods, 0.0)
     n_gt: dict[str, int] = {}
     for f in tqdm(frames, desc="compare masks", unit="img", disable=not progress):
@@ -212,9 +231,9 @@ def compare_masks(
                     x1, y1 = max(0, int(np.floor(b[0]))), max(0, int(np.floor(b[1])))
                     masks[j, y1 : int(np.ceil(b[3])), x1 : int(np.ceil(b[2]))] = True
             elif m == "prior":
-                masks = first.predict_prior(f, boxes, labels)
+                masks = model_of(first, int(f.image_id)).predict_prior(f, boxes, labels)
             else:
-                masks = models[m].predict(f, boxes, labels, scores)
+                masks = model_of(m, int(f.image_id)).predict(f, boxes, labels, scores)
             seconds[m] += time.perf_counter() - t0
             for j, (d, mk) in enumerate(zip(dets, masks, strict=True)):
                 results[m].append({**d, "segmentation": mask_to_rle(mk)})
@@ -226,7 +245,9 @@ def compare_masks(
                     best = float((inter / np.maximum(union, 1)).max())
                 else:
                     best = 0.0
-                ious[m].setdefault(names.get(int(labels[j]), str(labels[j])), []).append(best)
+                cname = names.get(int(labels[j]), str(labels[j]))
+                ious[m].setdefault(cname, []).append(best)
+                det_ious[m].append((int(f.image_id), cname, best))
     for name, sdets in segmented.items():
         _score_segmented(name, sdets, frames, names, results, ious)
     image_ids = sorted(ids)
@@ -258,6 +279,7 @@ def compare_masks(
         mean_iou,
         n_det=sum(len(v) for v in by_image.values()),
         seconds=seconds,
+        detection_ious=det_ious,
     )
 
 

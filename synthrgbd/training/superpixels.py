@@ -166,6 +166,46 @@ def _one_sided(P: np.ndarray, axis: int) -> np.ndarray:
     return np.where(use_fwd[..., None], fwd, bwd)
 
 
+def depth_edges(depth: np.ndarray, step: float) -> np.ndarray:
+    """Far side of depth steps, ``(H, W)`` float32 in [0, 1].
+
+    A pixel whose inverse depth lies below the mean of its two neighbours' along a row or a column
+    (a second difference of ``1 / depth``: zero on any plane, since inverse depth is affine in the
+    image on a plane) lies just behind an occluding edge. The relative step, the second difference
+    times the depth, divided by ``step`` and clipped to 1, is the edge strength. Only the far side
+    is marked, so the near object keeps every pixel (a chair leg stays whole) and a thin strip of
+    the surface behind it is cut off; a door 5 cm proud of its wall, which HHA and normals barely
+    show, gets an edge of its own. Pixels without depth, or next to one, are 0.
+
+    Parameters
+    ----------
+    depth : (H, W) float
+        Metres, 0 = no depth.
+    step : float
+        Relative depth step (e.g. 0.01 = 1 % of the depth) that gives full strength.
+
+    Returns
+    -------
+    (H, W) float32
+    """
+    d = np.asarray(depth, np.float64)
+    valid = d > 0
+    inv = np.where(valid, 1.0 / np.where(valid, d, 1.0), 0.0)
+    e = np.zeros(d.shape, np.float64)
+    for axis in (0, 1):
+        if d.shape[axis] < 3:
+            continue
+        mid = [slice(None)] * 2
+        mid[axis] = slice(1, -1)
+        mid = tuple(mid)
+        second = np.diff(inv, 2, axis=axis)
+        ok = np.diff(valid.astype(np.int8), 2, axis=axis) == 0
+        ok &= valid[mid]
+        rel = np.where(ok, np.maximum(second, 0.0) * d[mid], 0.0)
+        e[mid] = np.maximum(e[mid], rel)
+    return np.clip(e / float(step), 0.0, 1.0).astype(np.float32)
+
+
 def superpixel_channels(
     hha: np.ndarray,
     depth: np.ndarray,
@@ -179,6 +219,9 @@ def superpixel_channels(
         chans.append((camera_normals(depth, K) + 1.0) * (0.5 * config.normal_weight))
     if rgb is not None and config.use_rgb and config.rgb_weight > 0:
         chans.append(np.asarray(rgb, np.float32) * (config.rgb_weight / 255.0))
+    edge_weight = float(getattr(config, "edge_weight", 0.0))
+    if edge_weight > 0:
+        chans.append((depth_edges(depth, float(getattr(config, "edge_step", 0.01))) * edge_weight)[..., None])
     return np.ascontiguousarray(np.concatenate(chans, axis=2))
 
 
