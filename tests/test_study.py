@@ -106,6 +106,9 @@ def test_study_outputs_kill_resume_and_workers(tmp_path):
     assert not (b / "study.json").exists()
     assert main(["study", str(cfg), "--out", str(b), "--no-progress"]) == 0
     assert _numbers(b) == _numbers(a)
+    # AP is rank-based and can hide different models: the scores themselves must be the same bytes
+    for da in sorted(a.glob("cells/*/dets.json")):
+        assert (b / "cells" / da.parent.name / "dets.json").read_bytes() == da.read_bytes(), da.parent.name
 
     # another config in the same folder is refused, naming the difference
     other = dict(TINY, n_boot=50)

@@ -204,6 +204,33 @@ def test_svm_uses_liblinear_with_bias_and_positive_weight():
     assert b == pytest.approx(10.0 * ref.coef_[0, -1], rel=1e-3, abs=1e-4)
 
 
+def test_svm_is_independent_of_the_global_random_state():
+    # liblinear's dual solver visits samples in a random order; left to sklearn's default it is
+    # seeded from numpy's global RNG (fresh per process), so the same study gave other weights,
+    # hence other mAPs, in every run. The fit must be the same bytes whatever that state.
+    rng = np.random.default_rng(3)
+    pos, neg = _blobs(rng, 40, 0.5, 32), _blobs(rng, 1500, 0.0, 32)
+    fits, models = [], []
+    for state in (1, 2):
+        np.random.seed(state)
+        fits.append(fit_linear_svm(pos, neg, SVMConfig(C=1.0)))
+        images = [
+            (
+                f"im{k}",
+                _blobs(rng_k, 200, 0.0, 32),
+                np.tile([50, 50, 60, 60.0], (200, 1)),
+                np.array([[0, 0, 10, 10.0]]),
+                np.array([1]),
+            )
+            for k, rng_k in enumerate(np.random.default_rng(s) for s in range(6))
+        ]
+        models.append(train_svms([1], {1: pos}, iter(images), SVMConfig(C=1.0, retrain_after=300))[1])
+    np.random.seed(None)
+    assert fits[0][0].tobytes() == fits[1][0].tobytes() and fits[0][1] == fits[1][1]
+    assert models[0].w.tobytes() == models[1].w.tobytes() and models[0].b == models[1].b
+    assert models[0].n_neg == models[1].n_neg
+
+
 def test_hard_negative_mining():
     rng = np.random.default_rng(1)
     d = 8

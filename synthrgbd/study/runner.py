@@ -113,13 +113,22 @@ def cell_done(spec: dict) -> dict | None:
 def run_cell(spec: dict) -> dict:
     """Train, detect and evaluate one cell (in a worker process or in-process); returns its result."""
     import torch
+    from threadpoolctl import threadpool_limits
 
+    # One thread for torch and for numpy's BLAS (the SVM scoring and mining products): a cell's
+    # bytes must not depend on how many threads the process it lands in would otherwise use (the
+    # study's own process with --workers 1, a pool worker, a Ray worker).
+    torch.set_num_threads(1)
+    with threadpool_limits(limits=1):
+        return _run_cell(spec)
+
+
+def _run_cell(spec: dict) -> dict:
     from ..sets import RGBDSet
     from ..training.evaluate import evaluate_detections
     from ..training.pipeline import TrainConfig
     from .detectors import run_detector
 
-    torch.set_num_threads(1)  # the same bytes whatever the worker count
     d = Path(spec["dir"])
     done = cell_done(spec)
     if done is not None:

@@ -76,6 +76,12 @@ def fit_linear_svm(pos: np.ndarray, neg: np.ndarray, cfg: SVMConfig) -> tuple[np
         class_weight={1: cfg.pos_weight, -1: 1.0},
         max_iter=cfg.max_iter,
         tol=1e-4,
+        # liblinear's dual coordinate descent visits the samples in a random order; with
+        # random_state=None sklearn seeds it from numpy's global RNG, which is unseeded (a fresh
+        # state per process) and moved by whatever ran before. Stopped at ``tol``, two orders give
+        # weights that differ in the 5th digit, so the same study gave other mAPs in every cell.
+        # The order is a solver detail, not training randomness: fix it.
+        random_state=0,
     )
     import warnings
 
