@@ -134,16 +134,35 @@ class Config:
 
     _constraints: ClassVar[dict[str, Any]] = {}
     _section: ClassVar[str] = ""  # prefix of field names in messages, e.g. "viewpoints."
+    # how a field is named in messages; {section} is _section, {name} the field's name
+    _label_format: ClassVar[str] = "{section}{name}"
 
     def __post_init__(self) -> None:
+        self._coerce()
         self.validate()
+
+    def _coerce(self) -> None:
+        """Normalise field values before validation (a subclass may extend it, calling super): nested
+        configs given as dicts are built with their ``from_dict``. The dataclass is frozen, so a
+        subclass sets normalised values with ``object.__setattr__``."""
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if isinstance(value, dict):
+                default = _default(f)
+                if isinstance(default, Config):
+                    object.__setattr__(self, f.name, type(default).from_dict(value, self._label(f.name)))
+
+    @classmethod
+    def _label(cls, name: str) -> str:
+        """How field ``name`` is named in error messages."""
+        return cls._label_format.format(section=cls._section, name=name)
 
     def validate(self) -> None:
         """Check every declared constraint (and :meth:`_check`); raise InputError naming the field."""
         for name, rule in self._constraints.items():
             value = getattr(self, name)
             if not _passes(rule, value):
-                raise InputError(f"{self._section}{name}: expected {_describe(rule)}, got {value!r}")
+                raise InputError(f"{self._label(name)}: expected {_describe(rule)}, got {value!r}")
         self._check()
 
     def _check(self) -> None:
@@ -158,7 +177,8 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict, source: str = "config"):
         """Build from a dict (as read from JSON): unknown fields are refused naming ``source``;
-        nested configs come from dicts, lists become tuples where the default is a tuple."""
+        nested configs come from dicts, lists become tuples where the default is a tuple. An invalid
+        value's message is prefixed with ``source`` (a file, or where the dict came from)."""
         if not isinstance(data, dict):
             raise InputError(f"{source}: expected an object of {cls.__name__} fields, "
                              f"got {type(data).__name__}")
@@ -179,6 +199,10 @@ class Config:
             return cls(**kwargs)
         except TypeError as exc:  # a nested value of the wrong shape
             raise InputError(f"{source}: {exc}") from None
+        except InputError as exc:  # a bad value: say where it came from
+            if source != "config" and not str(exc).startswith(source):
+                exc.args = (f"{source}: {exc}", *exc.args[1:])  # keeps the error's class
+            raise
 
     @classmethod
     def load(cls, path: str | os.PathLike):

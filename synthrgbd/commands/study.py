@@ -31,17 +31,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
 
+    from ..errors import InputError
     from ..study import StudyConfig, run_study
 
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     cfg = StudyConfig.load(args.config)
+    changes: dict = {}
     if args.workers is not None:
-        cfg.workers = args.workers
+        changes["workers"] = args.workers
     if args.executor is not None:
-        cfg.executor = args.executor
+        changes["executor"] = args.executor
     if args.device is not None:
-        cfg.train = {**cfg.train, "finetune": {**cfg.train.get("finetune", {}), "device": args.device}}
-    cfg.validate(args.config)
+        changes["train"] = {**cfg.train, "finetune": {**cfg.train.get("finetune", {}), "device": args.device}}
+    if changes:
+        try:
+            cfg = cfg.replace(**changes)  # validated again, with the options
+        except InputError as exc:
+            raise InputError(f"{args.config} with the command's options: {exc}") from None
     study = run_study(cfg, args.out, progress=progress_enabled(args))
     print(
         f"wrote {args.out}/study.json, study.md, study_map.png, study_classes.png "

@@ -3,11 +3,12 @@ the grid of cells and the training settings shared by every cell. See docs/study
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
+from ..config import Config, Instance, Interval, Options
 from ..errors import InputError
 from ..scene.room_sets import RoomBatch
 from ..training.windows import INPUT_MODES
@@ -26,8 +27,8 @@ def mode_streams(mode: str) -> tuple[str, ...]:
     return streams
 
 
-@dataclass
-class Grid:
+@dataclass(frozen=True)
+class Grid(Config):
     """The axes of the study; every combination is one cell."""
 
     modes: tuple[str, ...] = ("hha", "disparity")
@@ -35,29 +36,40 @@ class Grid:
     seeds: tuple[int, ...] = (0, 1, 2)
     detectors: tuple[str, ...] = ("rcnn",)
 
-    def validate(self, where: str) -> None:
+    _section: ClassVar[str] = "grid."
+    _constraints: ClassVar[dict] = {n: Instance((tuple,)) for n in ("modes", "ratios", "seeds", "detectors")}
+
+    def _check(self) -> None:
         for m in self.modes:
             mode_streams(m)
         if not self.modes:
-            raise InputError(f"{where}: grid.modes: expected at least one of {', '.join(MODES)}")
-        if not self.ratios or any(not (math.isfinite(r) and r >= 0) for r in self.ratios):
-            raise InputError(f"{where}: grid.ratios: expected numbers >= 0, got {list(self.ratios)}")
+            raise InputError(f"grid.modes: expected at least one of {', '.join(MODES)}")
+        if not self.ratios or not all(_RATIO.check(r) for r in self.ratios):
+            raise InputError(f"grid.ratios: expected numbers >= 0, got {list(self.ratios)}")
         if 0 not in self.ratios:
-            raise InputError(f"{where}: grid.ratios must hold 0 (real only): the changes are against it")
+            raise InputError("grid.ratios must hold 0 (real only): the changes are against it")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise InputError(f"{where}: grid.seeds: expected distinct integers, got {list(self.seeds)}")
+            raise InputError(f"grid.seeds: expected distinct integers, got {list(self.seeds)}")
         from .detectors import DETECTORS
 
         bad = [d for d in self.detectors if d not in DETECTORS]
         if not self.detectors or bad:
             raise InputError(
-                f"{where}: grid.detectors: unknown detector(s) {bad}; expected among {', '.join(DETECTORS)}"
+                f"grid.detectors: unknown detector(s) {bad}; expected among {', '.join(DETECTORS)}"
             )
 
 
-@dataclass
-class StudyConfig:
-    """Everything a study is made of (JSON: these fields; ``train`` holds TrainConfig fields).
+_RATIO = Interval(float, 0, None)
+# train fields a study sets itself (per cell) and so refuses in the config
+_TRAIN_OWNED = ("real", "out", "synthetic", "ratio", "seed", "modes", "proposal_cache", "feature_cache",
+                "finetune_cache", "proposal_seed")
+
+
+@dataclass(frozen=True)
+class StudyConfig(Config):
+    """Everything a study is made of (JSON: these fields; ``train`` holds TrainConfig fields), checked
+    when built (:class:`synthrgbd.config.Config`: frozen, ``from_dict`` / ``to_dict`` / ``load`` /
+    ``replace``).
 
     Parameters
     ----------
@@ -105,15 +117,26 @@ class StudyConfig:
     executor: str = "local"
     paper: bool = True
 
-    def validate(self, where: str = "<study>") -> None:
+    _label_format: ClassVar[str] = "field {name!r}"
+    _constraints: ClassVar[dict] = {
+        "name": Instance((str,)),
+        **{n: Instance((dict,)) for n in ("rooms_train", "rooms_test", "real", "synthetic", "train")},
+        **{n: Interval(int, 1, None) for n in ("views_train", "views_test", "min_test_boxes", "n_boot",
+                                               "workers")},
+        "size": Instance((type(None), tuple)),  # its values: GenerateConfig's check
+        "grid": Instance((Grid,)),
+        "proposal_seed": Interval(int, 0, None),
+        "executor": Options(EXECUTORS),
+        "paper": Instance((bool,)),
+    }
+
+    def _coerce(self) -> None:
+        super()._coerce()
+        if isinstance(self.size, list):
+            object.__setattr__(self, "size", tuple(self.size))
+
+    def _check(self) -> None:
         self.batches()
-        self.grid.validate(where)
-        for name in ("views_train", "views_test", "min_test_boxes", "n_boot", "workers"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise InputError(f"{where}: field {name!r}: expected an integer >= 1, got {v!r}")
-        if self.executor not in EXECUTORS:
-            raise InputError(f"{where}: field 'executor': expected one of {', '.join(EXECUTORS)}")
         for key in ("real", "synthetic"):
             bad = [
                 k
@@ -122,27 +145,15 @@ class StudyConfig:
             ]
             if bad:
                 raise InputError(
-                    f"{where}: field {key!r}: {', '.join(bad)} are set by the study "
+                    f"field {key!r}: {', '.join(bad)} are set by the study "
                     "(views_train / views_test / the grid's ratios)"
                 )
         from ..training.pipeline import TrainConfig
 
-        owned = {
-            "real",
-            "out",
-            "synthetic",
-            "ratio",
-            "seed",
-            "modes",
-            "proposal_cache",
-            "feature_cache",
-            "finetune_cache",
-            "proposal_seed",
-        }
-        bad = sorted(owned & set(self.train))
+        bad = sorted(set(_TRAIN_OWNED) & set(self.train))
         if bad:
-            raise InputError(f"{where}: field 'train': {', '.join(bad)} are set by the study per cell")
-        TrainConfig.from_dict({"real": "x", **self.train}, f"{where}: field 'train'")
+            raise InputError(f"field 'train': {', '.join(bad)} are set by the study per cell")
+        TrainConfig.from_dict({"real": "x", **self.train}, "field 'train'")
         self.generate_configs()
 
     def batches(self) -> tuple[RoomBatch, RoomBatch]:
@@ -196,35 +207,12 @@ class StudyConfig:
             out[k] = gc
         return out
 
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["size"] = list(self.size) if self.size else None
-        return json.loads(json.dumps(d))
-
     @classmethod
-    def from_dict(cls, data: dict, where: str = "<study>") -> StudyConfig:
-        if not isinstance(data, dict):
-            raise InputError(f"{where}: expected a JSON object of study fields")
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - known - {"description"})
-        if unknown:
-            raise InputError(
-                f"{where}: unknown field(s) {', '.join(unknown)}; expected among {', '.join(sorted(known))}"
-            )
-        d = {k: v for k, v in data.items() if k != "description"}
-        if "grid" in d:
-            g = d["grid"]
-            gknown = set(Grid.__dataclass_fields__)
-            if not isinstance(g, dict) or not set(g) <= gknown:
-                raise InputError(
-                    f"{where}: field 'grid': expected an object with fields among {', '.join(sorted(gknown))}"
-                )
-            d["grid"] = Grid(**{k: tuple(v) for k, v in g.items()})
-        if d.get("size") is not None:
-            d["size"] = tuple(d["size"])
-        cfg = cls(**d)
-        cfg.validate(where)
-        return cfg
+    def from_dict(cls, data: dict, source: str = "<study>") -> StudyConfig:
+        """Build from a dict (a study JSON); a ``description`` field is allowed and ignored."""
+        if isinstance(data, dict):
+            data = {k: v for k, v in data.items() if k != "description"}
+        return super().from_dict(data, source)
 
     @classmethod
     def load(cls, path: str | Path) -> StudyConfig:

@@ -45,11 +45,14 @@ import io
 import json
 import zipfile
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
+from functools import partial
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
+from ..config import Config, Instance, Interval, Options
 from ..errors import InputError
 from ..imageio import encode_rle
 from .boxes import box_iou
@@ -70,9 +73,10 @@ _BOTTOM_PERCENTILE = 5.0  # the "bottom" of a box: robust to a few stray low pix
 _PRIOR_GRID = 50  # superpixel method: resolution of the class prior, in box coordinates
 
 
-@dataclass
-class MaskConfig:
-    """Settings of the mask forest, checked when built.
+@dataclass(frozen=True)
+class MaskConfig(Config):
+    """Settings of the mask forest, checked when built (:class:`synthrgbd.config.Config`: frozen,
+    ``from_dict`` / ``to_dict`` / ``load`` / ``replace``).
 
     Attributes
     ----------
@@ -133,83 +137,65 @@ class MaskConfig:
     n_jobs: int = 1
     depth_kind: str = "depth"
 
-    def __post_init__(self) -> None:
-        def _int(name: str, lo: int, allow_none: bool = False) -> None:
-            v = getattr(self, name)
-            if v is None and allow_none:
-                return
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise InputError(f"mask config: field '{name}' must be an integer >= {lo}, got {v!r}")
-            setattr(self, name, int(v))
+    _label_format: ClassVar[str] = "mask config: field '{name}'"
+    _constraints: ClassVar[dict] = {
+        "method": Options(METHODS),
+        "superpixel": Instance((SuperpixelConfig,)),
+        "grid": Interval(int, 2, None),
+        **{n: Interval(int, 1, None) for n in ("sp_cells", "min_category_boxes", "n_estimators",
+                                               "min_samples_leaf", "n_jobs")},
+        **{n: (Instance((type(None),)), Interval(int, 1, None)) for n in ("max_depth", "cells_per_box")},
+        **{n: Interval(int, 0, None) for n in ("jitter", "seed")},
+        **{n: Interval(float, 0, 1, closed="right") for n in ("jitter_iou", "threshold")},
+        "smoothing": Interval(float, 0, 1, closed="left"),
+        "per_category": Instance((bool,)),
+        "depth_kind": Options(("depth", "sensor_depth")),
+        # sklearn's max_features: a name, a fraction of the features or a count
+        "max_features": (Options(("sqrt", "log2")), Interval(float, 0, 1, closed="right"),
+                         Interval(int, 1, None)),
+    }
 
-        if self.method not in METHODS:
-            raise InputError(
-                f"mask config: field 'method' must be one of {', '.join(METHODS)}, got {self.method!r}"
-            )
-        if isinstance(self.superpixel, dict):
-            self.superpixel = SuperpixelConfig(**self.superpixel)
-        if not isinstance(self.superpixel, SuperpixelConfig):
-            raise InputError(
-                f"mask config: field 'superpixel' must be a SuperpixelConfig or a dict, "
-                f"got {self.superpixel!r}"
-            )
-        _int("grid", 2)
-        _int("sp_cells", 1)
-        _int("min_category_boxes", 1)
-        _int("n_estimators", 1)
-        _int("max_depth", 1, allow_none=True)
-        _int("min_samples_leaf", 1)
-        _int("cells_per_box", 1, allow_none=True)
-        _int("jitter", 0)
-        _int("seed", 0)
-        _int("n_jobs", 1)
-        for name, lo, hi in (("jitter_iou", 0.0, 1.0), ("threshold", 0.0, 1.0)):
+    def _coerce(self) -> None:
+        super()._coerce()
+        put = partial(object.__setattr__, self)
+        for f in fields(self):  # numpy scalars (e.g. from a parameter grid) as Python numbers
+            v = getattr(self, f.name)
+            if isinstance(v, np.integer):
+                put(f.name, int(v))
+            elif isinstance(v, np.floating):
+                put(f.name, float(v))
+        for name in ("jitter_iou", "threshold", "smoothing"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < float(v) <= hi:
-                raise InputError(f"mask config: field '{name}' must be a number in ({lo}, {hi}], got {v!r}")
-            setattr(self, name, float(v))
-        s = self.smoothing
-        if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0.0 <= float(s) < 1.0:
-            raise InputError(f"mask config: field 'smoothing' must be a number in [0, 1), got {s!r}")
-        self.smoothing = float(s)
-        if self.per_category is None:
-            self.per_category = self.method == "superpixels"
-        if not isinstance(self.per_category, bool):
-            raise InputError(
-                f"mask config: field 'per_category' must be true or false, got {self.per_category!r}"
-            )
-        if self.features is None:
-            self.features = DEFAULT_FEATURES[self.method]
-        if isinstance(self.features, str):
-            self.features = tuple(s.strip() for s in self.features.split(",") if s.strip())
-        feats = tuple(self.features)
+            if isinstance(v, int) and not isinstance(v, bool):
+                put(name, float(v))
+        if self.per_category is None and self.method in METHODS:  # the method's default
+            put("per_category", self.method == "superpixels")
+        if self.features is None and self.method in METHODS:
+            put("features", DEFAULT_FEATURES[self.method])
+        elif isinstance(self.features, str):  # "position,hha" (the CLI's spelling)
+            put("features", tuple(s.strip() for s in self.features.split(",") if s.strip()))
+        elif isinstance(self.features, list):
+            put("features", tuple(self.features))
+
+    def replace(self, **changes) -> MaskConfig:
+        """A copy with ``changes``; a new ``method`` also brings its defaults of ``features`` and
+        ``per_category`` where these were the old method's defaults and are not changed too."""
+        if changes.get("method", self.method) != self.method:
+            if "features" not in changes and self.features == DEFAULT_FEATURES.get(self.method):
+                changes["features"] = None
+            if "per_category" not in changes and self.per_category == (self.method == "superpixels"):
+                changes["per_category"] = None
+        return super().replace(**changes)
+
+    def _check(self) -> None:
+        feats = self.features
         allowed = FEATURES if self.method == "superpixels" else _GRID_FEATURES
-        bad = [f for f in feats if f not in allowed]
-        if bad or not feats or len(set(feats)) != len(feats):
+        if (not isinstance(feats, tuple) or not feats or any(f not in allowed for f in feats)
+                or len(set(feats)) != len(feats)):
             raise InputError(
-                f"mask config: field 'features' must be distinct names among {', '.join(allowed)} "
-                f"(method {self.method}), got {list(feats)!r}"
+                f"{self._label('features')}: expected distinct names among {', '.join(allowed)} "
+                f"(method {self.method}), got {list(feats) if isinstance(feats, tuple) else feats!r}"
             )
-        self.features = feats
-        if self.depth_kind not in ("depth", "sensor_depth"):
-            raise InputError(
-                f"mask config: field 'depth_kind' must be 'depth' or 'sensor_depth', got {self.depth_kind!r}"
-            )
-        mf = self.max_features
-        if not (
-            mf in ("sqrt", "log2")
-            or (isinstance(mf, float) and 0 < mf <= 1)
-            or (isinstance(mf, int) and not isinstance(mf, bool) and mf >= 1)
-        ):
-            raise InputError(
-                f"mask config: field 'max_features' must be 'sqrt', 'log2', a fraction in (0, 1] or an "
-                f"integer >= 1, got {mf!r}"
-            )
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["features"] = list(self.features)
-        return d
 
 
 # --------------------------------------------------------------------------------------------

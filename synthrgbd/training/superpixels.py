@@ -26,20 +26,21 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
-from ..errors import InputError
+from ..config import Config, Instance, Interval, Options
 
 ALGORITHMS = ("felzenszwalb", "slic")
 _CACHE_VERSION = 2  # bump when the segmentation code changes its output
 
 
 @dataclass(frozen=True)
-class SuperpixelConfig:
-    """How a frame is cut into superpixels, checked when built.
+class SuperpixelConfig(Config):
+    """How a frame is cut into superpixels, checked when built (:class:`synthrgbd.config.Config`).
 
     Attributes
     ----------
@@ -73,31 +74,14 @@ class SuperpixelConfig:
     use_rgb: bool = True
     rgb_weight: float = 0.5
 
-    def __post_init__(self) -> None:
-        if self.algorithm not in ALGORITHMS:
-            raise InputError(
-                f"superpixel config: field 'algorithm' must be one of {', '.join(ALGORITHMS)}, "
-                f"got {self.algorithm!r}"
-            )
-        for name in ("scale", "compactness"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v) > 0:
-                raise InputError(f"superpixel config: field '{name}' must be a number > 0, got {v!r}")
-        for name in ("sigma", "normal_weight", "rgb_weight"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v) >= 0:
-                raise InputError(f"superpixel config: field '{name}' must be a number >= 0, got {v!r}")
-        for name in ("min_size", "n_segments"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise InputError(f"superpixel config: field '{name}' must be an integer >= 1, got {v!r}")
-        if not isinstance(self.use_rgb, bool):
-            raise InputError(
-                f"superpixel config: field 'use_rgb' must be true or false, got {self.use_rgb!r}"
-            )
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+    _label_format: ClassVar[str] = "superpixel config: field '{name}'"
+    _constraints: ClassVar[dict] = {
+        "algorithm": Options(ALGORITHMS),
+        **{n: Interval(float, 0, None, closed="neither") for n in ("scale", "compactness")},
+        **{n: Interval(float, 0, None) for n in ("sigma", "normal_weight", "rgb_weight")},
+        **{n: Interval(int, 1, None) for n in ("min_size", "n_segments")},
+        "use_rgb": Instance((bool,)),
+    }
 
     def digest(self) -> str:
         return hashlib.sha1(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
