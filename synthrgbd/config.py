@@ -34,13 +34,14 @@ class Interval:
     """A number of ``type`` (int or float; bools are refused) within ``[low, high]``.
 
     ``closed``: "both", "left", "right" or "neither"; ``None`` bounds are open-ended. Floats must be
-    finite.
+    finite. ``unit`` (e.g. "px") is shown in messages.
     """
 
     type: type
     low: float | None = None
     high: float | None = None
     closed: str = "both"
+    unit: str = ""
 
     def check(self, value: Any) -> bool:
         if isinstance(value, bool) or not isinstance(value, Integral if self.type is int else Real):
@@ -56,13 +57,14 @@ class Interval:
 
     def __str__(self) -> str:
         name = "an integer" if self.type is int else "a finite number"
+        unit = f" ({self.unit})" if self.unit else ""
         if self.low is None and self.high is None:
-            return name
+            return name + unit
         left = "[" if self.closed in ("both", "left") else "("
         right = "]" if self.closed in ("both", "right") else ")"
         lo = "-inf" if self.low is None else f"{self.low:g}"
         hi = "inf" if self.high is None else f"{self.high:g}"
-        return f"{name} in {left}{lo}, {hi}{right}"
+        return f"{name} in {left}{lo}, {hi}{right}{unit}"
 
 
 @dataclass(frozen=True)
@@ -143,14 +145,17 @@ class Config:
 
     def _coerce(self) -> None:
         """Normalise field values before validation (a subclass may extend it, calling super): nested
-        configs given as dicts are built with their ``from_dict``. The dataclass is frozen, so a
+        configs given as dicts are built with their ``from_dict``, lists become tuples where the
+        default is a tuple. The dataclass is frozen, so a
         subclass sets normalised values with ``object.__setattr__``."""
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
-            if isinstance(value, dict):
+            if isinstance(value, dict | list):
                 default = _default(f)
-                if isinstance(default, Config):
+                if isinstance(default, Config) and isinstance(value, dict):
                     object.__setattr__(self, f.name, type(default).from_dict(value, self._label(f.name)))
+                elif isinstance(default, tuple) and isinstance(value, list):
+                    object.__setattr__(self, f.name, tuple(value))
 
     @classmethod
     def _label(cls, name: str) -> str:
@@ -166,7 +171,11 @@ class Config:
         self._check()
 
     def _check(self) -> None:
-        """Constraints between fields (a subclass overrides it)."""
+        """Constraints between fields (a subclass overrides it, raising :meth:`_invalid`)."""
+
+    def _invalid(self, name: str, expected: str, value: Any) -> InputError:
+        """The error for field(s) ``name`` (e.g. "z_min/z_max") not being ``expected``."""
+        return InputError(f"{self._label(name)}: expected {expected}, got {value!r}")
 
     # --------------------------------------------------------------------- (de)serialisation
 

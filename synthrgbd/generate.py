@@ -127,9 +127,7 @@ class GenerateConfig(Config):
                     object.__setattr__(self, "size", (int(w), int(h)))
             except (TypeError, ValueError):
                 raise InputError(f"size: expected WxH with integers >= 16, got {self.size!r}") from None
-        if isinstance(self.viewpoints, dict):
-            object.__setattr__(self, "viewpoints", ViewpointConfig.from_dict(self.viewpoints, "viewpoints"))
-        super().__post_init__()
+        super().__post_init__()  # viewpoints given as a dict: Config._coerce
 
     def _check(self) -> None:
         from .sensor import get_model

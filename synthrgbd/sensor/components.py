@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..camera import Intrinsics
-from ..errors import InputError
+from ..config import Config, Instance, Interval, Tuple
 from . import kinect
 
 
@@ -133,15 +133,30 @@ def estimate_normals(depth: np.ndarray, camera: Intrinsics) -> np.ndarray:
     return np.where(flip[..., None], -n, n)
 
 
-def _check(cond: bool, kind: str, field: str, expected: str, value) -> None:
-    if not cond:
-        raise InputError(f"sensor component {kind!r}: parameter {field!r} must be {expected}, got {value!r}")
+# the parameter rules the components declare (synthrgbd.config); a unit is shown in messages
+def positive(unit: str = "") -> Interval:
+    return Interval(float, 0, None, closed="neither", unit=unit)
 
 
-class Component:
-    """Base class: ``__call__(z, ctx) -> z`` with float32 depth in metres, 0 = missing."""
+def non_negative(unit: str = "") -> Interval:
+    return Interval(float, 0, None, unit=unit)
+
+
+NUMBER = Interval(float)
+PROBABILITY = Interval(float, 0, 1)
+FOCAL_BASELINE = positive("px*m")
+
+
+class Component(Config):
+    """Base class: ``__call__(z, ctx) -> z`` with float32 depth in metres, 0 = missing. A component is
+    a frozen dataclass on :class:`synthrgbd.config.Config`: its parameters are checked when it is
+    made, by its declared ``_constraints`` (and ``_check`` for rules between parameters)."""
 
     kind: ClassVar[str] = "component"
+
+    @classmethod
+    def _label(cls, name: str) -> str:
+        return f"sensor component {cls.kind!r}: parameter {name!r}"
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -156,16 +171,18 @@ class RangeClip(Component):
     z_max: float = kinect.Z_MAX
     kind: ClassVar[str] = "range_clip"
 
-    def __post_init__(self) -> None:
-        _check(0 <= self.z_min < self.z_max, self.kind, "z_min/z_max", "0 <= z_min < z_max",
-               (self.z_min, self.z_max))
+    _constraints: ClassVar[dict] = {"z_min": non_negative("m"), "z_max": positive("m")}
+
+    def _check(self) -> None:
+        if not self.z_min < self.z_max:
+            raise self._invalid("z_min/z_max", "0 <= z_min < z_max", (self.z_min, self.z_max))
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         return np.where((z >= self.z_min) & (z <= self.z_max), z, np.float32(0))
 
 
 @dataclass(frozen=True)
-class DisparityLattice:
+class DisparityLattice(Config):
     """The Kinect disparity lattice: ``raw = round(raw_offset - subpixel * d)``, ``d = f*b / z`` px.
 
     With the NYU constants (f*b = 43.9125 px*m, 8 steps per pixel, offset 1092.5) depth levels are
@@ -178,10 +195,13 @@ class DisparityLattice:
     raw_offset: float = kinect.NYU_DEPTH_PARAM2
     raw_max: int = kinect.RAW_INVALID - 1
 
-    def check(self, kind: str) -> None:
-        _check(self.focal_baseline > 0, kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
-        _check(self.subpixel >= 1, kind, "subpixel", ">= 1", self.subpixel)
-        _check(self.raw_max >= 1, kind, "raw_max", ">= 1", self.raw_max)
+    _label_format: ClassVar[str] = "sensor disparity lattice: parameter {name!r}"
+    _constraints: ClassVar[dict] = {
+        "focal_baseline": FOCAL_BASELINE,
+        "subpixel": Interval(int, 1, None),
+        "raw_offset": NUMBER,
+        "raw_max": Interval(int, 1, None),
+    }
 
     def quantize_disparity(self, d: np.ndarray) -> np.ndarray:
         """Disparity (px, 0 / inf = missing) -> depth on the lattice (m, 0 = missing), float32."""
@@ -206,10 +226,12 @@ class Quantize(Component):
     noises: tuple = ()
     kind: ClassVar[str] = "quantize"
 
-    def __post_init__(self) -> None:
-        self.lattice.check(self.kind)
+    _constraints: ClassVar[dict] = {"lattice": Instance((DisparityLattice,)), "noises": Instance((tuple,))}
+
+    def _check(self) -> None:
         for n in self.noises:
-            _check(hasattr(n, "field"), self.kind, "noises", "components with a field(shape, rng) method", n)
+            if not hasattr(n, "field"):
+                raise self._invalid("noises", "components with a field(shape, rng) method", n)
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         d = _disparity(z, self.lattice.focal_baseline)
@@ -249,10 +271,11 @@ class LowResDisparityNoise(DisparityField):
     focal_baseline: float = kinect.FOCAL_BASELINE
     kind: ClassVar[str] = "lowres_disparity_noise"
 
-    def __post_init__(self) -> None:
-        _check(self.sigma_px >= 0, self.kind, "sigma_px", ">= 0", self.sigma_px)
-        _check(0 < self.factor <= 1, self.kind, "factor", "in (0, 1]", self.factor)
-        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+    _constraints: ClassVar[dict] = {
+        "sigma_px": non_negative("px"),
+        "factor": Interval(float, 0, 1, closed="right"),
+        "focal_baseline": FOCAL_BASELINE,
+    }
 
     def field(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
         """The upsampled noise field (H, W) in disparity pixels."""
@@ -273,9 +296,7 @@ class DisparityNoise(DisparityField):
     focal_baseline: float = kinect.FOCAL_BASELINE
     kind: ClassVar[str] = "disparity_noise"
 
-    def __post_init__(self) -> None:
-        _check(self.sigma_px >= 0, self.kind, "sigma_px", ">= 0", self.sigma_px)
-        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+    _constraints: ClassVar[dict] = {"sigma_px": non_negative("px"), "focal_baseline": FOCAL_BASELINE}
 
     def field(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
         """The white noise field (H, W) in disparity pixels."""
@@ -294,10 +315,11 @@ class CorrelatedNoise(DisparityField):
     focal_baseline: float = kinect.FOCAL_BASELINE
     kind: ClassVar[str] = "correlated_noise"
 
-    def __post_init__(self) -> None:
-        _check(self.sigma_px >= 0, self.kind, "sigma_px", ">= 0", self.sigma_px)
-        _check(self.length_px >= 0.5, self.kind, "length_px", ">= 0.5", self.length_px)
-        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+    _constraints: ClassVar[dict] = {
+        "sigma_px": non_negative("px"),
+        "length_px": Interval(float, 0.5, None, unit="px"),
+        "focal_baseline": FOCAL_BASELINE,
+    }
 
     def field(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
         H, W = shape
@@ -331,11 +353,11 @@ class AxialNoise(Component):
     angle_threshold_deg: float = 60.0
     kind: ClassVar[str] = "axial_noise"
 
-    def __post_init__(self) -> None:
-        for f in ("a", "b", "c"):
-            _check(getattr(self, f) >= 0, self.kind, f, ">= 0", getattr(self, f))
-        _check(0 <= self.angle_threshold_deg <= 90, self.kind, "angle_threshold_deg", "in [0, 90]",
-               self.angle_threshold_deg)
+    _constraints: ClassVar[dict] = {
+        **{f: non_negative("m") for f in ("a", "b", "c")},
+        "z0": NUMBER,
+        "angle_threshold_deg": Interval(float, 0, 90, unit="degrees"),
+    }
 
     def sigma(self, z: np.ndarray, theta: np.ndarray | None) -> np.ndarray:
         """sigma_z (m) for depth ``z`` (m) and incidence ``theta`` (rad, or None for no angle term)."""
@@ -367,9 +389,7 @@ class LateralNoise(Component):
     angle_coeff: float = 0.0
     kind: ClassVar[str] = "lateral_noise"
 
-    def __post_init__(self) -> None:
-        _check(self.sigma_px >= 0, self.kind, "sigma_px", ">= 0", self.sigma_px)
-        _check(self.angle_coeff >= 0, self.kind, "angle_coeff", ">= 0", self.angle_coeff)
+    _constraints: ClassVar[dict] = {"sigma_px": non_negative("px"), "angle_coeff": non_negative()}
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         if self.sigma_px == 0 and self.angle_coeff == 0:
@@ -408,12 +428,17 @@ class ProjectorShadow(Component):
     tolerance: float = 0.02
     kind: ClassVar[str] = "projector_shadow"
 
-    def __post_init__(self) -> None:
-        b = tuple(float(x) for x in self.baseline)
-        _check(len(b) == 3 and all(np.isfinite(b)), self.kind, "baseline", "3 finite numbers (m)",
-               self.baseline)
-        object.__setattr__(self, "baseline", b)
-        _check(self.tolerance >= 0, self.kind, "tolerance", ">= 0", self.tolerance)
+    _constraints: ClassVar[dict] = {
+        "baseline": Tuple(Interval(float), 3, "3 numbers (m)"),
+        "tolerance": non_negative("relative"),
+    }
+
+    def _coerce(self) -> None:
+        super()._coerce()
+        try:  # a list or an array of three numbers: a tuple of floats
+            object.__setattr__(self, "baseline", tuple(float(x) for x in self.baseline))
+        except (TypeError, ValueError):
+            pass  # not numbers: the constraint names it
 
     def lit(self, z: np.ndarray, camera: Intrinsics) -> np.ndarray:
         """(H, W) bool: True where the projector sees the surface point (False on missing pixels)."""
@@ -460,9 +485,12 @@ class GrazingDropout(Component):
     end_deg: float = 85.0
     kind: ClassVar[str] = "grazing_dropout"
 
-    def __post_init__(self) -> None:
-        _check(0 <= self.start_deg <= self.end_deg <= 90, self.kind, "start_deg/end_deg",
-               "0 <= start_deg <= end_deg <= 90", (self.start_deg, self.end_deg))
+    _constraints: ClassVar[dict] = {"start_deg": Interval(float, 0, 90), "end_deg": Interval(float, 0, 90)}
+
+    def _check(self) -> None:
+        if not self.start_deg <= self.end_deg:
+            raise self._invalid("start_deg/end_deg", "0 <= start_deg <= end_deg <= 90",
+                                (self.start_deg, self.end_deg))
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         theta = np.degrees(np.arccos(ctx.cos_incidence()))
@@ -482,11 +510,11 @@ class EdgeDropout(Component):
     probability: float = 0.5
     kind: ClassVar[str] = "edge_dropout"
 
-    def __post_init__(self) -> None:
-        _check(self.threshold > 0, self.kind, "threshold", "> 0", self.threshold)
-        _check(int(self.width_px) == self.width_px and self.width_px >= 1, self.kind, "width_px",
-               "an integer >= 1", self.width_px)
-        _check(0 <= self.probability <= 1, self.kind, "probability", "in [0, 1]", self.probability)
+    _constraints: ClassVar[dict] = {
+        "threshold": positive("relative"),
+        "width_px": Interval(int, 1, None, unit="px"),
+        "probability": PROBABILITY,
+    }
 
     def edges(self, z: np.ndarray) -> np.ndarray:
         """(H, W) bool mask of the pixels near a depth jump (missing neighbours are ignored)."""
@@ -602,15 +630,13 @@ class DotWindowFilter(Component):
     focal_baseline: float = kinect.FOCAL_BASELINE
     kind: ClassVar[str] = "dot_window"
 
-    def __post_init__(self) -> None:
-        _check(self.inlier_px > 0, self.kind, "inlier_px", "> 0", self.inlier_px)
-        _check(self.valid_ratio >= 1, self.kind, "valid_ratio", ">= 1", self.valid_ratio)
-        _check(int(self.dot_spacing) == self.dot_spacing and 1 <= self.dot_spacing <= 4, self.kind,
-               "dot_spacing", "an integer in 1..4 (px between dots; the fill reaches r^2 <= 9)",
-               self.dot_spacing)
-        _check(int(self.dot_seed) == self.dot_seed and self.dot_seed >= 0, self.kind, "dot_seed",
-               "an integer >= 0", self.dot_seed)
-        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
+    _constraints: ClassVar[dict] = {
+        "inlier_px": positive("px"),
+        "valid_ratio": Interval(float, 1, None),
+        "dot_spacing": Interval(int, 1, 4, unit="px between dots; the fill reaches r^2 <= 9"),
+        "dot_seed": Interval(int, 0, None),
+        "focal_baseline": FOCAL_BASELINE,
+    }
 
     def filter_disparity(self, d: np.ndarray) -> np.ndarray:
         """Disparity (px; 0, inf or NaN = missing) -> filtered float32 disparity (0 = missing)."""

@@ -37,8 +37,9 @@ import cv2
 import numpy as np
 from scipy.special import ndtr
 
+from ..config import Instance, Interval
 from . import kinect
-from .components import Component, Context, _check
+from .components import FOCAL_BASELINE, NUMBER, PROBABILITY, Component, Context, non_negative, positive
 
 
 # ------------------------------------------------------------------------------------ random fields
@@ -105,6 +106,9 @@ def drop(z: np.ndarray, p: np.ndarray, rng: np.random.Generator, blob_px: float)
     return out
 
 
+BLOB_PX = non_negative("px")
+
+
 class DropProbability(Component):
     """A component given by a per-pixel drop probability. Alone it drops with it (``blob_px`` sets
     the blob size); :class:`MissingData` combines several and draws once."""
@@ -160,16 +164,16 @@ class EdgeBand(DropProbability):
     blob_px: float = 1.5
     kind: ClassVar[str] = "edge_band"
 
-    def __post_init__(self) -> None:
-        _check(0 <= self.peak <= 1, self.kind, "peak", "in [0, 1]", self.peak)
-        _check(self.width_px > 0, self.kind, "width_px", "> 0 (px)", self.width_px)
-        _check(self.width_per_px >= 0, self.kind, "width_per_px", ">= 0 (px per px of disparity jump)",
-               self.width_per_px)
-        _check(self.power > 0, self.kind, "power", "> 0", self.power)
-        _check(self.min_jump_px > 0, self.kind, "min_jump_px", "> 0 (IR px of disparity)", self.min_jump_px)
-        _check(self.max_px > 0, self.kind, "max_px", "> 0 (px)", self.max_px)
-        _check(self.focal_baseline > 0, self.kind, "focal_baseline", "> 0 (px*m)", self.focal_baseline)
-        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+    _constraints: ClassVar[dict] = {
+        "peak": PROBABILITY,
+        "width_px": positive("px"),
+        "width_per_px": non_negative("px per px of disparity jump"),
+        "power": positive(),
+        "min_jump_px": positive("IR px of disparity"),
+        "max_px": positive("px"),
+        "focal_baseline": FOCAL_BASELINE,
+        "blob_px": BLOB_PX,
+    }
 
     def distance_and_width(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(distance to the nearest edge pixel in px, band width ``w`` of that edge) per pixel, or None
@@ -223,14 +227,21 @@ class RangeDropout(DropProbability):
     blob_px: float = 1.5
     kind: ClassVar[str] = "range_dropout"
 
-    def __post_init__(self) -> None:
-        _check(0 <= self.z_min <= self.near_m, self.kind, "z_min/near_m", "0 <= z_min <= near_m",
-               (self.z_min, self.near_m))
-        _check(0 < self.far_m < self.far_end_m, self.kind, "far_m/far_end_m", "0 < far_m < far_end_m",
-               (self.far_m, self.far_end_m))
-        for f in ("near_probability", "far_probability"):
-            _check(0 <= getattr(self, f) <= 1, self.kind, f, "in [0, 1]", getattr(self, f))
-        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+    _constraints: ClassVar[dict] = {
+        "z_min": non_negative("m"),
+        "near_m": NUMBER,
+        "far_m": positive("m"),
+        "far_end_m": NUMBER,
+        "near_probability": PROBABILITY,
+        "far_probability": PROBABILITY,
+        "blob_px": BLOB_PX,
+    }
+
+    def _check(self) -> None:
+        if not self.z_min <= self.near_m:
+            raise self._invalid("z_min/near_m", "0 <= z_min <= near_m", (self.z_min, self.near_m))
+        if not self.far_m < self.far_end_m:
+            raise self._invalid("far_m/far_end_m", "0 < far_m < far_end_m", (self.far_m, self.far_end_m))
 
     def curve(self, z: np.ndarray) -> np.ndarray:
         """The drop probability of depth ``z`` (m) alone (float32; 0 at missing input)."""
@@ -260,11 +271,12 @@ class IncidenceDropout(DropProbability):
     blob_px: float = 1.5
     kind: ClassVar[str] = "incidence_dropout"
 
-    def __post_init__(self) -> None:
-        _check(0 <= self.start_deg < 90, self.kind, "start_deg", "in [0, 90)", self.start_deg)
-        _check(0 <= self.p90 <= 1, self.kind, "p90", "in [0, 1]", self.p90)
-        _check(self.power > 0, self.kind, "power", "> 0", self.power)
-        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+    _constraints: ClassVar[dict] = {
+        "start_deg": Interval(float, 0, 90, closed="left", unit="degrees"),
+        "p90": PROBABILITY,
+        "power": positive(),
+        "blob_px": BLOB_PX,
+    }
 
     def curve(self, theta_deg: np.ndarray) -> np.ndarray:
         """The drop probability at incidence ``theta_deg`` (degrees), float32."""
@@ -290,11 +302,11 @@ class AlbedoDropout(DropProbability):
     blob_px: float = 1.5
     kind: ClassVar[str] = "albedo_dropout"
 
-    def __post_init__(self) -> None:
-        _check(0 < self.dark <= 1, self.kind, "dark", "in (0, 1]", self.dark)
-        _check(0 <= self.probability_dark <= 1, self.kind, "probability_dark", "in [0, 1]",
-               self.probability_dark)
-        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+    _constraints: ClassVar[dict] = {
+        "dark": Interval(float, 0, 1, closed="right"),
+        "probability_dark": PROBABILITY,
+        "blob_px": BLOB_PX,
+    }
 
     def probability(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         albedo = getattr(ctx, "albedo", None)
@@ -312,8 +324,7 @@ class SpeckleDropout(Component):
     probability: float = 0.01
     kind: ClassVar[str] = "speckle_dropout"
 
-    def __post_init__(self) -> None:
-        _check(0 <= self.probability <= 1, self.kind, "probability", "in [0, 1]", self.probability)
+    _constraints: ClassVar[dict] = {"probability": PROBABILITY}
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         if self.probability == 0:
@@ -331,10 +342,12 @@ class MissingData(Component):
     blob_px: float = 1.5
     kind: ClassVar[str] = "missing_data"
 
-    def __post_init__(self) -> None:
+    _constraints: ClassVar[dict] = {"parts": Instance((tuple,)), "blob_px": BLOB_PX}
+
+    def _check(self) -> None:
         for part in self.parts:
-            _check(isinstance(part, DropProbability), self.kind, "parts", "DropProbability components", part)
-        _check(self.blob_px >= 0, self.kind, "blob_px", ">= 0 (px)", self.blob_px)
+            if not isinstance(part, DropProbability):
+                raise self._invalid("parts", "DropProbability components", part)
 
     def probability(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         keep = np.ones(z.shape, np.float32)

@@ -85,15 +85,7 @@ class TrainConfig(Config):
             if isinstance(v, str):
                 v = split_modes(v)
             object.__setattr__(self, name, tuple(v))
-        for name, cls in (
-            ("finetune", FinetuneConfig),
-            ("svm", SVMConfig),
-            ("proposals", ProposalConfig),
-            ("torchvision", DetectorConfig),
-        ):
-            if isinstance(getattr(self, name), dict):
-                object.__setattr__(self, name, cls.from_dict(getattr(self, name), name))
-        super().__post_init__()
+        super().__post_init__()  # nested configs given as dicts: Config._coerce
 
     def _check(self) -> None:
         bad = [m for m in self.modes if m not in INPUT_MODES]
