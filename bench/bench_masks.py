@@ -14,9 +14,10 @@ ground-truth boxes as detections:
   ``predict_proba`` on the same rows (the model files no longer hold sklearn objects).
 
 Prints the CPU, a table of milliseconds per frame and per detection (median over the frames) and
-the ratios. By default the times are this process's CPU time (``--clock wall`` for wall time): on a
-machine shared with other jobs the wall time grows with the load, the CPU time much less. Compare
-the rows of one run only.
+the ratios, in this process's CPU time beside wall time: on a machine shared with other jobs the
+wall time grows with the load, the CPU time much less. Compare the rows of one run only. The
+segmentation is also timed without the depth-edge channel (``edge_weight=0``, the segmentation
+before it), side by side.
 """
 
 from __future__ import annotations
@@ -44,18 +45,16 @@ def _cpu() -> str:
 
 
 def _time(fn, repeat: int = 1):
-    """(seconds, result): CPU seconds of this process (``process_time``, which the other jobs on a
-    shared machine do not inflate the way they inflate wall time) with ``--clock cpu``, else wall."""
+    """((cpu seconds, wall seconds), result), the best of ``repeat`` runs by CPU time. CPU time is
+    this process's (``process_time``), which the other jobs on a shared machine inflate far less
+    than they inflate wall time."""
     best, out = None, None
     for _ in range(repeat):
-        t = CLOCK[0]()
+        c, t = time.process_time(), time.perf_counter()
         out = fn()
-        dt = CLOCK[0]() - t
-        best = dt if best is None else min(best, dt)
+        dt = (time.process_time() - c, time.perf_counter() - t)
+        best = dt if best is None or dt[0] < best[0] else best
     return best, out
-
-
-CLOCK = [time.process_time]
 
 
 def main(argv=None) -> int:
@@ -68,11 +67,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", default=None, help="an existing set (default: generate one)")
     ap.add_argument("--size", default="640x480", help="image size of the generated set")
     ap.add_argument("--frames", type=int, default=8, help="frames to time (and as many to train on)")
-    ap.add_argument(
-        "--clock", choices=("cpu", "wall"), default="cpu", help="CPU time of this process or wall"
-    )
     args = ap.parse_args(argv)
-    CLOCK[0] = time.process_time if args.clock == "cpu" else time.perf_counter
 
     with tempfile.TemporaryDirectory() as tmp:
         if args.set is None:
@@ -102,26 +97,38 @@ def main(argv=None) -> int:
     print(
         f"CPU: {_cpu()}, {os.cpu_count()} cores visible "
         f"(OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}), "
-        f"{args.clock} time, load average {os.getloadavg()[0]:.1f}"
+        f"load average {os.getloadavg()[0]:.1f}"
     )
     print(
         f"{len(test)} frames of {test[0].width}x{test[0].height}, {int(np.median(n_det))} detections a frame "
         f"(median; the ground-truth boxes), {len(train)} training frames; medians over the frames\n"
     )
     dets = np.array(n_det, float)
-    print("| stage | ms / frame | ms / detection |")
-    print("|---|---:|---:|")
+    print("| stage | CPU ms / frame | wall ms / frame | CPU ms / detection |")
+    print("|---|---:|---:|---:|")
     for k, v in rows.items():
-        v = np.array(v)
-        print(f"| {k} | {1000 * np.median(v):.1f} | {1000 * np.median(v / dets):.2f} |")
-    sp_t, g_t = np.median(rows["sp_total"]), np.median(rows["grid_total"])
-    print(f"\nsuperpixel / grid, end to end: {sp_t / g_t:.2f}x")
+        cpu, wall = np.array([a for a, _ in v]), np.array([b for _, b in v])
+        print(
+            f"| {k} | {1000 * np.median(cpu):.1f} | {1000 * np.median(wall):.1f} | "
+            f"{1000 * np.median(cpu / dets):.2f} |"
+        )
+
+    def med(k: str, clock: int = 0) -> float:
+        return float(np.median([v[clock] for v in rows[k]]))
+
+    sp_t, g_t = med("sp_total"), med("grid_total")
+    wall_ratio = med("sp_total", 1) / med("grid_total", 1)
+    print(f"\nsuperpixel / grid, end to end: {sp_t / g_t:.2f}x CPU, {wall_ratio:.2f}x wall")
     print(
-        f"segmentation share of the superpixel method: {np.median(rows['sp_segment']) / sp_t:.0%} "
+        f"segmentation share of the superpixel method: {med('sp_segment') / sp_t:.0%} "
         "(cached by content: paid once per frame across models and runs)"
     )
-    sk = np.median([a for a, _ in sk_vs_np])
-    npt = np.median([b for _, b in sk_vs_np])
+    print(
+        f"segmentation with the depth-edge channel / without it (edge_weight 0): "
+        f"{med('sp_segment') / med('sp_segment_no_edges'):.2f}x CPU"
+    )
+    sk = np.median([a[0] for a, _ in sk_vs_np])
+    npt = np.median([b[0] for _, b in sk_vs_np])
     print(
         f"a 30-tree forest (depth 16) on 20000 rows: sklearn predict_proba {1000 * sk:.1f} ms, "
         f"numpy ForestArrays "
@@ -130,7 +137,16 @@ def main(argv=None) -> int:
     return 0
 
 
-STAGES = ("sp_segment", "sp_features", "sp_forest", "sp_total", "grid_features", "grid_forest", "grid_total")
+STAGES = (
+    "sp_segment",
+    "sp_segment_no_edges",
+    "sp_features",
+    "sp_forest",
+    "sp_total",
+    "grid_features",
+    "grid_forest",
+    "grid_total",
+)
 
 
 def _time_frame(f, sp_model, grid_model) -> dict:
@@ -145,6 +161,10 @@ def _time_frame(f, sp_model, grid_model) -> dict:
     out = {}
     out["sp_segment"], _ = _time(
         lambda: segment(superpixel_channels(hha, depth, f.K, None, cfg.superpixel), cfg.superpixel)
+    )
+    plain = cfg.superpixel.replace(edge_weight=0.0)  # the segmentation before the edge channel
+    out["sp_segment_no_edges"], _ = _time(
+        lambda: segment(superpixel_channels(hha, depth, f.K, None, plain), plain)
     )
     cache = SuperpixelCache(None, cfg.superpixel)
     _frame_images(f, cfg, cache)  # segment once: the feature timing reads the cache

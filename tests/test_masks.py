@@ -351,6 +351,11 @@ def test_load_errors(rooms, tmp_path):
         _rewrite_member(good, tmp_path / "bad.npz", "header.json", json.dumps({**header, **change}).encode())
         with pytest.raises(InputError, match=match):
             MaskForest.load(tmp_path / "bad.npz")
+    # a model written before the depth-edge channel existed is read as segmenting without it
+    sp = {k: v for k, v in header["config"]["superpixel"].items() if k not in ("edge_weight", "edge_step")}
+    old = {**header, "config": {**header["config"], "superpixel": sp}}
+    _rewrite_member(good, tmp_path / "old.npz", "header.json", json.dumps(old).encode())
+    assert MaskForest.load(tmp_path / "old.npz").config.superpixel.edge_weight == 0.0
     # a tree that points outside its nodes is refused, not followed
     with np.load(good) as z:
         left = z["forest.all.left"].copy()
@@ -556,6 +561,29 @@ def test_depth_edges_mark_the_far_side_of_a_step_only():
     holes = wall.copy()
     holes[:, 8] = 0.0
     assert np.all(depth_edges(holes, 0.01)[:, 7:10] == 0.0)
+
+
+def test_edge_channel_keeps_a_flush_slab_out_of_its_wall():
+    from synthrgbd.training.superpixels import SuperpixelCache, SuperpixelConfig
+
+    # a door-like slab 5 cm proud of a wall 3 m away: one or two HHA levels, no normal change
+    rng = np.random.default_rng(0)
+    h, w = 60, 80
+    slab = np.zeros((h, w), bool)
+    slab[10:, 25:50] = True
+    depth = (np.where(slab, 2.95, 3.0) + rng.normal(0, 0.002, (h, w))).astype(np.float32)
+    disp = 31000.0 / (depth * 100)
+    hha = np.stack([disp, np.full((h, w), 120.0), np.full((h, w), 128.0)], -1)
+    hha = np.clip(np.round(hha), 0, 255).astype(np.uint8)
+
+    def mixed(edge_weight):
+        lab = SuperpixelCache(None, SuperpixelConfig(min_size=40, edge_weight=edge_weight)).labels(hha, depth)
+        n = lab.max() + 1
+        a, b = np.bincount(lab[slab], minlength=n), np.bincount(lab[~slab], minlength=n)
+        return int(np.minimum(a, b).max())  # the most pixels a superpixel holds of its minority side
+
+    assert mixed(0.0) > 1000  # HHA and normals alone merge slab and wall
+    assert mixed(0.5) <= 10
 
 
 def test_superpixel_cache_is_keyed_by_content(tmp_path):

@@ -40,10 +40,16 @@ def variants():
     from synthrgbd.training.superpixels import SuperpixelConfig
 
     sp = DEFAULT_FEATURES["superpixels"]
+    no_edges = SuperpixelConfig(edge_weight=0.0)
     return {
         "grid": MaskConfig(method="grid"),
         "grid_percat": MaskConfig(method="grid", per_category=True),
         "sp": MaskConfig(method="superpixels"),
+        # the superpixels before the depth-edge channel (the default of the first round)
+        "sp_noedge": MaskConfig(method="superpixels", superpixel=no_edges),
+        "sp_edge1_2": MaskConfig(
+            method="superpixels", superpixel=SuperpixelConfig(edge_weight=1.0, edge_step=0.02)
+        ),
         "sp_shared": MaskConfig(method="superpixels", per_category=False),
         "sp_nosmooth": MaskConfig(method="superpixels", smoothing=0.0),
         "sp_score": MaskConfig(method="superpixels", smoothing=0.0, features=(*sp, "score")),
@@ -96,7 +102,19 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", default="grid,sp")
     ap.add_argument("--min-instances", type=int, default=40, help="classes reported in the tables")
     ap.add_argument("--out", default=str(HERE / "mask_study.json"))
+    ap.add_argument(
+        "--table",
+        default=None,
+        metavar="M1,M2,...",
+        help="only print the per-class tables of these methods (box, prior and variants) from --out",
+    )
     args = ap.parse_args(argv)
+    if args.table:
+        results = json.loads(Path(args.out).read_text())
+        for kind in ("gt", "jitter"):
+            print(f"\n{kind}:\n")
+            print(table(results, args.table.split(","), kind, args.min_instances))
+        return 0
     work = Path(args.work).resolve()
     work.mkdir(parents=True, exist_ok=True)
     t_set = time.perf_counter()
@@ -154,6 +172,36 @@ def main(argv=None) -> int:
         tmp.write_text(json.dumps(results, indent=1) + "\n")
         os.replace(tmp, out)
     return 0
+
+
+def table(results: dict, methods: list[str], kind: str, min_instances: int) -> str:
+    """Markdown: one row per class with >= ``min_instances`` instances (then the mean over all
+    instances), one column per method: ``IoU / AP@0.5 / AP@0.7``. ``box`` and ``prior`` come from
+    the first variant's comparison."""
+    variants = [m for m in methods if m not in ("box", "prior")]
+    first = results[variants[0]][kind]
+
+    def cell(res: dict, m: str, c: str | None) -> str:
+        if c is None:
+            iou, ap = res["mean_iou"][m], res["mean_ap"][m]
+            a5, a7 = ap["0.5"], ap["0.7"]
+        else:
+            d = res["classes"][c][m]
+            iou, a5, a7 = d["iou"], d["ap@0.5"], d["ap@0.7"]
+        f = lambda v, p: "n/a" if v is None else (f"{100 * v:.1f}" if p else f"{v:.3f}")  # noqa: E731
+        return f"{f(iou, False)} / {f(a5, True)} / {f(a7, True)}"
+
+    head = "| class | n | " + " | ".join(methods) + " |"
+    rows = [head, "|---|---:|" + "---|" * len(methods)]
+    n_gt = first["n_gt"]
+    for c in sorted(n_gt):
+        if n_gt[c] >= min_instances:
+            cells = [cell(results[m if m in variants else variants[0]][kind], m, c) for m in methods]
+            rows.append(f"| {c} | {n_gt[c]} | " + " | ".join(cells) + " |")
+    cells = [cell(results[m if m in variants else variants[0]][kind], m, None) for m in methods]
+    rows.append(f"| all classes (mean) | {sum(n_gt.values())} | " + " | ".join(cells) + " |")
+    few = ", ".join(f"{c} {n}" for c, n in sorted(n_gt.items()) if n < min_instances)
+    return "\n".join(rows) + f"\n\nfewer than {min_instances} instances (not in the rows): {few or 'none'}\n"
 
 
 def _mean(v: list[float]) -> float | None:

@@ -62,6 +62,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     t.add_argument("--sp-segments", type=int, default=sp.n_segments, help="slic segments at 640x480")
     t.add_argument(
+        "--sp-edge-weight",
+        type=float,
+        default=sp.edge_weight,
+        help="weight of the depth-edge channel (the far side of depth steps; 0 = none)",
+    )
+    t.add_argument(
+        "--sp-edge-step",
+        type=float,
+        default=sp.edge_step,
+        help="relative depth step at which the edge channel is at full strength",
+    )
+    t.add_argument(
         "--sp-cells", type=int, default=d.sp_cells, help="cut superpixels by an N x N grid of the box"
     )
     t.add_argument(
@@ -175,6 +187,8 @@ def _train(args) -> int:
             scale=args.sp_scale,
             min_size=args.sp_min_size,
             n_segments=args.sp_segments,
+            edge_weight=args.sp_edge_weight,
+            edge_step=args.sp_edge_step,
         ),
         sp_cells=args.sp_cells,
         smoothing=args.smoothing,

@@ -744,6 +744,9 @@ class MaskForest:
         try:
             cfg = dict(header["config"])
             cfg["features"] = tuple(cfg["features"])
+            if isinstance(cfg.get("superpixel"), dict) and "edge_weight" not in cfg["superpixel"]:
+                # written before the depth-edge channel existed: segment as it was trained
+                cfg["superpixel"] = {**cfg["superpixel"], "edge_weight": 0.0}
             config = MaskConfig(**cfg)
             categories = [int(c) for c in header["categories"]]
             names = [str(k) for k in header["forests"]]

@@ -62,6 +62,12 @@ class SuperpixelConfig(Config):
         Add the colour channels when the frame has ``rgb.png``.
     rgb_weight : float
         Weight of the colour channels.
+    edge_weight : float
+        Weight of the depth-edge channel (:func:`depth_edges`, 0 = none): the far side of every
+        depth step, so that an object only a few centimetres proud of the surface behind it (a
+        door in its wall) is not merged with it.
+    edge_step : float
+        Relative depth step (a share of the depth) at which the edge channel is at full strength.
     """
 
     algorithm: str = "felzenszwalb"
@@ -73,12 +79,15 @@ class SuperpixelConfig(Config):
     normal_weight: float = 0.5
     use_rgb: bool = True
     rgb_weight: float = 0.5
+    edge_weight: float = 0.0
+    edge_step: float = 0.01
 
     _label_format: ClassVar[str] = "superpixel config: field '{name}'"
     _constraints: ClassVar[dict] = {
         "algorithm": Options(ALGORITHMS),
         **{n: Interval(float, 0, None, closed="neither") for n in ("scale", "compactness")},
-        **{n: Interval(float, 0, None) for n in ("sigma", "normal_weight", "rgb_weight")},
+        **{n: Interval(float, 0, None) for n in ("sigma", "normal_weight", "rgb_weight", "edge_weight")},
+        "edge_step": Interval(float, 0, None, closed="neither"),
         **{n: Interval(int, 1, None) for n in ("min_size", "n_segments")},
         "use_rgb": Instance((bool,)),
     }
@@ -203,9 +212,8 @@ def superpixel_channels(
         chans.append((camera_normals(depth, K) + 1.0) * (0.5 * config.normal_weight))
     if rgb is not None and config.use_rgb and config.rgb_weight > 0:
         chans.append(np.asarray(rgb, np.float32) * (config.rgb_weight / 255.0))
-    edge_weight = float(getattr(config, "edge_weight", 0.0))
-    if edge_weight > 0:
-        chans.append((depth_edges(depth, float(getattr(config, "edge_step", 0.01))) * edge_weight)[..., None])
+    if config.edge_weight > 0:
+        chans.append((depth_edges(depth, config.edge_step) * config.edge_weight)[..., None])
     return np.ascontiguousarray(np.concatenate(chans, axis=2))
 
 
