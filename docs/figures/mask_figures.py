@@ -1,15 +1,18 @@
-"""Make docs/figures/superpixels.png and docs/figures/masks.png (held-out shipped rooms).
+"""Make docs/figures/superpixels.png and docs/figures/masks.png (held-out rooms).
 
-    .venv/bin/python docs/figures/mask_figures.py [--set SET --sp-model SP.npz --grid-model GRID.npz]
+    .venv/bin/python docs/figures/mask_figures.py [--set SET --sp-model SP.npz --grid-model GRID.npz
+        [--noedge-model SP0.npz] --test-scenes ID,ID,...]
 
 Without arguments it generates a small set from the shipped scenes in a temporary folder (320x240,
-12 views each) and trains both mask forests on the frames of the five rooms that are not bathroom
-or kitchen (as docs/figures/mask_study.py does with 24 views; pass its set and models to draw
-those instead). ``superpixels.png``: one held-out frame's HHA, camera normals and superpixels, and
-the superpixel forest's per-region probability inside one box. ``masks.png``: for held-out
-frames, the ground-truth masks, the superpixel forest's and the grid forest's masks for the
-ground-truth boxes and the filled boxes, with the mean mask IoU of each. PNGs are written beside
-this script, atomically.
+12 views each) and trains both mask forests on the frames of the five rooms that are not bathroom or
+kitchen. docs/figures/mask_study.py keeps its fold-0 models (``WORK/models/*_fold0.npz``): pass its
+set, those models and fold 0's room ids as ``--test-scenes`` to draw the study's held-out frames
+(frames with a door first, ``--prefer``). ``superpixels.png``: one held-out frame's HHA, camera
+normals and superpixels, and the superpixel forest's per-region probability inside one box.
+``masks.png``: for held-out frames, the ground-truth masks, the superpixel forest's (and the one
+without the depth-edge channel, ``--noedge-model``) and the grid forest's masks for the ground-truth
+boxes and the filled boxes, with the mean mask IoU of each. PNGs are written beside this script,
+atomically.
 """
 
 from __future__ import annotations
@@ -97,44 +100,63 @@ def main(argv=None) -> int:
     ap.add_argument("--set", default=None)
     ap.add_argument("--sp-model", default=None)
     ap.add_argument("--grid-model", default=None)
+    ap.add_argument(
+        "--noedge-model", default=None, help="a superpixel model without the depth-edge channel: a panel more"
+    )
+    ap.add_argument(
+        "--test-scenes",
+        default=",".join(TEST_ROOMS),
+        help="held-out scene ids (comma-separated) the frames are drawn from",
+    )
+    ap.add_argument("--prefer", default="door", help="first show frames with an instance of this class")
     args = ap.parse_args(argv)
+    test_rooms = tuple(s.strip() for s in args.test_scenes.split(",") if s.strip())
     with tempfile.TemporaryDirectory() as tmp:
         root = args.set
         if root is None:
             scenes = sorted((REPO / "scenes").glob("*.json"))
             root = Path(tmp) / "set"
             generate(scenes, root, GenerateConfig(ratio=12, seed=3, size=(320, 240)), progress=False)
-        frames = list(RGBDSet(root))
-        train = [f for f in frames if f.scene_id not in TEST_ROOMS]
-        test = [f for f in frames if f.scene_id in TEST_ROOMS and len(f.boxes) >= 3]
+        rs = RGBDSet(root)
+        frames = list(rs)
+        train = [f for f in frames if f.scene_id not in test_rooms]
+        test = [f for f in frames if f.scene_id in test_rooms and len(f.boxes) >= 3]
+        ids = {str(c["name"]): int(c["id"]) for c in rs.coco["categories"]}
+        pref = [f for f in test if ids.get(args.prefer) in set(int(v) for v in f.labels)]
         sp = MaskForest.load(args.sp_model) if args.sp_model else fit_mask_forest(train, MaskConfig())
         grid = (
             MaskForest.load(args.grid_model)
             if args.grid_model
             else fit_mask_forest(train, MaskConfig(method="grid"))
         )
-        shown = test[:: max(1, len(test) // 4)][:4]
+        noedge = MaskForest.load(args.noedge_model) if args.noedge_model else None
+        rest = [f for f in test if f not in pref]
+        shown = (pref[:: max(1, len(pref) // 2)][:2] + rest[:: max(1, len(rest) // 4)])[:4]
         _superpixel_figure(shown[1], sp)
-        fig, axes = plt.subplots(len(shown), 4, figsize=(14, 2.75 * len(shown)))
+        n_col = 4 if noedge is None else 5
+        fig, axes = plt.subplots(len(shown), n_col, figsize=(3.5 * n_col, 2.75 * len(shown)))
         for row, f in zip(np.atleast_2d(axes), shown, strict=True):
             hha, gt = f.hha(), f.masks()
             boxes = np.zeros_like(gt)
             for k, (x1, y1, x2, y2) in enumerate(np.round(f.boxes).astype(int)):
                 boxes[k, y1:y2, x1:x2] = True
-            panels = (
+            panels = [
                 ("ground truth", gt),
                 ("superpixel forest", sp.predict(f, f.boxes, f.labels)),
                 ("grid forest", grid.predict(f, f.boxes, f.labels)),
                 ("filled boxes", boxes),
-            )
+            ]
+            if noedge is not None:
+                panels.insert(2, ("superpixels, no edge channel", noedge.predict(f, f.boxes, f.labels)))
             for ax, (title, masks) in zip(row, panels, strict=True):
                 ax.imshow(_overlay(hha, masks))
                 iou = "" if masks is gt else f": mean IoU {_iou(masks, gt).mean():.2f}"
                 ax.set_title(f"{f.name} {title}{iou}", fontsize=8)
                 ax.set_axis_off()
+        rooms = ", ".join(sorted({f.scene_id for f in shown}))
         fig.suptitle(
-            f"instance masks from the ground-truth boxes on held-out rooms; forests trained on {len(train)} "
-            "frames of the 5 other shipped rooms",
+            f"instance masks from the ground-truth boxes on held-out rooms ({rooms}); "
+            f"forests trained on {len(train) if not args.sp_model else 'the'} frames of other rooms",
             fontsize=9,
         )
         fig.tight_layout()

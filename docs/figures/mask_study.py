@@ -2,19 +2,21 @@
 
     .venv/bin/python docs/figures/mask_study.py [--work DIR] [--variants grid,sp,...] [--out JSON]
 
-The set: ``synthrgbd rooms --n 54 --seed 100 --cuboid-fraction 0`` (54 procedural rooms, all
-furniture meshes, the six room kinds cycled, each room its own seed) rendered with
-``synthrgbd generate WORK/rooms/scenes --views 6 --size 320x240 --seed 3`` (324 frames), both made
-under ``--work`` when missing. The rooms are split into 3 folds by blocks of six consecutive rooms
-(room ``i`` in fold ``(i // 6) % 3``: every fold has 3 rooms of every kind). Every variant is
-trained 3 times, each time on the frames of two folds' rooms, and every frame is segmented by the
-model that did not see its room; mean mask IoU and region AP are computed once over the pooled
-detections of all folds (:func:`synthrgbd.training.mask_compare.compare_masks`, the code of
-``synthrgbd masks compare``, with a per-image model), with two kinds of detections: the
-ground-truth boxes (score 1) and the boxes jittered once (IoU >= 0.5, scored by their IoU).
-Per-fold mean IoUs give the spread. Classes with at least ``--min-instances`` (40) instances are
-the ones the tables report. Results go to a JSON file (merged with what it holds, so variants can
-be run apart) and the tables to stdout. Superpixels are cached under ``WORK/spcache``.
+The set: ``synthrgbd rooms --n 54 --seed 100 --cuboid-fraction 0`` (54 procedural rooms, 616
+objects, 562 of them meshes: ``random_room`` makes one object of a room a cuboid even then; the six
+room kinds cycled, each room its own seed) rendered with ``synthrgbd generate WORK/rooms/scenes
+--views 6 --size 320x240 --seed 3`` (324 frames), both made under ``--work`` when missing. The rooms
+are split into 3 folds by blocks of six consecutive rooms (room ``i`` in fold ``(i // 6) % 3``:
+every fold has 3 rooms of every kind). Every variant is trained 3 times, each time on the frames of
+two folds' rooms, and every frame is segmented by the model that did not see its room; mean mask IoU
+and region AP are computed once over the pooled detections of all folds
+(:func:`synthrgbd.training.mask_compare.compare_masks`, the code of ``synthrgbd masks compare``,
+with a per-image model), with two kinds of detections: the ground-truth boxes (score 1) and the
+boxes jittered once (IoU >= 0.5, scored by their IoU). Per-fold mean IoUs give the spread. Fold 0's
+models are kept as ``WORK/models/<variant>_fold0.npz``. Classes with at least ``--min-instances``
+(40) instances are the ones the tables report. Results go to a JSON file (merged with what it holds,
+so variants can be run apart) and the tables to stdout. Superpixels are cached under
+``WORK/spcache``.
 """
 
 from __future__ import annotations
@@ -151,6 +153,8 @@ def main(argv=None) -> int:
             model = fit_mask_forest(train, cfg, cache_dir=cache)
             fit.append({"seconds": time.perf_counter() - t1, "stats": model.stats})
             per_image.update({iid: model for iid, kk in fold.items() if kk == k})
+            if k == 0:  # for docs/figures/mask_figures.py --set WORK/set --sp-model ... (fold 0's rooms)
+                model.save(work / "models" / f"{name}_fold0.npz")
             print(f"{name}: fold {k} fitted on {len(train)} frames in {fit[-1]['seconds']:.0f} s", flush=True)
         entry = {
             "config": cfg.to_dict(),
