@@ -584,6 +584,10 @@ def test_edge_channel_keeps_a_flush_slab_out_of_its_wall():
 
     assert mixed(0.0) > 1000  # HHA and normals alone merge slab and wall
     assert mixed(0.5) <= 10
+    # without the channel the cache key is the one of the settings before it (entries stay valid)
+    plain = SuperpixelConfig(edge_weight=0.0)
+    assert plain.digest() == SuperpixelConfig(edge_weight=0.0, edge_step=0.3).digest()
+    assert plain.digest() != SuperpixelConfig(edge_weight=0.5).digest()
 
 
 def test_superpixel_cache_is_keyed_by_content(tmp_path):

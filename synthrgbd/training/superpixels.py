@@ -93,7 +93,11 @@ class SuperpixelConfig(Config):
     }
 
     def digest(self) -> str:
-        return hashlib.sha1(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+        d = self.to_dict()
+        if d["edge_weight"] == 0:
+            # no edge channel: the segmentation of the settings before it existed, the same entries
+            del d["edge_weight"], d["edge_step"]
+        return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def camera_normals(depth: np.ndarray, K: np.ndarray | None) -> np.ndarray:
