@@ -724,6 +724,14 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     assert given.mean_iou["given"] == pytest.approx(given.mean_iou["box"])
     assert given.mean_ap["given"] == pytest.approx(given.mean_ap["box"])
     assert cmp.mean_iou["grid"] > cmp.mean_iou["box"]
+    # a per-image model (cross-validation): every image mapped to the same model gives the same
+    # figures; an image without a model is refused, naming it
+    per_image = compare_masks(rooms.coco, test, dets, {"grid": {f.image_id: forest for f in test}})
+    assert per_image.mean_iou == cmp.mean_iou and per_image.mean_ap == cmp.mean_ap
+    assert per_image.detection_ious["grid"] == cmp.detection_ious["grid"]
+    assert len(cmp.detection_ious["grid"]) == cmp.n_det
+    with pytest.raises(InputError, match=f"no fold model for image ids \\[{test[-1].image_id}\\]"):
+        compare_masks(rooms.coco, test, dets, {"grid": {f.image_id: forest for f in test[:-1]}})
     jit = detections_from_gt(test, "jitter", seed=1)
     assert len(jit) == len(dets) and all(0.5 <= d["score"] < 1 for d in jit)
     table = cmp.to_markdown()

@@ -10,7 +10,11 @@ run on a stack of the frame's own channels, each scaled to about [0, 1]:
 * the surface normal in camera coordinates (from the depth and the intrinsics, ``(n + 1) / 2``)
   times ``normal_weight``: two vertical faces at the same height (a cabinet's front and side) differ
   there and nowhere in HHA;
-* the RGB colour / 255 times ``rgb_weight`` when the frame has ``rgb.png`` (and ``use_rgb``).
+* the RGB colour / 255 times ``rgb_weight`` when the frame has ``rgb.png`` (and ``use_rgb``);
+* the far side of depth steps (:func:`depth_edges`, relative steps of ``edge_step`` and more at
+  full strength) times ``edge_weight``: a step of a few centimetres (a door in its wall, a screen
+  on its stand) is one HHA level or two and no change of normal, and without this channel the
+  segmentation merges the two sides.
 
 Graph-based superpixels follow these discontinuities and stay large on flat walls and floors;
 SLIC gives regular cells that cross weak edges less cleanly (measured in docs/masks.md). Labels are
@@ -79,7 +83,7 @@ class SuperpixelConfig(Config):
     normal_weight: float = 0.5
     use_rgb: bool = True
     rgb_weight: float = 0.5
-    edge_weight: float = 0.0
+    edge_weight: float = 0.5
     edge_step: float = 0.01
 
     _label_format: ClassVar[str] = "superpixel config: field '{name}'"
