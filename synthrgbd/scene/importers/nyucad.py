@@ -27,26 +27,20 @@ import numpy as np
 import trimesh
 
 from ...camera import Camera, Intrinsics
-from ..io import save_scene
 from ..model import MeshShape, Room, Scene, SceneObject
 from ._common import (
     FALLBACK_CLASS,
     ImportReport,
-    as_list,
-    class_from_894,
-    exact_class,
+    ccw_polygon,
+    class_of,
+    convert_each,
+    convex_hull_2d,
     fail,
     intrinsics_from_K,
-    item_error,
-    load_mat_v5,
-    mfield,
-    mnumeric,
-    mstring,
-    progress,
     safe_id,
+    save_scenes,
 )
-from ._common import ccw_polygon as _ccw
-from ._common import convex_hull_2d as _hull
+from ._matlab import as_list, load_mat_v5, mfield, mnumeric, mstring, optional_class_mapping
 
 _YUP_TO_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 _GL_TO_CV = np.diag([1.0, -1.0, -1.0])
@@ -68,11 +62,7 @@ def nyucad_class(label: str, nyu894: dict[str, int] | None = None) -> tuple[str,
         The detection category for the 19 names, else the NYU-40 class through ``nyu894``, else a
         synthrgbd class name; ``("otherprop", False)`` when none applies.
     """
-    via = class_from_894(label, nyu894)
-    if via is not None:
-        return via, True
-    canon = exact_class(label)
-    return (canon, True) if canon is not None else (FALLBACK_CLASS, False)
+    return class_of(label, nyu894)
 
 
 def _points(pts, file, where: str) -> np.ndarray:
@@ -221,7 +211,7 @@ def scene_from_nyucad(
     floor_pts = [to_world(p) for p in layout["floor"] + layout["wall"]]
     allxy = np.concatenate(floor_pts)[:, :2]
     try:
-        polygon = _ccw(_hull(allxy))
+        polygon = ccw_polygon(convex_hull_2d(allxy))
     except Exception:  # qhull: fewer than 3 distinct points or all collinear
         raise fail(path, "model.objects", "expected floor / wall polygons that span an area") from None
     if layout["ceiling"]:
@@ -290,22 +280,7 @@ def import_nyucad(
     else:
         raise fail(source, "$", "not found: expected an NYUCAD .mat file or a folder of them")
     files = files[:limit]
-    nyu894 = None
-    if mapping is not None:
-        from ._common import read_class_mapping
-
-        nyu894 = read_class_mapping(mapping)
+    nyu894 = optional_class_mapping(mapping)
     report = ImportReport("nyucad", str(source), str(out))
-    out.mkdir(parents=True, exist_ok=True)
-    for f in progress(files, len(files), "nyucad", show_progress):
-        try:
-            scene = scene_from_nyucad(f, report=report, nyu894=nyu894)
-        except (ValueError, OSError) as exc:  # InputError is a ValueError
-            report.skip(str(f), str(item_error(str(f), exc)))
-            continue
-        path = save_scene(scene, out / f"{scene.id}.json")
-        report.converted.append(
-            {"id": scene.id, "source": str(f), "path": str(path), "objects": len(scene.objects)}
-        )
-    report.write(out)
-    return report
+    results = convert_each(files, str, lambda f: scene_from_nyucad(f, report=report, nyu894=nyu894))
+    return save_scenes(results, len(files), out, report, show_progress)

@@ -33,19 +33,8 @@ from ...errors import InputError
 from ...imageio import depth_to_mm, encode_png
 from ...sets import annotation_records, frame_files, frame_record, write_frame, write_index
 from ..geometry import InstanceInfo
-from ._common import (
-    ImportReport,
-    detection_category_894,
-    fail,
-    h5_cell_strings,
-    is_hdf5,
-    item_error,
-    load_mat_v5,
-    mnumeric,
-    progress,
-    read_class_mapping,
-    safe_id,
-)
+from ._common import ImportReport, detection_category_894, fail, item_error, progress, safe_id
+from ._matlab import h5_cell_strings, is_hdf5, load_mat_v5, mnumeric, read_class_mapping
 
 SPLITS = ("train", "test", "all")
 

@@ -31,71 +31,32 @@ from pathlib import Path
 import numpy as np
 
 from ...camera import Camera
+from ...classes import NYU40_CLASSES
 from ...errors import InputError
 from ..geometry import triangulate_polygon
-from ..io import save_scene
 from ..model import Cuboid, Room, Scene, SceneObject, yaw_matrix
 from ._common import (
     FALLBACK_CLASS,
     ImportReport,
-    as_list,
-    class_from_894,
-    exact_class,
+    class_of,
+    convert_each,
     fail,
     intrinsics_from_K,
     item_error,
-    load_mat_v5,
-    mfield,
-    mnumeric,
-    mstring,
-    progress,
     safe_id,
+    save_scenes,
 )
 from ._common import ccw_polygon as _ccw
 from ._common import convex_hull_2d as _hull
+from ._matlab import as_list, load_mat_v5, mfield, mnumeric, mstring, optional_class_mapping
 
 log = logging.getLogger("synthrgbd.import")
 
-# SUN RGB-D's 37-class segmentation list (seg37list.mat, Song et al. CVPR 2015), in its order.
-SUNRGBD_37: tuple[str, ...] = (
-    "wall",
-    "floor",
-    "cabinet",
-    "bed",
-    "chair",
-    "sofa",
-    "table",
-    "door",
-    "window",
-    "bookshelf",
-    "picture",
-    "counter",
-    "blinds",
-    "desk",
-    "shelves",
-    "curtain",
-    "dresser",
-    "pillow",
-    "mirror",
-    "floor_mat",
-    "clothes",
-    "ceiling",
-    "books",
-    "fridge",
-    "tv",
-    "paper",
-    "towel",
-    "shower_curtain",
-    "box",
-    "whiteboard",
-    "person",
-    "night_stand",
-    "toilet",
-    "sink",
-    "lamp",
-    "bathtub",
-    "bag",
-)
+# SUN RGB-D's 37-class segmentation list (seg37list.mat, Song et al. CVPR 2015): NYU-40's first 37
+# classes, in their order, with SUN RGB-D's spellings
+_SUN_SPELLING = {"floor mat": "floor_mat", "refridgerator": "fridge", "television": "tv",
+                 "shower curtain": "shower_curtain", "night stand": "night_stand"}
+SUNRGBD_37: tuple[str, ...] = tuple(_SUN_SPELLING.get(c, c) for c in NYU40_CLASSES[:37])
 
 # The 10 3D detection classes of the SUN RGB-D benchmark as VoteNet / mmdetection3d use them.
 SUNRGBD_10: tuple[str, ...] = (
@@ -271,13 +232,7 @@ def map_class(name: str, nyu894: dict[str, int] | None = None) -> tuple[str, boo
     key = str(name).strip().lower().replace(" ", "_")
     if key in CLASS_MAP:
         return CLASS_MAP[key], True
-    via = class_from_894(key, nyu894)
-    if via is not None:
-        return via, True
-    canon = exact_class(key)
-    if canon is not None:
-        return canon, True
-    return FALLBACK_CLASS, False
+    return class_of(key, nyu894)
 
 
 @dataclass
@@ -780,44 +735,18 @@ def import_sunrgbd(
     """
     source, out = Path(source), Path(out_dir)
     report = ImportReport("sunrgbd", str(source), str(out))
-    nyu894 = None
-    if mapping is not None:
-        from ._common import read_class_mapping
-
-        nyu894 = read_class_mapping(mapping)
+    nyu894 = optional_class_mapping(mapping)
     if source.is_dir():
         items = list(iter_text_export(source, labels=labels))[:limit]
-
-        def scenes():
-            for stem, _calib, lab in items:
-                try:
-                    yield (
-                        str(lab),
-                        scene_from_text(
-                            source, stem, labels=labels, image_size=image_size, report=report, nyu894=nyu894
-                        ),
-                    )
-                except (ValueError, OSError) as exc:  # InputError is a ValueError
-                    yield str(lab), item_error(str(lab), exc)
-
+        results = convert_each(items, lambda it: str(it[2]), lambda it: scene_from_text(
+            source, it[0], labels=labels, image_size=image_size, report=report, nyu894=nyu894))
         total = len(items)
-        gen = scenes()
     elif source.is_file():
-        gen, total = iter_meta_mat(source, image_root=image_root, report=report, nyu894=nyu894), None
+        results, total = iter_meta_mat(source, image_root=image_root, report=report, nyu894=nyu894), None
         if limit is not None:
             import itertools
 
-            gen = itertools.islice(gen, limit)
+            results = itertools.islice(results, limit)
     else:
         raise fail(source, "$", "not found: expected SUNRGBDMeta3DBB_v2.mat or a VoteNet export folder")
-    out.mkdir(parents=True, exist_ok=True)
-    for item, result in progress(gen, total, "sunrgbd", show_progress):
-        if isinstance(result, InputError):
-            report.skip(item, str(result))
-            continue
-        path = save_scene(result, out / f"{result.id}.json")
-        report.converted.append(
-            {"id": result.id, "source": item, "path": str(path), "objects": len(result.objects)}
-        )
-    report.write(out)
-    return report
+    return save_scenes(results, total, out, report, show_progress)
