@@ -101,28 +101,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..errors import InputError
 
-    show = progress_enabled(args)
     if args.limit is not None and args.limit < 1:
         raise InputError(f"--limit: expected a positive number, got {args.limit}")
+    # the options every importer takes
+    common = {"mapping": args.mapping, "limit": args.limit, "show_progress": progress_enabled(args)}
     if args.format == "sunrgbd":
         from ..scene.importers.sunrgbd import import_sunrgbd
 
-        report = import_sunrgbd(
-            args.source,
-            args.out,
-            labels=args.labels,
-            image_size=args.image_size,
-            image_root=args.image_root,
-            mapping=args.mapping,
-            limit=args.limit,
-            show_progress=show,
-        )
+        report = import_sunrgbd(args.source, args.out, labels=args.labels, image_size=args.image_size,
+                                image_root=args.image_root, **common)
     elif args.format == "nyucad":
         from ..scene.importers.nyucad import import_nyucad
 
-        report = import_nyucad(
-            args.source, args.out, mapping=args.mapping, limit=args.limit, show_progress=show
-        )
+        report = import_nyucad(args.source, args.out, **common)
     else:
         for opt in ("splits", "mapping"):
             if getattr(args, opt) is None:
@@ -132,17 +123,8 @@ def run(args: argparse.Namespace) -> int:
                 )
         from ..scene.importers.nyud2 import import_nyud2
 
-        report = import_nyud2(
-            args.source,
-            args.out,
-            splits=args.splits,
-            mapping=args.mapping,
-            split=args.split,
-            indices=args.indices,
-            limit=args.limit,
-            crop=args.gupta_crop,
-            show_progress=show,
-        )
+        report = import_nyud2(args.source, args.out, splits=args.splits, split=args.split,
+                              indices=args.indices, crop=args.gupta_crop, **common)
     print(report.summary())
     print(f"report: {args.out}/import_report.json")
     if report.skipped:

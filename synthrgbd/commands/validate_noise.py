@@ -4,16 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._options import (
-    add_camera,
-    add_depth_scale,
-    add_seed,
-    add_sensor,
-    camera_intrinsics,
-    camera_spec,
-    deprecated,
-    warn_deprecated,
-)
+from . import _options as opt
 
 NAME = "validate-noise"
 HELP = "compare sensor models with real depth frames: statistics, distances, plots, parameter fitting"
@@ -30,12 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="real depth frames (.pgm NYU raw, 16-bit .png) or folders of them")
     parser.add_argument("--format", default=None, choices=None,
                         help="depth encoding: nyu-pgm, tum, mm or sun (default: detect per file)")
-    add_depth_scale(parser, default=None, note="; for --format mm (default there: 1000)")
-    add_camera(parser, default=None, crop_origin=False,
-               note=" (default: per format, see docs/validate.md)")
-    deprecated(parser, "--intrinsics", "--camera", dest="camera")
-    add_sensor(parser, default=None, several=True, params=False)
-    deprecated(parser, "--model", "--sensor", dest="sensor")
+    opt.add_depth_scale(parser, default=None, note="; for --format mm (default there: 1000)")
+    opt.add_camera(parser, default=None, crop_origin=False,
+                   note=" (default: per format, see docs/validate.md)")
+    opt.deprecated(parser, "--intrinsics", "--camera", dest="camera")
+    opt.add_sensor(parser, default=None, several=True, params=False)
+    opt.deprecated(parser, "--model", "--sensor", dest="sensor")
     parser.add_argument("--fit", action="store_true",
                         help="search each named model's parameters (clean excepted) to minimise the "
                              "distances")
@@ -57,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fuse", action="store_true",
                         help="fit the clean surface to posed frames averaged with their neighbours "
                              "(7-Scenes)")
-    add_seed(parser, what="the sensor models' random streams")
+    opt.add_seed(parser, what="the sensor models' random streams")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--out", required=True, help="output folder for report.json, summary.md, plots/")
 
@@ -113,13 +104,13 @@ def run(args: argparse.Namespace) -> int:
     metres_per_unit = None
     if args.depth_scale is not None:
         if args.depth_scale < 1.0:
-            warn_deprecated(f"--depth-scale {args.depth_scale:g} read as metres per unit (the old "
-                            "meaning); it is now stored units per metre: write --depth-scale "
-                            f"{1.0 / args.depth_scale:g}")
+            opt.warn_deprecated(f"--depth-scale {args.depth_scale:g} read as metres per unit (the old "
+                                "meaning); it is now stored units per metre: write --depth-scale "
+                                f"{1.0 / args.depth_scale:g}")
             metres_per_unit = float(args.depth_scale)
         else:
             metres_per_unit = 1.0 / float(args.depth_scale)
-    camera = camera_spec(args.camera) if args.camera else None
+    camera = opt.camera_spec(args.camera) if args.camera else None
     models = [get_model(n) for n in names]
     if args.fit_evals < 1:
         raise InputError(f"--fit-evals {args.fit_evals}: expected a positive number of evaluations")
@@ -146,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
             fr = read_real_depth(p, args.format, depth_scale=metres_per_unit)
             if camera is not None:
                 h, w = fr.depth.shape
-                fr.intrinsics = camera_intrinsics(camera, w, h, p)
+                fr.intrinsics = opt.camera_intrinsics(camera, w, h, p)
                 fr.intrinsics_source = f"--camera {args.camera}"
             if fr.detected:
                 print(f"{p}: format {fr.format} ({fr.detected})")
