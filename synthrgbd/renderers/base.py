@@ -51,11 +51,35 @@ class Frame:
     def info(self, instance_id: int) -> InstanceInfo:
         return self.instances[instance_id - 1]
 
+    @classmethod
+    def empty(cls, camera: Camera, instances: list[InstanceInfo], renderer: str, rgb: bool = False,
+              extra: dict | None = None) -> Frame:
+        """The frame of a scene with nothing to hit: no depth, no instance, black ``rgb`` if asked."""
+        H, W = camera.intrinsics.shape
+        return cls(np.zeros((H, W), np.float32), np.zeros((H, W), np.int32), np.zeros((H, W), np.int32),
+                   np.zeros((H, W, 3), np.float32), list(instances), camera, renderer,
+                   rgb=np.zeros((H, W, 3), np.uint8) if rgb else None, extra=dict(extra or {}))
+
 
 class Renderer(Protocol):
     name: str
 
-    def render(self, scene: Scene, camera: Camera) -> Frame: ...
+    def render(self, scene: Scene, camera: Camera) -> Frame:
+        """Render one view.
+
+        Parameters
+        ----------
+        scene : Scene
+        camera : Camera
+
+        Returns
+        -------
+        Frame
+            z-depth (m, 0 = miss), instance and class ids, camera-frame normals, and ``rgb`` (uint8)
+            where the backend draws colour (unless made with ``rgb=False``); ``extra`` holds what the
+            backend adds (see each backend's ``render``).
+        """
+        ...
 
 
 class GeometryCache:

@@ -285,29 +285,14 @@ class MitsubaRenderer:
                                   "sensor": sensor_dict(K, near_clip=self.near_clip, centre_samples=centre)})
 
     def render(self, scene: Scene, camera: Camera) -> Frame:
-        """Render one view.
-
-        Parameters
-        ----------
-        scene : Scene
-        camera : Camera
-
-        Returns
-        -------
-        Frame
-            z-depth, instance and class ids, normals, and ``rgb`` (uint8) unless ``rgb=False``;
-            ``extra["variant"]`` names the Mitsuba variant.
-        """
+        """Render one view (:meth:`synthrgbd.renderers.base.Renderer.render`); ``extra["variant"]``
+        names the Mitsuba variant."""
         prep = self._prepare(scene)
         K = camera.intrinsics
         H, W = K.shape
         extra = {"variant": self.variant}
         if prep.mesh is None:
-            z = np.zeros((H, W), np.float32)
-            return Frame(depth=z, instance=np.zeros((H, W), np.int32), class_id=np.zeros((H, W), np.int32),
-                         normals=np.zeros((H, W, 3), np.float32), instances=list(prep.geometry.instances),
-                         camera=camera, renderer=self.name,
-                         rgb=np.zeros((H, W, 3), np.uint8) if self.rgb else None, extra=extra)
+            return Frame.empty(camera, prep.geometry.instances, self.name, rgb=self.rgb, extra=extra)
         prep.place(camera)
         Ks = square_intrinsics(K)
         sc = self._load(prep, Ks, {"type": "aov", "aovs": "dd.y:depth,pi:prim_index"}, centre=True)

@@ -364,19 +364,8 @@ class PyrenderRenderer:
         return self._gl_name
 
     def render(self, scene: Scene, camera: Camera) -> Frame:
-        """Render one view.
-
-        Parameters
-        ----------
-        scene : Scene
-        camera : Camera
-
-        Returns
-        -------
-        Frame
-            z-depth, instance and class ids, normals, and ``rgb`` (uint8) unless ``rgb=False``;
-            ``extra["gl_renderer"]`` names the OpenGL implementation.
-        """
+        """Render one view (:meth:`synthrgbd.renderers.base.Renderer.render`);
+        ``extra["gl_renderer"]`` names the OpenGL implementation."""
         K = camera.intrinsics
         H, W = K.shape
         self._context(W, H)

@@ -125,15 +125,7 @@ class RaycastRenderer:
         R, t = camera.pose[:3, :3], camera.pose[:3, 3]
         rx, ry = self._camera_rays(K)
         if prep.n_faces == 0:
-            return Frame(
-                np.zeros((H, W), np.float32),
-                np.zeros((H, W), np.int32),
-                np.zeros((H, W), np.int32),
-                np.zeros((H, W, 3), np.float32),
-                list(prep.geometry.instances),
-                camera,
-                self.name,
-            )
+            return Frame.empty(camera, prep.geometry.instances, self.name)
         face, tfar = prep.scene.trace(R, t, rx, ry, W, H)  # packets of coherent rays, CPU-wide
         # per face, for this camera: the normal in the camera frame and the plane offset n.(v0 - eye)
         # float32 from here: relative error ~1e-7 (under a micrometre at 8 m), half the memory traffic
