@@ -18,18 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from synthrgbd.classes import DETECTION_CLASSES
+from synthrgbd.hostinfo import cpu_model
 from synthrgbd.training.boxes import box_iou, xywh_to_xyxy
 from synthrgbd.training.evaluate import evaluate_detections, voc_ap
-
-
-def cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def make_problem(n_det: int, n_images: int, seed: int = 0):
@@ -127,7 +118,7 @@ def main() -> None:
     ap.add_argument("--ref-n", type=int, default=100_000, help="detections for the side-by-side comparison")
     ap.add_argument("--images", type=int, default=5000)
     args = ap.parse_args()
-    print(f"CPU: {cpu_name()} ({platform.machine()})")
+    print(f"CPU: {cpu_model()} ({platform.machine()})")
     gt, dets = make_problem(args.ref_n, args.images)
     ref, t_ref, c_ref = timed(reference_ap, gt, dets)
     new, t_new, c_new = timed(evaluate_detections, gt, dets)

@@ -13,17 +13,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from synthrgbd.hostinfo import cpu_model
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def stat_check(fdir: Path) -> bool:
@@ -42,7 +34,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
-    print(f"CPU: {cpu_name()} ({platform.machine()})")
+    print(f"CPU: {cpu_model()} ({platform.machine()})")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "set"
         t0, c0 = time.perf_counter(), time.process_time()
