@@ -29,6 +29,7 @@ from synthrgbd.renderers import make_renderer  # noqa: E402
 from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, load_scene, yaw_matrix  # noqa: E402
 from synthrgbd.sensor import components as C  # noqa: E402
 from synthrgbd.sensor import get_model, list_components, list_presets  # noqa: E402
+from tests._reference_sensor import apply_as_before, simkinect_filter_disp  # noqa: E402
 
 TARGETS_MS = {"gupta2014": 6.0, "handa2014": 60.0, "kinect_v1": 60.0}  # gupta2014: issue 13 (was 10)
 
@@ -79,27 +80,6 @@ def frame_for_bench():
     return make_renderer("raycast").render(scene, cam), label
 
 
-def apply_as_before(model, depth, *, rng, camera, normals=None):
-    """SensorModel.apply before issue 13: the normals converted to float64 and cleaned up front,
-    whether a component reads them or not (tests/test_sensor_fastpath.py holds the same copy and
-    checks that the output bits did not change)."""
-    arr = np.asarray(depth)
-    z = arr.astype(np.float32)
-    with np.errstate(invalid="ignore"):
-        missing = ~(z > 0) | ~np.isfinite(z)
-    z[missing] = 0.0
-    n = None
-    if normals is not None:
-        n = np.asarray(normals, dtype=np.float64)
-        n = np.where(np.isfinite(n), n, 0.0)
-    ctx = C.Context(rng, camera, n, z)
-    for step in model.steps:
-        z = step(z, ctx)
-    out = np.array(z, dtype=np.float32, copy=z is arr)
-    out[~(out > 0) | ~np.isfinite(out) | missing] = 0.0
-    return out
-
-
 def time_model(model, frame, repeats: int, before: bool = False) -> tuple[float, float]:
     """(median wall ms, median CPU ms) per apply. The CPU time of this process is the steadier figure
     on a shared machine: it does not count the time the process waits for a core."""
@@ -113,40 +93,6 @@ def time_model(model, frame, repeats: int, before: bool = False) -> tuple[float,
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return 1000 * float(np.median(wall)), 1000 * float(np.median(cpu))
-
-
-def simkinect_loop(disp: np.ndarray, pat: np.ndarray) -> np.ndarray:
-    """simkinect's filterDisp as written there (loops over windows), binary dots, 0 = invalid."""
-    invalid = 99999999.9
-    disp = np.where(disp > 0, disp, invalid)
-    yy, xx = np.mgrid[0:9, 0:9] - 4
-    r2 = (xx ** 2 + yy ** 2).astype(float)
-    vals = r2 * 1.2 ** 2
-    vals[vals == 0] = 1
-    weights = 1 / vals
-    fill = 1 / (1 + r2)
-    fill[r2 > 9] = -1.0
-    H, W = disp.shape
-    out = np.full((H, W), invalid)
-    interp = np.zeros((H, W))
-    p = pat.astype(float)
-    for r in range(H - 9):
-        for c in range(W - 9):
-            if p[r + 4, c + 4] > 0:
-                win = disp[r:r + 9, c:c + 9]
-                dots = p[r:r + 9, c:c + 9]
-                n_thresh = dots.sum()
-                if dots[win < invalid].sum() > n_thresh / 1.2:
-                    mean = win[win < invalid].mean()
-                    cur = np.where(win < invalid, dots, 0) * ((np.abs(win - mean) * weights) < 0.1)
-                    if cur.sum() > n_thresh / 1.2 and win[4, 4] < invalid:
-                        out[r + 4, c + 4] = win[4, 4]
-                        iw = interp[r:r + 9, c:c + 9]
-                        dw = out[r:r + 9, c:c + 9]
-                        sub = iw < fill
-                        iw[sub] = fill[sub]
-                        dw[sub] = out[r + 4, c + 4]
-    return np.where(out < invalid, out, 0.0)
 
 
 def main(argv=None) -> int:
@@ -191,7 +137,7 @@ def main(argv=None) -> int:
         d = (np.rint(d * 8) / 8).astype(np.float32)
         pat = C.dot_pattern((H, W), f.dot_spacing, f.dot_seed)
         t = time.perf_counter()
-        ref = simkinect_loop(d.astype(np.float64), pat)
+        ref = simkinect_filter_disp(d.astype(np.float64), pat)
         t_loop = time.perf_counter() - t
         f.filter_disparity(d)
         ts = []

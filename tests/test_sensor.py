@@ -26,6 +26,7 @@ from synthrgbd.sensor import (
     raw_to_depth,
 )
 from synthrgbd.sensor import components as C
+from tests._reference_sensor import simkinect_filter_disp
 
 CAM = Intrinsics()
 ALL_MODELS = list(list_presets()) + list(list_components())
@@ -282,35 +283,8 @@ def test_dot_window_matches_a_loop_transcription_of_simkinect(spacing, seed, noi
     f = C.DotWindowFilter(dot_spacing=spacing, dot_seed=seed)
     got = f.filter_disparity(d.astype(np.float32))
     pat = C.dot_pattern((H, W), spacing, seed).astype(float)
-    invalid = 1e9
-    disp = np.where(d > 0, d, invalid).astype(np.float32).astype(np.float64)
-    yy, xx = np.mgrid[0:9, 0:9] - 4
-    r2 = (xx ** 2 + yy ** 2).astype(float)
-    vals = r2 * 1.2 ** 2
-    vals[vals == 0] = 1
-    weights = 1 / vals
-    fill = 1 / (1 + r2)
-    fill[r2 > 9] = -1.0
-    out = np.full((H, W), invalid)
-    interp = np.zeros((H, W))
-    for r in range(H - 9):
-        for c in range(W - 9):
-            if pat[r + 4, c + 4] > 0:
-                win = disp[r:r + 9, c:c + 9]
-                dots = pat[r:r + 9, c:c + 9]
-                n_thresh = dots.sum()
-                if dots[win < invalid].sum() > n_thresh / 1.2:
-                    mean = win[win < invalid].mean()
-                    diffs = np.abs(win - mean) * weights
-                    cur = np.where(win < invalid, dots, 0) * (diffs < 0.1)
-                    if cur.sum() > n_thresh / 1.2 and win[4, 4] < invalid:
-                        out[r + 4, c + 4] = win[4, 4]
-                        iw = interp[r:r + 9, c:c + 9]
-                        dw = out[r:r + 9, c:c + 9]
-                        sub = iw < fill
-                        iw[sub] = fill[sub]
-                        dw[sub] = out[r + 4, c + 4]
-    expected = np.where(out < invalid, out, 0.0)
+    # 1e9 (exact in float32) stands for "invalid"; the input is float32 as the filter sees it
+    expected = simkinect_filter_disp(d.astype(np.float32).astype(np.float64), pat, invalid=1e9)
     assert 0.2 < (expected > 0).mean() < 0.9  # the oracle accepts some windows and rejects others
     np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
 

@@ -13,28 +13,10 @@ from synthrgbd.renderers import make_renderer
 from synthrgbd.scene import Cuboid, Scene, SceneObject, yaw_matrix
 from synthrgbd.sensor import components as C
 from synthrgbd.sensor import get_model, list_components, list_presets
+from tests._reference_sensor import apply_as_before
 from tests.conftest import room_5x4
 
 K = Intrinsics().scaled(160, 120)
-
-
-def apply_as_before(model, depth, *, rng, camera, normals=None):
-    """SensorModel.apply as it was before issue 13 (presets.py at 32d8802), step for step."""
-    arr = np.asarray(depth)
-    z = arr.astype(np.float32)
-    with np.errstate(invalid="ignore"):
-        missing = ~(z > 0) | ~np.isfinite(z)
-    z[missing] = 0.0
-    n = None
-    if normals is not None:
-        n = np.asarray(normals, dtype=np.float64)
-        n = np.where(np.isfinite(n), n, 0.0)
-    ctx = C.Context(rng, camera, n, z)
-    for step in model.steps:
-        z = step(z, ctx)
-    out = np.array(z, dtype=np.float32, copy=z is arr)
-    out[~(out > 0) | ~np.isfinite(out) | missing] = 0.0
-    return out
 
 
 @pytest.fixture(scope="module")
