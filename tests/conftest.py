@@ -31,6 +31,13 @@ def shared_data():
     return shared_path
 
 
+def cli(*args) -> int:
+    """``synthrgbd ARGS...`` run in this process (paths and numbers become strings); its exit status."""
+    from synthrgbd.cli import main
+
+    return main([str(a) for a in args])
+
+
 ROOM_FLOOR_5X4 = ((0.0, 0.0), (5.0, 0.0), (5.0, 4.0), (0.0, 4.0))  # metres, counter-clockwise
 ROOM_HEIGHT = 2.6
 

@@ -9,7 +9,6 @@ check that the trained model's mAP on its training images beats the same model a
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -33,9 +32,8 @@ from synthrgbd.training.detectors import (  # noqa: E402
     resolve_device,
 )
 from synthrgbd.training.evaluate import evaluate_detections  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _fixture_sets import write_fixture_set  # noqa: E402
+from tests._fixture_sets import write_fixture_set  # noqa: E402
+from tests.conftest import cli  # noqa: E402
 
 # small and fast: the CPU test settings (see docs/training.md, "Modern detectors"); fewer RPN
 # proposals and sampled RoIs than torchvision's 2000 / 512 keep an iteration cheap on 160x120 frames
@@ -143,34 +141,11 @@ def test_cuda_without_gpu_is_a_clear_error():
 
 
 def test_cli_refuses_options_of_the_other_detector(tiny_set, tmp_path, capsys):
-    rc = main(
-        [
-            "train",
-            "--real",
-            str(tiny_set),
-            "--out",
-            str(tmp_path),
-            "--detector",
-            "faster-rcnn",
-            "--arch",
-            "small",
-        ]
-    )
+    rc = cli("train", "--real", tiny_set, "--out", tmp_path, "--detector", "faster-rcnn", "--arch", "small")
     assert rc == 2 and "--arch: not an option of --detector faster-rcnn" in capsys.readouterr().err
     if not torch.cuda.is_available():
-        rc = main(
-            [
-                "train",
-                "--real",
-                str(tiny_set),
-                "--out",
-                str(tmp_path),
-                "--detector",
-                "mask-rcnn",
-                "--device",
-                "cuda",
-            ]
-        )
+        rc = cli("train", "--real", tiny_set, "--out", tmp_path, "--detector", "mask-rcnn", "--device",
+                 "cuda")
         assert rc == 2 and "no CUDA GPU" in capsys.readouterr().err
 
 

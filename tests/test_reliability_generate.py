@@ -213,6 +213,15 @@ def test_a_second_live_run_is_refused_and_a_stale_lock_taken_over(tmp_path, capl
         assert json.loads((out / LOCK_NAME).read_text())["pid"] == os.getpid()
 
 
+def _generate_process(files: list[str], out, **popen) -> subprocess.Popen:
+    """``synthrgbd generate`` of ``files`` into ``out`` in a child process, slow enough to be killed
+    mid-run: 40 views a scene at 160x120, two workers, one view a chunk."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "synthrgbd.cli", "generate", *files, "--out", str(out), "--views", "40",
+           "--size", "160x120", "--workers", "2", "--chunk-size", "1", "--no-progress"]
+    return subprocess.Popen(cmd, env=env, **popen)
+
+
 def _descendants(pid: int) -> list[int]:
     psutil = pytest.importorskip("psutil")
     try:
@@ -226,26 +235,7 @@ def test_kill_9_of_the_driver_leaves_no_workers(tmp_path):
     psutil = pytest.importorskip("psutil")
     files = [str(_scene_file(tmp_path, f"room{k}", k)) for k in range(4)]
     out = tmp_path / "set"
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    cmd = [
-        sys.executable,
-        "-m",
-        "synthrgbd.cli",
-        "generate",
-        *files,
-        "--out",
-        str(out),
-        "--views",
-        "40",
-        "--size",
-        "160x120",
-        "--workers",
-        "2",
-        "--chunk-size",
-        "1",
-        "--no-progress",
-    ]
-    driver = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    driver = _generate_process(files, out, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 120
         kids: list[int] = []
@@ -293,26 +283,7 @@ def test_a_killed_worker_ends_the_run_with_one_line_and_whole_frames(tmp_path):
 
     files = [str(_scene_file(tmp_path, f"room{k}", k)) for k in range(2)]
     out = tmp_path / "set"
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    cmd = [
-        sys.executable,
-        "-m",
-        "synthrgbd.cli",
-        "generate",
-        *files,
-        "--out",
-        str(out),
-        "--views",
-        "40",
-        "--size",
-        "160x120",
-        "--workers",
-        "2",
-        "--chunk-size",
-        "1",
-        "--no-progress",
-    ]
-    driver = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    driver = _generate_process(files, out, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 120
         workers: list = []

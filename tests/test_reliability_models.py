@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +12,6 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from synthrgbd.cli import main  # noqa: E402
 from synthrgbd.errors import InputError  # noqa: E402
 from synthrgbd.training._io import load_model, save_model  # noqa: E402
 from synthrgbd.training.features import Stream  # noqa: E402
@@ -21,9 +19,8 @@ from synthrgbd.training.finetune import FinetuneConfig, TrainingDiverged, finetu
 from synthrgbd.training.nets import build_network  # noqa: E402
 from synthrgbd.training.pipeline import RCNNModel  # noqa: E402
 from synthrgbd.training.proposals import ProposalConfig  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _fixture_sets import write_fixture_set  # noqa: E402
+from tests._fixture_sets import write_fixture_set  # noqa: E402
+from tests.conftest import cli  # noqa: E402
 
 
 class _Payload:
@@ -79,19 +76,8 @@ def test_forged_pickle_is_refused_by_model_load(tmp_path):
 def test_forged_pickle_is_refused_by_detect_cli(tmp_path, capsys):
     set_dir = write_fixture_set(tmp_path / "set", n_scenes=1, views=1, seed=0)
     for p in _forged_files(tmp_path):
-        rc = main(
-            [
-                "detect",
-                "--model",
-                str(p),
-                "--set",
-                str(set_dir),
-                "--split",
-                "all",
-                "--out",
-                str(tmp_path / "dets.json"),
-            ]
-        )
+        rc = cli("detect", "--model", p, "--set", set_dir, "--split", "all", "--out",
+                 tmp_path / "dets.json")
         assert rc == 2
         assert str(p) in capsys.readouterr().err
     assert not (tmp_path / "PWNED").exists()
@@ -142,19 +128,7 @@ def test_model_with_nonfinite_weights_is_refused(tmp_path, capsys):
     with pytest.raises(InputError, match=r"fc6\.weight.*non-finite"):
         RCNNModel.load(p)
     set_dir = write_fixture_set(tmp_path / "set", n_scenes=1, views=1, seed=0)
-    rc = main(
-        [
-            "detect",
-            "--model",
-            str(p),
-            "--set",
-            str(set_dir),
-            "--split",
-            "all",
-            "--out",
-            str(tmp_path / "dets.json"),
-        ]
-    )
+    rc = cli("detect", "--model", p, "--set", set_dir, "--split", "all", "--out", tmp_path / "dets.json")
     assert rc == 2 and "non-finite" in capsys.readouterr().err
     assert not (tmp_path / "dets.json").exists()
 
@@ -185,19 +159,8 @@ def test_nan_lr_is_refused_and_divergence_names_the_iteration(tmp_path):
 
 
 def test_train_nan_lr_cli_exits_2(tmp_path, capsys):
-    rc = main(
-        [
-            "train",
-            "--real",
-            str(tmp_path / "nope"),
-            "--out",
-            str(tmp_path / "run"),
-            "--arch",
-            "small",
-            "--lr",
-            "nan",
-        ]
-    )
+    rc = cli("train", "--real", tmp_path / "nope", "--out", tmp_path / "run", "--arch", "small", "--lr",
+             "nan")
     assert rc == 2
     assert "lr" in capsys.readouterr().err
     assert not (tmp_path / "run" / "model.pt").exists()
@@ -246,22 +209,8 @@ def test_forged_pickle_is_refused_by_masks_predict_cli(tmp_path, capsys):
             torch.save({"format": "synthrgbd.maskforest", "x": _Payload(marker)}, p)
         else:
             p.write_bytes(data)
-        rc = main(
-            [
-                "masks",
-                "predict",
-                "--model",
-                str(p),
-                "--set",
-                str(set_dir),
-                "--split",
-                "all",
-                "--detections",
-                str(dets),
-                "--out",
-                str(tmp_path / "out.json"),
-            ]
-        )
+        rc = cli("masks", "predict", "--model", p, "--set", set_dir, "--split", "all", "--detections", dets,
+                 "--out", tmp_path / "out.json")
         assert rc == 2 and str(p) in capsys.readouterr().err
     assert not marker.exists()
     assert not (tmp_path / "out.json").exists()

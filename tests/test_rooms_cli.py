@@ -10,6 +10,7 @@ from synthrgbd.cli import main
 from synthrgbd.scene import Cuboid, MeshShape, load_scene
 from synthrgbd.scene.room_sets import RoomBatch, check_disjoint, make_rooms, read_index
 from synthrgbd.sets import RGBDSet
+from tests.conftest import cli
 
 
 @pytest.mark.slow
@@ -57,21 +58,8 @@ def test_rooms_cli_is_seeded_and_follows_the_options(tmp_path):
 def test_generate_split_and_evaluate_split_file(tmp_path, capsys):
     make_rooms(RoomBatch(n=2, seed=7, kinds=("bedroom",), objects=(6, 6)), tmp_path / "rooms")
     out = tmp_path / "set"
-    rc = main(
-        [
-            "generate",
-            str(tmp_path / "rooms" / "scenes"),
-            "--out",
-            str(out),
-            "--ratio",
-            "2",
-            "--size",
-            "80x60",
-            "--split",
-            "test",
-            "--no-progress",
-        ]
-    )
+    rc = cli("generate", tmp_path / "rooms" / "scenes", "--out", out, "--ratio", "2", "--size", "80x60",
+             "--split", "test", "--no-progress")
     assert rc == 0
     s = RGBDSet(out)
     assert {f.split for f in s.frames} == {"test"} and len(s.split("test")) == 4
@@ -85,54 +73,21 @@ def test_generate_split_and_evaluate_split_file(tmp_path, capsys):
     (tmp_path / "dets.json").write_text(json.dumps(dets))
     names = [f.name for f in s.frames]
     (tmp_path / "split.json").write_text(json.dumps({"train": names[:3], "test": names[3:]}))
-    rc = main(
-        [
-            "evaluate",
-            "--gt",
-            str(out / "annotations.json"),
-            "--detections",
-            str(tmp_path / "dets.json"),
-            "--split-file",
-            str(tmp_path / "split.json"),
-            "--out",
-            str(tmp_path / "ev"),
-        ]
-    )
+    rc = cli("evaluate", "--gt", out / "annotations.json", "--detections", tmp_path / "dets.json",
+             "--split-file", tmp_path / "split.json", "--out", tmp_path / "ev")
     assert rc == 0
     ap = json.loads((tmp_path / "ev" / "ap.json").read_text())
     n_gt = sum(c["n_gt"] for c in ap["classes"].values())
     assert n_gt == sum(a["image_id"] == s.frames[3].image_id for a in coco["annotations"])  # test frame only
     assert ap["mean_ap"] == 1.0
     # rgb on a raycast set: refused before any work, naming the renderers that write rgb.png
-    rc = main(
-        [
-            "train",
-            "--real",
-            str(out),
-            "--split-file",
-            str(tmp_path / "split.json"),
-            "--modes",
-            "rgb",
-            "--arch",
-            "small",
-            "--out",
-            str(tmp_path / "rgbrun"),
-        ]
-    )
+    rc = cli("train", "--real", out, "--split-file", tmp_path / "split.json", "--modes", "rgb", "--arch",
+             "small", "--out", tmp_path / "rgbrun")
     assert rc == 2
     err = capsys.readouterr().err
     assert "--renderer pyrender" in err and "mitsuba" in err and "rgb.png" in err
     assert not (tmp_path / "rgbrun" / "rgb").exists()
     (tmp_path / "split2.json").write_text(json.dumps({"train": names}))
-    rc = main(
-        [
-            "evaluate",
-            "--gt",
-            str(out / "annotations.json"),
-            "--detections",
-            str(tmp_path / "dets.json"),
-            "--split-file",
-            str(tmp_path / "split2.json"),
-        ]
-    )
+    rc = cli("evaluate", "--gt", out / "annotations.json", "--detections", tmp_path / "dets.json",
+             "--split-file", tmp_path / "split2.json")
     assert rc == 2  # no image in the test split

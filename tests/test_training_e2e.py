@@ -4,8 +4,6 @@ must be well above that of random scores on the same proposals, measured here.""
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,14 +11,12 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("sklearn")
 
-from synthrgbd.cli import main  # noqa: E402
 from synthrgbd.sets import RGBDSet  # noqa: E402
 from synthrgbd.training.evaluate import evaluate_detections  # noqa: E402
 from synthrgbd.training.pipeline import RCNNModel, detections_from_scores  # noqa: E402
 from synthrgbd.training.proposals import ProposalCache  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _fixture_sets import write_fixture_set  # noqa: E402
+from tests._fixture_sets import write_fixture_set  # noqa: E402
+from tests.conftest import cli  # noqa: E402
 
 
 @pytest.mark.slow
@@ -38,52 +34,17 @@ def test_train_detect_evaluate_beats_random_scores(tmp_path):
     synth = write_fixture_set(tmp_path / "synth", n_scenes=4, views=3, seed=11)
     out = tmp_path / "run"
     # measured on this 2-core machine (shared): about 35-50 s for training
-    rc = main(
-        [
-            "train",
-            "--real",
-            str(real),
-            "--synthetic",
-            str(synth),
-            "--ratio",
-            "0.5",
-            "--out",
-            str(out),
-            "--arch",
-            "small",
-            "--iters",
-            "60",
-            "--batch-size",
-            "64",
-            "--fg-per-batch",
-            "16",
-            "--lr",
-            "0.01",
-            "--classes",
-            "bed,table,chair",
-            "--no-progress",
-        ]
-    )
+    rc = cli("train", "--real", real, "--synthetic", synth, "--ratio", "0.5", "--out", out, "--arch",
+             "small", "--iters", "60", "--batch-size", "64", "--fg-per-batch", "16", "--lr", "0.01",
+             "--classes", "bed,table,chair", "--no-progress")
     assert rc == 0
     used = json.loads((out / "train_frames.json").read_text())
     assert used["n_real"] == 21 and used["n_synthetic"] == 10  # round(0.5 * 21)
     assert (out / "hha" / "curve.png").is_file() and (out / "svm.json").is_file()
     dets_path = tmp_path / "dets.json"
     assert (
-        main(
-            [
-                "detect",
-                "--model",
-                str(out / "model.pt"),
-                "--set",
-                str(real),
-                "--out",
-                str(dets_path),
-                "--cache",
-                str(out / "proposals"),
-                "--no-progress",
-            ]
-        )
+        cli("detect", "--model", out / "model.pt", "--set", real, "--out", dets_path, "--cache",
+            out / "proposals", "--no-progress")
         == 0
     )
     dets = json.loads(dets_path.read_text())
@@ -114,19 +75,8 @@ def test_train_detect_evaluate_beats_random_scores(tmp_path):
     assert ev.mean_ap > 0.4
     ap_md = tmp_path / "ev"
     assert (
-        main(
-            [
-                "evaluate",
-                "--gt",
-                str(real / "annotations.json"),
-                "--detections",
-                str(dets_path),
-                "--split",
-                "test",
-                "--out",
-                str(ap_md),
-            ]
-        )
+        cli("evaluate", "--gt", real / "annotations.json", "--detections", dets_path, "--split", "test",
+            "--out", ap_md)
         == 0
     )
     assert json.loads((ap_md / "ap.json").read_text())["mean_ap"] == pytest.approx(ev.mean_ap)
@@ -145,26 +95,8 @@ def test_two_stream_rgb_hha_model(tmp_path):
     )
     out = tmp_path / "run"
     assert (
-        main(
-            [
-                "train",
-                "--real",
-                str(real),
-                "--out",
-                str(out),
-                "--modes",
-                "rgb,hha",
-                "--arch",
-                "small",
-                "--iters",
-                "3",
-                "--batch-size",
-                "16",
-                "--fg-per-batch",
-                "4",
-                "--no-progress",
-            ]
-        )
+        cli("train", "--real", real, "--out", out, "--modes", "rgb,hha", "--arch", "small", "--iters", "3",
+            "--batch-size", "16", "--fg-per-batch", "4", "--no-progress")
         == 0
     )
     model = RCNNModel.load(out / "model.pt")
@@ -182,19 +114,7 @@ def test_two_stream_rgb_hha_model(tmp_path):
     # a set without rgb.png cannot feed an rgb stream: a clear error naming the file
     plain = write_fixture_set(tmp_path / "plain", n_scenes=1, views=1, seed=6)
     assert (
-        main(
-            [
-                "detect",
-                "--model",
-                str(out / "model.pt"),
-                "--set",
-                str(plain),
-                "--split",
-                "all",
-                "--out",
-                str(tmp_path / "d.json"),
-                "--no-progress",
-            ]
-        )
+        cli("detect", "--model", out / "model.pt", "--set", plain, "--split", "all", "--out",
+            tmp_path / "d.json", "--no-progress")
         == 2
     )
