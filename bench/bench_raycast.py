@@ -45,8 +45,8 @@ def main(argv=None) -> int:
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
+    from synthrgbd import embree_packets as ep
     from synthrgbd.hostinfo import describe
-    from synthrgbd.renderers import embree_packets as ep
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=9)

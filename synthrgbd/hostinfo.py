@@ -83,7 +83,7 @@ def numpy_simd() -> list[str]:
 @lru_cache(maxsize=1)
 def _embree() -> dict:
     try:
-        from .renderers.embree_packets import PacketScene, device_config
+        from .embree_packets import PacketScene, device_config
 
         ps = PacketScene([[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]]], config=device_config())
         try:

@@ -12,8 +12,8 @@ import pytest
 pytest.importorskip("embreex")
 pytest.importorskip("numba")
 
+from synthrgbd import embree_packets as ep  # noqa: E402
 from synthrgbd.camera import Intrinsics  # noqa: E402
-from synthrgbd.renderers import embree_packets as ep  # noqa: E402
 from synthrgbd.scene import load_scene  # noqa: E402
 from synthrgbd.scene.geometry import scene_geometry  # noqa: E402
 

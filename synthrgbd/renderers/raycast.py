@@ -3,7 +3,7 @@
 Deterministic and free of system libraries: Embree 4 comes inside the embreex wheel, and the rays
 go to it in coherent packets as wide as the CPU runs natively (4x4 pixels through
 ``rtcIntersect16`` on AVX-512, 4x2 through ``rtcIntersect8`` on AVX2, 2x2 on SSE; see
-:mod:`.embree_packets`) with watertight (robust) traversal. The packet width changes only the speed:
+:mod:`synthrgbd.embree_packets`) with watertight (robust) traversal. The packet width changes only the speed:
 where packets of different widths report different triangles for a pixel (a ray through the shared
 edge of two triangles), the two are coplanar faces of one object with the same plane, so the depth,
 instance, class and normal written are the same bits (``tests/test_embree_packets.py``).
@@ -64,7 +64,7 @@ class _Prepared:
     """Embree scene plus per-face tables, each with a sentinel row (index F) for missed rays."""
 
     def __init__(self, geometry, packet=None, config: str | None = None) -> None:
-        from .embree_packets import RTC_SCENE_FLAG_ROBUST, PacketScene, device_config
+        from ..embree_packets import RTC_SCENE_FLAG_ROBUST, PacketScene, device_config
 
         self.geometry = geometry
         tris = geometry.triangles
@@ -92,7 +92,7 @@ class RaycastRenderer:
     Parameters
     ----------
     packet : int, (int, int) or None
-        Packet width or shape (see :class:`.embree_packets.PacketScene`); None: from the CPU.
+        Packet width or shape (see :class:`synthrgbd.embree_packets.PacketScene`); None: from the CPU.
     embree_config : str or None
         Extra ``rtcNewDevice`` settings, e.g. ``"isa=sse4.2"`` to run Embree's SSE kernels on a
         newer CPU (tests and benchmarks do, to check and time what other CPUs would do). Without
@@ -102,7 +102,7 @@ class RaycastRenderer:
     name = "raycast"
 
     def __init__(self, packet=None, embree_config: str | None = None) -> None:
-        from .embree_packets import _parse_packet
+        from ..embree_packets import _parse_packet
 
         self.packet = _parse_packet(packet)
         self.embree_config = embree_config

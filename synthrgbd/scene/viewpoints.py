@@ -422,10 +422,10 @@ class PlacementPolicy:
         self.polygon = _MplPath(floor)
         self.rects = np.asarray(footprints, dtype=np.float64).reshape(-1, 4, 2)
         self.geo = scene_geometry(scene)
-        # every ray goes through renderers/ (one tracer path): Embree 4's packet API, whose ISA
-        # $SYNTHRGBD_EMBREE_ISA can cap, so tests/test_portability.py regenerates the shipped scenes
-        # under Embree's SSE kernels as well
-        from ..renderers.embree_packets import PacketScene, device_config
+        # one tracer path: the raycast renderer's Embree 4 packet tracer (a primitive below this
+        # layer), whose ISA $SYNTHRGBD_EMBREE_ISA can cap, so tests/test_portability.py regenerates
+        # the shipped scenes under Embree's SSE kernels as well. Imported here: numba loads slowly
+        from ..embree_packets import PacketScene, device_config
 
         self.tracer = PacketScene(self.geo.triangles, config=device_config())
         self.det = np.array([False] + [i.category is not None for i in self.geo.instances])
@@ -465,7 +465,7 @@ class PlacementPolicy:
         return Camera(self.K, pose_from_angles([xy[0], xy[1], z], yaw, pitch, roll))
 
     def score(self, cam: Camera) -> tuple[float, None]:
-        from ..renderers.embree_packets import trace_rays
+        from ..embree_packets import trace_rays
 
         rays = self.rays
         R, t = cam.pose[:3, :3], cam.pose[:3, 3]
