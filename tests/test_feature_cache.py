@@ -111,3 +111,25 @@ def test_two_stream_run_reuses_the_single_stream_network_and_features(tmp_path):
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     # the hha stream's features of the first run were hits in the second
     assert two.meta["timings"]["feature_cache_hits"] >= misses_one
+
+
+@pytest.mark.slow
+def test_a_hit_is_what_its_batch_composition_computes(tmp_path):
+    # conv/linear kernels give other low bits for another batch shape (150 boxes: 128 + a partial
+    # 22 against 150 batches of 1), so the batch size is part of the key: a hit is always the
+    # array that the asking call would compute, cached or not, and a study's numbers do not
+    # depend on which cell computed a frame's features first
+    from synthrgbd.training.features import stream_features
+
+    root = write_fixture_set(tmp_path / "set", n_scenes=1, views=1, seed=7)
+    f0 = RGBDSet(root).frames[0]
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 100, (150, 2))
+    boxes = np.column_stack([xy, xy + rng.uniform(8, 60, (150, 2))])
+    cache = FeatureCache(tmp_path / "fc")
+    plain = {b: stream_features(_stream(0), f0, boxes, batch=b) for b in (128, 1)}
+    for b in (128, 1, 128, 1):
+        got = stream_features(_stream(0, cache), f0, boxes, batch=b)
+        assert got.tobytes() == plain[b].tobytes(), b
+    assert (cache.hits, cache.misses) == (2, 2)
+    np.testing.assert_allclose(plain[128], plain[1], rtol=1e-5, atol=1e-5)  # the same features, to rounding
