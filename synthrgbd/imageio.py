@@ -58,21 +58,26 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 
 
 def encode_png(image: np.ndarray) -> bytes:
-    """PNG bytes of a uint8 / uint16 image; 3-channel images are taken as RGB. Deterministic."""
-    img = np.ascontiguousarray(image)
+    """PNG bytes of a uint8 / uint16 image; 3-channel images are taken as RGB. Deterministic.
+
+    (H, W) and (H, W, 3) images, every image the toolkit writes, go through
+    :mod:`synthrgbd.pngcodec` (Paeth filter, libdeflate level 1); others (2 or 4 channels) through
+    OpenCV as before. Either way the file decodes to exactly ``image``.
+    """
+    from . import pngcodec
+
+    img = np.asarray(image)
     if img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"PNG images must be uint8 or uint16, got {img.dtype}")
+    if pngcodec.supported(img):
+        # Measured on an AMD EPYC (AVX2), 640x480, CPU time (bench/bench_png.py): HHA 22 -> 10 ms,
+        # depth 7.0 -> 4.8 ms against OpenCV's libpng (level 1, Paeth, zlib RLE) below.
+        return pngcodec.encode(img)
+    img = np.ascontiguousarray(img)
     if img.ndim == 3 and img.shape[2] == 3:
         img = img[..., ::-1]
-    # Level 1: about half the time of level 3 for ~10-20% larger files (bench/bench_generate.py).
-    # Paeth alone: libpng's adaptive filter choice tries every filter per row and picked Paeth on
-    # our depth, HHA and id maps anyway; fixing it halved the encode time at the same file sizes
-    # (640x480 depth 9.5 -> 4.9 ms, HHA 12.3 -> 6.9 ms, measured here).
-    # zlib's RLE strategy (matches at distance 1 only): after the Paeth filter our images are runs
-    # of small residuals, so it finds nearly all zlib's default finds, faster. Measured on an AMD
-    # EPYC (AVX2) over 6 frames of 3 shipped scenes (bench/bench_png.py): HHA 356 -> 299 KiB, depth
-    # 116 -> 108 KiB, instance maps 8.3 -> 4.5 KiB, encode time 0.8-0.9x. Plain deflate: any PNG
-    # reader reads it (tests/test_imageio.py reads the files back with OpenCV and Pillow).
+    # Level 1, Paeth alone (libpng's adaptive choice picked Paeth on our images anyway), zlib's RLE
+    # strategy: the toolkit's files before its own writer (see pngcodec).
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1,
                                          cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH,
                                          cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])

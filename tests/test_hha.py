@@ -106,6 +106,61 @@ def test_raw_filled_pair_masks_only_the_fits(oracle):
     assert (pair[~blind][:, 2] < 218).mean() > 0.99
 
 
+def _unfused_hha(depth, K, missing=None, holes="zero", **kw):
+    """encode_hha as before its B channel came from tables: numpy's arccos in degrees, then
+    kernels.hha_bytes."""
+    from synthrgbd.hha import kernels
+
+    r = hha._process(depth, K, missing, kw.get("gravity"), kw.get("camera_height"), ws=hha._Workspace(),
+                     new=hha._fresh, estimator=kw.get("estimator", "gupta2014"))
+    out = np.empty(r["z"].shape + (3,), np.uint8)
+    kernels.hha_bytes(r["z"], r["h"], r["y_min"], r["angle"], hha.ANGLE_OFFSET, hha.DISPARITY_CONSTANT,
+                      hha.MIN_DEPTH_CM, holes == "zero" and not r["all_depth"], out)
+    return out
+
+
+def test_angle_tables_give_the_arccos_bytes_exactly():
+    """The B byte from the threshold tables equals numpy's arccos, degrees, + 38, MATLAB's uint8,
+    for every cosine at and beside each threshold (the only places where the two could differ) and
+    for a million random ones."""
+    from numba import njit
+
+    from synthrgbd.hha import kernels
+
+    first, thr = hha._angle_tables()
+    inner = thr[np.isfinite(thr)]
+    assert inner.size == 180  # bytes 38 (cos = 1) ... 218 (cos = -1)
+    around, up, down = [inner], inner, inner
+    for _ in range(3):  # three doubles on each side of every threshold
+        up, down = np.nextafter(up, 2.0), np.nextafter(down, -2.0)
+        around += [up, down]
+    rng = np.random.default_rng(0)
+    c = np.concatenate(around + [rng.uniform(-1, 1, 10**6), np.cos(rng.uniform(0, np.pi, 10**5)),
+                                 [-1.0, 1.0, 0.0, -0.0]])
+    c = np.clip(c, -1.0, 1.0)
+
+    @njit
+    def by_table(c, first, thr, out):
+        for i in range(c.size):
+            out[i] = kernels._angle_byte(c[i], first, thr)
+
+    out = np.empty(c.size, np.uint8)
+    by_table(c, first, thr, out)
+    np.testing.assert_array_equal(out, hha._angle_byte_numpy(c).astype(np.uint8))
+
+
+def test_table_bytes_equal_the_unfused_encoder(oracle):
+    depth, _ = oracle
+    raw = read_u16(need(ORACLE_RAW), 10000.0)
+    holed = np.where(raw > 0, depth, 0.0)
+    for args, kw in [((depth, NYU_MATLAB), {}), ((holed, NYU_MATLAB), {}),
+                     ((holed, NYU_MATLAB), {"holes": "matlab"}),
+                     ((depth, NYU_MATLAB, raw == 0), {}), ((holed, NYU_MATLAB), {"estimator": "floor"}),
+                     ((depth, NYU_MATLAB), {"gravity": np.array([0.0, -1.0, 0.1]) / np.hypot(1, 0.1),
+                                            "camera_height": 1.1})]:
+        np.testing.assert_array_equal(encode_hha(*args, **kw), _unfused_hha(*args, **kw), err_msg=str(kw))
+
+
 # --------------------------------------------------------------------------------------------------
 # brute-force oracles
 

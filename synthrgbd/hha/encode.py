@@ -302,23 +302,21 @@ def _gravity_iterations(nn: np.ndarray, n: int, ws=_fresh) -> np.ndarray:
     """
     from .kernels import gravity_pass
 
-    y = np.array([0.0, 1.0, 0.0])
+    y = _FIRST_Y.copy()
     if n == 0:
         return y
     cap = nn.shape[1]
-    weights = ws("weights", (cap,))
-    near_idx = ws("near", (cap,), np.intp)
+    band_buf = ws("band", (3, cap))
+    band_w_buf = ws("band_w", (cap,))
     for (thresh, iters), margin in zip(_GRAVITY_STAGES, _BAND_MARGINS, strict=True):
-        cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
-        spans = _spans({cos_t, sin_t}, margin)
+        cos_t, sin_t, spans = _stage_constants(thresh, margin)
         drift = np.inf
         for _ in range(iters):
             if drift + 1e-9 >= margin:
                 # +1 perpendicular set, -1 parallel set, 0 neither: A = sum_i w_i n_i n_i^T
-                a, m = gravity_pass(nn, n, y, cos_t, sin_t, spans, weights, near_idx)
+                a, m = gravity_pass(nn, n, y, cos_t, sin_t, spans, band_buf, band_w_buf)
                 A = np.array([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]])
-                near = near_idx[:m]
-                band_n, band_w = np.take(nn, near, axis=1), np.take(weights, near)
+                band_n, band_w = band_buf[:, :m].copy(), band_w_buf[:m].copy()
                 drift = 0.0
             else:
                 sim = np.abs(y @ band_n)
@@ -335,6 +333,15 @@ def _gravity_iterations(nn: np.ndarray, n: int, ws=_fresh) -> np.ndarray:
             drift += float(np.linalg.norm(new - y))
             y = new
     return y
+
+
+_FIRST_Y = np.array([0.0, 1.0, 0.0])  # getYDir starts from the camera's +y
+
+
+def _stage_constants(thresh: float, margin: float) -> tuple[float, float, np.ndarray]:
+    """(cos t, sin t, the band's spans) of one getYDir stage."""
+    cos_t, sin_t = np.cos(np.radians(thresh)), np.sin(np.radians(thresh))
+    return cos_t, sin_t, _spans({cos_t, sin_t}, margin)
 
 
 def _rotation_to(y_dir: np.ndarray) -> np.ndarray:
@@ -357,12 +364,16 @@ _NO_NORMALS = np.empty((3, 1, 1))  # the kernel's normals argument when they are
 
 def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, ws: _Workspace,
              new=None, keep_normals: bool = False, force_general: bool = False,
-             estimator: str = "gupta2014") -> dict:
+             estimator: str = "gupta2014", want_hha: bool = False,
+             zero_holes: bool = True) -> dict:
     """processDepthImage.m in centimetres: the arrays the encoder and :func:`geocentric` use.
 
     Scratch arrays come from the workspace ``ws``; the returned ones from ``new`` (``ws`` itself
     for :func:`encode_hha`, which keeps none of them; :func:`_fresh` for :func:`geocentric`).
     ``force_general`` takes the path for frames with holes even without any (for tests).
+    With ``want_hha`` the result's ``"hha"`` is the (H, W, 3) uint8 HHA image (``zero_holes``:
+    pixels without depth become 0), its B channel taken from the cosines through exact tables
+    (:func:`_angle_tables`) instead of an arccos per pixel; ``"angle"`` is then None.
     """
     from . import kernels as kern
 
@@ -404,9 +415,9 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
         down = -up
     fit_wanted = estimator == "floor" and (up is None or cam_h is None)
     keep = keep_normals or fit_wanted
+    sums7 = _box(terms, _ANGLE_WINDOW_RADIUS, sums)
     normals = new("normals", (3,) + shape) if keep else _NO_NORMALS
     angle = new("angle", shape)
-    sums7 = _box(terms, _ANGLE_WINDOW_RADIUS, sums)
 
     def angles(direction):
         kern.oriented_angles(sums7, general, *factors(_ANGLE_WINDOW_RADIUS), z, xr, yr,
@@ -429,8 +440,9 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
                 angles(down)
             if cam_h is None:
                 cam_h = floor.camera_height
-    np.arccos(angle, out=angle)  # numpy's vectorised arccos: 10x the kernel's scalar libm call here
-    angle *= 180.0 / np.pi
+    if not want_hha:
+        np.arccos(angle, out=angle)  # numpy's vectorised arccos: 10x the kernel's scalar libm call here
+        angle *= 180.0 / np.pi
 
     # h = -(R' P)_y = -(R e_y).P with P = Z (xr, yr, 1): only R's second column is needed.
     # getRMatrix.m's R takes e_y to the estimate except within 0.1 degrees of e_y (then R = I) or
@@ -439,18 +451,86 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
     col = _rotation_to(down)[:, 1] if up is None and floor is None else down
     h = new("h", shape)
     lowest = kern.heights(z, xr, yr, np.ascontiguousarray(col, dtype=np.float64), h)
-    if cam_h is None:
-        # prctile(h(:), 0) over every pixel, holes (P = 0, h = 0) included, as in the MATLAB code.
-        y_min = float(lowest)
-        if y_min > FLOOR_DROP_THRESHOLD_CM:
-            y_min = DEFAULT_FLOOR_DROP_CM
-    else:
-        y_min = -100.0 * cam_h
+    y_min = _floor_level(lowest, cam_h)
+    hha_out = None
+    if want_hha:
+        # B from the cosines (angle holds them here): the same bytes as arccos, degrees and
+        # kernels.hha_bytes, at a third of the time (docs/hha.md)
+        hha_out = np.empty(shape + (3,), np.uint8)
+        first_guess, thresholds = _angle_tables()
+        kern.hha_bytes_from_cosine(z, h, y_min, angle, first_guess, thresholds, DISPARITY_CONSTANT,
+                                   MIN_DEPTH_CM, zero_holes and n_depth != d.size, hha_out)
+        angle = None
     return {
         "xr": xr, "yr": yr, "z": z, "normals": normals, "down": down, "h": h, "angle": angle,
         "all_depth": n_depth == d.size, "y_min": y_min, "estimated": up is None, "floor": floor,
         "points": points,  # metres, (H, W, 3), when the floor fit made them; else None
+        "hha": hha_out,
     }
+
+
+def _floor_level(lowest: float, cam_h: float | None) -> float:
+    """The floor's h in centimetres: -100 x the camera height when known, else the lowest h."""
+    if cam_h is not None:
+        return -100.0 * cam_h
+    # prctile(h(:), 0) over every pixel, holes (P = 0, h = 0) included, as in the MATLAB code.
+    y_min = float(lowest)
+    return DEFAULT_FLOOR_DROP_CM if y_min > FLOOR_DROP_THRESHOLD_CM else y_min
+
+
+_ANGLE_TABLE_CACHE: dict = {}
+_ANGLE_BUCKETS = 1 << 16  # 64 KiB of first guesses: the search loops then rarely run
+
+
+def _angle_byte_numpy(cosine: np.ndarray) -> np.ndarray:
+    """The B byte of cosines exactly as the unfused path computes it: numpy's arccos, degrees, +38,
+    MATLAB's uint8 (float64 array of bytes)."""
+    from .rounding import HALF_DOWN
+
+    deg = np.arccos(cosine)
+    deg *= 180.0 / np.pi
+    t = (deg + ANGLE_OFFSET) + HALF_DOWN
+    return np.where(t > 255.0, 255.0, np.where(t >= 0.0, np.floor(t), 0.0))
+
+
+def _angle_tables() -> tuple[np.ndarray, np.ndarray]:
+    """(first_guess, thresholds) for ``kernels._angle_byte``: the B byte without an arccos per pixel.
+
+    The byte is a non-increasing step function of the cosine (arccos is monotone and so is each
+    rounded multiply and add after it), so it is fixed by the 256 largest cosines that still give
+    each byte. Each is found exactly, by bisection over the doubles of [-1, 1] in order, with the
+    very numpy arccos of the unfused path, so the fused pass gives its bytes on this CPU (the table
+    is built once per process, a few ms). ``first_guess`` (uint8) is the byte at the low end of each
+    of 65536 equal buckets of [-1, 1], the bucket's largest.
+    """
+    if "tables" not in _ANGLE_TABLE_CACHE:
+        mask = np.int64(0x7FFFFFFFFFFFFFFF)
+
+        def order(x):  # doubles -> int64 in the same order (and back: the map is its own inverse)
+            i = np.asarray(x, np.float64).view(np.int64)
+            return i ^ ((i >> 63) & mask)
+
+        def value(o):
+            o = np.asarray(o, np.int64)
+            return (o ^ ((o >> 63) & mask)).view(np.float64)
+
+        top = int(_angle_byte_numpy(np.array([-1.0]))[0])
+        bottom = int(_angle_byte_numpy(np.array([1.0]))[0])
+        levels = np.arange(bottom + 1, top + 1, dtype=np.float64)
+        lo = np.full(levels.shape, order(np.array(-1.0)), np.int64)  # byte(lo) >= level
+        hi = np.full(levels.shape, order(np.array(1.0)), np.int64)  # byte(hi) < level
+        while np.any(hi - lo > 1):
+            mid = lo + (hi - lo) // 2
+            ok = _angle_byte_numpy(value(mid)) >= levels
+            lo = np.where(ok, mid, lo)
+            hi = np.where(ok, hi, mid)
+        thresholds = np.full(257, -np.inf)
+        thresholds[: bottom + 1] = np.inf
+        thresholds[bottom + 1: top + 1] = value(lo)
+        edges = -1.0 + np.arange(_ANGLE_BUCKETS) * (2.0 / _ANGLE_BUCKETS)
+        first_guess = _angle_byte_numpy(edges).astype(np.uint8)
+        _ANGLE_TABLE_CACHE["tables"] = (first_guess, thresholds)
+    return _ANGLE_TABLE_CACHE["tables"]
 
 
 def _check_estimator(estimator: str) -> str:
@@ -598,15 +678,10 @@ def encode_hha(depth: np.ndarray, intrinsics: Intrinsics, missing: np.ndarray | 
         Channels in the authors' order (R, G, B) = (disparity, height in cm, angle + 38 degrees).
     """
     holes = _check_holes(holes)
-    from .kernels import hha_bytes
-
     with _workspace() as ws:
-        r = _process(depth, intrinsics, missing, gravity, camera_height, ws=ws, estimator=estimator)
-        z = r["z"]
-        out = np.empty(z.shape + (3,), np.uint8)
-        hha_bytes(z, r["h"], r["y_min"], r["angle"], ANGLE_OFFSET, DISPARITY_CONSTANT, MIN_DEPTH_CM,
-                  holes == "zero" and not r["all_depth"], out)
-    return out
+        r = _process(depth, intrinsics, missing, gravity, camera_height, ws=ws, estimator=estimator,
+                     want_hha=True, zero_holes=holes == "zero")
+    return r["hha"]
 
 
 def encode_disparity(depth: np.ndarray, intrinsics: Intrinsics | None = None,

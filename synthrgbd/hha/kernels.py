@@ -181,12 +181,13 @@ def oriented_angles(sums, general, su0, su1, su2, sv0, sv1, sv2, vu, vv, z, xr, 
 
 
 @_jit
-def gravity_pass(nn, n, y, cos_t, sin_t, spans, weights, near):
+def gravity_pass(nn, n, y, cos_t, sin_t, spans, band_n, band_w):
     """One full pass of getYDir.m over the packed normals ``nn[:, :n]`` for the direction ``y``.
 
-    ``weights[k]`` = +1 if |n.y| < sin t (perpendicular set), -1 if |n.y| > cos t (parallel), else 0;
-    returns (the six distinct entries of A = sum_k weights[k] n n^T, the number of near normals),
-    their indices written to ``near``: those with |n.y| inside one of the open ``spans`` (K, 2).
+    Returns (the six distinct entries of A = sum_k w_k n n^T, with w_k = +1 if |n.y| < sin t
+    (perpendicular set), -1 if |n.y| > cos t (parallel), else 0; the band size m). The band: the
+    normals with |n.y| inside one of the open ``spans`` (K, 2), in order, into ``band_n[:, :m]``
+    and their w into ``band_w[:m]``.
     """
     a = np.zeros(6)
     m = 0
@@ -201,7 +202,6 @@ def gravity_pass(nn, n, y, cos_t, sin_t, spans, weights, near):
             w = 1.0
         elif s > cos_t:
             w = -1.0
-        weights[k] = w
         if w != 0.0:
             a[0] += w * x0 * x0
             a[1] += w * x0 * x1
@@ -211,7 +211,10 @@ def gravity_pass(nn, n, y, cos_t, sin_t, spans, weights, near):
             a[5] += w * x2 * x2
         for q in range(n_spans):
             if spans[q, 0] < s < spans[q, 1]:
-                near[m] = k
+                band_n[0, m] = x0
+                band_n[1, m] = x1
+                band_n[2, m] = x2
+                band_w[m] = w
                 m += 1
                 break
     return a, m
@@ -253,3 +256,46 @@ def hha_bytes(z, h, y_min, angle, angle_offset, disparity_constant, min_depth, z
             out[i, j, 0] = _u8(disparity_constant / max(zz, min_depth))
             out[i, j, 1] = _u8(h[i, j] - y_min)
             out[i, j, 2] = _u8(angle[i, j] + angle_offset)
+
+
+@_jit
+def _angle_byte(cos_a, first_guess, thresholds):
+    """The B byte ``uint8(degrees(arccos(cos_a)) + 38)`` from the tables of ``encode._angle_tables``.
+
+    ``thresholds[k]`` is the largest cosine whose byte is >= k (+inf below the smallest byte, -inf
+    above the largest); the byte is the largest k with ``cos_a <= thresholds[k]``. ``first_guess``
+    (uint8, the byte at the low end of each of its equal buckets over [-1, 1]) starts the search at
+    or just above the answer; the two loops make the answer exact whatever the start.
+    """
+    nb = first_guess.shape[0]
+    b = int((cos_a + 1.0) * (0.5 * nb))
+    if b < 0:
+        b = 0
+    elif b >= nb:
+        b = nb - 1
+    k = np.int64(first_guess[b])
+    while cos_a > thresholds[k]:
+        k -= 1
+    while k < 255 and cos_a <= thresholds[k + 1]:
+        k += 1
+    return np.uint8(k)
+
+
+@_jit
+def hha_bytes_from_cosine(z, h, y_min, cosine, first_guess, thresholds, disparity_constant, min_depth,
+                          zero_holes, out):
+    """``hha_bytes`` for a B channel given as the cosine (``oriented_angles``' output) instead of the
+    angle: the byte comes from the exact threshold tables of ``_angle_byte``, so no arccos is taken
+    (the byte is monotone in the cosine; see ``encode._angle_tables``)."""
+    H, W = z.shape
+    for i in range(H):
+        for j in range(W):
+            zz = z[i, j]
+            if zero_holes and zz == 0.0:
+                out[i, j, 0] = 0
+                out[i, j, 1] = 0
+                out[i, j, 2] = 0
+                continue
+            out[i, j, 0] = _u8(disparity_constant / max(zz, min_depth))
+            out[i, j, 1] = _u8(h[i, j] - y_min)
+            out[i, j, 2] = _angle_byte(cosine[i, j], first_guess, thresholds)

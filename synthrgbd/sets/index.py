@@ -31,7 +31,7 @@ def package_versions() -> dict:
 
     python = ".".join(map(str, sys.version_info[:3]))
     out: dict[str, str | None] = {"synthrgbd": __version__, "python": python}
-    for pkg in ("numpy", "trimesh", "embreex", "opencv-python-headless", "pycocotools"):
+    for pkg in ("numpy", "trimesh", "embreex", "opencv-python-headless", "pycocotools", "deflate"):
         try:
             out[pkg] = version(pkg)
         except PackageNotFoundError:
