@@ -657,8 +657,8 @@ def _run_ray(todo, cfg: dict, workers: int, ray_address: str | None):
         raise InputError("--executor ray needs Ray: pip install 'synthrgbd[ray]'") from None
     started = False
     if not ray.is_initialized():
-        kwargs = {"address": ray_address} if ray_address else {"num_cpus": workers}
-        ray.init(include_dashboard=False, ignore_reinit_error=True, log_to_driver=False, **kwargs)
+        ray.init(include_dashboard=False, ignore_reinit_error=True, log_to_driver=False,
+                 **_ray_init_address(ray_address, workers))
         started = True
     try:
         # top-level arguments: Ray resolves an ObjectRef only there
@@ -676,6 +676,19 @@ def _run_ray(todo, cfg: dict, workers: int, ray_address: str | None):
     finally:
         if started:
             ray.shutdown()
+
+
+def _ray_init_address(ray_address: str | None, workers: int) -> dict:
+    """``ray.init``'s address arguments: the cluster asked for (``--ray-address``, else Ray's own
+    ``RAY_ADDRESS`` variable), or a private local instance of ``workers`` CPUs.
+
+    The local case says ``address="local"``: with no address ``ray.init`` connects to the cluster
+    that the machine's last ``ray start`` recorded (``/tmp/ray/ray_current_cluster``) and then
+    refuses ``num_cpus`` with a ValueError, so a run started while anyone's cluster is up on the
+    machine failed (tests/test_generate.py's Ray test did, beside another session's ``ray start``).
+    """
+    address = ray_address or os.environ.get("RAY_ADDRESS") or None
+    return {"address": address} if address else {"address": "local", "num_cpus": workers}
 
 
 def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> None:

@@ -82,6 +82,34 @@ def test_ray_executor_gives_identical_files(reference, tmp_path):
     assert tree_hashes(out) == tree_hashes(reference)
 
 
+def test_ray_starts_its_own_instance_unless_given_a_cluster(monkeypatch):
+    from synthrgbd.generate import _ray_init_address
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert _ray_init_address(None, 2) == {"address": "local", "num_cpus": 2}
+    assert _ray_init_address("10.0.0.5:6379", 2) == {"address": "10.0.0.5:6379"}
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:7000")  # Ray's own variable still names a cluster
+    assert _ray_init_address(None, 2) == {"address": "127.0.0.1:7000"}
+
+
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
+def test_ray_executor_ignores_the_machines_last_ray_start(reference, tmp_path, monkeypatch):
+    """What made test_ray_executor_gives_identical_files flaky: while anyone's ``ray start`` cluster
+    was up on the machine, ``ray.init(num_cpus=...)`` found it through /tmp/ray/ray_current_cluster
+    and raised ValueError ("When connecting to an existing cluster, num_cpus and num_gpus must not
+    be provided"). Simulated here without a cluster: Ray's look-up is made to report one."""
+    ray = pytest.importorskip("ray")
+    import ray._private.services as services
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(services, "find_bootstrap_address", lambda temp_dir=None: "127.0.0.1:9")
+    assert not ray.is_initialized()
+    out = tmp_path / "set"
+    generate(SCENES[:1], out, CONFIG, workers=2, executor="ray", chunk_size=3, progress=False)
+    ref = {k: v for k, v in tree_hashes(reference).items() if "bedroom" in k}
+    assert ref and {k: v for k, v in tree_hashes(out).items() if k.startswith("frames/")} == ref
+
+
 @pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_killed_run_resumes_to_the_same_set(tmp_path):
     config = tmp_path / "config.json"
