@@ -351,6 +351,11 @@ def test_load_errors(rooms, tmp_path):
         _rewrite_member(good, tmp_path / "bad.npz", "header.json", json.dumps({**header, **change}).encode())
         with pytest.raises(InputError, match=match):
             MaskForest.load(tmp_path / "bad.npz")
+    # a model written before the depth-edge channel existed is read as segmenting without it
+    sp = {k: v for k, v in header["config"]["superpixel"].items() if k not in ("edge_weight", "edge_step")}
+    old = {**header, "config": {**header["config"], "superpixel": sp}}
+    _rewrite_member(good, tmp_path / "old.npz", "header.json", json.dumps(old).encode())
+    assert MaskForest.load(tmp_path / "old.npz").config.superpixel.edge_weight == 0.0
     # a tree that points outside its nodes is refused, not followed
     with np.load(good) as z:
         left = z["forest.all.left"].copy()
@@ -532,6 +537,53 @@ def test_superpixels_respect_a_depth_step(algorithm):
     # no superpixel holds pixels of both sides of the step
     both = set(np.unique(lab[np.broadcast_to(left, lab.shape)])) & set(np.unique(lab[~left.repeat(60, 0)]))
     assert not both
+
+
+def test_depth_edges_mark_the_far_side_of_a_step_only():
+    from synthrgbd.training.superpixels import depth_edges
+
+    h, w = 30, 40
+    K = np.array([[40.0, 0, 20], [0, 40.0, 15], [0, 0, 1]])
+    u = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]
+    v = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
+    # a tilted plane n . X = 1 (n = (0.1, 0.2, 0.4)): depth 1 / (n . (u, v, 1)); no edge anywhere
+    plane = 1.0 / (0.1 * u[None, :] + 0.2 * v[:, None] + 0.4)
+    assert depth_edges(plane, 0.01).max() < 1e-3
+    # a slab 3 % nearer than the wall in columns 10..19: the wall pixels at columns 9 and 20 are
+    # the far side (full strength at step 0.01), the slab's own pixels are not marked
+    wall = np.full((h, w), 3.0)
+    wall[:, 10:20] = 3.0 * 0.97
+    e = depth_edges(wall, 0.01)
+    assert np.all(e[1:-1, [9, 20]] == 1.0)
+    assert np.all(e[:, 10:20] == 0.0) and np.all(e[:, :9] == 0.0) and np.all(e[:, 21:] == 0.0)
+    # below full strength: the relative step (1 / 2.91 - 1 / 3) * 3 over `step`; holes mark nothing
+    assert depth_edges(wall, 0.06)[5, 9] == pytest.approx((1 / 2.91 - 1 / 3) * 3 / 0.06, rel=1e-5)
+    holes = wall.copy()
+    holes[:, 8] = 0.0
+    assert np.all(depth_edges(holes, 0.01)[:, 7:10] == 0.0)
+
+
+def test_edge_channel_keeps_a_flush_slab_out_of_its_wall():
+    from synthrgbd.training.superpixels import SuperpixelCache, SuperpixelConfig
+
+    # a door-like slab 5 cm proud of a wall 3 m away: one or two HHA levels, no normal change
+    rng = np.random.default_rng(0)
+    h, w = 60, 80
+    slab = np.zeros((h, w), bool)
+    slab[10:, 25:50] = True
+    depth = (np.where(slab, 2.95, 3.0) + rng.normal(0, 0.002, (h, w))).astype(np.float32)
+    disp = 31000.0 / (depth * 100)
+    hha = np.stack([disp, np.full((h, w), 120.0), np.full((h, w), 128.0)], -1)
+    hha = np.clip(np.round(hha), 0, 255).astype(np.uint8)
+
+    def mixed(edge_weight):
+        lab = SuperpixelCache(None, SuperpixelConfig(min_size=40, edge_weight=edge_weight)).labels(hha, depth)
+        n = lab.max() + 1
+        a, b = np.bincount(lab[slab], minlength=n), np.bincount(lab[~slab], minlength=n)
+        return int(np.minimum(a, b).max())  # the most pixels a superpixel holds of its minority side
+
+    assert mixed(0.0) > 1000  # HHA and normals alone merge slab and wall
+    assert mixed(0.5) <= 10
 
 
 def test_superpixel_cache_is_keyed_by_content(tmp_path):

@@ -26,20 +26,21 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
-from ..errors import InputError
+from ..config import Config, Instance, Interval, Options
 
 ALGORITHMS = ("felzenszwalb", "slic")
 _CACHE_VERSION = 2  # bump when the segmentation code changes its output
 
 
 @dataclass(frozen=True)
-class SuperpixelConfig:
-    """How a frame is cut into superpixels, checked when built.
+class SuperpixelConfig(Config):
+    """How a frame is cut into superpixels, checked when built (:class:`synthrgbd.config.Config`).
 
     Attributes
     ----------
@@ -61,6 +62,12 @@ class SuperpixelConfig:
         Add the colour channels when the frame has ``rgb.png``.
     rgb_weight : float
         Weight of the colour channels.
+    edge_weight : float
+        Weight of the depth-edge channel (:func:`depth_edges`, 0 = none): the far side of every
+        depth step, so that an object only a few centimetres proud of the surface behind it (a
+        door in its wall) is not merged with it.
+    edge_step : float
+        Relative depth step (a share of the depth) at which the edge channel is at full strength.
     """
 
     algorithm: str = "felzenszwalb"
@@ -72,32 +79,18 @@ class SuperpixelConfig:
     normal_weight: float = 0.5
     use_rgb: bool = True
     rgb_weight: float = 0.5
+    edge_weight: float = 0.0
+    edge_step: float = 0.01
 
-    def __post_init__(self) -> None:
-        if self.algorithm not in ALGORITHMS:
-            raise InputError(
-                f"superpixel config: field 'algorithm' must be one of {', '.join(ALGORITHMS)}, "
-                f"got {self.algorithm!r}"
-            )
-        for name in ("scale", "compactness"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v) > 0:
-                raise InputError(f"superpixel config: field '{name}' must be a number > 0, got {v!r}")
-        for name in ("sigma", "normal_weight", "rgb_weight"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v) >= 0:
-                raise InputError(f"superpixel config: field '{name}' must be a number >= 0, got {v!r}")
-        for name in ("min_size", "n_segments"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise InputError(f"superpixel config: field '{name}' must be an integer >= 1, got {v!r}")
-        if not isinstance(self.use_rgb, bool):
-            raise InputError(
-                f"superpixel config: field 'use_rgb' must be true or false, got {self.use_rgb!r}"
-            )
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+    _label_format: ClassVar[str] = "superpixel config: field '{name}'"
+    _constraints: ClassVar[dict] = {
+        "algorithm": Options(ALGORITHMS),
+        **{n: Interval(float, 0, None, closed="neither") for n in ("scale", "compactness")},
+        **{n: Interval(float, 0, None) for n in ("sigma", "normal_weight", "rgb_weight", "edge_weight")},
+        "edge_step": Interval(float, 0, None, closed="neither"),
+        **{n: Interval(int, 1, None) for n in ("min_size", "n_segments")},
+        "use_rgb": Instance((bool,)),
+    }
 
     def digest(self) -> str:
         return hashlib.sha1(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
@@ -166,6 +159,46 @@ def _one_sided(P: np.ndarray, axis: int) -> np.ndarray:
     return np.where(use_fwd[..., None], fwd, bwd)
 
 
+def depth_edges(depth: np.ndarray, step: float) -> np.ndarray:
+    """Far side of depth steps, ``(H, W)`` float32 in [0, 1].
+
+    A pixel whose inverse depth lies below the mean of its two neighbours' along a row or a column
+    (a second difference of ``1 / depth``: zero on any plane, since inverse depth is affine in the
+    image on a plane) lies just behind an occluding edge. The relative step, the second difference
+    times the depth, divided by ``step`` and clipped to 1, is the edge strength. Only the far side
+    is marked, so the near object keeps every pixel (a chair leg stays whole) and a thin strip of
+    the surface behind it is cut off; a door 5 cm proud of its wall, which HHA and normals barely
+    show, gets an edge of its own. Pixels without depth, or next to one, are 0.
+
+    Parameters
+    ----------
+    depth : (H, W) float
+        Metres, 0 = no depth.
+    step : float
+        Relative depth step (e.g. 0.01 = 1 % of the depth) that gives full strength.
+
+    Returns
+    -------
+    (H, W) float32
+    """
+    d = np.asarray(depth, np.float64)
+    valid = d > 0
+    inv = np.where(valid, 1.0 / np.where(valid, d, 1.0), 0.0)
+    e = np.zeros(d.shape, np.float64)
+    for axis in (0, 1):
+        if d.shape[axis] < 3:
+            continue
+        mid = [slice(None)] * 2
+        mid[axis] = slice(1, -1)
+        mid = tuple(mid)
+        second = np.diff(inv, 2, axis=axis)
+        ok = np.diff(valid.astype(np.int8), 2, axis=axis) == 0
+        ok &= valid[mid]
+        rel = np.where(ok, np.maximum(second, 0.0) * d[mid], 0.0)
+        e[mid] = np.maximum(e[mid], rel)
+    return np.clip(e / float(step), 0.0, 1.0).astype(np.float32)
+
+
 def superpixel_channels(
     hha: np.ndarray,
     depth: np.ndarray,
@@ -179,6 +212,8 @@ def superpixel_channels(
         chans.append((camera_normals(depth, K) + 1.0) * (0.5 * config.normal_weight))
     if rgb is not None and config.use_rgb and config.rgb_weight > 0:
         chans.append(np.asarray(rgb, np.float32) * (config.rgb_weight / 255.0))
+    if config.edge_weight > 0:
+        chans.append((depth_edges(depth, config.edge_step) * config.edge_weight)[..., None])
     return np.ascontiguousarray(np.concatenate(chans, axis=2))
 
 
