@@ -151,7 +151,7 @@ def main(argv=None) -> int:
             for ax, (title, masks) in zip(row, panels, strict=True):
                 ax.imshow(_overlay(hha, masks))
                 iou = "" if masks is gt else f": mean IoU {_iou(masks, gt).mean():.2f}"
-                ax.set_title(f"{f.name} {title}{iou}", fontsize=8)
+                ax.set_title(f"{f.name}\n{title}{iou}", fontsize=8)
                 ax.set_axis_off()
         rooms = ", ".join(sorted({f.scene_id for f in shown}))
         fig.suptitle(
