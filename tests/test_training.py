@@ -143,10 +143,16 @@ def test_resume_continues_exactly(small_set, tmp_path):
     )
     assert [p.name for p in (tmp_path / "a").glob("ckpt_*.pt")] == ["ckpt_000004.pt"]
     finetune(s.frames, props, "hha", lm, FinetuneConfig(**{**cfg, "max_iter": 2}), tmp_path / "b", seed=5)
+    with (tmp_path / "b" / "curve.csv").open("a") as fh:  # a row logged after ckpt 2, then a kill
+        fh.write("3,9.99999,0.0000,0.01,1.00\n")
     resumed = finetune(s.frames, props, "hha", lm, FinetuneConfig(**cfg), tmp_path / "b", seed=5, resume=True)
     for k, v in full.net.state_dict().items():
         assert torch.equal(v, resumed.net.state_dict()[k]), k
-    assert len((tmp_path / "b" / "curve.csv").read_text().splitlines()) == 5  # header + 4 iterations
+    # header + 4 iterations, the killed run's row 3 replaced by the resumed one's: the same curve
+    # as the uninterrupted run (images_per_s aside)
+    rows = [(tmp_path / d / "curve.csv").read_text().splitlines() for d in "ab"]
+    curves = [[r.rsplit(",", 1)[0] for r in rs] for rs in rows]
+    assert len(curves[1]) == 5 and curves[1] == curves[0]
     assert sorted(p.name for p in (tmp_path / "b").glob("ckpt_*.pt")) == ["ckpt_000002.pt", "ckpt_000004.pt"]
 
 

@@ -259,6 +259,13 @@ def finetune(
     if curve is not None and not (resume and curve.is_file()):
         out.mkdir(parents=True, exist_ok=True)
         curve.write_text("iter,loss,accuracy,lr,images_per_s\n")
+    elif curve is not None:
+        # rows logged after the checkpoint we resume from are logged again: drop them, so a killed
+        # and resumed run has the curve of an uninterrupted one
+        head, *rows = curve.read_text().splitlines(keepends=True)
+        kept = [r for r in rows if r.split(",", 1)[0].isdigit() and int(r.split(",", 1)[0]) <= start]
+        if len(kept) != len(rows):
+            atomic_write_bytes(curve, "".join([head, *kept]).encode())
 
     def checkpoint(it: int) -> None:
         if out is None:
