@@ -141,6 +141,8 @@ def test_config_validation():
 
 def test_shipped_configs_are_valid():
     StudyConfig.load(ROOT / "studies" / "smoke.json")
+    rgb = StudyConfig.load(ROOT / "studies" / "smoke-rgb.json")  # RGB modes: every set through pyrender
+    assert {c.renderer for c in rgb.generate_configs().values()} == {"pyrender"}
     full = json.loads((ROOT / "studies" / "full.json").read_text())
     assert full["train"]["finetune"]["device"] == "cuda"
     full["train"]["finetune"]["device"] = "cpu"  # the GPU recipe, checked on a machine without one
