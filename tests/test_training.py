@@ -103,6 +103,7 @@ def test_batches_hold_32_foreground_and_96_background(small_set):
     assert pool.overlap[pool.foreground].min() >= 0.5 and pool.overlap[pool.background].max() < 0.5
 
 
+@pytest.mark.slow  # one AlexNet iteration at 227 px: ~17 s on 2 idle cores
 def test_alexnet_full_size_iteration(small_set, tmp_path, caplog):
     s, props = small_set
     from synthrgbd.training.nets import build_network

@@ -82,6 +82,7 @@ def test_train_detect_evaluate_beats_random_scores(tmp_path):
     assert json.loads((ap_md / "ap.json").read_text())["mean_ap"] == pytest.approx(ev.mean_ap)
 
 
+@pytest.mark.slow  # trains a two-stream model: ~5 s
 def test_two_stream_rgb_hha_model(tmp_path):
     torch.set_num_threads(1)
     real = write_fixture_set(

@@ -63,6 +63,7 @@ def test_validate_noise_fit_writes_a_usable_preset(tmp_path, capsys):
     assert not (out / "plots").exists()
 
 
+@pytest.mark.slow  # a parameter fit over three frames: ~9 s
 def test_validate_noise_fit_on_some_frames_reports_held_out_ones(tmp_path, capsys):
     """--holdout: the fit sees the --real frames only; the summary, tables and plots are of the
     held-out frames with the fitted parameters; the missing-only objective is the fast path."""
