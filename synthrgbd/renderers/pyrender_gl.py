@@ -405,18 +405,8 @@ class PyrenderRenderer:
         return np.ascontiguousarray(color[..., :3], dtype=np.uint8)
 
     def native_depth(self, scene: Scene, camera: Camera) -> np.ndarray:
-        """pyrender's own depth output (4x MSAA, one sample per pixel), for comparison only.
-
-        Parameters
-        ----------
-        scene : Scene
-        camera : Camera
-
-        Returns
-        -------
-        numpy.ndarray
-            (H, W) float32 z-depth in metres, 0 = miss.
-        """
+        """pyrender's own depth output (4x MSAA, one sample per pixel) of ``scene`` seen by
+        ``camera``, for comparison only: (H, W) float32 z-depth in metres, 0 = miss."""
         self.render(scene, camera)
         pr = self.pyrender
         self._place_camera(self._cache.value, camera)

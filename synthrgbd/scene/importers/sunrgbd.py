@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ...camera import Camera
-from ...classes import NYU40_CLASSES
+from ...classes import DETECTION_CLASSES, NYU40_CLASSES
 from ...errors import InputError
 from ..geometry import triangulate_polygon
 from ..model import Cuboid, Room, Scene, SceneObject, yaw_matrix
@@ -52,11 +52,19 @@ from ._matlab import as_list, load_mat_v5, mfield, mnumeric, mstring, optional_c
 
 log = logging.getLogger("synthrgbd.import")
 
-# SUN RGB-D's 37-class segmentation list (seg37list.mat, Song et al. CVPR 2015): NYU-40's first 37
-# classes, in their order, with SUN RGB-D's spellings
+# SUN RGB-D's spelling of the NYU-40 and detection-category names it shares
 _SUN_SPELLING = {"floor mat": "floor_mat", "refridgerator": "fridge", "television": "tv",
-                 "shower curtain": "shower_curtain", "night stand": "night_stand"}
-SUNRGBD_37: tuple[str, ...] = tuple(_SUN_SPELLING.get(c, c) for c in NYU40_CLASSES[:37])
+                 "shower curtain": "shower_curtain", "night stand": "night_stand",
+                 "garbage-bin": "garbage_bin", "night-stand": "night_stand"}
+
+
+def _sun(name: str) -> str:
+    return _SUN_SPELLING.get(name, name)
+
+
+# SUN RGB-D's 37-class segmentation list (seg37list.mat, Song et al. CVPR 2015): NYU-40's first 37
+# classes, in their order
+SUNRGBD_37: tuple[str, ...] = tuple(_sun(c) for c in NYU40_CLASSES[:37])
 
 # The 10 3D detection classes of the SUN RGB-D benchmark as VoteNet / mmdetection3d use them.
 SUNRGBD_10: tuple[str, ...] = (
@@ -73,73 +81,15 @@ SUNRGBD_10: tuple[str, ...] = (
 )
 
 # The 19 Gupta et al. categories in SUN RGB-D spelling (DeepSlidingShape dection19list.mat).
-SUNRGBD_DETECTION_19: tuple[str, ...] = (
-    "bathtub",
-    "bed",
-    "bookshelf",
-    "box",
-    "chair",
-    "counter",
-    "desk",
-    "door",
-    "dresser",
-    "garbage_bin",
-    "lamp",
-    "monitor",
-    "night_stand",
-    "pillow",
-    "sink",
-    "sofa",
-    "table",
-    "tv",
-    "toilet",
-)
+SUNRGBD_DETECTION_19: tuple[str, ...] = tuple(_sun(c) for c in DETECTION_CLASSES)
 
 # SUN RGB-D class name -> synthrgbd class name (a detection category or an NYU-40 name). The names of
 # the three lists above map one to one; the rest are frequent raw 3D-box names, mapped to the NYU-40
 # class the NYUD2 894 -> 40 mapping gives the same word. Documented in docs/importers.md.
 CLASS_MAP: dict[str, str] = {
-    # the 37 (and with them the 10)
-    "wall": "wall",
-    "floor": "floor",
-    "cabinet": "cabinet",
-    "bed": "bed",
-    "chair": "chair",
-    "sofa": "sofa",
-    "table": "table",
-    "door": "door",
-    "window": "window",
-    "bookshelf": "bookshelf",
-    "picture": "picture",
-    "counter": "counter",
-    "blinds": "blinds",
-    "desk": "desk",
-    "shelves": "shelves",
-    "curtain": "curtain",
-    "dresser": "dresser",
-    "pillow": "pillow",
-    "mirror": "mirror",
-    "floor_mat": "floor mat",
-    "clothes": "clothes",
-    "ceiling": "ceiling",
-    "books": "books",
-    "fridge": "refridgerator",
-    "tv": "television",
-    "paper": "paper",
-    "towel": "towel",
-    "shower_curtain": "shower curtain",
-    "box": "box",
-    "whiteboard": "whiteboard",
-    "person": "person",
-    "night_stand": "night-stand",
-    "toilet": "toilet",
-    "sink": "sink",
-    "lamp": "lamp",
-    "bathtub": "bathtub",
-    "bag": "bag",
-    # the 19 not already above
-    "garbage_bin": "garbage-bin",
-    "monitor": "monitor",
+    # the 37 (and with them the 10), then the 19 (night_stand is the category night-stand)
+    **{_sun(c): c for c in NYU40_CLASSES[:37]},
+    **{_sun(c): c for c in DETECTION_CLASSES},
     # frequent raw names in SUNRGBDMeta3DBB_v2 (and the fixture)
     "dresser_mirror": "mirror",
     "ottoman": "otherfurniture",
