@@ -14,7 +14,7 @@ from synthrgbd.commands import _options
 
 # the names _options defines; a verb taking one of them must take it from there
 SHARED_OPTIONS = {"--depth-scale", "--camera", "--crop-origin", "--sensor", "--sensor-param", "--model",
-                  "--workers", "--progress", "--seed"}
+                  "--workers", "--progress", "--seed", "--set", "--split-file"}
 
 
 # names whose uses differ in shape only, with the one meaning they share

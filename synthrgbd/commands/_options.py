@@ -15,6 +15,7 @@ one type, one unit and one meaning (as Kubric's shared flags are). docs/cli.md l
 ``--workers N``               parallel worker processes (results never depend on it)
 ``--progress/--no-progress``  a progress bar on stderr; default: on when stderr is a terminal
 ``--seed N``                  the seed of every random draw of the verb
+``--set DIR``                 the set a verb reads (``--split``, ``--split-file JSON`` choose its frames)
 ============================  ==============================================================================
 
 Old spellings (``--model`` for a sensor preset, ``--param``, ``--intrinsics``, ``--jobs``,
@@ -273,6 +274,24 @@ def sensor_params(items: list[str], base: dict | None = None) -> dict:
 
 
 # ----------------------------------------------------------------------------- model files
+
+
+def add_set(p: argparse.ArgumentParser, split: str, what: str = "the set folder", split_file: bool = True
+            ) -> None:
+    """``--set DIR`` (a set, synthrgbd layout), ``--split NAME`` (train, val, test or all; default
+    ``split``) and, with ``split_file``, ``--split-file JSON`` (:func:`add_split_file`): the frames a
+    verb reads."""
+    _tag(p.add_argument("--set", required=True, metavar="DIR", help=what), "--set")
+    p.add_argument("--split", default=split, help="split to use (train, val, test or all)")
+    if split_file:
+        add_split_file(p)
+
+
+def add_split_file(p: argparse.ArgumentParser, help: str = "") -> argparse.Action:
+    """``--split-file JSON``: ``{train|val|test: [frame names]}`` overriding the frames' splits."""
+    return _tag(p.add_argument("--split-file", default=None, metavar="JSON",
+                               help=help or "JSON {train|val|test: [frame names]} overriding splits"),
+                "--split-file")
 
 
 def add_model_file(p: argparse.ArgumentParser, help: str, required: bool = True) -> argparse.Action:

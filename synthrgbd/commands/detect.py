@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._options import add_model_file, add_progress, progress_enabled
+from ._options import add_model_file, add_progress, add_set, progress_enabled
 
 NAME = "detect"
 HELP = (
@@ -16,11 +16,7 @@ HELP = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_file(parser, "model.pt written by `synthrgbd train`")
-    parser.add_argument("--set", required=True, help="the set folder to detect on")
-    parser.add_argument("--split", default="test", help="split to run on (train, val, test or all)")
-    parser.add_argument(
-        "--split-file", default=None, help="JSON {train|val|test: [frame names]} overriding splits"
-    )
+    add_set(parser, "test", "the set folder to detect on")
     parser.add_argument("--out", required=True, help="detections file to write (COCO results JSON)")
     parser.add_argument("--cache", default=None, help="rcnn: proposal cache folder (default: beside --out)")
     parser.add_argument(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ._options import add_split_file
+
 NAME = "evaluate"
 HELP = "PASCAL VOC box AP (or region AP) per class and mean (JSON + Markdown) of COCO-format detections"
 DESCRIPTION = (
@@ -36,12 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="evaluate only the images of this split (train/val/test, from the COCO images' 'split' field)",
     )
-    parser.add_argument(
-        "--split-file",
-        default=None,
-        help="JSON {train|val|test: [frame names or image ids]} overriding the images' splits, as for "
-        "train and detect (with no --split: the test split)",
-    )
+    add_split_file(parser, "JSON {train|val|test: [frame names or image ids]} overriding the images' "
+                   "splits, as for train and detect (with no --split: the test split)")
     parser.add_argument(
         "--coco",
         action=argparse.BooleanOptionalAction,

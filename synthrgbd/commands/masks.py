@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-from ._options import add_model_file, add_progress, add_seed, add_workers, deprecated, progress_enabled
+from ._options import (
+    add_model_file,
+    add_progress,
+    add_seed,
+    add_set,
+    add_workers,
+    deprecated,
+    progress_enabled,
+)
 
 NAME = "masks"
 HELP = "instance masks from detection boxes (random forest on RGB-D superpixels or a grid)"
@@ -19,11 +27,7 @@ DESCRIPTION = (
 
 
 def _split_args(p: argparse.ArgumentParser, default: str) -> None:
-    p.add_argument("--set", required=True, help="the (real) set folder, synthrgbd layout")
-    p.add_argument("--split", default=default, help="split to use (train, val, test or all)")
-    p.add_argument(
-        "--split-file", default=None, help="JSON {train|val|test: [frame names]} overriding splits"
-    )
+    add_set(p, default, "the (real) set folder, synthrgbd layout")
     p.add_argument(
         "--cache",
         default=None,

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from ._options import add_progress, add_seed, progress_enabled
+from ._options import add_progress, add_seed, add_set, progress_enabled
 
 NAME = "proposals"
 HELP = "RGB-D region proposals for every image of a set (cached), recall vs number of proposals + plot"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--set", required=True, help="the set folder")
-    parser.add_argument("--split", default="all", help="split to process (train, val, test or all)")
+    add_set(parser, "all", split_file=False)
     parser.add_argument("--cache", default=None, help="proposal cache folder (default: <out>/proposals)")
     parser.add_argument("--out", required=True, help="folder for recall.json and recall.png")
     parser.add_argument("--max", type=int, default=2000, help="proposals per image at most")

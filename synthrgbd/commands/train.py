@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._options import add_progress, add_seed, add_workers, progress_enabled
+from ._options import add_progress, add_seed, add_split_file, add_workers, progress_enabled
 
 NAME = "train"
 HELP = (
@@ -33,9 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--ratio", type=float, default=None, help="synthetic images per real training image (0 = real only)"
     )
     add_seed(parser, default=None, what="the synthetic draw, sampling and init")
-    parser.add_argument(
-        "--split-file", default=None, help="JSON {train|val|test: [frame names]} overriding splits"
-    )
+    add_split_file(parser)
     parser.add_argument("--out", default=None, help="output folder (checkpoints, curves, model.pt)")
     parser.add_argument(
         "--cache",
