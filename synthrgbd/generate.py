@@ -18,8 +18,6 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
@@ -29,7 +27,7 @@ import numpy as np
 from .annotate import annotate, scaled_min_area
 from .camera import Intrinsics
 from .config import Config, Instance, Interval, Options, Tuple
-from .errors import InputError, RunError
+from .errors import InputError
 from .generate_guard import changed_scenes, check_frame_names, preflight, scene_digest, verify_frame
 from .imageio import depth_to_mm, encode_png, read_json, safe_name, write_json
 from .limits import check_pixels
@@ -48,7 +46,7 @@ from .sets import (
     write_index,
 )
 from .sets.writer import failed_views, remove_stale
-from .workers import die_with_parent
+from .workers import pool_results, process_pool, ray_init_args, ray_results, ray_session
 
 EXECUTORS = ("local", "ray")
 
@@ -620,45 +618,13 @@ def _run(todo, config: GenerateConfig, workers: int, executor: str, ray_address:
         for scene, views in todo:
             yield _guarded_chunk(scene, views, config)
     else:
-        import multiprocessing as mp
-
-        # spawn: a forked child would inherit the driver's threads (OpenCV, Embree) in unknown states
-        # die_with_parent: a driver killed with kill -9 must not leave its workers running
-        with ProcessPoolExecutor(
-            max_workers=workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent
-        ) as pool:
-            pending = {pool.submit(_chunk_job, (scene, views, cfg)) for scene, views in todo}
-            try:
-                while pending:
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        try:
-                            result = fut.result()
-                        except BrokenProcessPool as exc:
-                            # a worker was killed (the OS's out-of-memory killer, kill -9): every frame
-                            # written so far is whole, and a re-run resumes from them
-                            raise RunError(
-                                f"a worker process died ({exc}); the frames written so far are kept: "
-                                "re-run the same command to resume"
-                            ) from None
-                        yield result
-            except BaseException:
-                for fut in pending:
-                    fut.cancel()
-                raise
+        with process_pool(workers) as pool:
+            yield from pool_results(pool, _chunk_job, [(scene, views, cfg) for scene, views in todo],
+                                    kept="every frame written so far")
 
 
 def _run_ray(todo, cfg: dict, workers: int, ray_address: str | None):
-    try:
-        import ray
-    except ModuleNotFoundError:
-        raise InputError("--executor ray needs Ray: pip install 'synthrgbd[ray]'") from None
-    started = False
-    if not ray.is_initialized():
-        ray.init(include_dashboard=False, ignore_reinit_error=True, log_to_driver=False,
-                 **_ray_init_address(ray_address, workers))
-        started = True
-    try:
+    with ray_session(workers, ray_address, "--executor ray") as ray:
         # top-level arguments: Ray resolves an ObjectRef only there
         task = ray.remote(num_cpus=1)(_chunk_task)
         scene_refs = {}
@@ -667,26 +633,10 @@ def _run_ray(todo, cfg: dict, workers: int, ray_address: str | None):
             if id(scene) not in scene_refs:
                 scene_refs[id(scene)] = ray.put(scene)
             refs.append(task.remote(scene_refs[id(scene)], views, cfg))
-        pending = refs
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
-    finally:
-        if started:
-            ray.shutdown()
+        yield from ray_results(ray, refs)
 
 
-def _ray_init_address(ray_address: str | None, workers: int) -> dict:
-    """``ray.init``'s address arguments: the cluster asked for (``--ray-address``, else Ray's own
-    ``RAY_ADDRESS`` variable), or a private local instance of ``workers`` CPUs.
-
-    The local case says ``address="local"``: with no address ``ray.init`` connects to the cluster
-    that the machine's last ``ray start`` recorded (``/tmp/ray/ray_current_cluster``) and then
-    refuses ``num_cpus`` with a ValueError, so a run started while anyone's cluster is up on the
-    machine failed (tests/test_generate.py's Ray test did, beside another session's ``ray start``).
-    """
-    address = ray_address or os.environ.get("RAY_ADDRESS") or None
-    return {"address": address} if address else {"address": "local", "num_cpus": workers}
+_ray_init_address = ray_init_args  # its old name
 
 
 def _assemble(out: Path, config: GenerateConfig, scenes, summary: Summary) -> None:

@@ -7,6 +7,12 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+
+from .errors import InputError, RunError
 
 
 def die_with_parent() -> None:
@@ -36,6 +42,80 @@ def die_with_parent() -> None:
             time.sleep(1.0)
 
     threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def process_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` spawned processes that die with their driver.
+
+    spawn: a forked child would inherit the driver's threads (torch, OpenCV, Embree) in unknown
+    states; :func:`die_with_parent`: a driver killed with ``kill -9`` must leave no worker running
+    (and writing into a folder that a resumed run uses)."""
+    import multiprocessing as mp
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=die_with_parent)
+
+
+def pool_results(pool: ProcessPoolExecutor, fn: Callable, jobs: Iterable,
+                 kept: str = "what was written so far") -> Iterator:
+    """``fn(job)`` for every job on ``pool``, in completion order. Pending jobs are cancelled when
+    anything goes wrong; a worker killed mid-job (the out-of-memory killer, ``kill -9``) is a
+    :class:`RunError` saying that ``kept`` is kept and the same command resumes."""
+    pending = {pool.submit(fn, job) for job in jobs}
+    try:
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                try:
+                    result = fut.result()
+                except BrokenProcessPool as exc:
+                    raise RunError(f"a worker process died ({exc}); {kept} is kept: re-run the same "
+                                   "command to resume") from None
+                yield result
+    except BaseException:
+        for fut in pending:
+            fut.cancel()
+        raise
+
+
+def ray_init_args(ray_address: str | None, workers: int) -> dict:
+    """``ray.init``'s address arguments: the cluster asked for (``ray_address``, else Ray's own
+    ``RAY_ADDRESS`` variable), or a private local instance of ``workers`` CPUs.
+
+    The local case says ``address="local"``: with no address ``ray.init`` connects to the cluster
+    that the machine's last ``ray start`` recorded (``/tmp/ray/ray_current_cluster``) and then
+    refuses ``num_cpus`` with a ValueError, so a run started while anyone's cluster is up on the
+    machine failed (tests/test_generate.py's Ray test did, beside another session's ``ray start``).
+    """
+    address = ray_address or os.environ.get("RAY_ADDRESS") or None
+    return {"address": address} if address else {"address": "local", "num_cpus": workers}
+
+
+@contextmanager
+def ray_session(workers: int, ray_address: str | None = None, what: str = "the ray executor"):
+    """The ``ray`` module, initialised (:func:`ray_init_args`) unless it already is, and shut down
+    at the end if it was started here. Without Ray installed: an InputError naming ``what``."""
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise InputError(f"{what} needs Ray: pip install 'synthrgbd[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(include_dashboard=False, ignore_reinit_error=True, log_to_driver=False,
+                 **ray_init_args(ray_address, workers))
+    try:
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def ray_results(ray, refs: list) -> Iterator:
+    """The results of Ray tasks ``refs``, in completion order."""
+    pending = refs
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
 
 
 def ignore_sigint() -> None:

@@ -31,6 +31,11 @@ def shared_data():
     return shared_path
 
 
+def real_depth(*parts: str) -> Path:
+    """A file or folder of the real depth frames (../shared/data/real_depth), or skip naming it."""
+    return need(SHARED_DATA.joinpath("real_depth", *parts), "real Kinect depth frames")
+
+
 def cli(*args) -> int:
     """``synthrgbd ARGS...`` run in this process (paths and numbers become strings); its exit status."""
     from synthrgbd.cli import main

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from synthrgbd.cli import build_parser, main
 from synthrgbd.imageio import read_png
@@ -55,6 +56,7 @@ def test_bad_camera_index_and_renderer(tmp_path, capsys):
     assert "povray" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # keeps make test-fast under 90 s; child interpreters: ~2 s CPU
 def test_console_script_help_runs():
     out = subprocess.run([sys.executable, "-m", "synthrgbd.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "render" in out.stdout

@@ -236,6 +236,7 @@ def test_osmesa_platform_matches_raycast():
     assert 30 < out["rgb_mean"] < 220
 
 
+@pytest.mark.slow  # keeps make test-fast under 90 s; a child interpreter: ~1.5 s CPU
 def test_missing_opengl_fails_with_what_to_install():
     proc = _child("""
         import sys

@@ -189,6 +189,7 @@ def test_llvm_older_than_16_falls_back_to_scalar_and_says_what_to_install(monkey
         m3.choose_variant("llvm_ad_rgb")
 
 
+@pytest.mark.slow  # keeps make test-fast under 90 s; a child interpreter: ~2 s CPU
 def test_missing_mitsuba_fails_with_what_to_install():
     import subprocess
     import sys

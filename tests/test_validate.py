@@ -29,17 +29,9 @@ from synthrgbd.validate import (
 )
 from synthrgbd.validate.distances import rank_models
 from synthrgbd.validate.readers import detect_format
-from tests.conftest import SHARED_DATA, room_5x4
+from tests.conftest import real_depth, room_5x4
 
-SHARED = SHARED_DATA  # defined once, in tests/conftest.py
-REAL = SHARED / "real_depth"
-
-
-def real(rel: str) -> Path:
-    path = REAL / rel
-    if not path.exists():
-        pytest.skip(f"needs {path}")
-    return path
+real = real_depth  # a path under ../shared/data/real_depth, or skip naming it
 
 
 def plane_depth(intr: Intrinsics, normal, d: float) -> np.ndarray:
@@ -367,6 +359,7 @@ def test_distances_are_zero_to_itself_and_rank_clean_last():
     assert rank_models({"a": {"noise": float("nan")}, "b": {"noise": 1.0}})["a"]["noise"] == 2
 
 
+@pytest.mark.slow  # keeps make test-fast under 90 s; a parameter fit: ~3 s CPU, 5.8 s measured under load
 def test_fit_moves_a_mis_set_parameter_towards_the_truth():
     from synthrgbd.sensor import get_model
     from synthrgbd.validate import RealDepth

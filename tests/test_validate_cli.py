@@ -10,17 +10,9 @@ import numpy as np
 import pytest
 
 from synthrgbd.cli import main
-from tests.conftest import SHARED_DATA
+from tests.conftest import real_depth
 
-SHARED = SHARED_DATA  # defined once, in tests/conftest.py
-REAL = SHARED / "real_depth"
-
-
-def real(rel: str) -> Path:
-    path = REAL / rel
-    if not path.exists():
-        pytest.skip(f"needs {path}")
-    return path
+real = real_depth  # a path under ../shared/data/real_depth, or skip naming it
 
 
 @pytest.mark.slow  # measured > 5 s on the 2-core machine

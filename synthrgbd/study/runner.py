@@ -31,11 +31,11 @@ import os
 import shutil
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from ..errors import InputError
 from ..training._io import atomic_write_json
+from ..workers import pool_results, process_pool, ray_results, ray_session
 from .config import StudyConfig, mode_streams
 
 log = logging.getLogger("synthrgbd.study")
@@ -229,66 +229,19 @@ def _proposals_job(args) -> int:
     return n
 
 
-def _watch_parent(parent: int) -> None:
-    """In a pool worker: exit when the study's process is gone (killed with SIGKILL, say), so that
-    no orphan goes on writing into a folder that a resumed run is using."""
-    import threading
-
-    def watch() -> None:
-        while True:
-            if os.getppid() != parent:
-                os._exit(3)
-            time.sleep(0.5)
-
-    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
-
-
-def _pool(workers: int):
-    import multiprocessing as mp
-
-    # spawn: a forked child would inherit the driver's threads (torch, OpenCV, Embree) in unknown states
-    return ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=mp.get_context("spawn"),
-        initializer=_watch_parent,
-        initargs=(os.getpid(),),
-    )
-
-
 def _map_unordered(fn, jobs: list, workers: int, executor: str):
-    """Yield ``fn(job)`` for every job, in completion order."""
+    """Yield ``fn(job)`` for every job, in completion order (synthrgbd.workers: pool workers die
+    with the study's process, so no orphan writes into a folder that a resumed run uses)."""
     if executor == "ray":
-        try:
-            import ray
-        except ModuleNotFoundError:
-            raise InputError("executor 'ray' needs Ray: pip install 'synthrgbd[ray]'") from None
-        started = not ray.is_initialized()
-        if started:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        try:
+        with ray_session(workers, what="executor 'ray'") as ray:
             task = ray.remote(num_cpus=1)(fn)
-            pending = [task.remote(j) for j in jobs]
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                yield ray.get(done[0])
-        finally:
-            if started:
-                ray.shutdown()
+            yield from ray_results(ray, [task.remote(j) for j in jobs])
     elif workers == 1:
         for j in jobs:
             yield fn(j)
     else:
-        with _pool(workers) as pool:
-            pending = {pool.submit(fn, j) for j in jobs}
-            try:
-                while pending:
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        yield fut.result()
-            except BaseException:
-                for fut in pending:
-                    fut.cancel()
-                raise
+        with process_pool(workers) as pool:
+            yield from pool_results(pool, fn, jobs)
 
 
 def _claim(out: Path, cfg: StudyConfig) -> None:

@@ -54,7 +54,6 @@ from ..config import Config, Instance, Interval, Options
 from ..errors import InputError
 from ._io import (
     atomic_write_bytes,
-    atomic_write_json,
     check_device,
     check_finite_state,
     load_model,
@@ -497,7 +496,7 @@ def train_detector(cfg) -> Path:
     from torch.utils.data import DataLoader
     from tqdm import tqdm
 
-    from .pipeline import training_categories, training_frames
+    from .pipeline import start_run
 
     cfg.check_ready()
     dc: DetectorConfig = cfg.torchvision
@@ -505,12 +504,7 @@ def train_detector(cfg) -> Path:
     amp = dev.type == "cuda" if dc.amp is None else bool(dc.amp)
     if amp and dev.type != "cuda":
         raise InputError("--amp (mixed precision) needs --device cuda; on the CPU train in float32")
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "config.json", asdict(cfg))
-    frames, n_real = training_frames(cfg, out)
-    cats = training_categories(cfg, frames)
-    label_map = {c: k + 1 for k, c in enumerate(cats)}
+    out, frames, n_real, cats, label_map = start_run(cfg)
     modes = tuple(cfg.modes)
     run_dir = out / cfg.detector
     run_dir.mkdir(exist_ok=True)

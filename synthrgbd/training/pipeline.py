@@ -366,6 +366,18 @@ def training_categories(cfg: TrainConfig, frames) -> list[int]:
     return cats
 
 
+def start_run(cfg: TrainConfig) -> tuple[Path, list, int, list[int], dict[int, int]]:
+    """What every detector's training run starts with: ``cfg.out`` made, ``config.json`` written,
+    the training frames (real and synthetic, :func:`training_frames`), their categories and the
+    label of each category (1..K). Returns ``(out, frames, n_real, categories, label_map)``."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "config.json", asdict(cfg))
+    frames, n_real = training_frames(cfg, out)
+    cats = training_categories(cfg, frames)
+    return out, frames, n_real, cats, {c: k + 1 for k, c in enumerate(cats)}
+
+
 def train(cfg: TrainConfig) -> Path:
     """Run the whole training; returns the path of ``<out>/model.pt``.
 
@@ -387,12 +399,7 @@ def train(cfg: TrainConfig) -> Path:
         return train_detector(cfg)
     cfg.check_ready()
     check_device(cfg.finetune.device)  # usable on this machine: before anything is written
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "config.json", asdict(cfg))
-    frames, n_real = training_frames(cfg, out)
-    cats = training_categories(cfg, frames)
-    label_map = {c: k + 1 for k, c in enumerate(cats)}
+    out, frames, n_real, cats, label_map = start_run(cfg)
 
     proposal_seed = cfg.seed if cfg.proposal_seed is None else cfg.proposal_seed
     cache = ProposalCache(
