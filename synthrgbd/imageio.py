@@ -105,6 +105,13 @@ def depth_to_units(depth: np.ndarray, depth_scale: float = MM_PER_METRE) -> np.n
     """float metres (0 / NaN / inf = missing) -> uint16 units, ``depth_scale`` units per metre
     (0 = missing), rounded to the nearest unit and clipped to 65535."""
     scale = _check_scale(depth_scale)
+    arr = np.asarray(depth)
+    if arr.dtype in (np.float32, np.float64):
+        from .imagekernels import depth_units
+
+        out = np.empty(arr.shape, np.uint16)
+        depth_units(np.ascontiguousarray(arr), scale, out)  # the lines below in one compiled pass
+        return out
     d = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
     return np.clip(np.rint(d * scale), 0, 65535).astype(np.uint16)
 

@@ -36,26 +36,34 @@ _COLOUR_TYPE = {1: 0, 3: 2}  # channels -> PNG colour type (greyscale, truecolou
 def _paeth(src, bpp, out):
     """PNG filter type 4 of every row of ``src`` (H, R) uint8 into ``out`` (H, R + 1), filter bytes
     included. Bytes left of the row and above the image count as 0 (PNG's rule), so the first row
-    reduces to the Sub filter and the first pixel of each later row to Up."""
+    reduces to the Sub filter and the first pixel of each later row to Up. Flat unsigned indices:
+    numba's negative-index handling on 2-D indexing made this loop twice as slow."""
     H, R = src.shape
+    s = src.ravel()
+    o = out.ravel()
+    R1 = R + 1
     for i in range(H):
-        out[i, 0] = 4
+        o[i * R1] = 4
     for j in range(R):
-        out[0, j + 1] = src[0, j] - (src[0, j - bpp] if j >= bpp else 0)
+        o[j + 1] = s[j] - (s[j - bpp] if j >= bpp else 0)
+    ub = np.uint64(bpp)
     for i in range(1, H):
         for j in range(min(bpp, R)):
-            out[i, j + 1] = src[i, j] - src[i - 1, j]
-        for j in range(bpp, R):
-            a = np.int16(src[i, j - bpp])
-            b = np.int16(src[i - 1, j])
-            c = np.int16(src[i - 1, j - bpp])
-            p = a + b - c
-            pa = abs(p - a)
-            pb = abs(p - b)
-            pc = abs(p - c)
-            x = b if pb <= pc else c
-            y = a if (pa <= pb) & (pa <= pc) else x
-            out[i, j + 1] = np.uint8(np.int16(src[i, j]) - y)
+            o[i * R1 + j + 1] = s[i * R + j] - s[(i - 1) * R + j]
+        cur = np.uint64(i * R)
+        prev = np.uint64((i - 1) * R)
+        dst = np.uint64(i * R1 + 1)
+        for jj in range(bpp, R):
+            j = np.uint64(jj)
+            a = np.int16(s[cur + j - ub])
+            b = np.int16(s[prev + j])
+            c = np.int16(s[prev + j - ub])
+            pa = abs(b - c)  # |p - a| with p = a + b - c
+            pb = abs(a - c)
+            pc = abs(a + b - c - c)
+            y = b if pb <= pc else c
+            y = a if (pa <= pb) & (pa <= pc) else y
+            o[dst + j] = np.uint8(np.int16(s[cur + j]) - y)
 
 
 def _chunk(tag: bytes, data) -> bytes:

@@ -355,6 +355,14 @@ def test_encode_disparity():
     assert encode_disparity(depth, holes="matlab")[1, 1, 0] == 255
     K = Intrinsics(10.0, 10.0, 2.5, 0.5, 6, 2)
     np.testing.assert_array_equal(encode_disparity(depth, K, np.zeros((2, 6), bool)), out)
+    # the compiled pass equals the numpy expression, ties and specials included
+    rng = np.random.default_rng(0)
+    d = np.concatenate([rng.uniform(-1, 40, 50000), 31000.0 / (np.arange(1, 256) + 0.5) / 100.0,
+                        [np.nan, np.inf, -np.inf, 0.0, -0.0, 5e-324, 1.0, 1.218, 1.2181]])[None, :]
+    for holes in ("zero", "matlab"):
+        np.testing.assert_array_equal(encode_disparity(d, holes=holes), hha._disparity_numpy(d, holes))
+        np.testing.assert_array_equal(encode_disparity(d.astype(np.float32), holes=holes),
+                                      hha._disparity_numpy(d.astype(np.float32).astype(np.float64), holes))
 
 
 def test_bad_input_raises_input_error():

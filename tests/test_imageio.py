@@ -51,3 +51,24 @@ def test_files_are_plain_png_that_other_readers_read(tmp_path):
         assert im.mode.startswith("I")
         np.testing.assert_array_equal(np.asarray(im).astype(np.uint16), mm)
     np.testing.assert_array_equal(read_png(tmp_path / "mm.png"), mm)
+
+
+def test_depth_units_kernel_equals_the_numpy_conversion():
+    """imageio.depth_to_units' compiled pass against numpy's nan_to_num / rint / clip / astype, on
+    ties (x.5 units round to even), the clip edges, NaN, +-inf, negatives, float32 and float64."""
+    from synthrgbd.imageio import depth_to_units
+
+    rng = np.random.default_rng(0)
+    ties = (np.arange(-3, 70000) + 0.5) / 1000.0
+    special = np.array([np.nan, np.inf, -np.inf, -0.0, 0.0, -1.0, 65.535, 65.5355, 65.536, 1e30, 5e-4,
+                        4.9999999e-4, 1.5e-3, 2.5e-3])
+    for scale in (1000.0, 5000.0, 10000.0):
+        for d in (ties, special, rng.uniform(-1, 80, 100000), rng.uniform(0, 10, (48, 64))):
+            for dtype in (np.float64, np.float32):
+                x = np.asarray(d, dtype)
+                ref = np.clip(np.rint(np.nan_to_num(x.astype(np.float64), nan=0.0, posinf=0.0,
+                                                    neginf=0.0) * scale), 0, 65535).astype(np.uint16)
+                got = depth_to_units(x, scale)
+                assert got.dtype == np.uint16 and got.shape == x.shape
+                np.testing.assert_array_equal(got, ref)
+    assert depth_to_units(np.array([[1, 2]]), 1000.0).tolist() == [[1000, 2000]]  # integers: numpy path

@@ -704,9 +704,19 @@ def encode_disparity(depth: np.ndarray, intrinsics: Intrinsics | None = None,
     -------
     (H, W, 3) uint8
     """
+    from .kernels import disparity_bytes
+
     holes = _check_holes(holes)
-    d = _check_depth(depth, intrinsics)
+    d = np.ascontiguousarray(_check_depth(depth, intrinsics))
     _check_mask(missing, d.shape)
+    out = np.empty(d.shape + (3,), np.uint8)
+    # one compiled pass: _disparity_numpy's operations per pixel (3.0 -> 0.3 ms at 640x480)
+    disparity_bytes(d, DISPARITY_CONSTANT, MIN_DEPTH_CM, holes == "zero", out)
+    return out
+
+
+def _disparity_numpy(d: np.ndarray, holes: str) -> np.ndarray:
+    """encode_disparity in numpy (the reference the compiled pass is tested against)."""
     with np.errstate(invalid="ignore"):
         has_depth = np.isfinite(d) & (d > 0)
     z = np.where(has_depth, d * 100.0, 0.0)

@@ -299,3 +299,20 @@ def hha_bytes_from_cosine(z, h, y_min, cosine, first_guess, thresholds, disparit
             out[i, j, 0] = _u8(disparity_constant / max(zz, min_depth))
             out[i, j, 1] = _u8(h[i, j] - y_min)
             out[i, j, 2] = _angle_byte(cosine[i, j], first_guess, thresholds)
+
+
+@_jit
+def disparity_bytes(depth, disparity_constant, min_depth, zero_holes, out):
+    """``encode_disparity``'s image into ``out`` (H, W, 3): uint8(31000 / max(100 d, 100)) in every
+    channel; a pixel without depth (not finite, or <= 0) is 0 with ``zero_holes``, else Z = 0 (255)."""
+    H, W = depth.shape
+    for i in range(H):
+        for j in range(W):
+            v = depth[i, j]
+            z = v * 100.0 if (v > 0.0 and v < np.inf) else 0.0
+            b = _u8(disparity_constant / max(z, min_depth))
+            if zero_holes and z == 0.0:
+                b = np.uint8(0)
+            out[i, j, 0] = b
+            out[i, j, 1] = b
+            out[i, j, 2] = b
