@@ -82,6 +82,30 @@ def test_general_path_equals_separable_path(oracle):
     np.testing.assert_allclose(fast["angle"], slow["angle"], atol=1e-3)
 
 
+def test_row_kernels_equal_the_per_pixel_kernels(oracle):
+    """The hole-free frame's vectorised kernels give the per-pixel kernels' values bit for bit."""
+    from synthrgbd.hha import kernels
+
+    depth, _ = oracle
+    K = NYU_MATLAB
+    xr = (np.arange(K.width, dtype=np.float64) - K.cx) / K.fx
+    yr = (np.arange(K.height, dtype=np.float64) - K.cy) / K.fy
+    z, terms = np.empty(depth.shape), np.empty((3,) + depth.shape)
+    kernels.depth_terms(depth, xr, yr, np.zeros((1, 1), bool), False, False, z, terms)
+    down = np.array([0.05, 0.99, -0.1]) / np.linalg.norm([0.05, 0.99, -0.1])
+    for radius in (3, 10):
+        sums = hha._box(terms, radius, np.empty_like(terms))
+        f = hha._separable_factors(xr, yr, radius)
+        packed, rows = np.empty((3, depth.size)), np.empty((3, depth.size))
+        n = kernels.unit_normals(sums, False, *f, packed)
+        assert kernels.unit_normals_separable(sums, *f, rows) == 0 and n == depth.size
+        np.testing.assert_array_equal(rows, packed)
+        cos_a, cos_b = np.empty(depth.shape), np.empty(depth.shape)
+        kernels.oriented_angles(sums, False, *f, z, xr, yr, down, False, hha._NO_NORMALS, cos_a)
+        kernels.oriented_cosines_separable(sums, *f, z, xr, yr, down, cos_b)
+        np.testing.assert_array_equal(cos_b, cos_a)
+
+
 def test_raw_filled_pair_masks_only_the_fits(oracle):
     depth, ref = oracle
     raw = read_u16(need(ORACLE_RAW), 10000.0)

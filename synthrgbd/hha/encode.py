@@ -408,8 +408,12 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
     # The gravity estimate comes first, so that the angles are computed in one pass with the normals.
     if up is None:
         packed = ws("packed", (3, d.size))
-        n = kern.unit_normals(_box(terms, _GRAVITY_WINDOW_RADIUS, sums), general,
-                              *factors(_GRAVITY_WINDOW_RADIUS), packed)
+        sums21 = _box(terms, _GRAVITY_WINDOW_RADIUS, sums)
+        # hole-free: every normal in pixel order (a NaN one, never seen, falls back to packing)
+        if general or kern.unit_normals_separable(sums21, *factors(_GRAVITY_WINDOW_RADIUS), packed):
+            n = kern.unit_normals(sums21, general, *factors(_GRAVITY_WINDOW_RADIUS), packed)
+        else:
+            n = d.size
         down = _gravity_iterations(packed, n, ws)
     else:
         down = -up
@@ -420,8 +424,13 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
     angle = new("angle", shape)
 
     def angles(direction):
-        kern.oriented_angles(sums7, general, *factors(_ANGLE_WINDOW_RADIUS), z, xr, yr,
-                             np.ascontiguousarray(direction, dtype=np.float64), keep, normals, angle)
+        direction = np.ascontiguousarray(direction, dtype=np.float64)
+        if general or keep:
+            kern.oriented_angles(sums7, general, *factors(_ANGLE_WINDOW_RADIUS), z, xr, yr,
+                                 direction, keep, normals, angle)
+        else:
+            kern.oriented_cosines_separable(sums7, *factors(_ANGLE_WINDOW_RADIUS), z, xr, yr,
+                                            direction, angle)
 
     angles(down)
     floor = points = None

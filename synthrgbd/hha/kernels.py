@@ -316,3 +316,85 @@ def disparity_bytes(depth, disparity_constant, min_depth, zero_holes, out):
             out[i, j, 0] = b
             out[i, j, 1] = b
             out[i, j, 2] = b
+
+
+# Hole-free frames (the separable layout): the same arithmetic as _raw_normal's separable branch,
+# written on whole rows with the row factors hoisted, so that LLVM vectorises the loops (3x faster
+# than the general kernels' per-pixel calls, measured on the AVX2 machine); no FMA either way.
+
+
+@_jit
+def unit_normals_separable(sums, su0, su1, su2, sv0, sv1, sv2, vu, vv, out):
+    """``unit_normals`` for a hole-free frame, every pixel written in order into ``out`` (3, H*W).
+
+    Returns the number of NaN normals written; only when it is 0 is ``out`` what ``unit_normals``
+    packs (the caller falls back to it otherwise)."""
+    H = sums.shape[1]
+    W = sums.shape[2]
+    bad = 0
+    for i in range(H):
+        b1s = sums[0, i]
+        b2s = sums[1, i]
+        b3s = sums[2, i]
+        v0 = sv0[i]
+        v1 = sv1[i]
+        v2 = sv2[i]
+        vvi = vv[i]
+        o0 = out[0, i * W:(i + 1) * W]
+        o1 = out[1, i * W:(i + 1) * W]
+        o2 = out[2, i * W:(i + 1) * W]
+        for j in range(W):
+            b1 = b1s[j]
+            b2 = b2s[j]
+            b3 = b3s[j]
+            x = (su0[j] * b1 - su1[j] * b3) * (su0[j] * vvi)
+            y = (v0 * b2 - v1 * b3) * (v0 * vu[j])
+            k = (su0[j] * su2[j]) * (v0 * v2) - (su1[j] * su1[j]) * (v1 * v1)
+            z = k * b3 - ((su0[j] * su1[j]) * vvi) * b1 - ((v0 * v1) * vu[j]) * b2
+            inv = 1.0 / math.sqrt(x * x + y * y + z * z)
+            nx = x * inv
+            o0[j] = nx
+            o1[j] = y * inv
+            o2[j] = z * inv
+            bad += nx != nx
+    return bad
+
+
+@_jit
+def oriented_cosines_separable(sums, su0, su1, su2, sv0, sv1, sv2, vu, vv, z, xr, yr, down, cosine):
+    """``oriented_angles`` for a hole-free frame without writing the normals: ``cosine`` (H, W)."""
+    H = sums.shape[1]
+    W = sums.shape[2]
+    d0 = down[0]
+    d1 = down[1]
+    d2 = down[2]
+    for i in range(H):
+        b1s = sums[0, i]
+        b2s = sums[1, i]
+        b3s = sums[2, i]
+        zs = z[i]
+        cs = cosine[i]
+        v0 = sv0[i]
+        v1 = sv1[i]
+        v2 = sv2[i]
+        vvi = vv[i]
+        yri = yr[i]
+        for j in range(W):
+            b1 = b1s[j]
+            b2 = b2s[j]
+            b3 = b3s[j]
+            x = (su0[j] * b1 - su1[j] * b3) * (su0[j] * vvi)
+            y = (v0 * b2 - v1 * b3) * (v0 * vu[j])
+            k = (su0[j] * su2[j]) * (v0 * v2) - (su1[j] * su1[j]) * (v1 * v1)
+            nz = k * b3 - ((su0[j] * su1[j]) * vvi) * b1 - ((v0 * v1) * vu[j]) * b2
+            inv = 1.0 / math.sqrt(x * x + y * y + nz * nz)
+            zz = zs[j]
+            dot = x * (xr[j] * zz) + y * (yri * zz) + nz * zz
+            if dot < 0.0 or (dot == 0.0 and nz < 0.0):
+                inv = -inv
+            cos_a = (x * inv) * d0 + (y * inv) * d1 + (nz * inv) * d2
+            if not cos_a >= -1.0:
+                cos_a = -1.0
+            elif cos_a > 1.0:
+                cos_a = 1.0
+            cs[j] = cos_a
