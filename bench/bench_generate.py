@@ -63,6 +63,10 @@ def run_tree(tree: Path, out: Path, ratio: int, workers: int) -> tuple[int, floa
     n, wall = proc.stdout.split()[-2:]
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     shutil.rmtree(out, ignore_errors=True)
+    if int(n) == 0:
+        raise SystemExit(f"{tree}: generate wrote no frame (an unusable checkout?); run it by hand:\n"
+                         f"  cd {tree} && PYTHONPATH={tree} {sys.executable} -m synthrgbd.cli generate "
+                         f"scenes --out /tmp/x")
     return int(n), float(wall), cpu
 
 
