@@ -142,6 +142,8 @@ def main(argv=None) -> int:
         if args.baseline is not None:
             trees["baseline"] = args.baseline.resolve()
         res: dict[str, list] = {name: [] for name in trees}
+        for tree in trees.values():  # warm-up: fills each tree's numba cache (a compile is seconds)
+            run_cli(inputs[:2], tmp / "warm", tree)
         for _ in range(args.repeats):
             for name, tree in trees.items():
                 res[name].append(cli_per_frame(inputs, tmp, tree))
