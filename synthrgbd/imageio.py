@@ -70,8 +70,8 @@ def encode_png(image: np.ndarray) -> bytes:
     if img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"PNG images must be uint8 or uint16, got {img.dtype}")
     if pngcodec.supported(img):
-        # Measured on an AMD EPYC (AVX2), 640x480, CPU time (bench/bench_png.py): HHA 22 -> 10 ms,
-        # depth 7.0 -> 4.8 ms against OpenCV's libpng (level 1, Paeth, zlib RLE) below.
+        # Measured on an AMD EPYC (AVX2), 640x480, CPU time, side by side (bench/bench_png.py): a
+        # frame's six images 42.5 -> 21.5 ms against OpenCV's libpng (level 1, Paeth, zlib RLE) below.
         return pngcodec.encode(img)
     img = np.ascontiguousarray(img)
     if img.ndim == 3 and img.shape[2] == 3:

@@ -2,7 +2,8 @@
 
 Why not OpenCV's (libpng + zlib)? On the AMD EPYC (AVX2) machine, 640x480, one thread, CPU time:
 libpng's Paeth filter alone costs about as much as zlib's fastest deflate, and zlib is 2-3x slower
-than libdeflate at the same level and size (bench/bench_png.py). This writer filters every row with
+than libdeflate at the same level and size; a frame's six images take 21.5 ms here against 42.5
+with OpenCV (bench/bench_png.py; HHA 3x, depth 2.2x, flat id maps 0.9x). This writer filters every row with
 Paeth (PNG filter type 4, as the toolkit's files always used) in one numba pass and compresses the
 filtered rows with libdeflate (the ``deflate`` package) into one zlib stream, one ``IDAT`` chunk.
 
