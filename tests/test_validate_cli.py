@@ -10,17 +10,9 @@ import numpy as np
 import pytest
 
 from synthrgbd.cli import main
-from tests.conftest import SHARED_DATA
+from tests.conftest import real_depth
 
-SHARED = SHARED_DATA  # defined once, in tests/conftest.py
-REAL = SHARED / "real_depth"
-
-
-def real(rel: str) -> Path:
-    path = REAL / rel
-    if not path.exists():
-        pytest.skip(f"needs {path}")
-    return path
+real = real_depth  # a path under ../shared/data/real_depth, or skip naming it
 
 
 @pytest.mark.slow  # measured > 5 s on the 2-core machine
@@ -63,6 +55,7 @@ def test_validate_noise_fit_writes_a_usable_preset(tmp_path, capsys):
     assert not (out / "plots").exists()
 
 
+@pytest.mark.slow  # a parameter fit over three frames: ~9 s
 def test_validate_noise_fit_on_some_frames_reports_held_out_ones(tmp_path, capsys):
     """--holdout: the fit sees the --real frames only; the summary, tables and plots are of the
     held-out frames with the fitted parameters; the missing-only objective is the fast path."""
