@@ -128,7 +128,7 @@ def library_path() -> str:
     try:
         import embreex
     except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("synthrgbd.renderers.embree_packets needs embreex (pip install embreex)") from exc
+        raise ImportError("synthrgbd.embree_packets needs embreex (pip install embreex)") from exc
     site = os.path.dirname(os.path.dirname(os.path.abspath(embreex.__file__)))
     pattern = os.path.join(site, "embreex.libs", "libembree4*.so*")
     found = sorted(glob.glob(pattern))

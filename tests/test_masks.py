@@ -767,3 +767,22 @@ def test_per_category_default_follows_the_method():
     assert MaskConfig().per_category is True and MaskConfig(method="grid").per_category is False
     assert MaskConfig(method="grid", per_category=True).per_category is True
     assert MaskConfig(**{**MaskConfig(method="grid").to_dict(), "features": None}).per_category is False
+
+
+def test_masks_train_options_are_the_config_fields():
+    # `masks train` declares each option once with its config field (commands/masks.py): the
+    # defaults are the config's and every option reaches its field
+    from synthrgbd.cli import build_parser
+    from synthrgbd.commands.masks import _mask_config
+
+    base = ["masks", "train", "--set", "s", "--out", "m"]
+    assert _mask_config(build_parser().parse_args(base)) == MaskConfig()
+    args = build_parser().parse_args(base + [
+        "--method", "grid", "--grid", "20", "--sp-algorithm", "slic", "--sp-segments", "300",
+        "--sp-edge-step", "0.05", "--trees", "4", "--max-depth", "0", "--cells-per-box", "0",
+        "--features", "hha,prior", "--workers", "2", "--seed", "5", "--per-category"])
+    cfg = _mask_config(args)
+    assert (cfg.method, cfg.grid, cfg.superpixel.algorithm, cfg.superpixel.n_segments,
+            cfg.superpixel.edge_step, cfg.n_estimators, cfg.max_depth, cfg.cells_per_box, cfg.features,
+            cfg.n_jobs, cfg.seed, cfg.per_category) == (
+        "grid", 20, "slic", 300, 0.05, 4, None, None, ("hha", "prior"), 2, 5, True)

@@ -103,12 +103,6 @@ def test_bad_config_is_refused():
         ViewpointConfig(max_tries=0)
 
 
-def test_the_old_module_path_is_the_same_sampler():
-    import synthrgbd.viewpoints as old
-
-    assert old.ViewpointSampler is ViewpointSampler and old.ViewpointConfig is ViewpointConfig
-
-
 def test_one_sampler_serves_both_policies():
     from synthrgbd.scene.rooms import kinect_viewpoints
 

@@ -36,12 +36,82 @@ def _split_args(p: argparse.ArgumentParser, default: str) -> None:
     add_progress(p)
 
 
+# `masks train`'s options that each set one config field, in help order: (flag, field, argparse
+# keywords). "superpixel.NAME" is a SuperpixelConfig field; the default is the field's (written once,
+# shown by the help formatter) unless the keywords give one; "zero_is_none" reads 0 as the field's None.
+def _train_options() -> tuple:
+    from ..training.masks import FEATURES, METHODS
+    from ..training.superpixels import ALGORITHMS
+
+    return (
+        ("--method", "method", {"choices": METHODS, "help": "regions: superpixels or grid cells"}),
+        ("--grid", "grid", {"type": int, "help": "grid method: cells per box side"}),
+        ("--sp-algorithm", "superpixel.algorithm", {"choices": ALGORITHMS, "help": "superpixel algorithm"}),
+        ("--sp-scale", "superpixel.scale", {"type": float, "help": "felzenszwalb scale (larger: bigger)"}),
+        ("--sp-min-size", "superpixel.min_size",
+         {"type": int, "help": "felzenszwalb smallest segment at 640x480"}),
+        ("--sp-segments", "superpixel.n_segments", {"type": int, "help": "slic segments at 640x480"}),
+        ("--sp-edge-weight", "superpixel.edge_weight",
+         {"type": float, "help": "weight of the depth-edge channel (the far side of depth steps; 0 = none)"}),
+        ("--sp-edge-step", "superpixel.edge_step",
+         {"type": float, "help": "relative depth step at which the edge channel is at full strength"}),
+        ("--sp-cells", "sp_cells", {"type": int, "help": "cut superpixels by an N x N grid of the box"}),
+        ("--smoothing", "smoothing",
+         {"type": float, "help": "weight of the neighbouring regions' mean, [0, 1)"}),
+        ("--per-category", "per_category",
+         {"action": argparse.BooleanOptionalAction, "default": None,
+          "help": "one forest per category with enough training instances, the others sharing one "
+          "(default: on for superpixels, off for the grid)"}),
+        ("--min-category-boxes", "min_category_boxes",
+         {"type": int, "help": "instances for a category's forest"}),
+        ("--trees", "n_estimators", {"type": int, "help": "trees in the forest"}),
+        ("--max-depth", "max_depth",
+         {"type": int, "zero_is_none": True, "help": "tree depth limit (0 = none)"}),
+        ("--min-samples-leaf", "min_samples_leaf", {"type": int, "help": "samples per leaf, at least"}),
+        ("--cells-per-box", "cells_per_box",
+         {"type": int, "zero_is_none": True, "help": "grid: training cells drawn per box (0 = all)"}),
+        ("--jitter", "jitter", {"type": int, "help": "jittered copies per ground-truth box"}),
+        ("--jitter-iou", "jitter_iou", {"type": float, "help": "least IoU of a jittered copy"}),
+        ("--threshold", "threshold", {"type": float, "help": "probability for figure"}),
+        ("--features", "features",
+         {"default": None, "help": f"comma-separated, among {', '.join(FEATURES)} (default: the method's)"}),
+        ("--depth-kind", "depth_kind",
+         {"choices": ("depth", "sensor_depth"), "help": "depth image for the depth features"}),
+    )
+
+
+def _add_config_options(p: argparse.ArgumentParser) -> None:
+    from ..training.masks import MaskConfig
+
+    defaults = MaskConfig()
+    for flag, field, kwargs in _train_options():
+        kwargs = {k: v for k, v in kwargs.items() if k != "zero_is_none"}
+        if "default" not in kwargs:
+            section, _, name = field.rpartition(".")
+            kwargs["default"] = getattr(getattr(defaults, section) if section else defaults, name)
+        p.add_argument(flag, **kwargs)
+
+
+def _mask_config(args: argparse.Namespace):
+    """The MaskConfig of `masks train`'s options (validated by MaskConfig itself)."""
+    from ..training.masks import MaskConfig
+    from ..training.superpixels import SuperpixelConfig
+
+    values: dict = {"seed": args.seed, "n_jobs": args.workers}
+    superpixel: dict = {}
+    for flag, field, kwargs in _train_options():
+        value = getattr(args, flag[2:].replace("-", "_"))
+        if kwargs.get("zero_is_none") and value == 0:
+            value = None
+        section, _, name = field.rpartition(".")
+        (superpixel if section else values)[name] = value
+    return MaskConfig(superpixel=SuperpixelConfig(**superpixel), **values)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ..training.masks import DEFAULT_METHOD, FEATURES, METHODS, MaskConfig
-    from ..training.superpixels import ALGORITHMS, SuperpixelConfig
+    from ..training.masks import MaskConfig
 
     d = MaskConfig()
-    sp = SuperpixelConfig()
     sub = parser.add_subparsers(
         dest="masks_action", metavar="ACTION", required=True, help="train a model, add masks, compare"
     )
@@ -55,75 +125,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--ratio", type=float, default=0.0, help="synthetic frames per real training frame (0 = the set only)"
     )
     t.add_argument("--out", required=True, help="model file to write (.npz: JSON header + arrays, no pickle)")
-    t.add_argument(
-        "--method", choices=METHODS, default=DEFAULT_METHOD, help="regions: superpixels or grid cells"
-    )
-    t.add_argument("--grid", type=int, default=d.grid, help="grid method: cells per box side")
-    t.add_argument("--sp-algorithm", choices=ALGORITHMS, default=sp.algorithm, help="superpixel algorithm")
-    t.add_argument("--sp-scale", type=float, default=sp.scale, help="felzenszwalb scale (larger: bigger)")
-    t.add_argument(
-        "--sp-min-size", type=int, default=sp.min_size, help="felzenszwalb smallest segment at 640x480"
-    )
-    t.add_argument("--sp-segments", type=int, default=sp.n_segments, help="slic segments at 640x480")
-    t.add_argument(
-        "--sp-edge-weight",
-        type=float,
-        default=sp.edge_weight,
-        help="weight of the depth-edge channel (the far side of depth steps; 0 = none)",
-    )
-    t.add_argument(
-        "--sp-edge-step",
-        type=float,
-        default=sp.edge_step,
-        help="relative depth step at which the edge channel is at full strength",
-    )
-    t.add_argument(
-        "--sp-cells", type=int, default=d.sp_cells, help="cut superpixels by an N x N grid of the box"
-    )
-    t.add_argument(
-        "--smoothing",
-        type=float,
-        default=d.smoothing,
-        help="weight of the neighbouring regions' mean, [0, 1)",
-    )
-    t.add_argument(
-        "--per-category",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="one forest per category with enough training instances, the others sharing one "
-        "(default: on for superpixels, off for the grid)",
-    )
-    t.add_argument(
-        "--min-category-boxes",
-        type=int,
-        default=d.min_category_boxes,
-        help="instances for a category's forest",
-    )
-    t.add_argument("--trees", type=int, default=d.n_estimators, help="trees in the forest")
-    t.add_argument("--max-depth", type=int, default=d.max_depth, help="tree depth limit (0 = none)")
-    t.add_argument(
-        "--min-samples-leaf", type=int, default=d.min_samples_leaf, help="samples per leaf, at least"
-    )
-    t.add_argument(
-        "--cells-per-box",
-        type=int,
-        default=d.cells_per_box,
-        help="grid: training cells drawn per box (0 = all)",
-    )
-    t.add_argument("--jitter", type=int, default=d.jitter, help="jittered copies per ground-truth box")
-    t.add_argument("--jitter-iou", type=float, default=d.jitter_iou, help="least IoU of a jittered copy")
-    t.add_argument("--threshold", type=float, default=d.threshold, help="probability for figure")
-    t.add_argument(
-        "--features",
-        default=None,
-        help=f"comma-separated, among {', '.join(FEATURES)} (default: the method's)",
-    )
-    t.add_argument(
-        "--depth-kind",
-        choices=("depth", "sensor_depth"),
-        default=d.depth_kind,
-        help="depth image for the depth features",
-    )
+    _add_config_options(t)
     add_seed(t, default=d.seed, what="the jitter, the synthetic draw and the forest")
     add_workers(t, default=d.n_jobs, what="forest threads")
     deprecated(t, "--jobs", "--workers", dest="workers", type=int)
@@ -180,36 +182,9 @@ def _frames(args):
 def _train(args) -> int:
     from ..errors import InputError
     from ..sets import RGBDSet, mix_frames
-    from ..training.masks import MaskConfig, fit_mask_forest
-    from ..training.superpixels import SuperpixelConfig
+    from ..training.masks import fit_mask_forest
 
-    config = MaskConfig(
-        method=args.method,
-        grid=args.grid,
-        superpixel=SuperpixelConfig(
-            algorithm=args.sp_algorithm,
-            scale=args.sp_scale,
-            min_size=args.sp_min_size,
-            n_segments=args.sp_segments,
-            edge_weight=args.sp_edge_weight,
-            edge_step=args.sp_edge_step,
-        ),
-        sp_cells=args.sp_cells,
-        smoothing=args.smoothing,
-        per_category=args.per_category,
-        min_category_boxes=args.min_category_boxes,
-        n_estimators=args.trees,
-        max_depth=None if args.max_depth == 0 else args.max_depth,
-        min_samples_leaf=args.min_samples_leaf,
-        cells_per_box=None if args.cells_per_box == 0 else args.cells_per_box,
-        jitter=args.jitter,
-        jitter_iou=args.jitter_iou,
-        threshold=args.threshold,
-        features=args.features,
-        depth_kind=args.depth_kind,
-        seed=args.seed,
-        n_jobs=args.workers,
-    )
+    config = _mask_config(args)
     if args.ratio and args.split != "train":
         raise InputError(f"--ratio mixes synthetic frames into the train split; got --split {args.split!r}")
     if args.ratio or args.synthetic:
