@@ -34,16 +34,6 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
-
-
 def _time(fn, repeat: int = 1):
     """((cpu seconds, wall seconds), result), the best of ``repeat`` runs by CPU time. CPU time is
     this process's (``process_time``), which the other jobs on a shared machine inflate far less
@@ -60,6 +50,7 @@ def _time(fn, repeat: int = 1):
 def main(argv=None) -> int:
     sys.path.insert(0, str(REPO))
     from synthrgbd.generate import GenerateConfig, generate
+    from synthrgbd.hostinfo import cpu_model
     from synthrgbd.sets import RGBDSet
     from synthrgbd.training.masks import MaskConfig, fit_mask_forest
 
@@ -95,7 +86,7 @@ def main(argv=None) -> int:
                 rows[k].append(v)
             sk_vs_np.append(_sklearn_vs_numpy(grid_model))
     print(
-        f"CPU: {_cpu()}, {os.cpu_count()} cores visible "
+        f"CPU: {cpu_model()}, {os.cpu_count()} cores visible "
         f"(OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}), "
         f"load average {os.getloadavg()[0]:.1f}"
     )

@@ -13,7 +13,10 @@ names the field::
         _constraints: ClassVar = {"C": Interval(float, 0, None, closed="neither")}
 
 Nested configs (a field whose default is a :class:`Config`) are built from dicts by
-:meth:`Config.from_dict`; JSON lists become tuples where the field's default is a tuple.
+:meth:`Config.from_dict`; JSON lists become tuples where the field's default is a tuple. A nested
+config's error names the path from the outer config once, in the outer config's words ("field
+'grid.ratios': ...", not "grid: grid.ratios: ..."): errors made by :meth:`Config._invalid` carry
+their field and what was wrong, so each enclosing config can name the path again.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ import dataclasses
 import json
 import math
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any, ClassVar
@@ -153,7 +158,9 @@ class Config:
             if isinstance(value, dict | list):
                 default = _default(f)
                 if isinstance(default, Config) and isinstance(value, dict):
-                    object.__setattr__(self, f.name, type(default).from_dict(value, self._label(f.name)))
+                    with self._nested(f.name):
+                        value = type(default).from_dict(value, self._label(f.name))
+                    object.__setattr__(self, f.name, value)
                 elif isinstance(default, tuple) and isinstance(value, list):
                     object.__setattr__(self, f.name, tuple(value))
 
@@ -167,7 +174,7 @@ class Config:
         for name, rule in self._constraints.items():
             value = getattr(self, name)
             if not _passes(rule, value):
-                raise InputError(f"{self._label(name)}: expected {_describe(rule)}, got {value!r}")
+                raise self._invalid(name, _describe(rule), value)
         self._check()
 
     def _check(self) -> None:
@@ -175,7 +182,31 @@ class Config:
 
     def _invalid(self, name: str, expected: str, value: Any) -> InputError:
         """The error for field(s) ``name`` (e.g. "z_min/z_max") not being ``expected``."""
-        return InputError(f"{self._label(name)}: expected {expected}, got {value!r}")
+        return self._field_error(name, f"expected {expected}, got {value!r}")
+
+    @classmethod
+    def _field_error(cls, name: str, detail: str) -> InputError:
+        """InputError "<field name's label>: <detail>" that remembers ``name`` and ``detail``, so that
+        an enclosing config can name the whole path (:meth:`_nested`)."""
+        exc = InputError(f"{cls._label(name)}: {detail}")
+        exc.config_field, exc.config_detail = name, detail  # type: ignore[attr-defined]
+        return exc
+
+    @classmethod
+    @contextmanager
+    def _nested(cls, name: str) -> Iterator[None]:
+        """Building the nested config of field ``name``: its field errors are named from here, the path
+        once ("mask config: field 'superpixel.scale': ..."); the error keeps its class."""
+        try:
+            yield
+        except InputError as exc:
+            inner = getattr(exc, "config_field", None)
+            if inner is None:
+                raise
+            path = f"{name}.{inner}"
+            exc.args = (f"{cls._label(path)}: {exc.config_detail}", *exc.args[1:])  # type: ignore[attr-defined]
+            exc.config_field = path  # type: ignore[attr-defined]
+            raise
 
     # --------------------------------------------------------------------- (de)serialisation
 
@@ -197,11 +228,9 @@ class Config:
             raise InputError(f"{source}: unknown field(s) {', '.join(unknown)}: expected some of "
                              f"{', '.join(sorted(fields))}")
         kwargs = {}
-        for name, value in data.items():
+        for name, value in data.items():  # a nested config's dict is built by _coerce, which names it
             default = _default(fields[name])
-            if isinstance(default, Config) and isinstance(value, dict):
-                value = type(default).from_dict(value, f"{source}: {name}")
-            elif isinstance(value, list) and (isinstance(default, tuple) or _tuple_typed(fields[name])):
+            if isinstance(value, list) and (isinstance(default, tuple) or _tuple_typed(fields[name])):
                 value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
             kwargs[name] = value
         try:
@@ -226,7 +255,8 @@ class Config:
         for name, value in list(changes.items()):
             current = getattr(self, name, None)
             if isinstance(current, Config) and isinstance(value, dict):
-                changes[name] = current.replace(**value)
+                with self._nested(name):
+                    changes[name] = current.replace(**value)
         try:
             return dataclasses.replace(self, **changes)  # type: ignore[type-var]
         except TypeError as exc:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -34,6 +35,50 @@ def test_constraints_name_the_field(fields, message):
     with pytest.raises(InputError) as exc:
         GenerateConfig.from_dict(fields)
     assert message in str(exc.value)
+
+
+def _nested_error(case):
+    from synthrgbd.study.config import StudyConfig
+    from synthrgbd.training.masks import MaskConfig
+    from synthrgbd.training.pipeline import TrainConfig
+
+    return {
+        "study grid": lambda: StudyConfig.from_dict({"grid": {"ratios": [2, 5]}}, "s.json"),
+        "study train": lambda: StudyConfig.from_dict({"train": {"svm": {"C": -1}}}, "s.json"),
+        "train finetune": lambda: TrainConfig.from_dict({"finetune": {"fg_per_batch": 200}}, "t.json"),
+        "mask superpixel": lambda: MaskConfig.from_dict({"superpixel": {"scale": 0}}, "m.json"),
+        "mask built": lambda: MaskConfig(superpixel={"scale": 0}),
+        "generate file": lambda: GenerateConfig.from_dict({"viewpoints": {"max_tries": 0}}, "g.json"),
+        "generate replace": lambda: GenerateConfig().replace(viewpoints={"max_tries": 0}),
+    }[case]
+
+
+@pytest.mark.parametrize("case, path, expected, message", [
+    ("study grid", "grid.ratios", "a 0 among them",
+     "s.json: field 'grid.ratios': expected a 0 among them (real only: the changes are measured against "
+     "it), got [2, 5]"),
+    ("study train", "train.svm.C", "a finite number in (0, inf)",
+     "s.json: field 'train.svm.C': expected a finite number in (0, inf), got -1"),
+    ("train finetune", "finetune.fg_per_batch", "at most batch_size (128)",
+     "t.json: finetune.fg_per_batch: expected at most batch_size (128), got 200"),
+    ("mask superpixel", "superpixel.scale", "a finite number in (0, inf)",
+     "m.json: mask config: field 'superpixel.scale': expected a finite number in (0, inf), got 0"),
+    ("mask built", "superpixel.scale", "a finite number in (0, inf)",
+     "mask config: field 'superpixel.scale': expected a finite number in (0, inf), got 0"),
+    ("generate file", "viewpoints.max_tries", "an integer in [1, inf]",
+     "g.json: viewpoints.max_tries: expected an integer in [1, inf], got 0"),
+    ("generate replace", "viewpoints.max_tries", "an integer in [1, inf]",
+     "viewpoints.max_tries: expected an integer in [1, inf], got 0"),
+])
+def test_a_nested_error_names_the_path_and_the_expected_value_once(case, path, expected, message):
+    # was "s.json: grid: grid.ratios must hold 0 ...": the nested config and its parent both named it
+    with pytest.raises(InputError) as exc:
+        _nested_error(case)()
+    text = str(exc.value)
+    assert text == message
+    assert text.count(path) == 1 and text.count(f"expected {expected}") == 1
+    for part in path.split("."):
+        assert len(re.findall(rf"\b{re.escape(part)}\b", text)) == 1, part
 
 
 def test_round_trip_load_and_replace(tmp_path):

@@ -416,8 +416,8 @@ def test_forest_arrays_equal_sklearn():
         ({"sp_cells": 0}, "sp_cells"),
         ({"per_category": 1}, "per_category"),
         ({"method": "grid", "features": ("position", "overlap")}, "features"),
-        ({"superpixel": {"algorithm": "watershed"}}, "algorithm"),
-        ({"superpixel": {"scale": 0}}, "scale"),
+        ({"superpixel": {"algorithm": "watershed"}}, "superpixel.algorithm"),
+        ({"superpixel": {"scale": 0}}, "superpixel.scale"),
     ],
 )
 def test_bad_config(kw, field):

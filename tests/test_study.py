@@ -121,7 +121,7 @@ def test_config_validation():
     StudyConfig.from_dict(TINY)
     with pytest.raises(InputError, match="disjoint seeds"):
         StudyConfig.from_dict({**TINY, "rooms_test": {"n": 2, "seed": 1}})
-    with pytest.raises(InputError, match="must hold 0"):
+    with pytest.raises(InputError, match=r"field 'grid.ratios': expected a 0 among them \(real only"):
         StudyConfig.from_dict({**TINY, "grid": {"ratios": [2, 5]}})
     with pytest.raises(InputError, match="unknown mode"):
         StudyConfig.from_dict({**TINY, "grid": {"modes": ["depth"]}})

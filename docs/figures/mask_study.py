@@ -95,6 +95,7 @@ def room_folds(work: Path) -> dict[str, int]:
 
 def main(argv=None) -> int:
     sys.path.insert(0, str(REPO))
+    from synthrgbd.hostinfo import cpu_model
     from synthrgbd.sets import RGBDSet
     from synthrgbd.training.mask_compare import compare_masks, detections_from_gt
     from synthrgbd.training.masks import fit_mask_forest
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
         "frames": len(s.frames),
         "frames_per_fold": [sum(v == k for v in fold.values()) for k in range(FOLDS)],
         "min_instances": args.min_instances,
-        "cpu": _cpu(),
+        "cpu": f"{cpu_model()}, {os.cpu_count()} cores visible",
         "set_seconds": time.perf_counter() - t_set,
     }
     all_variants = variants()
@@ -210,16 +211,6 @@ def table(results: dict, methods: list[str], kind: str, min_instances: int) -> s
 
 def _mean(v: list[float]) -> float | None:
     return float(sum(v) / len(v)) if v else None
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip() + f", {os.cpu_count()} cores visible"
-    except OSError:
-        pass
-    return "unknown"
 
 
 if __name__ == "__main__":

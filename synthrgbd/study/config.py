@@ -41,21 +41,24 @@ class Grid(Config):
 
     def _check(self) -> None:
         for m in self.modes:
+            if m not in MODES:
+                raise self._field_error("modes", f"unknown mode {m!r}; expected among {', '.join(MODES)}")
             mode_streams(m)
         if not self.modes:
-            raise InputError(f"grid.modes: expected at least one of {', '.join(MODES)}")
+            raise self._invalid("modes", f"at least one of {', '.join(MODES)}", list(self.modes))
         if not self.ratios or not all(_RATIO.check(r) for r in self.ratios):
-            raise InputError(f"grid.ratios: expected numbers >= 0, got {list(self.ratios)}")
+            raise self._invalid("ratios", "numbers >= 0", list(self.ratios))
         if 0 not in self.ratios:
-            raise InputError("grid.ratios must hold 0 (real only): the changes are against it")
+            raise self._invalid("ratios", "a 0 among them (real only: the changes are measured against it)",
+                                list(self.ratios))
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise InputError(f"grid.seeds: expected distinct integers, got {list(self.seeds)}")
+            raise self._invalid("seeds", "distinct integers", list(self.seeds))
         from .detectors import DETECTORS
 
         bad = [d for d in self.detectors if d not in DETECTORS]
         if not self.detectors or bad:
-            raise InputError(
-                f"grid.detectors: unknown detector(s) {bad}; expected among {', '.join(DETECTORS)}"
+            raise self._field_error(
+                "detectors", f"unknown detector(s) {bad}; expected among {', '.join(DETECTORS)}"
             )
 
 
@@ -153,7 +156,8 @@ class StudyConfig(Config):
         bad = sorted(set(_TRAIN_OWNED) & set(self.train))
         if bad:
             raise InputError(f"field 'train': {', '.join(bad)} are set by the study per cell")
-        TrainConfig.from_dict({"real": "x", **self.train}, "field 'train'")
+        with self._nested("train"):
+            TrainConfig.from_dict({"real": "x", **self.train}, self._label("train"))
         self.generate_configs()
 
     def batches(self) -> tuple[RoomBatch, RoomBatch]:

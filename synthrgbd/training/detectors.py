@@ -146,7 +146,7 @@ class DetectorConfig(Config):
 
     def _check(self) -> None:
         if self.min_size > self.max_size:
-            raise InputError(f"torchvision.min_size {self.min_size} must not exceed max_size {self.max_size}")
+            raise self._invalid("min_size", f"at most max_size ({self.max_size})", self.min_size)
         check_device(self.device, here=False)  # usable here: checked when training or detection runs
 
 

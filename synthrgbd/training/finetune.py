@@ -79,10 +79,7 @@ class FinetuneConfig(Config):
 
     def _check(self) -> None:
         if self.fg_per_batch > self.batch_size:
-            raise InputError(
-                f"finetune.fg_per_batch must lie in 1..batch_size ({self.batch_size}), "
-                f"got {self.fg_per_batch}"
-            )
+            raise self._invalid("fg_per_batch", f"at most batch_size ({self.batch_size})", self.fg_per_batch)
         if self.device != "cpu":  # cpu always works; anything else asks torch (imported only then)
             check_device(self.device, here=False)  # usable here: checked when finetune() runs
 

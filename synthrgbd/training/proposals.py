@@ -82,7 +82,7 @@ class ProposalConfig(Config):
                 object.__setattr__(self, name, tuple(v))
             if not (isinstance(getattr(self, name), tuple) and getattr(self, name)
                     and all(Interval(float).check(x) for x in getattr(self, name))):
-                raise InputError(f"proposals.{name}: expected a non-empty list of numbers, got {v!r}")
+                raise self._invalid(name, "a non-empty list of numbers", v)
         super().__post_init__()
 
     def digest(self) -> str:
