@@ -8,6 +8,7 @@ measured here; superpixels and the perfect-feature case on frames built in code;
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import pickle
@@ -356,6 +357,15 @@ def test_load_errors(rooms, tmp_path):
     old = {**header, "config": {**header["config"], "superpixel": sp}}
     _rewrite_member(good, tmp_path / "old.npz", "header.json", json.dumps(old).encode())
     assert MaskForest.load(tmp_path / "old.npz").config.superpixel.edge_weight == 0.0
+    # ... and one written before the shared forest was mixed in predicts with its category forests alone
+    no_mix = {k: v for k, v in header["config"].items() if k != "shared_weight"}
+    old2 = json.dumps({**header, "config": no_mix}).encode()
+    _rewrite_member(good, tmp_path / "old2.npz", "header.json", old2)
+    assert MaskForest.load(tmp_path / "old2.npz").config.shared_weight == 0.0
+    no_mix = {k: v for k, v in no_mix.items() if k != "never_empty"}
+    old2 = json.dumps({**header, "config": no_mix}).encode()
+    _rewrite_member(good, tmp_path / "old3.npz", "header.json", old2)
+    assert MaskForest.load(tmp_path / "old3.npz").config.never_empty is False
     # a tree that points outside its nodes is refused, not followed
     with np.load(good) as z:
         left = z["forest.all.left"].copy()
@@ -413,6 +423,8 @@ def test_forest_arrays_equal_sklearn():
         ({"cells_per_box": 0}, "cells_per_box"),
         ({"method": "pixels"}, "method"),
         ({"smoothing": 1.0}, "smoothing"),
+        ({"shared_weight": 1.5}, "shared_weight"),
+        ({"never_empty": 1}, "never_empty"),
         ({"sp_cells": 0}, "sp_cells"),
         ({"per_category": 1}, "per_category"),
         ({"method": "grid", "features": ("position", "overlap")}, "features"),
@@ -698,6 +710,26 @@ def test_superpixel_forest_on_rendered_rooms(rooms, sp_forest, forest):
     shared = fit_mask_forest(rooms.split("train"), MaskConfig(per_category=False, n_estimators=5))
     assert sorted(shared.forests) == ["all"]
 
+    # shared_weight mixes the shared forest into a category's: 0 is the category forest alone, 1 the
+    # shared forest alone, in between the weighted mean of the two (checked on the raw forests)
+    f = test[0]
+    boxes, labels = np.asarray(f.boxes, np.float64), np.asarray(f.labels)
+    cat = [k for k, la in enumerate(labels) if str(int(la)) in sp_forest.forests]
+    assert cat, "the test frame has an instance with a category forest"
+
+    def probs(w):
+        m = dataclasses.replace(sp_forest, config=sp_forest.config.replace(shared_weight=w, smoothing=0.0))
+        return m.box_probabilities(f, boxes[cat], labels[cat])
+
+    p0, p1, ph = probs(0.0), probs(1.0), probs(0.25)
+    alone = dataclasses.replace(
+        sp_forest, forests={"all": sp_forest.forests["all"]}, config=sp_forest.config.replace(smoothing=0.0)
+    )
+    for a, b, c, d in zip(p0, p1, ph, alone.box_probabilities(f, boxes[cat], labels[cat]), strict=True):
+        np.testing.assert_array_equal(b, d)
+        np.testing.assert_allclose(c, 0.75 * a + 0.25 * b, atol=1e-6)
+    assert any(not np.array_equal(a, b) for a, b in zip(p0, p1, strict=True))
+
 
 @pytest.mark.slow
 def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
@@ -780,9 +812,10 @@ def test_masks_train_options_are_the_config_fields():
     args = build_parser().parse_args(base + [
         "--method", "grid", "--grid", "20", "--sp-algorithm", "slic", "--sp-segments", "300",
         "--sp-edge-step", "0.05", "--trees", "4", "--max-depth", "0", "--cells-per-box", "0",
-        "--features", "hha,prior", "--workers", "2", "--seed", "5", "--per-category"])
+        "--features", "hha,prior", "--workers", "2", "--seed", "5", "--per-category",
+        "--shared-weight", "0.25", "--no-never-empty"])
     cfg = _mask_config(args)
     assert (cfg.method, cfg.grid, cfg.superpixel.algorithm, cfg.superpixel.n_segments,
             cfg.superpixel.edge_step, cfg.n_estimators, cfg.max_depth, cfg.cells_per_box, cfg.features,
-            cfg.n_jobs, cfg.seed, cfg.per_category) == (
-        "grid", 20, "slic", 300, 0.05, 4, None, None, ("hha", "prior"), 2, 5, True)
+            cfg.n_jobs, cfg.seed, cfg.per_category, cfg.shared_weight, cfg.never_empty) == (
+        "grid", 20, "slic", 300, 0.05, 4, None, None, ("hha", "prior"), 2, 5, True, 0.25, False)

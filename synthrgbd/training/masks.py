@@ -23,7 +23,10 @@ A region's target is 1 when the instance covers at least half of it, and its sam
 share of the box, so the forest minimises the pixel error of each box. With ``smoothing > 0`` a
 region's probability is mixed with the mean of its neighbours' (weighted by the length of the
 shared boundary) before the threshold. With ``per_category`` each category with at least
-``min_category_boxes`` training instances gets a forest of its own; the others share one.
+``min_category_boxes`` training instances gets a forest of its own; the others share one, and a
+category forest's probabilities are mixed with the shared forest's at ``shared_weight``. With
+``never_empty`` a box none of whose regions reaches the threshold keeps its most probable
+region(s) rather than an empty mask.
 
 ``method="grid"``: every box is divided into ``grid x grid`` cells (50 x 50, the paper's
 resolution), each channel box-averaged to the grid with ``cv2.resize(INTER_AREA)``, and the forest
@@ -97,6 +100,15 @@ class MaskConfig(Config):
         superpixel forest and costs the grid forest, docs/masks.md).
     min_category_boxes : int
         See ``per_category``.
+    never_empty : bool
+        Superpixel method: when no region of a box reaches ``threshold``, the regions at the
+        box's highest probability are the mask (an empty mask scores IoU 0; a small object, a
+        pillow on a sofa, is where the forest is least sure).
+    shared_weight : float
+        With ``per_category``: weight in [0, 1] of the shared forest's probability mixed into a
+        category forest's (0 = the category forest alone). A category forest trained on a few
+        dozen instances is under-confident on some of them (measured, docs/masks.md); the shared
+        forest, trained on every box, steadies it.
     n_estimators, max_depth, min_samples_leaf, max_features :
         The random forest's (``max_depth`` None = unlimited).
     cells_per_box : int or None
@@ -124,6 +136,8 @@ class MaskConfig(Config):
     smoothing: float = 0.3
     per_category: bool | None = None
     min_category_boxes: int = 20
+    shared_weight: float = 0.5
+    never_empty: bool = True
     n_estimators: int = 30
     max_depth: int | None = 16
     min_samples_leaf: int = 5
@@ -148,7 +162,9 @@ class MaskConfig(Config):
         **{n: Interval(int, 0, None) for n in ("jitter", "seed")},
         **{n: Interval(float, 0, 1, closed="right") for n in ("jitter_iou", "threshold")},
         "smoothing": Interval(float, 0, 1, closed="left"),
+        "shared_weight": Interval(float, 0, 1, closed="both"),
         "per_category": Instance((bool,)),
+        "never_empty": Instance((bool,)),
         "depth_kind": Options(("depth", "sensor_depth")),
         # sklearn's max_features: a name, a fraction of the features or a count
         "max_features": (Options(("sqrt", "log2")), Interval(float, 0, 1, closed="right"),
@@ -164,7 +180,7 @@ class MaskConfig(Config):
                 put(f.name, int(v))
             elif isinstance(v, np.floating):
                 put(f.name, float(v))
-        for name in ("jitter_iou", "threshold", "smoothing"):
+        for name in ("jitter_iou", "threshold", "smoothing", "shared_weight"):
             v = getattr(self, name)
             if isinstance(v, int) and not isinstance(v, bool):
                 put(name, float(v))
@@ -506,16 +522,25 @@ class MaskForest:
         return key if key in self.forests else "all"
 
     def _proba(self, X_by_box: list[np.ndarray], labels: Sequence[int]) -> list[np.ndarray]:
-        """Forest probabilities of each box's samples, one predict call per forest."""
+        """Forest probabilities of each box's samples, one predict call per forest; a category
+        forest's are mixed with the shared forest's at ``config.shared_weight``."""
         keys = [self._forest_of(la) for la in labels]
+        w = self.config.shared_weight
         out: list[np.ndarray | None] = [None] * len(X_by_box)
-        for key in sorted(set(keys)):
-            idx = [k for k, kk in enumerate(keys) if kk == key]
+
+        def run(key: str, idx: list[int]) -> list[np.ndarray]:
             X = np.concatenate([X_by_box[k] for k in idx])
             p = self.forests[key].predict_proba(X).astype(np.float32)
-            splits = np.cumsum([len(X_by_box[k]) for k in idx])[:-1]
-            for k, part in zip(idx, np.split(p, splits), strict=True):
+            return np.split(p, np.cumsum([len(X_by_box[k]) for k in idx])[:-1])
+
+        for key in sorted(set(keys)):
+            idx = [k for k, kk in enumerate(keys) if kk == key]
+            for k, part in zip(idx, run(key, idx), strict=True):
                 out[k] = part
+        mixed = [k for k, kk in enumerate(keys) if kk != "all"]
+        if w > 0 and mixed:
+            for k, part in zip(mixed, run("all", mixed), strict=True):
+                out[k] = ((1.0 - w) * out[k] + w * part).astype(np.float32)
         return out
 
     @staticmethod
@@ -625,7 +650,8 @@ class MaskForest:
         -------
         (N, H, W) bool
             :meth:`box_probabilities` at or above ``config.threshold``, pasted into image-sized
-            masks; nothing outside the box.
+            masks; nothing outside the box. With ``config.never_empty`` (superpixel method) a
+            box with no region at the threshold keeps the region(s) at its highest probability.
         """
         b, _ = self._check_boxes(boxes, labels, f"frame {getattr(frame, 'name', '?')}")
         probs = self.box_probabilities(frame, b, labels, scores)
@@ -634,7 +660,10 @@ class MaskForest:
             if p is None:
                 continue
             x1, y1, x2, y2 = _clip_box(box, frame.width, frame.height)
-            out[k, y1:y2, x1:x2] = p >= self.config.threshold
+            mask = p >= self.config.threshold
+            if self.config.never_empty and self.method == "superpixels" and not mask.any():
+                mask = p >= p.max()  # the most probable region(s): constant over a region
+            out[k, y1:y2, x1:x2] = mask
         return out
 
     def predict_prior(self, frame, boxes, labels) -> np.ndarray:
@@ -747,6 +776,9 @@ class MaskForest:
             if isinstance(cfg.get("superpixel"), dict) and "edge_weight" not in cfg["superpixel"]:
                 # written before the depth-edge channel existed: segment as it was trained
                 cfg["superpixel"] = {**cfg["superpixel"], "edge_weight": 0.0}
+            # written before the shared forest was mixed into the category forests: as trained
+            cfg.setdefault("shared_weight", 0.0)
+            cfg.setdefault("never_empty", False)
             config = MaskConfig(**cfg)
             categories = [int(c) for c in header["categories"]]
             names = [str(k) for k in header["forests"]]
