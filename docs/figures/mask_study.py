@@ -47,6 +47,8 @@ def variants():
         "grid": MaskConfig(method="grid"),
         "grid_percat": MaskConfig(method="grid", per_category=True),
         "sp": MaskConfig(method="superpixels"),
+        # the default before round 3: category forests alone, an empty mask where no region reaches 0.5
+        "sp_nomix": MaskConfig(method="superpixels", shared_weight=0.0, never_empty=False),
         # the superpixels before the depth-edge channel (the default of the first round)
         "sp_noedge": MaskConfig(method="superpixels", superpixel=no_edges),
         "sp_edge1_2": MaskConfig(
