@@ -209,6 +209,22 @@ def _release(lib: ctypes.CDLL, scene: int, device: int, keep_alive: tuple) -> No
     del keep_alive  # the shared vertex/index arrays may go only after the scene
 
 
+@njit(nogil=True, cache=True, inline="always")
+def _packet_buffer(query_flags):
+    """A zeroed packet buffer (float32 ``f`` with its uint32 view ``u``) and valid mask, 64-byte
+    aligned (NRT's allocation is not guaranteed to be), with the RTCIntersectArguments set. Made per
+    call, so concurrent calls (the kernels release the GIL) share nothing Embree could write to."""
+    buf = np.empty(BUFFER_FLOATS + 16, np.float32)
+    skip = ((64 - buf.ctypes.data % 64) % 64) // 4
+    f = buf[skip : skip + BUFFER_FLOATS]
+    u = f.view(np.uint32)
+    valid = f[VALID_OFFSET : VALID_OFFSET + 16].view(np.int32)
+    f[:] = 0.0  # also: NULL context, filter and intersect pointers in the arguments
+    u[ARGS_OFFSET] = np.uint32(query_flags)
+    u[ARGS_OFFSET + 1] = np.uint32(RTC_FEATURE_FLAGS_ALL)
+    return f, u, valid
+
+
 @njit(nogil=True, cache=True)
 def _trace_kernel(
     intersect, n, scene, query_flags, R, t, rx, ry, width, height, tile_w, tile_h, prim, tfar
@@ -216,20 +232,9 @@ def _trace_kernel(
     """Trace every pixel in packets of ``n = tile_w * tile_h`` rays; fill ``prim`` and ``tfar``.
 
     ``intersect`` is ``rtcIntersect{n}`` (ctypes prototype of four uintp), ``query_flags`` the
-    RTCRayQueryFlags of the RTCIntersectArguments passed with every packet. The packet buffer and
-    the arguments are allocated here, per call, so concurrent calls (the kernel releases the GIL)
-    share nothing Embree could write to.
+    RTCRayQueryFlags of the RTCIntersectArguments passed with every packet (:func:`_packet_buffer`).
     """
-    buf = np.empty(BUFFER_FLOATS + 16, np.float32)
-    # 64-byte alignment for the packet and the valid mask: NRT's allocation is not guaranteed to be
-    addr = buf.ctypes.data
-    skip = ((64 - addr % 64) % 64) // 4
-    f = buf[skip : skip + BUFFER_FLOATS]
-    u = f.view(np.uint32)
-    valid = f[VALID_OFFSET : VALID_OFFSET + 16].view(np.int32)
-    f[:] = 0.0  # also: NULL context, filter and intersect pointers in the arguments
-    u[ARGS_OFFSET] = np.uint32(query_flags)
-    u[ARGS_OFFSET + 1] = np.uint32(RTC_FEATURE_FLAGS_ALL)
+    f, u, valid = _packet_buffer(query_flags)
     packet_addr = f.ctypes.data
     valid_addr = valid.ctypes.data
     args_addr = f[ARGS_OFFSET:].ctypes.data
@@ -287,15 +292,7 @@ def _trace_kernel(
 def _trace_rays_kernel(intersect, n, scene, query_flags, org, dirs, prim, tfar):
     """Trace arbitrary rays (float32 (N, 3) origins and directions, tnear 0, tfar inf) in packets
     of ``n`` consecutive rays; fill ``prim`` (-1 = miss) and ``tfar`` (inf = miss)."""
-    buf = np.empty(BUFFER_FLOATS + 16, np.float32)
-    addr = buf.ctypes.data
-    skip = ((64 - addr % 64) % 64) // 4
-    f = buf[skip : skip + BUFFER_FLOATS]
-    u = f.view(np.uint32)
-    valid = f[VALID_OFFSET : VALID_OFFSET + 16].view(np.int32)
-    f[:] = 0.0
-    u[ARGS_OFFSET] = np.uint32(query_flags)
-    u[ARGS_OFFSET + 1] = np.uint32(RTC_FEATURE_FLAGS_ALL)
+    f, u, valid = _packet_buffer(query_flags)
     packet_addr = f.ctypes.data
     valid_addr = valid.ctypes.data
     args_addr = f[ARGS_OFFSET:].ctypes.data

@@ -4,6 +4,8 @@ with a reason naming the path when it is absent."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -41,6 +43,13 @@ def cli(*args) -> int:
     from synthrgbd.cli import main
 
     return main([str(a) for a in args])
+
+
+def cli_process(*args, **popen) -> subprocess.Popen:
+    """``synthrgbd ARGS...`` in a child process of this checkout (one OpenMP thread), for the tests
+    that signal or kill a running verb; ``popen`` goes to :class:`subprocess.Popen`."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, "-m", "synthrgbd.cli", *map(str, args)], env=env, **popen)
 
 
 ROOM_FLOOR_5X4 = ((0.0, 0.0), (5.0, 0.0), (5.0, 4.0), (0.0, 4.0))  # metres, counter-clockwise

@@ -23,6 +23,7 @@ from synthrgbd.errors import InputError
 from synthrgbd.generate import GenerateConfig, generate
 from synthrgbd.outputs import LOCK_NAME, OutputLock
 from synthrgbd.scene import save_scene
+from tests.conftest import cli_process
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -216,10 +217,8 @@ def test_a_second_live_run_is_refused_and_a_stale_lock_taken_over(tmp_path, capl
 def _generate_process(files: list[str], out, **popen) -> subprocess.Popen:
     """``synthrgbd generate`` of ``files`` into ``out`` in a child process, slow enough to be killed
     mid-run: 40 views a scene at 160x120, two workers, one view a chunk."""
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "synthrgbd.cli", "generate", *files, "--out", str(out), "--views", "40",
-           "--size", "160x120", "--workers", "2", "--chunk-size", "1", "--no-progress"]
-    return subprocess.Popen(cmd, env=env, **popen)
+    return cli_process("generate", *files, "--out", out, "--views", 40, "--size", "160x120", "--workers", 2,
+                       "--chunk-size", 1, "--no-progress", **popen)
 
 
 def _descendants(pid: int) -> list[int]:

@@ -4,7 +4,6 @@ refused; frames above the pixel limit are refused from the header; Ctrl-C stops 
 
 from __future__ import annotations
 
-import os
 import signal
 import struct
 import subprocess
@@ -18,6 +17,7 @@ import numpy as np
 import pytest
 
 from synthrgbd.cli import main
+from tests.conftest import cli_process
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -155,24 +155,8 @@ def test_ctrl_c_stops_an_hha_batch_at_once(tmp_path, workers):
     for k in range(120):
         _depth_png(src / f"d{k:03d}.png", 320, 240)
     out = tmp_path / "out"
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "synthrgbd.cli",
-            "hha",
-            str(src),
-            "--out",
-            str(out),
-            "--workers",
-            str(workers),
-        ],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    p = cli_process("hha", src, "--out", out, "--workers", workers, stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and not (out.is_dir() and len(list(out.glob("*.png"))) >= 3):
         time.sleep(0.1)

@@ -7,7 +7,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import pytest
 from synthrgbd.cli import main
 from synthrgbd.errors import InputError
 from synthrgbd.study import StudyConfig
+from tests.conftest import cli_process
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,24 +71,8 @@ def test_study_outputs_kill_resume_and_workers(tmp_path):
 
     # the same study, killed with SIGKILL once a cell is done, then resumed: the same numbers
     b = tmp_path / "b"
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "synthrgbd.cli",
-            "study",
-            str(cfg),
-            "--out",
-            str(b),
-            "--no-progress",
-            "--workers",
-            "2",
-        ],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    proc = cli_process("study", cfg, "--out", b, "--no-progress", "--workers", 2,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 600
     while time.time() < deadline and proc.poll() is None:
         if list(b.glob("cells/*/result.json")):
