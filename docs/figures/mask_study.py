@@ -49,6 +49,8 @@ def variants():
         "sp": MaskConfig(method="superpixels"),
         # the default before round 3: category forests alone, an empty mask where no region reaches 0.5
         "sp_nomix": MaskConfig(method="superpixels", shared_weight=0.0, never_empty=False),
+        # trained on boxes as loose as the jittered test boxes (IoU >= 0.5 instead of 0.7)
+        "sp_jit5": MaskConfig(method="superpixels", jitter_iou=0.5),
         # the superpixels before the depth-edge channel (the default of the first round)
         "sp_noedge": MaskConfig(method="superpixels", superpixel=no_edges),
         "sp_edge1_2": MaskConfig(
