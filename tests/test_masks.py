@@ -690,8 +690,9 @@ def test_smoothing_pulls_a_region_towards_its_neighbours():
 @pytest.mark.slow
 def test_superpixel_forest_on_rendered_rooms(rooms, sp_forest, forest):
     """Measured on the fixture rooms (cuboids, 160x120, 40 test instances, ground-truth boxes):
-    mean mask IoU 0.943 for the superpixel forest (the defaults: one forest per category,
-    smoothing 0.3), 0.897 for the grid forest (one forest), 0.700 for the filled box. The
+    mean mask IoU 0.945 for the superpixel forest (the defaults: one forest per category mixed
+    with the shared forest at 0.5, smoothing 0.3, never empty; 0.948 with the category forests
+    alone), 0.897 for the grid forest (one forest), 0.700 for the filled box. The
     held-out shipped rooms with mesh furniture are in docs/masks.md."""
     test = rooms.split("test")
     sp, grid, box = [], [], []
