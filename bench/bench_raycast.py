@@ -28,14 +28,16 @@ from synthrgbd.scene.geometry import scene_geometry  # noqa: E402
 
 
 def median_ms(fn, repeats: int = 9) -> float:
-    """Median CPU ms of this process per call (after one warm-up): one thread traces, so CPU time is
-    the trace's time without the waits for a core on a shared machine."""
+    """Median CPU ms of the calling thread per call (after one warm-up): one thread traces, so its CPU
+    time is the trace's time without the waits for a core on a shared machine. Not the process's CPU
+    time: after a BVH build Embree's TBB worker threads spin for a while, and on a 2-core machine
+    ``process_time`` then counted their spinning too (up to 2x the trace, depending on scene order)."""
     fn()
     ts = []
     for _ in range(repeats):
-        t = time.process_time()
+        t = time.thread_time()
         fn()
-        ts.append(time.process_time() - t)
+        ts.append(time.thread_time() - t)
     return float(np.median(ts) * 1000)
 
 
