@@ -62,10 +62,20 @@ def main(argv=None) -> int:
           f"median CPU ms of {args.repeats}")
     print("  ms/frame: the whole render at the chosen packet; WxH: the packet trace alone at that shape;")
     print("  embreex: the same rays through embreex's per-ray rtcIntersect1 loop (the former path), same run")
+    print("  the renderer's scene is ROBUST (watertight traversal, embreex's is not): 'plain' is the chosen")
+    print("  packet on a scene without that flag, for a like-for-like ratio (embreex/plain)")
     shapes = list(ep.PACKETS)
     paths = sorted((REPO / "scenes").glob("*.json"))
     if args.scenes:
         paths = [p for p in paths if p.stem in args.scenes]
+    # warm-up: the first scene timed in a process ran up to 1.8x slower than when timed again later
+    # (clock ramp-up or page faults, on this VM); a second of tracing first removes that
+    if paths:
+        warm = load_scene(paths[0])
+        wr = make_renderer("raycast")
+        t_end = time.perf_counter() + 1.0
+        while time.perf_counter() < t_end:
+            wr.render(warm, warm.cameras[0])
     for isa in isas:
         cfg = "threads=1" + (f",isa={isa}" if isa else "")
         probe = ep.PacketScene(np.zeros((0, 3, 3)), config=cfg)
@@ -73,7 +83,7 @@ def main(argv=None) -> int:
               f"{probe.native_packet_support()}; chosen packet {probe.packet[0]}x{probe.packet[1]}")
         head = " ".join(f"{f'{w}x{h}':>7s}" for w, h in shapes)
         print(f"{'scene':12s} {'tris':>6s} {'ms/frame':>8s} {head} {'embreex':>8s} {'embreex/chosen':>14s} "
-              f"{'chosen/(4x4)':>12s}")
+              f"{'chosen/(4x4)':>12s} {'plain':>6s} {'embreex/plain':>13s}")
         for path in paths:
             scene = load_scene(path)
             cam = scene.cameras[0]
@@ -95,9 +105,13 @@ def main(argv=None) -> int:
             orig[:] = t
             embreex = median_ms(lambda s=legacy, o=orig, d=dirs: s.run(o, d, output=1), args.repeats)
             chosen = per[prep.scene.packet]
+            plain_scene = ep.PacketScene(tris, config=cfg)
+            plain = median_ms(lambda p=plain_scene, R=R, t=t, rx=rx, ry=ry, W=K.width, H=K.height:
+                              p.trace(R, t, rx, ry, W, H), args.repeats)
+            plain_scene.close()
             cols = " ".join(f"{per[s]:7.1f}" for s in shapes)
             print(f"{scene.id:12s} {len(tris):6d} {ms:8.1f} {cols} {embreex:8.1f} {embreex / chosen:14.2f} "
-                  f"{chosen / per[(4, 4)]:12.2f}")
+                  f"{chosen / per[(4, 4)]:12.2f} {plain:6.1f} {embreex / plain:13.2f}")
     return 0
 
 
