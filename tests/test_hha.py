@@ -131,15 +131,19 @@ def test_raw_filled_pair_masks_only_the_fits(oracle):
 
 
 def _unfused_hha(depth, K, missing=None, holes="zero", **kw):
-    """encode_hha as before its B channel came from tables: numpy's arccos in degrees, then
-    kernels.hha_bytes."""
-    from synthrgbd.hha import kernels
+    """encode_hha as before its B channel came from tables: numpy's arccos in degrees, then MATLAB's
+    uint8 of each channel (NaN -> 0, as the kernels' _u8) and zeroed holes."""
+    from synthrgbd.hha.rounding import to_uint8
 
     r = hha._process(depth, K, missing, kw.get("gravity"), kw.get("camera_height"), ws=hha._Workspace(),
                      new=hha._fresh, estimator=kw.get("estimator", "gupta2014"))
-    out = np.empty(r["z"].shape + (3,), np.uint8)
-    kernels.hha_bytes(r["z"], r["h"], r["y_min"], r["angle"], hha.ANGLE_OFFSET, hha.DISPARITY_CONSTANT,
-                      hha.MIN_DEPTH_CM, holes == "zero" and not r["all_depth"], out)
+    z = r["z"]
+    channels = (hha.DISPARITY_CONSTANT / np.maximum(z, hha.MIN_DEPTH_CM), r["h"] - r["y_min"],
+                r["angle"] + hha.ANGLE_OFFSET)
+    out = np.stack([to_uint8(np.nan_to_num(c, nan=-1.0, posinf=np.inf, neginf=-np.inf))
+                    for c in channels], axis=-1)
+    if holes == "zero" and not r["all_depth"]:
+        out[z == 0.0] = 0
     return out
 
 

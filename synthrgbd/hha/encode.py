@@ -463,8 +463,8 @@ def _process(depth, intrinsics: Intrinsics, missing, gravity, camera_height, *, 
     y_min = _floor_level(lowest, cam_h)
     hha_out = None
     if want_hha:
-        # B from the cosines (angle holds them here): the same bytes as arccos, degrees and
-        # kernels.hha_bytes, at a third of the time (docs/hha.md)
+        # B from the cosines (angle holds them here): the same bytes as arccos, degrees and MATLAB's
+        # uint8, at a third of the time (docs/hha.md)
         hha_out = np.empty(shape + (3,), np.uint8)
         first_guess, thresholds = _angle_tables()
         kern.hha_bytes_from_cosine(z, h, y_min, angle, first_guess, thresholds, DISPARITY_CONSTANT,

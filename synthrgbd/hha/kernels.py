@@ -239,26 +239,6 @@ def heights(z, xr, yr, col, h):
 
 
 @_jit
-def hha_bytes(z, h, y_min, angle, angle_offset, disparity_constant, min_depth, zero_holes, out):
-    """The three uint8 channels into ``out`` (H, W, 3): 31000 / max(Z, 100), h - y_min, angle + 38.
-
-    With ``zero_holes`` a pixel without depth (Z = 0) becomes (0, 0, 0).
-    """
-    H, W = z.shape
-    for i in range(H):
-        for j in range(W):
-            zz = z[i, j]
-            if zero_holes and zz == 0.0:
-                out[i, j, 0] = 0
-                out[i, j, 1] = 0
-                out[i, j, 2] = 0
-                continue
-            out[i, j, 0] = _u8(disparity_constant / max(zz, min_depth))
-            out[i, j, 1] = _u8(h[i, j] - y_min)
-            out[i, j, 2] = _u8(angle[i, j] + angle_offset)
-
-
-@_jit
 def _angle_byte(cos_a, first_guess, thresholds):
     """The B byte ``uint8(degrees(arccos(cos_a)) + 38)`` from the tables of ``encode._angle_tables``.
 
@@ -284,9 +264,13 @@ def _angle_byte(cos_a, first_guess, thresholds):
 @_jit
 def hha_bytes_from_cosine(z, h, y_min, cosine, first_guess, thresholds, disparity_constant, min_depth,
                           zero_holes, out):
-    """``hha_bytes`` for a B channel given as the cosine (``oriented_angles``' output) instead of the
-    angle: the byte comes from the exact threshold tables of ``_angle_byte``, so no arccos is taken
-    (the byte is monotone in the cosine; see ``encode._angle_tables``)."""
+    """The three uint8 channels into ``out`` (H, W, 3): 31000 / max(Z, 100), h - y_min, and the angle
+    byte uint8(degrees(arccos(cosine)) + 38), with the cosine as ``oriented_angles`` gives it; the B
+    byte comes from the exact threshold tables of ``_angle_byte``, so no arccos is taken (the byte is
+    monotone in the cosine; see ``encode._angle_tables``).
+
+    With ``zero_holes`` a pixel without depth (Z = 0) becomes (0, 0, 0).
+    """
     H, W = z.shape
     for i in range(H):
         for j in range(W):
