@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -29,6 +28,8 @@ import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from _timing import thread_ms  # noqa: E402 - bench/ is the script's own folder
 
 
 def opencv_png(img: np.ndarray) -> bytes:
@@ -64,13 +65,8 @@ def frame_images(n: int) -> list[dict[str, np.ndarray]]:
 
 
 def cpu_ms(fn, repeats: int) -> float:
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.thread_time()
-        fn()
-        ts.append(time.thread_time() - t)
-    return 1000 * min(ts)
+    """Least CPU ms of this thread per call (``_timing.thread_ms``)."""
+    return thread_ms(fn, repeats, reduce=min)
 
 
 def main(argv=None) -> int:

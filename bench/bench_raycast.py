@@ -21,6 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
+from _timing import thread_ms  # noqa: E402 - bench/ is the script's own folder
 
 from synthrgbd.renderers import make_renderer  # noqa: E402
 from synthrgbd.scene import load_scene  # noqa: E402
@@ -28,17 +29,10 @@ from synthrgbd.scene.geometry import scene_geometry  # noqa: E402
 
 
 def median_ms(fn, repeats: int = 9) -> float:
-    """Median CPU ms of the calling thread per call (after one warm-up): one thread traces, so its CPU
-    time is the trace's time without the waits for a core on a shared machine. Not the process's CPU
-    time: after a BVH build Embree's TBB worker threads spin for a while, and on a 2-core machine
-    ``process_time`` then counted their spinning too (up to 2x the trace, depending on scene order)."""
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.thread_time()
-        fn()
-        ts.append(time.thread_time() - t)
-    return float(np.median(ts) * 1000)
+    """Median CPU ms of the tracing thread per call (``_timing.thread_ms``): after a BVH build Embree's
+    TBB worker threads spin for a while, and on a 2-core machine the process's clock counted their
+    spinning too (up to 2x the trace, depending on scene order)."""
+    return thread_ms(fn, repeats)
 
 
 def main(argv=None) -> int:
