@@ -14,6 +14,7 @@ Every write is atomic (a temporary file in the same folder, then a rename).
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import re
@@ -50,6 +51,18 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def remove_partial_writes(paths) -> list[Path]:
+    """Remove the temporary files that :func:`atomic_write_bytes` left beside ``paths`` when its
+    process was killed mid-write (SIGKILL gives it no chance to clean up). Call it only once no
+    writer of these paths is running. Returns the files removed."""
+    removed = []
+    for path in map(Path, paths):
+        for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

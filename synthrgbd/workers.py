@@ -117,9 +117,19 @@ def ray_results(ray, refs: list) -> Iterator:
         yield ray.get(done[0])
 
 
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
 def ignore_sigint() -> None:
-    """In a worker: leave Ctrl-C to the driver (which cancels the batch and ends the workers)."""
+    """In a worker: leave Ctrl-C to the driver (which cancels the batch and ends the workers).
+
+    The driver ends the workers with SIGTERM; it is turned into ``SystemExit`` so that a write in
+    progress unwinds (:func:`synthrgbd.imageio.atomic_write_bytes` removes its temporary file)
+    instead of the process vanishing between creating the temporary file and renaming it.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
 
 
 def stop_pool(pool) -> None:
@@ -131,6 +141,9 @@ def stop_pool(pool) -> None:
             p.terminate()
     for p in procs:
         p.join(timeout=5)
+        if p.is_alive():  # stuck in a compiled call that never returns to Python
+            p.kill()
+            p.join(timeout=5)
 
 
 class InterruptFlag:

@@ -72,3 +72,46 @@ def test_depth_units_kernel_equals_the_numpy_conversion():
                 assert got.dtype == np.uint16 and got.shape == x.shape
                 np.testing.assert_array_equal(got, ref)
     assert depth_to_units(np.array([[1, 2]]), 1000.0).tolist() == [[1000, 2000]]  # integers: numpy path
+
+
+def test_remove_partial_writes_removes_only_the_named_files_temporaries(tmp_path):
+    from synthrgbd.imageio import remove_partial_writes
+
+    for name in ("a.png", ".a.png.k3j.tmp", ".a.png.zz9.tmp", ".b.png.q1.tmp", "[x].png", ".[x].png.r.tmp"):
+        (tmp_path / name).write_bytes(b"")
+    removed = remove_partial_writes([tmp_path / "a.png", tmp_path / "[x].png"])
+    assert sorted(p.name for p in removed) == [".[x].png.r.tmp", ".a.png.k3j.tmp", ".a.png.zz9.tmp"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".b.png.q1.tmp", "[x].png", "a.png"]
+
+
+_WRITER = """
+import sys
+from synthrgbd.imageio import atomic_write_bytes
+from synthrgbd.workers import ignore_sigint
+ignore_sigint()
+data = bytes(64 << 20)
+print("ready", flush=True)
+k = 0
+while True:
+    atomic_write_bytes(sys.argv[1] + f"/f{k % 3}.bin", data)
+    k += 1
+"""
+
+
+def test_a_worker_ended_with_sigterm_mid_write_leaves_no_temporary_file(tmp_path):
+    """The pool's workers are ended with SIGTERM (``stop_pool``); a worker must unwind its write
+    rather than vanish between creating the temporary file and renaming it (CI saw one left)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    for attempt in range(5):
+        out = tmp_path / f"run{attempt}"
+        out.mkdir()
+        p = subprocess.Popen([sys.executable, "-c", _WRITER, str(out)], stdout=subprocess.PIPE, text=True)
+        assert p.stdout.readline().strip() == "ready"
+        time.sleep(0.3 + 0.07 * attempt)  # mostly inside a 64 MB write
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=30) == 128 + signal.SIGTERM
+        assert not list(out.glob(".*.tmp")), f"attempt {attempt}: a temporary file was left"

@@ -203,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
     from ..depth_input import check_depth_scale
     from ..errors import InputError
     from ..hha.encode import _check_gravity, _check_height, tune_malloc
+    from ..imageio import remove_partial_writes
     from ..outputs import refuse_overwrite
     from ..workers import InterruptFlag, stop_pool
 
@@ -287,6 +288,7 @@ def run(args: argparse.Namespace) -> int:
                     bar.update(1)
             except BaseException:
                 stop_pool(pool)  # cancel what is pending and end the workers now, not after the batch
+                remove_partial_writes(dst for _, dst, _ in jobs)  # a worker killed mid-write
                 raise
             pool.shutdown()
     bar.close()
