@@ -228,3 +228,57 @@ def test_evaluate_cli(tmp_path, capsys):
     assert (
         main(["evaluate", "--gt", str(tmp_path / "gt.json"), "--detections", str(tmp_path / "bad.json")]) == 2
     )
+
+
+@pytest.mark.parametrize("iou_type", ["bbox", "segm"])
+def test_class_matches_give_each_class_its_ap_and_follow_copied_images(iou_type):
+    """``Evaluation.class_matches`` is what a bootstrap over images reads: with unit weights it
+    gives every class's AP, and weighting an image by 2 equals evaluating it copied (the oracle:
+    evaluate_detections on a ground truth where the image really is there twice)."""
+    from synthrgbd.training.bootstrap import weighted_ap
+
+    rng = np.random.default_rng(4)
+    truth = {i: [(1 + k % 2, [int(v) for v in rng.integers(0, 400, 2)] + [40, 40]) for k in range(4)]
+             for i in (1, 2, 3)}
+    gt = gt_set(truth)
+    dets = []
+    for iid, items in truth.items():
+        for cid, (x, y, w, h) in items:
+            for _ in range(2):  # one close, one loose or a duplicate
+                s = rng.uniform(-12, 12, 2)
+                dets.append(det(iid, cid, [x + s[0], y + s[1], w, h], float(rng.uniform())))
+    dets.append(det(2, 1, FAR, 0.99))
+    if iou_type == "segm":
+        from pycocotools import mask as mask_utils
+
+        def rle(box):
+            m = np.zeros((480, 640), np.uint8, order="F")
+            x, y, w, h = (int(round(v)) for v in box)
+            m[max(y, 0) : y + h, max(x, 0) : x + w] = 1
+            r = mask_utils.encode(m)
+            return {"size": r["size"], "counts": r["counts"].decode("ascii")}
+
+        for a in gt["annotations"]:
+            a["segmentation"] = rle(a["bbox"])
+        for d in dets:
+            d["segmentation"] = rle(d["bbox"])
+    ev = evaluate_detections(gt, dets, iou_threshold=0.5, iou_type=iou_type)
+    matches = ev.class_matches([1, 2, 3])
+    for c in ev.classes:
+        if c.ap is None:
+            assert matches[c.name].n_gt.sum() == 0
+            continue
+        assert weighted_ap(matches[c.name], np.ones((1, 3)))[0] == pytest.approx(c.ap)
+    # image 2 twice: a copy of it under a new id, its detections copied too
+    copied = json.loads(json.dumps(gt))
+    copied["images"].append({**copied["images"][1], "id": 9})
+    copied["annotations"] += [{**a, "id": 100 + a["id"], "image_id": 9} for a in gt["annotations"]
+                              if a["image_id"] == 2]
+    oracle = evaluate_detections(copied, dets + [{**d, "image_id": 9} for d in dets if d["image_id"] == 2],
+                                 iou_threshold=0.5, iou_type=iou_type)
+    for c in oracle.classes:
+        if c.ap is not None:
+            assert weighted_ap(matches[c.name], np.array([[1.0, 2.0, 1.0]]))[0] == pytest.approx(c.ap)
+    # an image left out of the list is left out of the matches
+    only = ev.class_matches([1, 3])
+    assert all(len(m.n_gt) == 2 for m in only.values())

@@ -769,6 +769,31 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     assert len(jit) == len(dets) and all(0.5 <= d["score"] < 1 for d in jit)
     table = cmp.to_markdown()
     assert "| **mean** |" in table and "grid AP@0.7" in table
+    assert cmp.bootstrap is None and "Change against" not in table
+    # the paired bootstrap: a model against itself changes by exactly 0 in every resample; the
+    # intervals hold the point figures; the change of the grid against the filled box is the
+    # difference of the two figures
+    twice = compare_masks(rooms.coco, test, dets, {"grid": forest, "again": forest}, n_boot=200)
+    assert twice.bootstrap["reference"] == "grid" and twice.bootstrap["images"] == len(test)
+    assert set(twice.changes) == {"box", "prior", "again"}
+    for metric, per in twice.changes["again"].items():
+        for c, d in per.items():
+            assert d["change"] in (0.0, None) and d["interval"] == (0.0, 0.0), (metric, c)
+    lo, hi = twice.intervals["grid"]["iou"]["mean"]
+    assert lo <= twice.mean_iou["grid"] <= hi and lo < hi
+    lo, hi = twice.intervals["grid"]["ap@0.5"]["mean"]
+    assert lo <= twice.mean_ap["grid"][0.5] <= hi
+    vs_box = compare_masks(rooms.coco, test, dets, {"grid": forest}, n_boot=200, reference="box")
+    d = vs_box.changes["grid"]["iou"]["mean"]
+    assert d["change"] == pytest.approx(vs_box.mean_iou["grid"] - vs_box.mean_iou["box"])
+    assert d["interval"][0] <= d["change"] <= d["interval"][1]
+    assert vs_box.changes["grid"]["ap@0.7"]["chair"]["change"] == pytest.approx(
+        vs_box.ap["grid"][0.7]["chair"] - vs_box.ap["box"][0.7]["chair"])
+    assert "Change against `box`" in vs_box.to_markdown() and "bootstrap" in vs_box.to_dict()
+    with pytest.raises(InputError, match="reference 'nope' is not one of the methods"):
+        compare_masks(rooms.coco, test, dets, {"grid": forest}, n_boot=10, reference="nope")
+    with pytest.raises(InputError, match="n_boot must be an int >= 0, got -1"):
+        compare_masks(rooms.coco, test, dets, {"grid": forest}, n_boot=-1)
     # the CLI: the same table from model files
     path = forest.save(tmp_path / "grid.npz")
     argv = ["masks", "compare", f"grid={path}", "--set", str(rooms.root), "--split", "test",
@@ -776,6 +801,10 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     assert main(argv) == 0
     out = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert out["methods"] == ["box", "prior", "grid"] and "chair" in out["classes"]
+    assert main(argv + ["--bootstrap", "50", "--reference", "box"]) == 0
+    out = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert out["bootstrap"]["resamples"] == 50 and set(out["changes"]) == {"prior", "grid"}
+    assert "Change against `box`" in (tmp_path / "cmp" / "compare.md").read_text()
     assert main(argv[:2] + ["nope.npz"] + argv[3:]) == 2
     assert "does not exist" in capsys.readouterr().err
 

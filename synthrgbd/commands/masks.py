@@ -170,6 +170,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument(
         "--min-gt", type=int, default=1, help="table rows: classes with at least this many instances"
     )
+    c.add_argument(
+        "--bootstrap", type=int, default=0, metavar="N",
+        help="resamples of the test images for 95%% intervals and the paired change of every method "
+        "against --reference (0 = none; 1000 is usual)",
+    )
+    c.add_argument(
+        "--reference", default=None, help="method the changes are measured against (default: the first model)"
+    )
     c.add_argument("--out", default=None, help="folder for compare.json and compare.md")
 
 
@@ -299,7 +307,8 @@ def _compare(args) -> int:
             raise InputError(f"--segm must be NAME=FILE, got {spec!r}")
         segmented[name] = _read_detections(file)[1]
     cmp = compare_masks(
-        s.coco, frames, dets, models, thresholds, progress=progress_enabled(args), segmented=segmented
+        s.coco, frames, dets, models, thresholds, progress=progress_enabled(args), segmented=segmented,
+        n_boot=args.bootstrap, reference=args.reference,
     )
     table = cmp.to_markdown(min_gt=args.min_gt)
     print(table, end="")

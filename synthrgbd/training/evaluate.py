@@ -66,6 +66,11 @@ class ClassResult:
     n_det: int
     recall: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     precision: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    # the counted detections in rank order (image id, true positive) and the non-crowd ground truth
+    # per image: what a bootstrap over images needs (Evaluation.class_matches)
+    ranked_image: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, np.int64))
+    ranked_tp: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, bool))
+    gt_per_image: dict[int, int] = field(repr=False, default_factory=dict)
 
 
 @dataclass
@@ -86,6 +91,24 @@ class Evaluation:
             if c.name == name:
                 return c.ap
         raise KeyError(name)
+
+    def class_matches(self, image_ids) -> dict:
+        """Class name -> :class:`synthrgbd.training.bootstrap.ClassMatches` over ``image_ids`` (the
+        evaluated images, in the order a bootstrap's weight columns follow); ``weighted_ap`` of it
+        with unit weights is the class's AP."""
+        from .bootstrap import ClassMatches
+
+        pos = {int(i): k for k, i in enumerate(image_ids)}
+        out = {}
+        for c in self.classes:
+            keep = np.array([int(i) in pos for i in c.ranked_image], bool)
+            n_gt = np.zeros(len(pos), np.int64)
+            for iid, n in c.gt_per_image.items():
+                if iid in pos:
+                    n_gt[pos[iid]] = n
+            image = np.array([pos[int(i)] for i in c.ranked_image[keep]], np.int64)
+            out[c.name] = ClassMatches(image, c.ranked_tp[keep].astype(bool), n_gt)
+        return out
 
     def to_dict(self) -> dict:
         return {
@@ -270,7 +293,8 @@ def evaluate_detections(
     for cid, name in cats:
         in_cat = np.nonzero(det_cat == cid)[0]  # in the order of the detections list
         entries_of = gt_of_cat[cid]
-        n_gt = sum(1 for v in entries_of.values() for e in v if not e[1])
+        gt_per_image = {iid: n for iid, v in entries_of.items() if (n := sum(not e[1] for e in v))}
+        n_gt = sum(gt_per_image.values())
         if n_gt == 0:
             results.append(ClassResult(name, cid, None, 0, len(in_cat)))
             continue
@@ -281,7 +305,8 @@ def evaluate_detections(
         recall = ctp / n_gt
         precision = ctp / np.maximum(ctp + cfp, np.finfo(np.float64).tiny)
         results.append(
-            ClassResult(name, cid, voc_ap(recall, precision), n_gt, len(in_cat), recall, precision)
+            ClassResult(name, cid, voc_ap(recall, precision), n_gt, len(in_cat), recall, precision,
+                        det_img[order][counted], tp[counted] > 0, gt_per_image)
         )
     return Evaluation(results, iou_threshold, iou_type)
 

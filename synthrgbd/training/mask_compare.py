@@ -49,6 +49,12 @@ class MaskComparison:
     seconds: dict[str, float] = field(default_factory=dict)
     # method -> (image id, class, IoU) of every detection, for splits of the pooled result
     detection_ious: dict[str, list[tuple[int, str, float]]] = field(default_factory=dict, repr=False)
+    # with a bootstrap (compare_masks(n_boot=...)): its settings, and per method, metric ("iou",
+    # "ap@0.5", ...) and class (or "mean"): the interval of the figure, and for every method but the
+    # reference the change against the reference with its paired interval
+    bootstrap: dict | None = None
+    intervals: dict[str, dict[str, dict[str, tuple[float, float]]]] = field(default_factory=dict)
+    changes: dict[str, dict[str, dict[str, dict]]] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {
@@ -66,6 +72,11 @@ class MaskComparison:
                 for c in self.classes
             },
             "seconds": self.seconds,
+            **(
+                {"bootstrap": self.bootstrap, "intervals": self.intervals, "changes": self.changes}
+                if self.bootstrap
+                else {}
+            ),
         }
 
     def to_markdown(self, min_gt: int = 1) -> str:
@@ -92,6 +103,41 @@ class MaskComparison:
             cells.append(f"**{fmt(self.mean_iou[m])}**")
             cells += [f"**{fmt(self.mean_ap[m][t], True)}**" for t in self.thresholds]
         rows.append("| " + " | ".join(cells) + " |")
+        return "\n".join(rows) + "\n" + self._changes_markdown(min_gt)
+
+    def _changes_markdown(self, min_gt: int) -> str:
+        if not self.bootstrap:
+            return ""
+        b = self.bootstrap
+        others = [m for m in self.methods if m in self.changes]
+        metrics = ["iou"] + [f"ap@{t}" for t in self.thresholds]
+        head = ["class", "n"] + [
+            f"{m} {'IoU' if k == 'iou' else k.replace('ap', 'AP')}" for m in others for k in metrics
+        ]
+        rows = [
+            "",
+            f"Change against `{b['reference']}`, with the paired {round(100 * b['level'])} % percentile "
+            f"bootstrap interval over the {b['images']} test images ({b['resamples']} resamples; AP in "
+            "points; `*`: the interval excludes 0):",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|---|---:|" + "---:|" * (len(head) - 2),
+        ]
+
+        def cell(d, scale):
+            if d is None or d["change"] is None:
+                return "n/a"
+            lo, hi = d["interval"]
+            star = "*" if lo > 0 or hi < 0 else ""
+            q = 3 if scale == 1 else 1
+            return f"{scale * d['change']:+.{q}f} [{scale * lo:+.{q}f}, {scale * hi:+.{q}f}]{star}"
+
+        for c in [c for c in self.classes if self.n_gt[c] >= min_gt] + ["mean"]:
+            n = str(self.n_gt[c]) if c != "mean" else str(sum(self.n_gt.values()))
+            cells = [c if c != "mean" else "**mean**", n]
+            for m in others:
+                cells += [cell(self.changes[m][k].get(c), 1 if k == "iou" else 100) for k in metrics]
+            rows.append("| " + " | ".join(cells) + " |")
         return "\n".join(rows) + "\n"
 
 
@@ -143,6 +189,10 @@ def compare_masks(
     thresholds: Sequence[float] = (0.5, 0.7),
     progress: bool = False,
     segmented: dict[str, list[dict]] | None = None,
+    n_boot: int = 0,
+    reference: str | None = None,
+    level: float = 0.95,
+    seed: int = 0,
 ) -> MaskComparison:
     """Score the baselines and ``models`` on the same detections.
 
@@ -165,6 +215,17 @@ def compare_masks(
         A tqdm bar over the frames.
     segmented : dict name -> list of dict, optional
         COCO results with their own ``segmentation`` (RLE), scored beside the models.
+    n_boot : int
+        Bootstrap resamples of the test images (0 = none). With them, every figure gets its
+        percentile interval and every method its change against ``reference`` with the *paired*
+        interval (the same resamples for both methods), so a difference of one or two masks in a
+        class of 40 can be told from a real one.
+    reference : str, optional
+        The method the changes are measured against (default: the first model).
+    level : float
+        Coverage of the intervals.
+    seed : int
+        Seeds the resamples.
 
     Returns
     -------
@@ -182,6 +243,13 @@ def compare_masks(
     methods = list(BASELINES) + list(models) + list(segmented)
     if len(set(methods)) != len(methods):
         raise InputError(f"compare_masks: model names must differ from {BASELINES} and each other")
+    if isinstance(n_boot, bool) or not isinstance(n_boot, (int, np.integer)) or n_boot < 0:
+        raise InputError(f"compare_masks: n_boot must be an int >= 0, got {n_boot!r}")
+    reference = next(iter(models)) if reference is None else reference
+    if reference not in methods:
+        raise InputError(f"compare_masks: reference {reference!r} is not one of the methods {methods}")
+    if not 0 < level < 1:
+        raise InputError(f"compare_masks: level must lie in (0, 1), got {level!r}")
     for name, m in models.items():
         if not isinstance(m, MaskForest):
             missing = [int(f.image_id) for f in frames if int(f.image_id) not in m]
@@ -249,16 +317,18 @@ def compare_masks(
                 ious[m].setdefault(cname, []).append(best)
                 det_ious[m].append((int(f.image_id), cname, best))
     for name, sdets in segmented.items():
-        _score_segmented(name, sdets, frames, names, results, ious)
+        _score_segmented(name, sdets, frames, names, results, ious, det_ious)
     image_ids = sorted(ids)
     classes = sorted(c for c in n_gt)
     ap, mean_ap = {}, {}
+    evals = {}
     for m in methods:
         ap[m], mean_ap[m] = {}, {}
         for t in thresholds:
             ev = evaluate_detections(
                 gt, results[m], iou_threshold=float(t), image_ids=image_ids, iou_type="segm"
             )
+            evals[m, float(t)] = ev
             ap[m][float(t)] = {c: ev.ap(c) for c in classes}
             vals = [v for v in ap[m][float(t)].values() if v is not None]
             mean_ap[m][float(t)] = float(np.mean(vals)) if vals else None
@@ -268,7 +338,7 @@ def compare_masks(
     mean_iou = {
         m: float(np.mean([v for c in ious[m] for v in ious[m][c]])) if ious[m] else 0.0 for m in methods
     }
-    return MaskComparison(
+    out = MaskComparison(
         methods,
         [float(t) for t in thresholds],
         classes,
@@ -281,9 +351,72 @@ def compare_masks(
         seconds=seconds,
         detection_ious=det_ious,
     )
+    if n_boot:
+        _bootstrap(out, evals, image_ids, int(n_boot), reference, level, seed)
+    return out
 
 
-def _score_segmented(name, dets, frames, names, results, ious) -> None:
+def _bootstrap(cmp: MaskComparison, evals, image_ids, n_boot, reference, level, seed) -> None:
+    """Fill ``cmp``'s bootstrap fields: the same image resamples for every method (paired)."""
+    import warnings
+
+    from .bootstrap import bootstrap_weights, percentile_interval, weighted_ap
+
+    W = bootstrap_weights(len(image_ids), n_boot, seed)
+    pos = {int(i): k for k, i in enumerate(image_ids)}
+    samples: dict[str, dict[str, dict[str, np.ndarray]]] = {}
+    for m in cmp.methods:
+        by_class: dict[str, tuple[list, list]] = {}
+        for iid, c, v in cmp.detection_ious.get(m, []):
+            idx, vals = by_class.setdefault(c, ([], []))
+            idx.append(pos[iid])
+            vals.append(v)
+        everything = [(i, v) for idx, vals in by_class.values() for i, v in zip(idx, vals, strict=True)]
+        by_class["mean"] = ([i for i, _ in everything], [v for _, v in everything])
+        iou = {}
+        with np.errstate(invalid="ignore", divide="ignore"):
+            for c, (idx, vals) in by_class.items():
+                w = W[:, np.asarray(idx, np.int64)]
+                iou[c] = (w @ np.asarray(vals, np.float64)) / w.sum(axis=1)
+        samples[m] = {"iou": iou}
+        for t in cmp.thresholds:
+            matches = evals[m, t].class_matches(image_ids)
+            per = {c: weighted_ap(matches[c], W) for c in cmp.classes if cmp.ap[m][t][c] is not None}
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a resample without the class: NaN
+                per["mean"] = np.nanmean(np.stack(list(per.values()), axis=1), axis=1) if per else np.full(
+                    n_boot, np.nan
+                )
+            samples[m][f"ap@{t}"] = per
+
+    def point(m: str, metric: str, c: str):
+        if metric == "iou":
+            return cmp.mean_iou[m] if c == "mean" else cmp.iou[m].get(c)
+        t = float(metric[3:])
+        return cmp.mean_ap[m][t] if c == "mean" else cmp.ap[m][t].get(c)
+
+    cmp.bootstrap = {"resamples": n_boot, "level": level, "images": len(image_ids), "seed": seed,
+                     "over": "test images", "paired": True, "reference": reference}
+    for m in cmp.methods:
+        cmp.intervals[m] = {k: {c: percentile_interval(s, level) for c, s in v.items()}
+                            for k, v in samples[m].items()}
+        if m == reference:
+            continue
+        cmp.changes[m] = {}
+        for k, v in samples[m].items():
+            ref = samples[reference][k]
+            cmp.changes[m][k] = {
+                c: {
+                    "change": (None if point(m, k, c) is None or point(reference, k, c) is None
+                               else point(m, k, c) - point(reference, k, c)),
+                    "interval": percentile_interval(s - ref[c], level),
+                }
+                for c, s in v.items()
+                if c in ref
+            }
+
+
+def _score_segmented(name, dets, frames, names, results, ious, det_ious) -> None:
     """Mask IoU of detections that carry their own RLE masks, and their results for region AP."""
     from pycocotools import mask as mask_utils
 
@@ -309,4 +442,6 @@ def _score_segmented(name, dets, frames, names, results, ious) -> None:
             if same.any() and mk.shape == gmask.shape[1:]:
                 g = gmask[same]
                 best = float(((g & mk).sum((1, 2)) / np.maximum((g | mk).sum((1, 2)), 1)).max())
-            ious[name].setdefault(names.get(int(d["category_id"]), str(d["category_id"])), []).append(best)
+            cname = names.get(int(d["category_id"]), str(d["category_id"]))
+            ious[name].setdefault(cname, []).append(best)
+            det_ious[name].append((iid, cname, best))

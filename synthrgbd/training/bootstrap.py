@@ -1,0 +1,79 @@
+"""The percentile bootstrap over test images for VOC AP, shared by the ratio study
+(:mod:`synthrgbd.study.stats`) and the mask comparison (:mod:`synthrgbd.training.mask_compare`).
+
+Whether a detection is a true positive depends on its own image only, so a bootstrap sample of
+images (with repeats) needs no re-matching: an image drawn ``k`` times weighs its detections and its
+ground truth by ``k``, and the AP of the weighted list equals the AP of the list with every drawn
+image copied ``k`` times (tests/test_study_stats.py checks it against
+:func:`synthrgbd.training.evaluate.evaluate_detections` on copied images). The same resamples
+(one ``bootstrap_weights`` matrix) for two methods give a *paired* interval of their difference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+
+
+@dataclass
+class ClassMatches:
+    """Ranked detections of one class over the test images.
+
+    Attributes
+    ----------
+    image : (D,) int
+        Index (into the test image list) of each detection's image, in rank order.
+    tp : (D,) bool
+        True positive (False = false positive); ignored detections are left out.
+    n_gt : (I,) int
+        Non-crowd ground-truth boxes of the class per test image.
+    """
+
+    image: np.ndarray
+    tp: np.ndarray
+    n_gt: np.ndarray
+
+
+def weighted_ap(m: ClassMatches, weights: np.ndarray) -> np.ndarray:
+    """VOC AP of one class for each row of ``weights`` (B, I): image ``i`` counted ``w[b, i]`` times.
+
+    Returns
+    -------
+    (B,) float
+        NaN where the weighted set has no ground truth of the class.
+    """
+    w = np.atleast_2d(np.asarray(weights, dtype=np.float64))
+    npos = w @ m.n_gt.astype(np.float64)
+    if len(m.tp) == 0:
+        return np.where(npos > 0, 0.0, np.nan)
+    dw = w[:, m.image]
+    ctp = np.cumsum(dw * m.tp, axis=1)
+    cfp = np.cumsum(dw * ~m.tp, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        prec = np.where(ctp + cfp > 0, ctp / (ctp + cfp), 0.0)
+        rec = ctp / npos[:, None]
+    env = np.maximum.accumulate(prec[:, ::-1], axis=1)[:, ::-1]
+    drec = np.diff(np.concatenate([np.zeros((len(w), 1)), rec], axis=1), axis=1)
+    ap = np.sum(drec * env, axis=1)
+    return np.where(npos > 0, ap, np.nan)
+
+
+def bootstrap_weights(n_images: int, n_boot: int, seed: int = 0) -> np.ndarray:
+    """(n_boot, n_images) counts: each row a resample of the images with replacement."""
+    if n_images < 1 or n_boot < 1:
+        raise InputError(f"bootstrap: expected >= 1 image and >= 1 resample, got {n_images}, {n_boot}")
+    rng = np.random.default_rng([seed, 2014])
+    return rng.multinomial(n_images, np.full(n_images, 1.0 / n_images), size=n_boot).astype(np.float64)
+
+
+def percentile_interval(samples: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """The percentile bootstrap interval: the ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles."""
+    s = np.asarray(samples, dtype=np.float64)
+    s = s[np.isfinite(s)]
+    if not len(s):
+        return (float("nan"), float("nan"))
+    lo, hi = np.quantile(s, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
