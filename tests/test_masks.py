@@ -790,6 +790,13 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     assert vs_box.changes["grid"]["ap@0.7"]["chair"]["change"] == pytest.approx(
         vs_box.ap["grid"][0.7]["chair"] - vs_box.ap["box"][0.7]["chair"])
     assert "Change against `box`" in vs_box.to_markdown() and "bootstrap" in vs_box.to_dict()
+    # a cluster bootstrap: with every image in one group, each resample is the test set itself
+    one = compare_masks(rooms.coco, test, dets, {"grid": forest}, n_boot=20, reference="box",
+                        groups={f.image_id: "room" for f in test})
+    assert one.bootstrap["units"] == 1 and one.bootstrap["over"] == "groups of images"
+    assert one.intervals["grid"]["iou"]["mean"] == pytest.approx((one.mean_iou["grid"],) * 2)
+    d = one.changes["grid"]["ap@0.5"]["mean"]
+    assert d["interval"] == pytest.approx((d["change"], d["change"]))
     with pytest.raises(InputError, match="reference 'nope' is not one of the methods"):
         compare_masks(rooms.coco, test, dets, {"grid": forest}, n_boot=10, reference="nope")
     with pytest.raises(InputError, match="n_boot must be an int >= 0, got -1"):
@@ -804,6 +811,8 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     assert main(argv + ["--bootstrap", "50", "--reference", "box"]) == 0
     out = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert out["bootstrap"]["resamples"] == 50 and set(out["changes"]) == {"prior", "grid"}
+    n_scenes = len({f.scene_id for f in rooms.split("test")})
+    assert out["bootstrap"]["units"] == n_scenes < out["bootstrap"]["images"]  # scenes, by default
     assert "Change against `box`" in (tmp_path / "cmp" / "compare.md").read_text()
     assert main(argv[:2] + ["nope.npz"] + argv[3:]) == 2
     assert "does not exist" in capsys.readouterr().err

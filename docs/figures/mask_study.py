@@ -17,6 +17,14 @@ models are kept as ``WORK/models/<variant>_fold0.npz``. Classes with at least ``
 (40) instances are the ones the tables report. Results go to a JSON file (merged with what it holds,
 so variants can be run apart) and the tables to stdout. Superpixels are cached under
 ``WORK/spcache``.
+
+Every fold model is kept as ``WORK/models/<variant>_fold<k>.npz`` and reused by a later run when
+its configuration is the variant's (``--refit`` fits anew). With ``--bootstrap N`` (default 2000)
+the variants of the run are then compared together on the same detections (``paired`` in the JSON):
+the ground-truth boxes and one jittered draw per ``--jitter-seeds`` seed, each with the paired
+bootstrap of every variant's change against the first variant, resampling the 54 rooms (a room's
+6 views share its objects) (``compare_masks(n_boot=..., reference=..., groups=...)``,
+``masks compare --bootstrap``).
 """
 
 from __future__ import annotations
@@ -102,13 +110,16 @@ def main(argv=None) -> int:
     from synthrgbd.hostinfo import cpu_model
     from synthrgbd.sets import RGBDSet
     from synthrgbd.training.mask_compare import compare_masks, detections_from_gt
-    from synthrgbd.training.masks import fit_mask_forest
+    from synthrgbd.training.masks import MaskForest, fit_mask_forest
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", default="/tmp/synthrgbd_mask_study", help="rooms, set, cache and models")
     ap.add_argument("--variants", default="grid,sp")
     ap.add_argument("--min-instances", type=int, default=40, help="classes reported in the tables")
     ap.add_argument("--out", default=str(HERE / "mask_study.json"))
+    ap.add_argument("--bootstrap", type=int, default=2000, help="paired comparison's resamples (0 = none)")
+    ap.add_argument("--jitter-seeds", default="11,12,13", help="a jittered draw per seed (paired step)")
+    ap.add_argument("--refit", action="store_true", help="fit every fold model anew")
     ap.add_argument(
         "--table",
         default=None,
@@ -147,26 +158,39 @@ def main(argv=None) -> int:
         "set_seconds": time.perf_counter() - t_set,
     }
     all_variants = variants()
-    dets = {kind: detections_from_gt(s.frames, kind, seed=11) for kind in ("gt", "jitter")}
+    seeds = [int(v) for v in args.jitter_seeds.split(",") if v.strip()]
+    seed0 = seeds[0] if seeds else 11
+    dets = {kind: detections_from_gt(s.frames, kind, seed=seed0) for kind in ("gt", "jitter")}
+    fold_models: dict[str, dict] = {}
     for name in args.variants.split(","):
         cfg = all_variants[name]
         t0, c0 = time.perf_counter(), time.process_time()
         per_image, fit = {}, []
         for k in range(FOLDS):
-            train = [f for f in s.frames if fold[int(f.image_id)] != k]
-            t1 = time.perf_counter()
-            model = fit_mask_forest(train, cfg, cache_dir=cache)
-            fit.append({"seconds": time.perf_counter() - t1, "stats": model.stats})
+            path = work / "models" / f"{name}_fold{k}.npz"
+            model = MaskForest.load(path).use_cache(cache) if path.is_file() and not args.refit else None
+            if model is not None and model.config == cfg:
+                print(f"{name}: fold {k} model read from {path}", flush=True)
+            else:
+                train = [f for f in s.frames if fold[int(f.image_id)] != k]
+                t1 = time.perf_counter()
+                model = fit_mask_forest(train, cfg, cache_dir=cache)
+                fit.append({"seconds": time.perf_counter() - t1, "stats": model.stats})
+                model.save(path)  # fold 0's: docs/figures/mask_figures.py --sp-model (fold 0's rooms)
+                took = fit[-1]["seconds"]
+                print(f"{name}: fold {k} fitted on {len(train)} frames in {took:.0f} s", flush=True)
             per_image.update({iid: model for iid, kk in fold.items() if kk == k})
-            if k == 0:  # for docs/figures/mask_figures.py --set WORK/set --sp-model ... (fold 0's rooms)
-                model.save(work / "models" / f"{name}_fold0.npz")
-            print(f"{name}: fold {k} fitted on {len(train)} frames in {fit[-1]['seconds']:.0f} s", flush=True)
-        entry = {
-            "config": cfg.to_dict(),
-            "fit": fit,
-            "fit_wall_seconds": time.perf_counter() - t0,
-            "fit_cpu_seconds": time.process_time() - c0,
-        }
+        fold_models[name] = per_image
+        if len(fit) < FOLDS and name in results:  # read from earlier fits: keep their figures
+            entry = {k: results[name][k] for k in ("config", "fit", "fit_wall_seconds", "fit_cpu_seconds")
+                     if k in results[name]}
+        else:
+            entry = {
+                "config": cfg.to_dict(),
+                "fit": fit,
+                "fit_wall_seconds": time.perf_counter() - t0,
+                "fit_cpu_seconds": time.process_time() - c0,
+            }
         for kind, d in dets.items():
             cmp = compare_masks(s.coco, s.frames, d, {name: per_image})
             entry[kind] = cmp.to_dict()
@@ -177,10 +201,50 @@ def main(argv=None) -> int:
             print(f"\n## {name}, detections: {kind}\n")
             print(cmp.to_markdown(min_gt=args.min_instances))
         results[name] = entry
-        tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-        tmp.write_text(json.dumps(results, indent=1) + "\n")
-        os.replace(tmp, out)
+        _write(out, results)
+    if args.bootstrap:
+        results["paired"] = paired(s, fold_models, seeds, args.bootstrap, args.min_instances)
+        _write(out, results)
     return 0
+
+
+def paired(s, fold_models: dict, seeds: list[int], n_boot: int, min_instances: int) -> dict:
+    """The variants compared together on the same detections, with the paired bootstrap of each
+    one's change against the first; the ground-truth boxes and one jittered draw per seed; then the
+    per-class AP@0.5 averaged over the jittered draws."""
+    from synthrgbd.training.mask_compare import compare_masks, detections_from_gt
+
+    names = list(fold_models)
+    rooms = {int(f.image_id): f.scene_id for f in s.frames}  # resample rooms: their 6 views share objects
+    out = {"variants": names, "reference": names[0], "jitter_seeds": seeds}
+    kinds = {"gt": detections_from_gt(s.frames, "gt")}
+    kinds.update({f"jitter{k}": detections_from_gt(s.frames, "jitter", seed=k) for k in seeds})
+    for kind, d in kinds.items():
+        cmp = compare_masks(s.coco, s.frames, d, fold_models, n_boot=n_boot, reference=names[0], groups=rooms)
+        out[kind] = cmp.to_dict()
+        print(f"\n## paired, detections: {kind}\n\n{cmp.to_markdown(min_gt=min_instances)}", flush=True)
+    if seeds:
+        first = out[f"jitter{seeds[0]}"]
+        rows = ["| class | n | " + " | ".join(names) + " |", "|---|---:|" + "---:|" * len(names)]
+        for c in sorted(first["n_gt"]):
+            if first["n_gt"][c] >= min_instances:
+                v = [[out[f"jitter{k}"]["classes"][c][m]["ap@0.5"] for k in seeds] for m in names]
+                rows.append(f"| {c} | {first['n_gt'][c]} | " + " | ".join(map(_draws, v)) + " |")
+        v = [[out[f"jitter{k}"]["mean_ap"][m]["0.5"] for k in seeds] for m in names]
+        rows.append("| all classes (mean) | | " + " | ".join(map(_draws, v)) + " |")
+        out["jitter_draws_ap50"] = "\n".join(rows) + "\n"
+        print(f"\n## AP@0.5 over the jittered draws {seeds}: mean (each draw)\n\n{out['jitter_draws_ap50']}")
+    return out
+
+
+def _draws(x: list[float]) -> str:
+    return f"{100 * sum(x) / len(x):.1f} ({' / '.join(f'{100 * y:.1f}' for y in x)})"
+
+
+def _write(out: Path, results: dict) -> None:
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(results, indent=1) + "\n")
+    os.replace(tmp, out)
 
 
 def table(results: dict, methods: list[str], kind: str, min_instances: int) -> str:

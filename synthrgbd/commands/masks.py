@@ -178,6 +178,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument(
         "--reference", default=None, help="method the changes are measured against (default: the first model)"
     )
+    c.add_argument(
+        "--bootstrap-by", choices=("scene", "image"), default="scene",
+        help="resample whole scenes (the views of one room share its objects; a frame without a scene id "
+        "is a scene of its own) or single images",
+    )
     c.add_argument("--out", default=None, help="folder for compare.json and compare.md")
 
 
@@ -309,6 +314,7 @@ def _compare(args) -> int:
     cmp = compare_masks(
         s.coco, frames, dets, models, thresholds, progress=progress_enabled(args), segmented=segmented,
         n_boot=args.bootstrap, reference=args.reference,
+        groups={int(f.image_id): f.scene_id for f in frames} if args.bootstrap_by == "scene" else None,
     )
     table = cmp.to_markdown(min_gt=args.min_gt)
     print(table, end="")

@@ -117,8 +117,9 @@ class MaskComparison:
         rows = [
             "",
             f"Change against `{b['reference']}`, with the paired {round(100 * b['level'])} % percentile "
-            f"bootstrap interval over the {b['images']} test images ({b['resamples']} resamples; AP in "
-            "points; `*`: the interval excludes 0):",
+            f"bootstrap interval over the {b['images']} test images"
+            + ("" if b["over"] == "images" else f", resampled as {b['units']} {b['over']}")
+            + f" ({b['resamples']} resamples; AP in points; `*`: the interval excludes 0):",
             "",
             "| " + " | ".join(head) + " |",
             "|---|---:|" + "---:|" * (len(head) - 2),
@@ -193,6 +194,7 @@ def compare_masks(
     reference: str | None = None,
     level: float = 0.95,
     seed: int = 0,
+    groups: Mapping[int, object] | None = None,
 ) -> MaskComparison:
     """Score the baselines and ``models`` on the same detections.
 
@@ -226,6 +228,11 @@ def compare_masks(
         Coverage of the intervals.
     seed : int
         Seeds the resamples.
+    groups : dict image_id -> key, optional
+        Resample whole groups of images (a cluster bootstrap): several views of one room share its
+        objects, so they are not independent test cases, and resampling them one by one gives
+        intervals that are too narrow. ``{image_id: scene_id}`` resamples rooms; images missing from
+        the mapping (or mapped to None) are groups of their own. None = resample images.
 
     Returns
     -------
@@ -352,17 +359,26 @@ def compare_masks(
         detection_ious=det_ious,
     )
     if n_boot:
-        _bootstrap(out, evals, image_ids, int(n_boot), reference, level, seed)
+        _bootstrap(out, evals, image_ids, int(n_boot), reference, level, seed, groups)
     return out
 
 
-def _bootstrap(cmp: MaskComparison, evals, image_ids, n_boot, reference, level, seed) -> None:
-    """Fill ``cmp``'s bootstrap fields: the same image resamples for every method (paired)."""
+def _bootstrap(cmp: MaskComparison, evals, image_ids, n_boot, reference, level, seed, groups) -> None:
+    """Fill ``cmp``'s bootstrap fields: the same resamples for every method (paired)."""
     import warnings
 
     from .bootstrap import bootstrap_weights, percentile_interval, weighted_ap
 
-    W = bootstrap_weights(len(image_ids), n_boot, seed)
+    if groups is None:
+        W = bootstrap_weights(len(image_ids), n_boot, seed)
+        over, n_units = "images", len(image_ids)
+    else:
+        keys = [groups.get(int(i)) for i in image_ids]
+        keys = [f"group {k}" if k is not None else f"image {i}" for k, i in zip(keys, image_ids, strict=True)]
+        _, inv = np.unique(np.array(keys, dtype=object).astype(str), return_inverse=True)
+        n_units = int(inv.max()) + 1
+        W = bootstrap_weights(n_units, n_boot, seed)[:, inv]  # an image weighs what its group drew
+        over = "groups of images"
     pos = {int(i): k for k, i in enumerate(image_ids)}
     samples: dict[str, dict[str, dict[str, np.ndarray]]] = {}
     for m in cmp.methods:
@@ -396,7 +412,7 @@ def _bootstrap(cmp: MaskComparison, evals, image_ids, n_boot, reference, level, 
         return cmp.mean_ap[m][t] if c == "mean" else cmp.ap[m][t].get(c)
 
     cmp.bootstrap = {"resamples": n_boot, "level": level, "images": len(image_ids), "seed": seed,
-                     "over": "test images", "paired": True, "reference": reference}
+                     "over": over, "units": n_units, "paired": True, "reference": reference}
     for m in cmp.methods:
         cmp.intervals[m] = {k: {c: percentile_interval(s, level) for c, s in v.items()}
                             for k, v in samples[m].items()}
