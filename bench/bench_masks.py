@@ -14,10 +14,13 @@ ground-truth boxes as detections:
   ``predict_proba`` on the same rows (the model files no longer hold sklearn objects).
 
 Prints the CPU, a table of milliseconds per frame and per detection (median over the frames) and
-the ratios, in this process's CPU time beside wall time: on a machine shared with other jobs the
-wall time grows with the load, the CPU time much less. Compare the rows of one run only. The
-segmentation is also timed without the depth-edge channel (``edge_weight=0``, the segmentation
-before it), side by side.
+the ratios, in the calling thread's CPU time beside wall time: on a machine shared with other jobs
+the wall time grows with the load, the CPU time much less. (The thread's clock, not the process's:
+Embree's TBB workers, started when the set is rendered, spin after a BVH build and doubled the
+process's CPU time on 2 cores; every stage timed here runs on the calling thread.) Compare the rows
+of one run only. The segmentation is also timed without the depth-edge channel (``edge_weight=0``,
+the segmentation before it), and with scikit-image's ``felzenszwalb`` in place of
+:mod:`synthrgbd.training.graphseg` (the same partition, checked on every frame timed), side by side.
 """
 
 from __future__ import annotations
@@ -36,13 +39,13 @@ REPO = Path(__file__).resolve().parents[1]
 
 def _time(fn, repeat: int = 1):
     """((cpu seconds, wall seconds), result), the best of ``repeat`` runs by CPU time. CPU time is
-    this process's (``process_time``), which the other jobs on a shared machine inflate far less
+    the calling thread's (``thread_time``), which the other jobs on a shared machine inflate far less
     than they inflate wall time."""
     best, out = None, None
     for _ in range(repeat):
-        c, t = time.process_time(), time.perf_counter()
+        c, t = time.thread_time(), time.perf_counter()
         out = fn()
-        dt = (time.process_time() - c, time.perf_counter() - t)
+        dt = (time.thread_time() - c, time.perf_counter() - t)
         best = dt if best is None or dt[0] < best[0] else best
     return best, out
 
@@ -115,6 +118,10 @@ def main(argv=None) -> int:
         "(cached by content: paid once per frame across models and runs)"
     )
     print(
+        f"segmentation, graphseg / scikit-image felzenszwalb (identical labels, checked): "
+        f"{med('sp_segment') / med('sp_segment_skimage'):.2f}x CPU"
+    )
+    print(
         f"segmentation with the depth-edge channel / without it (edge_weight 0): "
         f"{med('sp_segment') / med('sp_segment_no_edges'):.2f}x CPU"
     )
@@ -130,6 +137,7 @@ def main(argv=None) -> int:
 
 STAGES = (
     "sp_segment",
+    "sp_segment_skimage",
     "sp_segment_no_edges",
     "sp_features",
     "sp_forest",
@@ -150,9 +158,12 @@ def _time_frame(f, sp_model, grid_model) -> dict:
     cfg, gcfg = sp_model.config, grid_model.config
     hha, depth = f.hha(), f.depth().astype(np.float32)
     out = {}
-    out["sp_segment"], _ = _time(
+    out["sp_segment"], lab = _time(
         lambda: segment(superpixel_channels(hha, depth, f.K, None, cfg.superpixel), cfg.superpixel)
     )
+    out["sp_segment_skimage"], ref = _time(lambda: _skimage_segment(hha, depth, f.K, cfg.superpixel))
+    if not np.array_equal(lab, ref):
+        raise SystemExit(f"{f.name}: graphseg's superpixels differ from scikit-image's")
     plain = cfg.superpixel.replace(edge_weight=0.0)  # the segmentation before the edge channel
     out["sp_segment_no_edges"], _ = _time(
         lambda: segment(superpixel_channels(hha, depth, f.K, None, plain), plain)
@@ -180,6 +191,24 @@ def _time_frame(f, sp_model, grid_model) -> dict:
     out["grid_forest"], _ = _time(lambda: gforest.predict_proba(Xg))
     out["grid_total"], _ = _time(lambda: grid_model.predict(f, boxes, labels))
     return out
+
+
+def _skimage_segment(hha, depth, K, sp) -> np.ndarray:
+    """The channels and scikit-image's felzenszwalb, as ``segment`` called it before graphseg."""
+    import warnings
+
+    from skimage.segmentation import felzenszwalb
+
+    from synthrgbd.training.superpixels import superpixel_channels
+
+    img = superpixel_channels(hha, depth, K, None, sp)
+    h, w = img.shape[:2]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        min_size = max(1, int(round(sp.min_size * h * w / (640.0 * 480.0))))
+        lab = felzenszwalb(img, scale=float(sp.scale), sigma=float(sp.sigma), min_size=min_size,
+                           channel_axis=-1)
+    return lab.astype(np.int32)
 
 
 _SK = {}
