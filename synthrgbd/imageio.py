@@ -14,11 +14,12 @@ Every write is atomic (a temporary file in the same folder, then a rename).
 
 from __future__ import annotations
 
-import glob
 import json
 import os
 import re
+import signal
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 
 import cv2
@@ -40,28 +41,67 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     the usual permissions (0666 less the umask)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp, owned = -1, None, False
+    # Ctrl-C or a pool's SIGTERM raise in Python code; one that lands inside mkstemp, after it has
+    # created the file and before it returns the name, would leave the file behind (seen under I/O
+    # load), so these two are held back until the name is known
+    held = _hold_signals()
     try:
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        finally:
+            _release_signals(held)
         with os.fdopen(fd, "wb") as fh:
+            owned = True
             fh.write(data)
         os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
+        if fd >= 0 and not owned:
+            try:
+                os.close(fd)
+            except OSError:  # the file object had taken it after all
+                pass
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
         raise
     return path
 
 
-def remove_partial_writes(paths) -> list[Path]:
+_HELD = {signal.SIGINT, signal.SIGTERM}
+
+
+def _hold_signals():
+    if hasattr(signal, "pthread_sigmask"):
+        return signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    return None
+
+
+def _release_signals(old) -> None:
+    if old is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def remove_partial_writes(paths: Iterable[str | os.PathLike]) -> list[Path]:
     """Remove the temporary files that :func:`atomic_write_bytes` left beside ``paths`` when its
     process was killed mid-write (SIGKILL gives it no chance to clean up). Call it only once no
-    writer of these paths is running. Returns the files removed."""
+    writer of these paths is running. Each folder is listed once, however many paths it holds.
+    Returns the files removed."""
+    wanted: dict[Path, set[str]] = {}
+    for p in map(Path, paths):
+        wanted.setdefault(p.parent, set()).add(p.name)
     removed = []
-    for path in map(Path, paths):
-        for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
-            tmp.unlink(missing_ok=True)
-            removed.append(tmp)
+    for folder, names in wanted.items():
+        try:
+            entries = list(os.scandir(folder))
+        except FileNotFoundError:
+            continue
+        for e in entries:
+            # mkstemp's name: ".<name>.<random>.tmp" (see atomic_write_bytes)
+            if e.name.startswith(".") and e.name.endswith(".tmp") and e.name.count(".") >= 3:
+                if e.name[1:-4].rsplit(".", 1)[0] in names:
+                    Path(e.path).unlink(missing_ok=True)
+                    removed.append(Path(e.path))
     return removed
 
 

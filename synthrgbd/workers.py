@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -33,8 +34,6 @@ def die_with_parent() -> None:
             pass
 
     def watch() -> None:
-        import time
-
         while True:
             if os.getppid() != parent:
                 os._exit(1)
@@ -117,31 +116,55 @@ def ray_results(ray, refs: list) -> Iterator:
         yield ray.get(done[0])
 
 
-def _exit_on_sigterm(signum, frame) -> None:
-    raise SystemExit(128 + signum)
+class Terminated(BaseException):
+    """Raised in a worker by the driver's SIGTERM (:func:`leave_signals_to_driver`)."""
 
 
-def ignore_sigint() -> None:
-    """In a worker: leave Ctrl-C to the driver (which cancels the batch and ends the workers).
+def _raise_terminated(signum, frame) -> None:
+    # once: the pool's manager thread sends a second SIGTERM to the workers left when one exits,
+    # and it must not cut short the unwinding of the first (the temporary file's removal)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated
 
-    The driver ends the workers with SIGTERM; it is turned into ``SystemExit`` so that a write in
-    progress unwinds (:func:`synthrgbd.imageio.atomic_write_bytes` removes its temporary file)
-    instead of the process vanishing between creating the temporary file and renaming it.
+
+def leave_signals_to_driver() -> None:
+    """In a pool worker: leave Ctrl-C to the driver, which cancels the batch and ends the workers
+    with SIGTERM (:func:`stop_pool`).
+
+    The SIGTERM becomes :class:`Terminated`, so that a write in progress unwinds
+    (:func:`synthrgbd.imageio.atomic_write_bytes` removes its temporary file) instead of the
+    process vanishing between creating the temporary file and renaming it. Jobs must run through
+    :func:`run_terminable`: the pool's worker loop catches every exception of a job, ``SystemExit``
+    included, and would go on to the next queued job.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    signal.signal(signal.SIGTERM, _raise_terminated)
 
 
-def stop_pool(pool) -> None:
-    """Cancel a ``ProcessPoolExecutor``'s pending work and end its workers now."""
+def run_terminable(fn: Callable, *args, **kwargs):
+    """``fn(*args, **kwargs)`` in a pool worker set up by :func:`leave_signals_to_driver`; on the
+    driver's SIGTERM, the job unwinds (its ``finally`` and ``except`` blocks run) and the worker
+    exits at once with status 143, taking no further job."""
+    try:
+        return fn(*args, **kwargs)
+    except Terminated:
+        os._exit(128 + signal.SIGTERM)
+
+
+def stop_pool(pool, grace: float = 5.0) -> None:
+    """Cancel a ``ProcessPoolExecutor``'s pending work and end its workers now: SIGTERM to all,
+    then, after ``grace`` seconds in all, SIGKILL to any still running (a worker stuck in a
+    compiled call that never returns to Python)."""
     procs = list(getattr(pool, "_processes", {}).values())  # no public handle on the workers
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
         if p.is_alive():
             p.terminate()
+    deadline = time.monotonic() + grace
     for p in procs:
-        p.join(timeout=5)
-        if p.is_alive():  # stuck in a compiled call that never returns to Python
+        p.join(timeout=max(0.0, deadline - time.monotonic()))
+    for p in procs:
+        if p.is_alive():
             p.kill()
             p.join(timeout=5)
 

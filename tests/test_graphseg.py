@@ -79,7 +79,7 @@ def test_costs_have_the_bits_of_the_numpy_expressions():
     from scipy import ndimage as ndi
 
     rng = np.random.default_rng(5)
-    for c in (1, 2, 7, 9, 16, 19):
+    for c in (1, 2, 7, 9, 16, 19, 128, 129, 300):  # past 128 numpy sums in recursive blocks
         img = rng.random((9, 13, c))
         x = ndi.gaussian_filter(img, sigma=[0.7, 0.7, 0])
 
@@ -91,8 +91,22 @@ def test_costs_have_the_bits_of_the_numpy_expressions():
         np.testing.assert_array_equal(edge_costs(img, 0.7), ref)
 
 
+@pytest.mark.parametrize("shape", [(1, 1), (1, 7), (7, 1), (2, 2), (2, 9), (9, 2), (3, 3, 1), (1, 6, 3)])
+def test_thin_images_equal_scikit_image(shape):
+    rng = np.random.default_rng(len(shape) * 10 + shape[0])
+    for k in range(5):
+        img = np.round(rng.random(shape) * (2 + k)) / (2 + k)
+        np.testing.assert_array_equal(felzenszwalb(img, 40.0, 0.3, 1 + k), _reference(img, 40.0, 0.3, 1 + k))
+
+
+def test_many_channels_fall_back_to_numpys_sum():
+    """Past 128 channels numpy sums in recursive blocks; the costs then come from numpy itself."""
+    img = np.random.default_rng(2).random((6, 7, 129))
+    np.testing.assert_array_equal(felzenszwalb(img, 300.0, 0.5, 2), _reference(img, 300.0, 0.5, 2))
+
+
 def test_bad_images_are_refused():
-    with pytest.raises(ValueError, match="at least 2 x 2"):
-        felzenszwalb(np.zeros((1, 5)))
+    with pytest.raises(ValueError, match="non-empty"):
+        felzenszwalb(np.zeros((0, 5)))
     with pytest.raises(ValueError, match="float image"):
         felzenszwalb(np.zeros((4, 4), np.uint8))

@@ -87,14 +87,16 @@ def test_remove_partial_writes_removes_only_the_named_files_temporaries(tmp_path
 _WRITER = """
 import sys
 from synthrgbd.imageio import atomic_write_bytes
-from synthrgbd.workers import ignore_sigint
-ignore_sigint()
+from synthrgbd.workers import leave_signals_to_driver, run_terminable
+leave_signals_to_driver()
 data = bytes(64 << 20)
 print("ready", flush=True)
-k = 0
-while True:
-    atomic_write_bytes(sys.argv[1] + f"/f{k % 3}.bin", data)
-    k += 1
+def forever():
+    k = 0
+    while True:
+        atomic_write_bytes(sys.argv[1] + f"/f{k % 3}.bin", data)
+        k += 1
+run_terminable(forever)
 """
 
 
@@ -115,3 +117,40 @@ def test_a_worker_ended_with_sigterm_mid_write_leaves_no_temporary_file(tmp_path
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=30) == 128 + signal.SIGTERM
         assert not list(out.glob(".*.tmp")), f"attempt {attempt}: a temporary file was left"
+
+
+def _job(folder: str, k: int) -> int:
+    import time
+    from pathlib import Path
+
+    Path(folder, f"started{k}").write_text("")
+    data = bytes(32 << 20)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 3.0:
+        atomic_write_bytes(Path(folder) / f"out{k}.bin", data)
+    return k
+
+
+def test_stop_pool_ends_workers_mid_job_and_they_take_no_further_job(tmp_path):
+    """The hha batch's Ctrl-C path with a real pool: the pool's worker loop catches every exception
+    of a job, so a SIGTERM must end the worker itself (run_terminable), not only the job. The
+    workers exit with 143 after unwinding their write, and no queued job starts."""
+    import multiprocessing as mp
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+
+    from synthrgbd.workers import leave_signals_to_driver, run_terminable, stop_pool
+
+    pool = ProcessPoolExecutor(2, mp_context=mp.get_context("fork"), initializer=leave_signals_to_driver)
+    futures = [pool.submit(run_terminable, _job, str(tmp_path), k) for k in range(8)]
+    deadline = time.monotonic() + 60
+    while len(list(tmp_path.glob("started*"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # both workers inside their writes
+    procs = list(pool._processes.values())
+    stop_pool(pool)
+    time.sleep(1.0)
+    assert [p.exitcode for p in procs] == [143, 143]
+    assert len(list(tmp_path.glob("started*"))) == 2, "a queued job started after the SIGTERM"
+    assert not list(tmp_path.glob(".*.tmp")), sorted(p.name for p in tmp_path.iterdir())
+    assert not any(f.done() and not f.cancelled() and f.exception() is None for f in futures)

@@ -797,6 +797,16 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     assert one.intervals["grid"]["iou"]["mean"] == pytest.approx((one.mean_iou["grid"],) * 2)
     d = one.changes["grid"]["ap@0.5"]["mean"]
     assert d["interval"] == pytest.approx((d["change"], d["change"]))
+    # a method with no detection on these frames: its intervals are None (not NaN: compare.json
+    # must stay JSON), its table cells n/a
+    empty = compare_masks(rooms.coco, test, dets, {"grid": forest}, n_boot=20, segmented={"none": []})
+    assert empty.intervals["none"]["iou"]["mean"] is None
+    assert empty.changes["none"]["iou"]["mean"]["interval"] is None
+    assert empty.intervals["none"]["ap@0.5"]["mean"] == (0.0, 0.0)  # no detection: AP 0, not unknown
+    json.dumps(empty.to_dict(), allow_nan=False)
+    assert "n/a" in empty.to_markdown()
+    with pytest.raises(InputError, match="groups maps none of the 4 image ids"):
+        compare_masks(rooms.coco, test, dets, {"grid": forest}, n_boot=5, groups={"x": 1})
     with pytest.raises(InputError, match="reference 'nope' is not one of the methods"):
         compare_masks(rooms.coco, test, dets, {"grid": forest}, n_boot=10, reference="nope")
     with pytest.raises(InputError, match="n_boot must be an int >= 0, got -1"):
@@ -814,6 +824,8 @@ def test_compare_masks_baselines(rooms, forest, tmp_path, capsys):
     n_scenes = len({f.scene_id for f in rooms.split("test")})
     assert out["bootstrap"]["units"] == n_scenes < out["bootstrap"]["images"]  # scenes, by default
     assert "Change against `box`" in (tmp_path / "cmp" / "compare.md").read_text()
+    assert main(argv + ["--bootstrap", "-1"]) == 2
+    assert "--bootstrap must be a number of resamples >= 0, got -1" in capsys.readouterr().err
     assert main(argv[:2] + ["nope.npz"] + argv[3:]) == 2
     assert "does not exist" in capsys.readouterr().err
 

@@ -138,3 +138,21 @@ def test_seed_stats():
     assert s["std"] == pytest.approx(0.2)  # sample std (ddof 1): sqrt((0.04 + 0 + 0.04) / 2)
     assert s["n"] == 3
     assert seed_stats([0.3]) == {"mean": 0.3, "std": 0.0, "n": 1}
+
+
+def test_group_weights_keep_a_groups_images_together():
+    """The cluster bootstrap: images of one group always get the same count, the counts of the
+    groups in a resample add up to the number of groups, and 1 and "1" are two groups."""
+    from synthrgbd.training.bootstrap import group_weights
+
+    groups = ["a", "b", "a", 1, "1", "b", "a"]
+    W = group_weights(groups, 500, seed=2)
+    assert W.shape == (500, 7)
+    assert np.array_equal(W[:, 0], W[:, 2]) and np.array_equal(W[:, 0], W[:, 6])
+    assert np.array_equal(W[:, 1], W[:, 5])
+    assert not np.array_equal(W[:, 3], W[:, 4])
+    first = [0, 1, 3, 4]  # one image of each of the 4 groups
+    assert np.all(W[:, first].sum(axis=1) == 4)
+    # every group is drawn about as often as any other (expectation 1 per resample)
+    assert np.allclose(W[:, first].mean(axis=0), 1.0, atol=0.15)
+    np.testing.assert_array_equal(group_weights(groups, 500, seed=2), W)  # seeded

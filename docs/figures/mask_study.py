@@ -19,7 +19,8 @@ so variants can be run apart) and the tables to stdout. Superpixels are cached u
 ``WORK/spcache``.
 
 Every fold model is kept as ``WORK/models/<variant>_fold<k>.npz`` and reused by a later run when
-its configuration is the variant's (``--refit`` fits anew). With ``--bootstrap N`` (default 2000)
+its configuration is the variant's and it was fitted on that fold's training rooms (``--refit``
+fits anew). With ``--bootstrap N`` (default 2000)
 the variants of the run are then compared together on the same detections (``paired`` in the JSON):
 the ground-truth boxes and one jittered draw per ``--jitter-seeds`` seed, each with the paired
 bootstrap of every variant's change against the first variant, resampling the 54 rooms (a room's
@@ -72,14 +73,15 @@ def variants():
     }
 
 
-def make_set(work: Path) -> Path:
-    """The study's rooms and set under ``work`` (made when missing; the commands resume)."""
+def make_set(work: Path, prefix: str = "", seed: int = ROOMS["seed"]) -> Path:
+    """The study's rooms and set under ``work`` (made when missing; the commands resume);
+    ``prefix`` and ``seed`` make another batch of rooms (the held-out test)."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     cli = [sys.executable, "-m", "synthrgbd.cli"]
-    rooms, set_dir = work / "rooms", work / "set"
+    rooms, set_dir = work / f"{prefix}rooms", work / f"{prefix}set"
     if not (rooms / "rooms.json").is_file():
         subprocess.run(
-            [*cli, "rooms", "--n", str(ROOMS["n"]), "--seed", str(ROOMS["seed"]),
+            [*cli, "rooms", "--n", str(ROOMS["n"]), "--seed", str(seed),
              "--cuboid-fraction", str(ROOMS["cuboid_fraction"]), "--out", str(rooms)],
             check=True, env=env,
         )  # fmt: skip
@@ -110,7 +112,6 @@ def main(argv=None) -> int:
     from synthrgbd.hostinfo import cpu_model
     from synthrgbd.sets import RGBDSet
     from synthrgbd.training.mask_compare import compare_masks, detections_from_gt
-    from synthrgbd.training.masks import MaskForest, fit_mask_forest
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", default="/tmp/synthrgbd_mask_study", help="rooms, set, cache and models")
@@ -120,6 +121,10 @@ def main(argv=None) -> int:
     ap.add_argument("--bootstrap", type=int, default=2000, help="paired comparison's resamples (0 = none)")
     ap.add_argument("--jitter-seeds", default="11,12,13", help="a jittered draw per seed (paired step)")
     ap.add_argument("--refit", action="store_true", help="fit every fold model anew")
+    ap.add_argument(
+        "--heldout-seed", type=int, default=None, metavar="S",
+        help="instead of the folds: fit on all the study's rooms, test on 54 new rooms from seed S",
+    )
     ap.add_argument(
         "--table",
         default=None,
@@ -159,6 +164,10 @@ def main(argv=None) -> int:
     }
     all_variants = variants()
     seeds = [int(v) for v in args.jitter_seeds.split(",") if v.strip()]
+    if args.heldout_seed is not None:
+        results["heldout"] = heldout(args, work, s, all_variants, seeds)
+        _write(out, results)
+        return 0
     seed0 = seeds[0] if seeds else 11
     dets = {kind: detections_from_gt(s.frames, kind, seed=seed0) for kind in ("gt", "jitter")}
     fold_models: dict[str, dict] = {}
@@ -167,21 +176,21 @@ def main(argv=None) -> int:
         t0, c0 = time.perf_counter(), time.process_time()
         per_image, fit = {}, []
         for k in range(FOLDS):
+            train = [f for f in s.frames if fold[int(f.image_id)] != k]
             path = work / "models" / f"{name}_fold{k}.npz"
-            model = MaskForest.load(path).use_cache(cache) if path.is_file() and not args.refit else None
-            if model is not None and model.config == cfg:
+            model = reusable(path, cfg, train, cache, args.refit)
+            if model is not None:
+                fit.append({"fold": k, "read_from": str(path)})
                 print(f"{name}: fold {k} model read from {path}", flush=True)
             else:
-                train = [f for f in s.frames if fold[int(f.image_id)] != k]
                 t1 = time.perf_counter()
-                model = fit_mask_forest(train, cfg, cache_dir=cache)
-                fit.append({"seconds": time.perf_counter() - t1, "stats": model.stats})
-                model.save(path)  # fold 0's: docs/figures/mask_figures.py --sp-model (fold 0's rooms)
+                model = fit_and_save(train, cfg, cache, path)  # fold 0's: mask_figures.py --sp-model
+                fit.append({"fold": k, "seconds": time.perf_counter() - t1, "stats": model.stats})
                 took = fit[-1]["seconds"]
                 print(f"{name}: fold {k} fitted on {len(train)} frames in {took:.0f} s", flush=True)
             per_image.update({iid: model for iid, kk in fold.items() if kk == k})
         fold_models[name] = per_image
-        if len(fit) < FOLDS and name in results:  # read from earlier fits: keep their figures
+        if all("read_from" in f for f in fit) and name in results:  # all read: keep the fits' figures
             entry = {k: results[name][k] for k in ("config", "fit", "fit_wall_seconds", "fit_cpu_seconds")
                      if k in results[name]}
         else:
@@ -206,6 +215,63 @@ def main(argv=None) -> int:
         results["paired"] = paired(s, fold_models, seeds, args.bootstrap, args.min_instances)
         _write(out, results)
     return 0
+
+
+def _rooms_of(frames) -> list[str]:
+    return sorted({str(f.scene_id) for f in frames})
+
+
+def reusable(path: Path, cfg, train, cache: Path, refit: bool):
+    """The model saved at ``path`` when it was fitted with ``cfg`` on the rooms of ``train``
+    (recorded in its stats as ``train_rooms``), else None: a model of other rooms (the folds or
+    the rooms changed) would put test rooms into training."""
+    from synthrgbd.training.masks import MaskForest
+
+    if refit or not path.is_file():
+        return None
+    model = MaskForest.load(path)
+    if model.config != cfg or model.stats.get("train_rooms") != _rooms_of(train):
+        return None
+    return model.use_cache(cache)
+
+
+def fit_and_save(train, cfg, cache: Path, path: Path):
+    from synthrgbd.training.masks import fit_mask_forest
+
+    model = fit_mask_forest(train, cfg, cache_dir=cache)
+    model.stats["train_rooms"] = _rooms_of(train)
+    model.save(path)
+    return model
+
+
+def heldout(args, work: Path, s, all_variants: dict, seeds: list[int]) -> dict:
+    """Every variant fitted on all 324 frames of the study's rooms and tested on the frames of 54
+    new rooms (disjoint seeds, the same kinds, views, size and generation seed): an estimate
+    independent of the folds' test frames, with the paired bootstrap over the new rooms."""
+    from synthrgbd.scene.room_sets import check_disjoint, read_index
+    from synthrgbd.sets import RGBDSet
+
+    test = RGBDSet(make_set(work, "heldout_", args.heldout_seed))
+    check_disjoint(
+        [("study rooms", read_index(work / "rooms")), ("held-out rooms", read_index(work / "heldout_rooms"))]
+    )
+    cache = work / "spcache"
+    models, fit = {}, {}
+    for name in args.variants.split(","):
+        cfg = all_variants[name]
+        path = work / "models" / f"{name}_all.npz"
+        model = reusable(path, cfg, s.frames, cache, args.refit)
+        if model is None:
+            t0 = time.perf_counter()
+            model = fit_and_save(s.frames, cfg, cache, path)
+            fit[name] = {"seconds": time.perf_counter() - t0, "stats": model.stats}
+            took = fit[name]["seconds"]
+            print(f"{name}: fitted on all {len(s.frames)} study frames in {took:.0f} s", flush=True)
+        models[name] = model
+    out = paired(test, models, seeds, args.bootstrap or 2000, args.min_instances)
+    out.update({"rooms": {**ROOMS, "seed": args.heldout_seed}, "frames": len(test.frames),
+                "train_frames": len(s.frames), "fit": fit})
+    return out
 
 
 def paired(s, fold_models: dict, seeds: list[int], n_boot: int, min_instances: int) -> dict:

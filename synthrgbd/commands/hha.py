@@ -188,9 +188,9 @@ def _expand(inputs: list[str]) -> list[Path]:
 
 def _hha_worker_init() -> None:
     from ..hha.encode import tune_malloc
-    from ..workers import die_with_parent, ignore_sigint
+    from ..workers import die_with_parent, leave_signals_to_driver
 
-    ignore_sigint()  # the driver handles Ctrl-C and ends the workers itself
+    leave_signals_to_driver()  # the driver handles Ctrl-C and ends the workers itself
     die_with_parent()
     tune_malloc()
 
@@ -205,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     from ..hha.encode import _check_gravity, _check_height, tune_malloc
     from ..imageio import remove_partial_writes
     from ..outputs import refuse_overwrite
-    from ..workers import InterruptFlag, stop_pool
+    from ..workers import InterruptFlag, run_terminable, stop_pool
 
     tune_malloc()  # this process only encodes: keep freed heap for the next frame (see its docstring)
 
@@ -278,7 +278,10 @@ def run(args: argparse.Namespace) -> int:
         else:
             pool = ProcessPoolExecutor(max_workers=args.workers, initializer=_hha_worker_init)
             try:
-                futures = {pool.submit(encode_file, src, dst, raw, options): src for src, dst, raw in jobs}
+                futures = {
+                    pool.submit(run_terminable, encode_file, src, dst, raw, options): src
+                    for src, dst, raw in jobs
+                }
                 for fut in as_completed(futures):
                     try:
                         fut.result()
@@ -288,7 +291,7 @@ def run(args: argparse.Namespace) -> int:
                     bar.update(1)
             except BaseException:
                 stop_pool(pool)  # cancel what is pending and end the workers now, not after the batch
-                remove_partial_writes(dst for _, dst, _ in jobs)  # a worker killed mid-write
+                remove_partial_writes([dst for _, dst, _ in jobs])  # a worker killed mid-write
                 raise
             pool.shutdown()
     bar.close()

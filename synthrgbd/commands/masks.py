@@ -299,6 +299,8 @@ def _compare(args) -> int:
         ) from exc
     if not thresholds or not all(0 < t <= 1 for t in thresholds):
         raise InputError(f"--iou-thresholds must lie in (0, 1], got {args.iou_thresholds!r}")
+    if args.bootstrap < 0:
+        raise InputError(f"--bootstrap must be a number of resamples >= 0, got {args.bootstrap}")
     s, frames = _frames(args)
     if args.detections in ("gt", "jitter"):
         dets = detections_from_gt(frames, args.detections)

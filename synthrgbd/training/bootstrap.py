@@ -11,6 +11,7 @@ image copied ``k`` times (tests/test_study_stats.py checks it against
 
 from __future__ import annotations
 
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +68,17 @@ def bootstrap_weights(n_images: int, n_boot: int, seed: int = 0) -> np.ndarray:
         raise InputError(f"bootstrap: expected >= 1 image and >= 1 resample, got {n_images}, {n_boot}")
     rng = np.random.default_rng([seed, 2014])
     return rng.multinomial(n_images, np.full(n_images, 1.0 / n_images), size=n_boot).astype(np.float64)
+
+
+def group_weights(groups: Sequence[Hashable], n_boot: int, seed: int = 0) -> np.ndarray:
+    """(n_boot, I) counts of a cluster bootstrap: ``groups[i]`` is image ``i``'s group; the groups
+    are drawn with replacement and every image weighs what its group drew, so images that share
+    objects (the views of one room) stay together. Groups are told apart by ``repr`` (``1`` and
+    ``"1"`` are two groups)."""
+    if not len(groups):
+        raise InputError("bootstrap: expected >= 1 image, got 0")
+    _, inv = np.unique(np.array([repr(g) for g in groups]), return_inverse=True)
+    return bootstrap_weights(int(inv.max()) + 1, n_boot, seed)[:, inv.ravel()]
 
 
 def percentile_interval(samples: np.ndarray, level: float = 0.95) -> tuple[float, float]:

@@ -25,13 +25,18 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError
 from .boxes import xywh_to_xyxy
+
+if TYPE_CHECKING:
+    from .bootstrap import ClassMatches
 
 
 def voc_ap(recall: np.ndarray, precision: np.ndarray) -> float:
@@ -92,7 +97,7 @@ class Evaluation:
                 return c.ap
         raise KeyError(name)
 
-    def class_matches(self, image_ids) -> dict:
+    def class_matches(self, image_ids: Sequence[int]) -> dict[str, ClassMatches]:
         """Class name -> :class:`synthrgbd.training.bootstrap.ClassMatches` over ``image_ids`` (the
         evaluated images, in the order a bootstrap's weight columns follow); ``weighted_ap`` of it
         with unit weights is the class's AP."""

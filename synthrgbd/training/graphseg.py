@@ -11,8 +11,8 @@ decoded from its index, and the union-find halves its paths. The
 partition does not depend on the shape of the trees: a merge makes the smaller pixel index the
 root, as scikit-image's ``join_trees`` does, and a segment's size and inner cost live at its root.
 The merge test compares the edge cost (float64) with each segment's threshold rounded to float32,
-as the Cython code does (``cdef float inner_cost0``). ``tests/test_superpixels.py`` checks that
-the labels equal scikit-image's on rendered frames and on random images.
+as the Cython code does (``cdef float inner_cost0``). ``tests/test_graphseg.py`` checks that the
+labels equal scikit-image's on a room's superpixel channels and on random images.
 
 Labels are ``0 .. n - 1`` in the order of each segment's first pixel in raster order (the order of
 ``np.unique`` of the minimum-index roots that scikit-image returns).
@@ -32,7 +32,22 @@ def edge_costs(image: np.ndarray, sigma: float) -> np.ndarray:
 
     img = np.atleast_3d(np.asarray(image)).astype(np.float64)
     img = ndi.gaussian_filter(img, sigma=[sigma, sigma, 0])
+    if img.shape[2] > _PAIRWISE_BLOCK:  # numpy's sum recurses in blocks there: use it as it is
+        return _numpy_costs(img)
     return _costs(np.ascontiguousarray(img))
+
+
+_PAIRWISE_BLOCK = 128  # numpy's pairwise summation: a plain 8-way loop up to this many terms
+
+
+def _numpy_costs(img: np.ndarray) -> np.ndarray:
+    h, w = img.shape[:2]
+
+    def cost(a, b):
+        return np.sqrt(np.sum((a - b) * (a - b), axis=-1)).ravel()
+
+    return np.hstack([cost(img[:, 1:], img[:, : w - 1]), cost(img[1:], img[: h - 1]),
+                      cost(img[1:, 1:], img[: h - 1, : w - 1]), cost(img[1:, : w - 1], img[: h - 1, 1:])])
 
 
 @njit(cache=True, nogil=True)
@@ -176,8 +191,8 @@ def felzenszwalb(image: np.ndarray, scale: float = 1.0, sigma: float = 0.8, min_
         Labels ``0 .. n - 1`` (see the module docstring).
     """
     img = np.asarray(image)
-    if img.ndim not in (2, 3) or img.shape[0] < 2 or img.shape[1] < 2:
-        raise ValueError(f"felzenszwalb: expected an (H, W[, C]) image of at least 2 x 2, got {img.shape}")
+    if img.ndim not in (2, 3) or img.shape[0] < 1 or img.shape[1] < 1:
+        raise ValueError(f"felzenszwalb: expected a non-empty (H, W[, C]) image, got {img.shape}")
     if not np.issubdtype(img.dtype, np.floating):
         raise ValueError(f"felzenszwalb: expected a float image, got {img.dtype}")
     h, w = img.shape[:2]

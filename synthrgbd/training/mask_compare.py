@@ -31,6 +31,7 @@ from .boxes import box_iou
 from .masks import MaskForest, _jittered, mask_to_rle
 
 BASELINES = ("box", "prior")
+MEAN = "mean"  # the key of the all-class figures in the bootstrap's intervals and changes
 
 
 @dataclass
@@ -128,14 +129,16 @@ class MaskComparison:
         def cell(d, scale):
             if d is None or d["change"] is None:
                 return "n/a"
+            if d["interval"] is None:
+                return f"{scale * d['change']:+.{3 if scale == 1 else 1}f} [n/a]"
             lo, hi = d["interval"]
             star = "*" if lo > 0 or hi < 0 else ""
             q = 3 if scale == 1 else 1
             return f"{scale * d['change']:+.{q}f} [{scale * lo:+.{q}f}, {scale * hi:+.{q}f}]{star}"
 
-        for c in [c for c in self.classes if self.n_gt[c] >= min_gt] + ["mean"]:
-            n = str(self.n_gt[c]) if c != "mean" else str(sum(self.n_gt.values()))
-            cells = [c if c != "mean" else "**mean**", n]
+        for c in [c for c in self.classes if self.n_gt[c] >= min_gt] + [MEAN]:
+            n = str(self.n_gt[c]) if c != MEAN else str(sum(self.n_gt.values()))
+            cells = [c if c != MEAN else "**mean**", n]
             for m in others:
                 cells += [cell(self.changes[m][k].get(c), 1 if k == "iou" else 100) for k in metrics]
             rows.append("| " + " | ".join(cells) + " |")
@@ -359,6 +362,9 @@ def compare_masks(
         detection_ious=det_ious,
     )
     if n_boot:
+        if MEAN in classes:
+            raise InputError(f"compare_masks: a category named {MEAN!r} clashes with the bootstrap's key "
+                             "of the all-class figures; rename it")
         _bootstrap(out, evals, image_ids, int(n_boot), reference, level, seed, groups)
     return out
 
@@ -367,18 +373,23 @@ def _bootstrap(cmp: MaskComparison, evals, image_ids, n_boot, reference, level, 
     """Fill ``cmp``'s bootstrap fields: the same resamples for every method (paired)."""
     import warnings
 
-    from .bootstrap import bootstrap_weights, percentile_interval, weighted_ap
+    from .bootstrap import bootstrap_weights, group_weights, percentile_interval, weighted_ap
 
     if groups is None:
         W = bootstrap_weights(len(image_ids), n_boot, seed)
         over, n_units = "images", len(image_ids)
     else:
-        keys = [groups.get(int(i)) for i in image_ids]
-        keys = [f"group {k}" if k is not None else f"image {i}" for k, i in zip(keys, image_ids, strict=True)]
-        _, inv = np.unique(np.array(keys, dtype=object).astype(str), return_inverse=True)
-        n_units = int(inv.max()) + 1
-        W = bootstrap_weights(n_units, n_boot, seed)[:, inv]  # an image weighs what its group drew
-        over = "groups of images"
+        if not any(int(i) in groups for i in image_ids):
+            raise InputError(
+                f"compare_masks: groups maps none of the {len(image_ids)} image ids (keys must be the "
+                "frames' integer image ids)"
+            )
+        # an image without a group (missing, or None) is a group of its own
+        keys = [("group", groups[int(i)]) if groups.get(int(i)) is not None else ("image", int(i))
+                for i in image_ids]
+        W = group_weights(keys, n_boot, seed)
+        over, n_units = "groups of images", len(set(map(repr, keys)))
+    n_img = len(image_ids)
     pos = {int(i): k for k, i in enumerate(image_ids)}
     samples: dict[str, dict[str, dict[str, np.ndarray]]] = {}
     for m in cmp.methods:
@@ -387,35 +398,41 @@ def _bootstrap(cmp: MaskComparison, evals, image_ids, n_boot, reference, level, 
             idx, vals = by_class.setdefault(c, ([], []))
             idx.append(pos[iid])
             vals.append(v)
-        everything = [(i, v) for idx, vals in by_class.values() for i, v in zip(idx, vals, strict=True)]
-        by_class["mean"] = ([i for i, _ in everything], [v for _, v in everything])
+        everything = ([i for idx, _ in by_class.values() for i in idx],
+                      [v for _, vals in by_class.values() for v in vals])
+        by_class[MEAN] = everything
         iou = {}
         with np.errstate(invalid="ignore", divide="ignore"):
             for c, (idx, vals) in by_class.items():
-                w = W[:, np.asarray(idx, np.int64)]
-                iou[c] = (w @ np.asarray(vals, np.float64)) / w.sum(axis=1)
+                # per-image sums and counts: a resample's mean is (W @ sums) / (W @ counts)
+                idx_a = np.asarray(idx, np.int64)
+                sums = np.bincount(idx_a, weights=np.asarray(vals, np.float64), minlength=n_img)
+                counts = np.bincount(idx_a, minlength=n_img).astype(np.float64)
+                iou[c] = (W @ sums) / (W @ counts)
         samples[m] = {"iou": iou}
         for t in cmp.thresholds:
             matches = evals[m, t].class_matches(image_ids)
             per = {c: weighted_ap(matches[c], W) for c in cmp.classes if cmp.ap[m][t][c] is not None}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # a resample without the class: NaN
-                per["mean"] = np.nanmean(np.stack(list(per.values()), axis=1), axis=1) if per else np.full(
-                    n_boot, np.nan
-                )
+                per[MEAN] = (np.nanmean(np.stack(list(per.values()), axis=1), axis=1) if per
+                             else np.full(n_boot, np.nan))
             samples[m][f"ap@{t}"] = per
 
     def point(m: str, metric: str, c: str):
         if metric == "iou":
-            return cmp.mean_iou[m] if c == "mean" else cmp.iou[m].get(c)
+            return cmp.mean_iou[m] if c == MEAN else cmp.iou[m].get(c)
         t = float(metric[3:])
-        return cmp.mean_ap[m][t] if c == "mean" else cmp.ap[m][t].get(c)
+        return cmp.mean_ap[m][t] if c == MEAN else cmp.ap[m][t].get(c)
+
+    def interval(x: np.ndarray):  # None where no resample has a value (JSON has no NaN)
+        lo, hi = percentile_interval(x, level)
+        return (lo, hi) if np.isfinite(lo) and np.isfinite(hi) else None
 
     cmp.bootstrap = {"resamples": n_boot, "level": level, "images": len(image_ids), "seed": seed,
                      "over": over, "units": n_units, "paired": True, "reference": reference}
     for m in cmp.methods:
-        cmp.intervals[m] = {k: {c: percentile_interval(s, level) for c, s in v.items()}
-                            for k, v in samples[m].items()}
+        cmp.intervals[m] = {k: {c: interval(x) for c, x in v.items()} for k, v in samples[m].items()}
         if m == reference:
             continue
         cmp.changes[m] = {}
@@ -425,9 +442,9 @@ def _bootstrap(cmp: MaskComparison, evals, image_ids, n_boot, reference, level, 
                 c: {
                     "change": (None if point(m, k, c) is None or point(reference, k, c) is None
                                else point(m, k, c) - point(reference, k, c)),
-                    "interval": percentile_interval(s - ref[c], level),
+                    "interval": interval(x - ref[c]),
                 }
-                for c, s in v.items()
+                for c, x in v.items()
                 if c in ref
             }
 

@@ -3,7 +3,7 @@
 The paper labels the superpixels of an RGB-D segmentation (gPb-ucm on RGB-D contours) inside each
 detection. Here the segmentation is scikit-image's graph-based method (Felzenszwalb & Huttenlocher,
 IJCV 2004, :func:`skimage.segmentation.felzenszwalb`: its partition, computed by
-:mod:`synthrgbd.training.graphseg` in 0.4x the time) or SLIC (:func:`skimage.segmentation.slic`)
+:mod:`synthrgbd.training.graphseg` in about half the time) or SLIC (:func:`skimage.segmentation.slic`)
 run on a stack of the frame's own channels, each scaled to about [0, 1]:
 
 * the three HHA channels (horizontal disparity, height, angle with gravity) divided by 255: a depth
@@ -250,7 +250,7 @@ def segment(image: np.ndarray, config: SuperpixelConfig) -> np.ndarray:
     with warnings.catch_warnings():
         # skimage warns that a (H, W, C > 4) image is read as multichannel 2-D: that is what we mean
         warnings.simplefilter("ignore", RuntimeWarning)
-        if config.algorithm == "felzenszwalb":  # scikit-image's partition, 2-2.5x faster (graphseg)
+        if config.algorithm == "felzenszwalb":  # scikit-image's partition in about half its time
             lab = felzenszwalb(
                 image,
                 scale=float(config.scale),
