@@ -186,6 +186,23 @@ def test_device_without_gpu_is_refused():
     assert check_device("cpu") == "cpu"
 
 
+def test_a_bad_device_is_named_as_the_caller_names_it():
+    """Library code names no CLI flag: a config names its field, a verb its option."""
+    from synthrgbd.training._io import check_device
+    from synthrgbd.training.detectors import DetectorConfig
+    from synthrgbd.training.finetune import FinetuneConfig
+
+    with pytest.raises(InputError, match=r"^device 'gpu0': not a torch device"):
+        check_device("gpu0")
+    with pytest.raises(InputError, match=r"^--device 'gpu0': not a torch device"):
+        check_device("gpu0", what="--device")
+    for C, label in ((FinetuneConfig, "finetune.device"), (DetectorConfig, "torchvision.device")):
+        with pytest.raises(InputError) as info:
+            C(device="gpu0")
+        assert str(info.value).startswith(f"{label}: 'gpu0': not a torch device")
+        assert "--device" not in str(info.value)
+
+
 def test_save_model_needs_json_header(tmp_path):
     with pytest.raises(ValueError):
         save_model(tmp_path / "x.pt", {}, {"no": "format"})

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from ..training.pipeline import RCNNModel, detect_frames
     from ..training.proposals import ProposalCache
 
-    check_device(args.device)
+    check_device(args.device, what="--device")
     s = RGBDSet(args.set, args.split_file)
     frames = s.frames if args.split == "all" else s.split(args.split)
     if not frames:

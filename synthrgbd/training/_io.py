@@ -173,18 +173,35 @@ def check_finite_state(state, where: str) -> None:
     walk(state, "")
 
 
-def check_device(device: str, here: bool = True) -> str:
+def check_device(device: str, here: bool = True, what: str = "device") -> str:
     """``device`` if it names a torch device and (``here``) torch can use it on this machine, else
     InputError (``cuda`` on a machine without a GPU). ``here=False`` checks the name only, for a
-    config that may run elsewhere."""
+    config that may run elsewhere. ``what`` names the value in the message (``--device`` from a
+    verb; a config names its field itself, see :func:`device_problem`)."""
+    problem = device_problem(device, here)
+    if problem:
+        raise InputError(f"{what} {device!r}: {problem}")
+    return device
+
+
+def device_problem(device: str, here: bool = True) -> str | None:
+    """Why ``device`` cannot be used (see :func:`check_device`), or None."""
     import torch
 
     try:
         dev = torch.device(device)
-    except (RuntimeError, TypeError) as exc:
-        raise InputError(f"--device {device!r}: not a torch device (expected cpu, cuda or cuda:N)") from exc
+    except (RuntimeError, TypeError):
+        return "not a torch device (expected cpu, cuda or cuda:N)"
     if not here:
-        return device
+        return None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            return "no CUDA GPU is available on this machine (use cpu)"
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            return f"only {torch.cuda.device_count()} CUDA device(s) here"
+    elif dev.type not in ("cpu", "mps"):
+        return "expected cpu or cuda"
+    return None
     if dev.type == "cuda":
         if not torch.cuda.is_available():
             raise InputError(f"--device {device!r}: no CUDA GPU is available on this machine (use cpu)")

@@ -56,6 +56,7 @@ from ._io import (
     atomic_write_bytes,
     check_device,
     check_finite_state,
+    device_problem,
     load_model,
     save_model,
 )
@@ -147,7 +148,9 @@ class DetectorConfig(Config):
     def _check(self) -> None:
         if self.min_size > self.max_size:
             raise self._invalid("min_size", f"at most max_size ({self.max_size})", self.min_size)
-        check_device(self.device, here=False)  # usable here: checked when training or detection runs
+        problem = device_problem(self.device, here=False)  # usable here: checked when it runs
+        if problem:
+            raise self._field_error("device", f"{self.device!r}: {problem}")
 
 
 def resolve_device(name: str):

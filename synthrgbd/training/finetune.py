@@ -20,7 +20,7 @@ import numpy as np
 
 from ..config import Config, Instance, Interval
 from ..errors import InputError
-from ._io import atomic_write_bytes, check_device, check_finite_state, load_model, save_model
+from ._io import atomic_write_bytes, check_device, check_finite_state, device_problem, load_model, save_model
 from .windows import ImageStore, WindowPool, build_window_pool, channel_mean, warp_windows
 
 log = logging.getLogger("synthrgbd.training")
@@ -81,7 +81,9 @@ class FinetuneConfig(Config):
         if self.fg_per_batch > self.batch_size:
             raise self._invalid("fg_per_batch", f"at most batch_size ({self.batch_size})", self.fg_per_batch)
         if self.device != "cpu":  # cpu always works; anything else asks torch (imported only then)
-            check_device(self.device, here=False)  # usable here: checked when finetune() runs
+            problem = device_problem(self.device, here=False)  # usable here: checked when it runs
+            if problem:
+                raise self._field_error("device", f"{self.device!r}: {problem}")
 
 
 @dataclass
