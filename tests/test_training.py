@@ -266,7 +266,7 @@ def test_hard_negative_mining():
         train_svms([1], {1: np.zeros((0, d), np.float32)}, iter([]))
 
 
-def test_config_file_and_flags(tmp_path):
+def test_config_file_and_flags(tmp_path, capsys):
     import json
 
     from synthrgbd.cli import build_parser
@@ -307,8 +307,15 @@ def test_config_file_and_flags(tmp_path):
         TrainConfig.from_dict({"learning_rate": 1})
     with pytest.raises(InputError, match=r"finetune: unknown field\(s\) iters"):
         TrainConfig.from_dict({"finetune": {"iters": 3}})
-    with pytest.raises(InputError, match="modes"):
+    with pytest.raises(InputError, match=r"^modes: expected distinct input modes among hha, disparity, rgb"):
         TrainConfig(real="r", modes=("depth",)).validate()
+    with pytest.raises(InputError, match=r"^classes: expected categories among the 19 .*got 'zebra'"):
+        TrainConfig(real="r", classes=("chair", "zebra")).validate()
+    with pytest.raises(InputError, match=r"^real: the real set folder is required$"):  # no CLI flag
+        TrainConfig().check_ready()
     from synthrgbd.cli import main
 
     assert main(["train", "--config", str(tmp_path / "missing.json")]) == 2
+    capsys.readouterr()
+    assert main(["train", "--out", str(tmp_path / "run")]) == 2  # the verb names its flag
+    assert "--real (the real set folder) is required" in capsys.readouterr().err

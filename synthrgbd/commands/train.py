@@ -171,6 +171,10 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     cfg = build_config(args)
+    if not cfg.real:
+        from ..errors import InputError
+
+        raise InputError("--real (the real set folder) is required, or a --config file whose 'real' names it")
     resolve_device(cfg.finetune.device if cfg.detector == "rcnn" else cfg.torchvision.device)
     path = train(cfg)
     print(f"wrote {path}")

@@ -90,20 +90,18 @@ class TrainConfig(Config):
     def _check(self) -> None:
         bad = [m for m in self.modes if m not in INPUT_MODES]
         if bad or not self.modes or len(set(self.modes)) != len(self.modes):
-            raise InputError(
-                f"field 'modes' must list distinct input modes among {', '.join(INPUT_MODES)} "
-                f"(rgb,hha or rgb+hha for two), got {list(self.modes)}"
+            raise self._invalid(
+                "modes", f"distinct input modes among {', '.join(INPUT_MODES)} (rgb,hha or rgb+hha for two)",
+                list(self.modes),
             )
         for c in self.classes:
             if coco_category_id(c) is None:
-                raise InputError(
-                    f"field 'classes': {c!r} is not one of the 19 categories {', '.join(DETECTION_CLASSES)}"
-                )
+                raise self._invalid("classes", f"categories among the 19 ({', '.join(DETECTION_CLASSES)})", c)
 
     def check_ready(self) -> None:
         """What a run needs beyond a valid config: the real set."""
         if not self.real:
-            raise InputError("train: field 'real' (the real set folder, --real) is required")
+            raise self._field_error("real", "the real set folder is required")
 
 
 def split_modes(text: str) -> tuple[str, ...]:
