@@ -268,7 +268,7 @@ def heldout(args, work: Path, s, all_variants: dict, seeds: list[int]) -> dict:
             took = fit[name]["seconds"]
             print(f"{name}: fitted on all {len(s.frames)} study frames in {took:.0f} s", flush=True)
         models[name] = model
-    out = paired(test, models, seeds, args.bootstrap or 2000, args.min_instances)
+    out = paired(test, models, seeds, args.bootstrap, args.min_instances)
     out.update({"rooms": {**ROOMS, "seed": args.heldout_seed}, "frames": len(test.frames),
                 "train_frames": len(s.frames), "fit": fit})
     return out
@@ -308,9 +308,9 @@ def _draws(x: list[float]) -> str:
 
 
 def _write(out: Path, results: dict) -> None:
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(results, indent=1) + "\n")
-    os.replace(tmp, out)
+    from synthrgbd.imageio import atomic_write_text
+
+    atomic_write_text(out, json.dumps(results, indent=1) + "\n")
 
 
 def table(results: dict, methods: list[str], kind: str, min_instances: int) -> str:

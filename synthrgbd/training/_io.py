@@ -202,11 +202,3 @@ def device_problem(device: str, here: bool = True) -> str | None:
     elif dev.type not in ("cpu", "mps"):
         return "expected cpu or cuda"
     return None
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise InputError(f"--device {device!r}: no CUDA GPU is available on this machine (use cpu)")
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise InputError(f"--device {device!r}: only {torch.cuda.device_count()} CUDA device(s) here")
-    elif dev.type not in ("cpu", "mps"):
-        raise InputError(f"--device {device!r}: expected cpu or cuda")
-    return device

@@ -129,11 +129,11 @@ class MaskComparison:
         def cell(d, scale):
             if d is None or d["change"] is None:
                 return "n/a"
+            q = 3 if scale == 1 else 1
             if d["interval"] is None:
-                return f"{scale * d['change']:+.{3 if scale == 1 else 1}f} [n/a]"
+                return f"{scale * d['change']:+.{q}f} [n/a]"
             lo, hi = d["interval"]
             star = "*" if lo > 0 or hi < 0 else ""
-            q = 3 if scale == 1 else 1
             return f"{scale * d['change']:+.{q}f} [{scale * lo:+.{q}f}, {scale * hi:+.{q}f}]{star}"
 
         for c in [c for c in self.classes if self.n_gt[c] >= min_gt] + [MEAN]:
@@ -283,7 +283,6 @@ def compare_masks(
             by_image.setdefault(int(d["image_id"]), []).append(k)
     names = {int(c["id"]): str(c["name"]) for c in gt["categories"]}
     results = {m: [] for m in methods}
-    ious = {m: {} for m in methods}
     det_ious: dict[str, list[tuple[int, str, float]]] = {m: [] for m in methods}
     seconds = dict.fromkeys(methods, 0.0)
     n_gt: dict[str, int] = {}
@@ -324,10 +323,10 @@ def compare_masks(
                 else:
                     best = 0.0
                 cname = names.get(int(labels[j]), str(labels[j]))
-                ious[m].setdefault(cname, []).append(best)
                 det_ious[m].append((int(f.image_id), cname, best))
     for name, sdets in segmented.items():
-        _score_segmented(name, sdets, frames, names, results, ious, det_ious)
+        _score_segmented(name, sdets, frames, names, results, det_ious)
+    ious = {m: _by_class(det_ious[m]) for m in methods}  # class -> IoUs, in detection order
     image_ids = sorted(ids)
     classes = sorted(c for c in n_gt)
     ap, mean_ap = {}, {}
@@ -449,7 +448,15 @@ def _bootstrap(cmp: MaskComparison, evals, image_ids, n_boot, reference, level, 
             }
 
 
-def _score_segmented(name, dets, frames, names, results, ious, det_ious) -> None:
+def _by_class(rows: list[tuple[int, str, float]]) -> dict[str, list[float]]:
+    """The IoUs of ``(image id, class, IoU)`` rows by class, classes in order of first appearance."""
+    out: dict[str, list[float]] = {}
+    for _, c, v in rows:
+        out.setdefault(c, []).append(v)
+    return out
+
+
+def _score_segmented(name, dets, frames, names, results, det_ious) -> None:
     """Mask IoU of detections that carry their own RLE masks, and their results for region AP."""
     from pycocotools import mask as mask_utils
 
@@ -475,6 +482,4 @@ def _score_segmented(name, dets, frames, names, results, ious, det_ious) -> None
             if same.any() and mk.shape == gmask.shape[1:]:
                 g = gmask[same]
                 best = float(((g & mk).sum((1, 2)) / np.maximum((g | mk).sum((1, 2)), 1)).max())
-            cname = names.get(int(d["category_id"]), str(d["category_id"]))
-            ious[name].setdefault(cname, []).append(best)
-            det_ious[name].append((iid, cname, best))
+            det_ious[name].append((iid, names.get(int(d["category_id"]), str(d["category_id"])), best))

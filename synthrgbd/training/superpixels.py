@@ -239,35 +239,30 @@ def segment(image: np.ndarray, config: SuperpixelConfig) -> np.ndarray:
     -------
     (H, W) int32
     """
-    import warnings
-
-    from skimage.segmentation import slic
-
-    from .graphseg import felzenszwalb
-
     h, w = image.shape[:2]
     area = h * w / (640.0 * 480.0)
-    with warnings.catch_warnings():
-        # skimage warns that a (H, W, C > 4) image is read as multichannel 2-D: that is what we mean
-        warnings.simplefilter("ignore", RuntimeWarning)
-        if config.algorithm == "felzenszwalb":  # scikit-image's partition in about half its time
-            lab = felzenszwalb(
-                image,
-                scale=float(config.scale),
-                sigma=float(config.sigma),
-                min_size=max(1, int(round(config.min_size * area))),
-            )
-        else:
-            lab = slic(
-                image,
-                n_segments=max(1, int(round(config.n_segments * area))),
-                compactness=float(config.compactness),
-                sigma=float(config.sigma),
-                channel_axis=-1,
-                start_label=0,
-                enforce_connectivity=True,
-                convert2lab=False,
-            )
+    if config.algorithm == "felzenszwalb":  # scikit-image's partition in about half its time
+        from .graphseg import felzenszwalb
+
+        lab = felzenszwalb(
+            image,
+            scale=float(config.scale),
+            sigma=float(config.sigma),
+            min_size=max(1, int(round(config.min_size * area))),
+        )
+    else:
+        from skimage.segmentation import slic
+
+        lab = slic(
+            image,
+            n_segments=max(1, int(round(config.n_segments * area))),
+            compactness=float(config.compactness),
+            sigma=float(config.sigma),
+            channel_axis=-1,
+            start_label=0,
+            enforce_connectivity=True,
+            convert2lab=False,
+        )
     # compact 0 .. n - 1 labels in raster order of first appearance
     _, inv = np.unique(lab.ravel(), return_inverse=True)
     return inv.reshape(h, w).astype(np.int32)
