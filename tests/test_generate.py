@@ -232,29 +232,51 @@ def test_resume_redoes_a_damaged_frame(reference, tmp_path):
 
 
 @pytest.mark.slow  # measured > 5 s on the 2-core machine
+def _stop_cluster(temp_dir: str) -> None:
+    """Kill the processes of the cluster started with ``--temp-dir temp_dir``, and only those:
+    ``ray stop`` would kill every Ray process on the machine, other sessions' included."""
+    import psutil
+
+    procs = []
+    for proc in psutil.process_iter(["cmdline"]):
+        try:
+            if proc.pid != os.getpid() and any(temp_dir in arg for arg in proc.info["cmdline"] or ()):
+                proc.kill()
+                procs.append(proc)
+        except psutil.Error:
+            pass
+    psutil.wait_procs(procs, timeout=30)
+
+
 def test_ray_address_of_a_running_cluster(reference, tmp_path):
     pytest.importorskip("ray")
+    import shutil
     import socket
+    import tempfile
 
     ray_bin = Path(sys.executable).parent / "ray"
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
     env["RAY_USAGE_STATS_ENABLED"] = "0"
-    # `ray start` can fail on a busy machine (a port taken between our probe and its bind, a slow
-    # GCS start): try a fresh port a few times, stopping what a failed start left behind
-    for _attempt in range(3):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        start = subprocess.run(
-            [str(ray_bin), "start", "--head", f"--port={port}", "--num-cpus=2", "--node-ip-address=127.0.0.1",
-             "--include-dashboard=false", "--disable-usage-stats"],
-            env=env, capture_output=True, text=True, timeout=180,
-        )  # fmt: skip
-        if start.returncode == 0:
-            break
-        subprocess.run([str(ray_bin), "stop", "--force"], env=env, capture_output=True, timeout=120)
-    assert start.returncode == 0, (start.stdout + start.stderr)[-3000:]
+    # a private temp dir names every process of this cluster (in their command lines), so the test
+    # stops its own cluster only; short, because Ray's Unix socket paths live under it
+    temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")
     try:
+        # `ray start` can fail on a busy machine (a port taken between our probe and its bind, a
+        # slow GCS start): try a fresh port a few times, stopping what a failed start left behind
+        for _attempt in range(3):
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", 0))
+                port = s.getsockname()[1]
+            start = subprocess.run(
+                [str(ray_bin), "start", "--head", f"--port={port}", "--num-cpus=2",
+                 "--node-ip-address=127.0.0.1", "--include-dashboard=false", "--disable-usage-stats",
+                 f"--temp-dir={temp_dir}"],
+                env=env, capture_output=True, text=True, timeout=180,
+            )  # fmt: skip
+            if start.returncode == 0:
+                break
+            _stop_cluster(temp_dir)
+        assert start.returncode == 0, (start.stdout + start.stderr)[-3000:]
         out = tmp_path / "set"
         code = main(
             [
@@ -274,7 +296,8 @@ def test_ray_address_of_a_running_cluster(reference, tmp_path):
         assert code == 0
         assert tree_hashes(out) == tree_hashes(reference)
     finally:
-        subprocess.run([str(ray_bin), "stop", "--force"], env=env, capture_output=True, timeout=120)
+        _stop_cluster(temp_dir)
+        shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 def _write_config(tmp_path):
