@@ -26,6 +26,12 @@ the ground-truth boxes and one jittered draw per ``--jitter-seeds`` seed, each w
 bootstrap of every variant's change against the first variant, resampling the 54 rooms (a room's
 6 views share its objects) (``compare_masks(n_boot=..., reference=..., groups=...)``,
 ``masks compare --bootstrap``).
+
+``--heldout-seed S`` replaces the folds: every variant is fitted on all the study's frames and
+tested on ``--heldout-rooms N`` new rooms from seed ``S`` (54 by default). The first held-out batch
+(54 rooms from seed 1000) lives under ``WORK/heldout_*`` and JSON key ``heldout``; any other under
+``WORK/heldout<S>_*`` and key ``heldout_<N>rooms_seed<S>``. The
+docs' held-out figures: ``--heldout-seed 1000`` and ``--heldout-seed 2000 --heldout-rooms 270``.
 """
 
 from __future__ import annotations
@@ -73,15 +79,23 @@ def variants():
     }
 
 
-def make_set(work: Path, prefix: str = "", seed: int = ROOMS["seed"]) -> Path:
+def make_set(work: Path, prefix: str = "", seed: int = ROOMS["seed"], n: int = ROOMS["n"]) -> Path:
     """The study's rooms and set under ``work`` (made when missing; the commands resume);
-    ``prefix`` and ``seed`` make another batch of rooms (the held-out test)."""
+    ``prefix``, ``seed`` and ``n`` make another batch of rooms (a held-out test)."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     cli = [sys.executable, "-m", "synthrgbd.cli"]
     rooms, set_dir = work / f"{prefix}rooms", work / f"{prefix}set"
-    if not (rooms / "rooms.json").is_file():
+    if (rooms / "rooms.json").is_file():  # a folder of another batch must not pass for this one
+        seeds = [r["seed"] for r in json.loads((rooms / "rooms.json").read_text())["rooms"]]
+        if seeds != list(range(seed, seed + n)):
+            held = f"seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} rooms)" if seeds else "no rooms"
+            raise SystemExit(
+                f"{rooms / 'rooms.json'}: holds {held}, expected seeds {seed}..{seed + n - 1} ({n} rooms); "
+                "give another --work or remove the folder"
+            )
+    else:
         subprocess.run(
-            [*cli, "rooms", "--n", str(ROOMS["n"]), "--seed", str(seed),
+            [*cli, "rooms", "--n", str(n), "--seed", str(seed),
              "--cuboid-fraction", str(ROOMS["cuboid_fraction"]), "--out", str(rooms)],
             check=True, env=env,
         )  # fmt: skip
@@ -123,7 +137,12 @@ def main(argv=None) -> int:
     ap.add_argument("--refit", action="store_true", help="fit every fold model anew")
     ap.add_argument(
         "--heldout-seed", type=int, default=None, metavar="S",
-        help="instead of the folds: fit on all the study's rooms, test on 54 new rooms from seed S",
+        help="instead of the folds: fit on all the study's rooms, test on new rooms from seed S",
+    )
+    ap.add_argument(
+        "--heldout-rooms", type=int, default=ROOMS["n"], metavar="N",
+        help="how many new rooms (default 54; 54 from seed 1000: JSON key 'heldout', made under "
+        "WORK/heldout_*; any other batch: 'heldout_<N>rooms_seed<S>' under WORK/heldout<S>_*)",
     )
     ap.add_argument(
         "--table",
@@ -132,6 +151,8 @@ def main(argv=None) -> int:
         help="only print the per-class tables of these methods (box, prior and variants) from --out",
     )
     args = ap.parse_args(argv)
+    if args.heldout_rooms != ROOMS["n"] and args.heldout_seed is None:
+        ap.error("--heldout-rooms needs --heldout-seed")
     if args.table:
         results = json.loads(Path(args.out).read_text())
         for kind in ("gt", "jitter"):
@@ -165,7 +186,9 @@ def main(argv=None) -> int:
     all_variants = variants()
     seeds = [int(v) for v in args.jitter_seeds.split(",") if v.strip()]
     if args.heldout_seed is not None:
-        results["heldout"] = heldout(args, work, s, all_variants, seeds)
+        n, seed = args.heldout_rooms, args.heldout_seed
+        key = "heldout" if _first_heldout(args) else f"heldout_{n}rooms_seed{seed}"
+        results[key] = heldout(args, work, s, all_variants, seeds)
         _write(out, results)
         return 0
     seed0 = seeds[0] if seeds else 11
@@ -244,17 +267,26 @@ def fit_and_save(train, cfg, cache: Path, path: Path):
     return model
 
 
+def _first_heldout(args) -> bool:
+    """The docs' first held-out batch (54 rooms from seed 1000): its folders and JSON key predate
+    the batch size and seed in their names."""
+    return (args.heldout_rooms, args.heldout_seed) == (ROOMS["n"], 1000)
+
+
 def heldout(args, work: Path, s, all_variants: dict, seeds: list[int]) -> dict:
-    """Every variant fitted on all 324 frames of the study's rooms and tested on the frames of 54
-    new rooms (disjoint seeds, the same kinds, views, size and generation seed): an estimate
-    independent of the folds' test frames, with the paired bootstrap over the new rooms."""
+    """Every variant fitted on all 324 frames of the study's rooms and tested on the frames of
+    ``--heldout-rooms`` new rooms (disjoint seeds, the same kinds, views, size and generation seed):
+    an estimate independent of the folds' test frames, with the paired bootstrap over the new rooms."""
     from synthrgbd.scene.room_sets import check_disjoint, read_index
     from synthrgbd.sets import RGBDSet
 
-    test = RGBDSet(make_set(work, "heldout_", args.heldout_seed))
-    check_disjoint(
-        [("study rooms", read_index(work / "rooms")), ("held-out rooms", read_index(work / "heldout_rooms"))]
-    )
+    n = args.heldout_rooms
+    prefix = "heldout_" if _first_heldout(args) else f"heldout{args.heldout_seed}_"
+    test = RGBDSet(make_set(work, prefix, args.heldout_seed, n))
+    batches = [("study rooms", read_index(work / "rooms"))]
+    for other in sorted(work.glob("heldout*_rooms")):  # this batch and every other held-out one
+        batches.append((other.name, read_index(other)))
+    check_disjoint(batches)
     cache = work / "spcache"
     models, fit = {}, {}
     for name in args.variants.split(","):
@@ -269,7 +301,7 @@ def heldout(args, work: Path, s, all_variants: dict, seeds: list[int]) -> dict:
             print(f"{name}: fitted on all {len(s.frames)} study frames in {took:.0f} s", flush=True)
         models[name] = model
     out = paired(test, models, seeds, args.bootstrap, args.min_instances)
-    out.update({"rooms": {**ROOMS, "seed": args.heldout_seed}, "frames": len(test.frames),
+    out.update({"rooms": {**ROOMS, "n": n, "seed": args.heldout_seed}, "frames": len(test.frames),
                 "train_frames": len(s.frames), "fit": fit})
     return out
 
