@@ -31,7 +31,9 @@ bootstrap of every variant's change against the first variant, resampling the 54
 tested on ``--heldout-rooms N`` new rooms from seed ``S`` (54 by default). The first held-out batch
 (54 rooms from seed 1000) lives under ``WORK/heldout_*`` and JSON key ``heldout``; any other under
 ``WORK/heldout<S>_*`` and key ``heldout_<N>rooms_seed<S>``. The
-docs' held-out figures: ``--heldout-seed 1000`` and ``--heldout-seed 2000 --heldout-rooms 270``.
+docs' held-out figures: ``--heldout-seed 1000`` and ``--heldout-seed 2000 --heldout-rooms 270``,
+the latter also with ``--train-first-heldout`` (fitted on the study's and the first batch's 108
+rooms, models ``WORK/models/<variant>_all_plus_heldout.npz``).
 """
 
 from __future__ import annotations
@@ -145,6 +147,11 @@ def main(argv=None) -> int:
         "WORK/heldout_*; any other batch: 'heldout_<N>rooms_seed<S>' under WORK/heldout<S>_*)",
     )
     ap.add_argument(
+        "--train-first-heldout", action="store_true",
+        help="with --heldout-seed: fit on the study's rooms and the first held-out batch (WORK/heldout_*, "
+        "54 rooms from seed 1000) together; JSON key suffix '_train108rooms'",
+    )
+    ap.add_argument(
         "--table",
         default=None,
         metavar="M1,M2,...",
@@ -153,6 +160,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.heldout_rooms != ROOMS["n"] and args.heldout_seed is None:
         ap.error("--heldout-rooms needs --heldout-seed")
+    if args.train_first_heldout and (args.heldout_seed is None or _first_heldout(args)):
+        ap.error("--train-first-heldout needs --heldout-seed and a test batch other than the first")
     if args.table:
         results = json.loads(Path(args.out).read_text())
         for kind in ("gt", "jitter"):
@@ -188,6 +197,7 @@ def main(argv=None) -> int:
     if args.heldout_seed is not None:
         n, seed = args.heldout_rooms, args.heldout_seed
         key = "heldout" if _first_heldout(args) else f"heldout_{n}rooms_seed{seed}"
+        key += "_train108rooms" if args.train_first_heldout else ""
         results[key] = heldout(args, work, s, all_variants, seeds)
         _write(out, results)
         return 0
@@ -274,7 +284,8 @@ def _first_heldout(args) -> bool:
 
 
 def heldout(args, work: Path, s, all_variants: dict, seeds: list[int]) -> dict:
-    """Every variant fitted on all 324 frames of the study's rooms and tested on the frames of
+    """Every variant fitted on all 324 frames of the study's rooms (with ``--train-first-heldout``
+    also the first held-out batch's 324) and tested on the frames of
     ``--heldout-rooms`` new rooms (disjoint seeds, the same kinds, views, size and generation seed):
     an estimate independent of the folds' test frames, with the paired bootstrap over the new rooms."""
     from synthrgbd.scene.room_sets import check_disjoint, read_index
@@ -288,21 +299,24 @@ def heldout(args, work: Path, s, all_variants: dict, seeds: list[int]) -> dict:
         batches.append((other.name, read_index(other)))
     check_disjoint(batches)
     cache = work / "spcache"
+    train, suffix = s.frames, ""
+    if args.train_first_heldout:  # more training rooms: does a class with few training objects gain?
+        train, suffix = train + RGBDSet(make_set(work, "heldout_", 1000)).frames, "_plus_heldout"
     models, fit = {}, {}
     for name in args.variants.split(","):
         cfg = all_variants[name]
-        path = work / "models" / f"{name}_all.npz"
-        model = reusable(path, cfg, s.frames, cache, args.refit)
+        path = work / "models" / f"{name}_all{suffix}.npz"
+        model = reusable(path, cfg, train, cache, args.refit)
         if model is None:
             t0 = time.perf_counter()
-            model = fit_and_save(s.frames, cfg, cache, path)
+            model = fit_and_save(train, cfg, cache, path)
             fit[name] = {"seconds": time.perf_counter() - t0, "stats": model.stats}
             took = fit[name]["seconds"]
-            print(f"{name}: fitted on all {len(s.frames)} study frames in {took:.0f} s", flush=True)
+            print(f"{name}: fitted on {len(train)} frames in {took:.0f} s", flush=True)
         models[name] = model
     out = paired(test, models, seeds, args.bootstrap, args.min_instances)
     out.update({"rooms": {**ROOMS, "n": n, "seed": args.heldout_seed}, "frames": len(test.frames),
-                "train_frames": len(s.frames), "fit": fit})
+                "train_frames": len(train), "train_rooms": len(_rooms_of(train)), "fit": fit})
     return out
 
 
