@@ -231,7 +231,6 @@ def test_resume_redoes_a_damaged_frame(reference, tmp_path):
     assert tree_hashes(out) == tree_hashes(reference)
 
 
-@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def _stop_cluster(temp_dir: str) -> None:
     """Kill the processes of the cluster started with ``--temp-dir temp_dir``, and only those:
     ``ray stop`` would kill every Ray process on the machine, other sessions' included."""
@@ -248,6 +247,7 @@ def _stop_cluster(temp_dir: str) -> None:
     psutil.wait_procs(procs, timeout=30)
 
 
+@pytest.mark.slow  # measured > 5 s on the 2-core machine
 def test_ray_address_of_a_running_cluster(reference, tmp_path):
     pytest.importorskip("ray")
     import shutil

@@ -49,6 +49,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 ROOMS = {"n": 54, "seed": 100, "cuboid_fraction": 0.0}
+FIRST_HELDOUT_SEED = 1000  # the first held-out batch: WORK/heldout_*, JSON key 'heldout'
 VIEWS, SIZE, GEN_SEED = 6, "320x240", 3
 FOLDS = 3
 KIND_BLOCK = 6  # rooms cycle the six kinds: a block of six consecutive rooms has one of each
@@ -280,7 +281,7 @@ def fit_and_save(train, cfg, cache: Path, path: Path):
 def _first_heldout(args) -> bool:
     """The docs' first held-out batch (54 rooms from seed 1000): its folders and JSON key predate
     the batch size and seed in their names."""
-    return (args.heldout_rooms, args.heldout_seed) == (ROOMS["n"], 1000)
+    return (args.heldout_rooms, args.heldout_seed) == (ROOMS["n"], FIRST_HELDOUT_SEED)
 
 
 def heldout(args, work: Path, s, all_variants: dict, seeds: list[int]) -> dict:
@@ -301,7 +302,8 @@ def heldout(args, work: Path, s, all_variants: dict, seeds: list[int]) -> dict:
     cache = work / "spcache"
     train, suffix = s.frames, ""
     if args.train_first_heldout:  # more training rooms: does a class with few training objects gain?
-        train, suffix = train + RGBDSet(make_set(work, "heldout_", 1000)).frames, "_plus_heldout"
+        first = RGBDSet(make_set(work, "heldout_", FIRST_HELDOUT_SEED))
+        train, suffix = train + first.frames, "_plus_heldout"
     models, fit = {}, {}
     for name in args.variants.split(","):
         cfg = all_variants[name]
