@@ -89,6 +89,34 @@ def test_cos_kernel_matches_numpy(frame):
         assert ctx.cos_incidence().tobytes() == cos_incidence_before(ref).tobytes()
 
 
+def test_float32_degrees_factor_is_numpys_degrees(frame):
+    """x * DEG_F32 is np.degrees(x) for float32 x: every 61st float32 in [0, pi] (the arccos range;
+    an exhaustive run over all 1.08e9 found none differing), and the context's incidence angle."""
+    lo, hi = (int(np.float32(v).view(np.uint32)) for v in (0.0, np.pi))
+    x = np.arange(lo, hi + 1, 61, dtype=np.uint32).view(np.float32)
+    assert x.size > 1.7e7 and np.array_equal(np.degrees(x), x * C.DEG_F32)
+    depth, normals = frame
+    ctx = C.Context(np.random.default_rng(0), K, normals.astype(np.float32), depth)
+    want = np.degrees(np.arccos(ctx.cos_incidence()))
+    assert want.dtype == np.float32 and ctx.incidence_deg().tobytes() == want.tobytes()
+
+
+@pytest.mark.parametrize("shape", [(1, 13990), (13990, 1), (1, 14500), (14500, 2)])
+def test_edge_band_kernel_on_very_long_frames(shape):
+    """The chamfer distances are int32 below kernels.INT32_CHAMFER_MAX rows plus columns and int64
+    above: both against OpenCV's labelled transform, with distances of about half the frame."""
+    z = np.ones(shape, np.float32).reshape(-1)
+    z[:3] = 3.0
+    z[z.size // 2] = 2.0
+    z = z.reshape(shape)
+    band = M.EdgeBand(max_px=1e6)
+    dist, width_px = band.distance_and_width(z)
+    d2, r = band.distance_and_ratio(z)
+    assert (sum(shape) < kernels.INT32_CHAMFER_MAX) == (max(shape) < 14000)
+    assert dist.max() > max(shape) / 4
+    assert d2.tobytes() == dist.tobytes() and r.tobytes() == (dist / width_px).tobytes()
+
+
 def test_drop_kernel_decides_as_the_cdf():
     rng = np.random.default_rng(3)
     g = rng.standard_normal((400, 500)).astype(np.float32)

@@ -89,6 +89,19 @@ class Context:
                          else kernels.cos_incidence(n, _rays_f32(self.camera), clean))
         return self._cos
 
+    def incidence_deg(self) -> np.ndarray:
+        """(H, W) float32 angle between the surface normal and the viewing ray in degrees
+        (``np.degrees(np.arccos(cos_incidence()))`` bit for bit; a new array each call)."""
+        theta = np.arccos(self.cos_incidence())
+        theta *= DEG_F32
+        return theta
+
+
+#: numpy's float32 degrees factor (``npy_degreesf``: ``180.0f / NPY_PIf``, rounded in float32):
+#: ``x * DEG_F32`` is ``np.degrees(x)`` bit for bit for float32 ``x`` (tests/test_sensor_kernels.py
+#: checks it over [0, pi]), without numpy's scalar degrees loop, 30x slower on a frame.
+DEG_F32 = np.float32(180) / np.float32(np.pi)
+
 
 @lru_cache(maxsize=8)
 def _rays_cached(fx: float, fy: float, cx: float, cy: float, w: int, h: int) -> np.ndarray:
@@ -535,7 +548,7 @@ class GrazingDropout(Component):
                                 (self.start_deg, self.end_deg))
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
-        theta = np.degrees(np.arccos(ctx.cos_incidence()))
+        theta = ctx.incidence_deg()
         span = max(self.end_deg - self.start_deg, 1e-9)
         p = np.clip((theta - self.start_deg) / span, 0.0, 1.0)
         drop = ctx.rng.random(z.shape, dtype=np.float32) < p

@@ -256,16 +256,6 @@ def cos_incidence_sep(n, rx, ry, clean):
 
 
 @_jit
-def _edge_jump(z, d, i, j, H, W):
-    """missing.edge_jumps at one valid pixel: the larger of the jumps up (to the 4-neighbour
-    cross's largest disparity, missing neighbours counting as 0) and down (to its smallest,
-    missing neighbours counting as inf), in the float32 operations of the dilate / erode chain."""
-    iu, idn = max(i - 1, 0), min(i + 1, H - 1)
-    jl, jr = max(j - 1, 0), min(j + 1, W - 1)
-    return _jump(z, d, i, j, ((iu, j), (idn, j), (i, jl), (i, jr)))
-
-
-@_jit
 def _jump(z, d, i, j, neighbours):
     """The structuring element's jump at valid pixel (i, j): to its neighbours' largest disparity up
     (missing ones counting as 0) or smallest down (missing ones counting as inf)."""
@@ -288,19 +278,182 @@ def _pair_jump(z, d, i, j, a1, b1, a2, b2, min_jump):
 
 
 @_jit
-def edge_band_ratio(z, min_jump, fb, width_px, width_per_px, hv, diag, far, orient=False):
-    """EdgeBand's distances in one compiled transform: the edge pixels of :func:`_edge_jump`,
+def _cross_jumps(z, d, dlo, out):
+    """missing.edge_jumps of every valid pixel (0 at missing ones) into ``out``: the larger of the
+    jumps up (to the 4-neighbour cross's largest disparity ``dlo``, missing counting as 0) and down
+    (to its smallest ``d``, missing counting as inf), in the float32 operations and order of the
+    dilate / erode chain. The interior columns need no clamping, so that loop vectorises."""
+    H, W = z.shape
+    zero = np.float32(0)
+    for i in range(H):
+        iu, idn = max(i - 1, 0), min(i + 1, H - 1)
+        zc, o = z[i], out[i]
+        dc, du, dd = d[i], d[iu], d[idn]
+        lc, lu, ld = dlo[i], dlo[iu], dlo[idn]
+        for j in (0, W - 1):
+            jl, jr = max(j - 1, 0), min(j + 1, W - 1)
+            c = dc[j]
+            hi = max(max(max(max(c, lu[j]), ld[j]), lc[jl]), lc[jr])
+            lo = min(min(min(min(c, du[j]), dd[j]), dc[jl]), dc[jr])
+            o[j] = max(hi - c, c - lo) if zc[j] > 0 else zero
+        for j in range(1, W - 1):
+            c = dc[j]
+            hi = max(max(max(max(c, lu[j]), ld[j]), lc[j - 1]), lc[j + 1])
+            lo = min(min(min(min(c, du[j]), dd[j]), dc[j - 1]), dc[j + 1])
+            o[j] = max(hi - c, c - lo) if zc[j] > 0 else zero
+
+
+@_jit
+def _chamfer_candidates(r2, l2, r1, l1, ct, cl, big, far, diag, hv, forward):
+    """The nearest of one row's seven neighbours two rows and one row away (``r2`` / ``r1``:
+    distances of padded rows, ``l2`` / ``l1`` their labels) for every pixel of the row, in
+    OpenCV's neighbour order, a neighbour taking over only when strictly nearer: ``forward``
+    the upper half-window (rows -2, -1), else the lower one (rows +2, +1, mirrored). Nothing in a
+    row depends on the row itself, so the loop vectorises; its eight pointers stay under LLVM's
+    limit on runtime alias checks (a ninth stops the vectorisation: 8x slower)."""
+    W = ct.shape[0]
+    if forward:
+        for j in range(W):
+            t0, l0 = big, np.int32(0)
+            t = r2[j + 1] + far; lt = t0 > t; t0 = t if lt else t0; l0 = l2[j + 1] if lt else l0  # noqa: E702
+            t = r2[j + 3] + far; lt = t0 > t; t0 = t if lt else t0; l0 = l2[j + 3] if lt else l0  # noqa: E702
+            t = r1[j] + far; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j] if lt else l0  # noqa: E702
+            t = r1[j + 1] + diag; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j + 1] if lt else l0  # noqa: E702
+            t = r1[j + 2] + hv; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j + 2] if lt else l0  # noqa: E702
+            t = r1[j + 3] + diag; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j + 3] if lt else l0  # noqa: E702
+            t = r1[j + 4] + far; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j + 4] if lt else l0  # noqa: E702
+            ct[j], cl[j] = t0, l0
+    else:
+        for j in range(W):
+            t0, l0 = big, np.int32(0)
+            t = r2[j + 3] + far; lt = t0 > t; t0 = t if lt else t0; l0 = l2[j + 3] if lt else l0  # noqa: E702
+            t = r2[j + 1] + far; lt = t0 > t; t0 = t if lt else t0; l0 = l2[j + 1] if lt else l0  # noqa: E702
+            t = r1[j + 4] + far; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j + 4] if lt else l0  # noqa: E702
+            t = r1[j + 3] + diag; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j + 3] if lt else l0  # noqa: E702
+            t = r1[j + 2] + hv; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j + 2] if lt else l0  # noqa: E702
+            t = r1[j + 1] + diag; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j + 1] if lt else l0  # noqa: E702
+            t = r1[j] + far; lt = t0 > t; t0 = t if lt else t0; l0 = l1[j] if lt else l0  # noqa: E702
+            ct[j], cl[j] = t0, l0
+
+
+@_jit
+def _chamfer_back_row(r0, l0r, ct, cl, hv):
+    """The backward pass along one padded row, right to left: the pixel's own distance, then its
+    lower neighbours' candidate, then the right neighbour's (the last of OpenCV's order), each
+    taking over only when strictly nearer."""
+    W = ct.shape[0]
+    tp, lp = r0[W + 2], l0r[W + 2]
+    for j in range(W - 1, -1, -1):
+        t0, l0 = r0[j + 2], l0r[j + 2]
+        below = t0 > ct[j]
+        t0 = ct[j] if below else t0
+        l0 = cl[j] if below else l0
+        t = tp + hv
+        lt = t0 > t
+        tp = t if lt else t0
+        lp = lp if lt else l0
+        r0[j + 2], l0r[j + 2] = tp, lp
+
+
+@_jit
+def _band_row(r0, l0r, wj, dr, rr, big, big_px, scale):
+    """One row's distances (px, float32) and their ratios to the nearest edge's band width."""
+    for j in range(dr.shape[0]):
+        tv = r0[j + 2]
+        r = big_px if tv == big else np.float32(tv) * scale
+        dr[j] = r
+        rr[j] = r / wj[l0r[j + 2]]
+
+
+@_jit
+def _edge_band_ratio(z, min_jump, fb, width_px, width_per_px, hv, diag, far, big, dmax, orient):
+    H, W = z.shape
+    inf = np.float32(np.inf)
+    zero = np.float32(0)
+    d = np.empty((H, W), np.float32)
+    dlo = np.empty((H, W), np.float32)
+    for i in range(H):
+        for j in range(W):
+            zz = z[i, j]
+            v = fb / zz
+            d[i, j] = v if zz > 0 else inf
+            dlo[i, j] = v if zz > 0 else zero
+    jmp = np.empty((H, W), np.float32)
+    _cross_jumps(z, d, dlo, jmp)
+    tmp = np.full((H + 4, W + 4), big)
+    lab = np.zeros((H + 4, W + 4), np.int32)
+    jumps = np.empty(H * W + 1, np.float32)
+    upright = np.zeros(H * W + 1 if orient else 1, np.bool_)  # an edge pixel's orientation, by label
+    ct = np.empty(W, tmp.dtype)
+    cl = np.empty(W, np.int32)
+    n = 0
+    for i in range(H):
+        a = i + 2
+        _chamfer_candidates(tmp[a - 2], lab[a - 2], tmp[a - 1], lab[a - 1], ct, cl, big, far, diag, hv, True)
+        r0, l0r, jr = tmp[a], lab[a], jmp[i]
+        tp, lp = r0[1], l0r[1]
+        for j in range(W):  # the left neighbour, last in OpenCV's order: a serial scan
+            jump = jr[j]
+            if jump > min_jump:
+                n += 1
+                jumps[n] = jump
+                if orient:
+                    jx = _pair_jump(z, d, i, j, i, max(j - 1, 0), i, min(j + 1, W - 1), min_jump)
+                    jy = _pair_jump(z, d, i, j, max(i - 1, 0), j, min(i + 1, H - 1), j, min_jump)
+                    upright[n] = jx >= jy
+                tp, lp = big - big, np.int32(n)
+            else:
+                t = tp + hv
+                lt = ct[j] > t
+                tp = t if lt else ct[j]
+                lp = lp if lt else cl[j]
+            r0[j + 2], l0r[j + 2] = tp, lp
+    dist = np.empty((H, W), np.float32)
+    ratio = np.empty((H, W), np.float32)
+    vertical = np.zeros((H, W) if orient else (1, 1), np.bool_)
+    if n == 0:
+        return dist, ratio, vertical, 0
+    scale = np.float32(1.0 / 65536)
+    big_px = np.float32(dmax) * scale  # an unreached pixel: OpenCV's 2**32 - 1 - far, converted
+    wj = np.empty(n + 1, np.float32)  # the band width by label
+    wj[0] = width_px
+    for k in range(1, n + 1):
+        wj[k] = width_px + width_per_px * jumps[k]
+    for i in range(H - 1, -1, -1):
+        a = i + 2
+        _chamfer_candidates(tmp[a + 2], lab[a + 2], tmp[a + 1], lab[a + 1], ct, cl, big, far, diag, hv, False)
+        _chamfer_back_row(tmp[a], lab[a], ct, cl, hv)
+        _band_row(tmp[a], lab[a], wj, dist[i], ratio[i], big, big_px, scale)
+        if orient:
+            l0r = lab[a]
+            for j in range(W):
+                vertical[i, j] = upright[l0r[j + 2]]
+    return dist, ratio, vertical, n
+
+
+#: int32 chamfer distances (1/65536 px) hold every distance of frames with fewer rows plus
+#: columns than this: the forward pass's is at most 2.2 px a row down plus 1 px a column right,
+#: under 2**31 / 65536 px; larger frames use int64.
+INT32_CHAMFER_MAX = 14000
+
+
+def edge_band_ratio(z: np.ndarray, min_jump, fb, width_px, width_per_px, hv: int, diag: int, far: int,
+                    orient: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """EdgeBand's distances in one compiled transform: the edge pixels of ``missing.edge_jumps``,
     ``cv2.distanceTransformWithLabels(~edge, DIST_L2, 5, labelType=DIST_LABEL_PIXEL)`` and the
     width gather with the division, without the intermediate frames.
 
     The distance transform is OpenCV's labelled 5x5 chamfer, reproduced bit for bit: integer
     distances in 1/65536 px (``hv``, ``diag``, ``far``: the steps 1, 1.4 and 2.1969 so scaled and
     rounded), a forward raster pass over the upper half of the 5x5 neighbourhood and a backward
-    pass over the lower half (only for pixels farther than ``hv``), a neighbour taking over only
-    when strictly nearer (in the fixed neighbour order), the label going with the distance, the
-    out-of-frame border at ``2**32 - 1 - far``, and each distance converted to float32 then scaled.
-    Labels number the edge pixels in raster order; the label's jump gives the width
-    ``width_px + width_per_px * jump`` (float32).
+    pass over the lower half, a neighbour taking over only when strictly nearer (in the fixed
+    neighbour order), the label going with the distance, the out-of-frame border at
+    ``2**32 - 1 - far``, and each distance converted to float32 then scaled. Each row's
+    neighbours in the rows above (below) are one vectorised loop, its left (right) neighbour a
+    serial scan after it: the same order of comparisons. Distances are int32 (border
+    ``2**31 - 1 - far``, which no distance reaches, given back as OpenCV's) below
+    :data:`INT32_CHAMFER_MAX`. Labels number the edge pixels in raster order; the label's jump
+    gives the width ``width_px + width_per_px * jump`` (float32).
 
     With ``orient``, also whether each pixel's nearest edge pixel lies on a vertical edge: its
     largest thresholded jump to a left / right neighbour at least the one to an upper / lower
@@ -310,68 +463,11 @@ def edge_band_ratio(z, min_jump, fb, width_px, width_per_px, hv, diag, far, orie
     Returns ``(dist, dist / width)`` float32 (H, W), the orientation (bool (H, W); (1, 1) without
     ``orient``) and the number of edge pixels (0: no edge, the frames then undefined)."""
     H, W = z.shape
-    inf = np.float32(np.inf)
-    d = np.empty((H, W), np.float32)
-    for i in range(H):
-        for j in range(W):
-            zz = z[i, j]
-            d[i, j] = fb / zz if zz > 0 else inf
-    dmax = np.int64(4294967295) - far
-    tmp = np.full((H + 4, W + 4), dmax, np.uint32)  # stored as OpenCV does; summed in int64
-    lab = np.zeros((H + 4, W + 4), np.int32)
-    jumps = np.empty(H * W + 1, np.float32)
-    upright = np.zeros(H * W + 1 if orient else 1, np.bool_)  # an edge pixel's orientation, by label
-    up = ((-2, -1, far), (-2, 1, far), (-1, -2, far), (-1, -1, diag), (-1, 0, hv), (-1, 1, diag),
-          (-1, 2, far), (0, -1, hv))
-    down = ((2, 1, far), (2, -1, far), (1, 2, far), (1, 1, diag), (1, 0, hv), (1, -1, diag),
-            (1, -2, far), (0, 1, hv))
-    n = 0
-    for i in range(H):
-        for j in range(W):
-            a, b = i + 2, j + 2
-            if z[i, j] > 0:
-                jump = _edge_jump(z, d, i, j, H, W)
-                if jump > min_jump:
-                    n += 1
-                    jumps[n] = jump
-                    if orient:
-                        jx = _pair_jump(z, d, i, j, i, max(j - 1, 0), i, min(j + 1, W - 1), min_jump)
-                        jy = _pair_jump(z, d, i, j, max(i - 1, 0), j, min(i + 1, H - 1), j, min_jump)
-                        upright[n] = jx >= jy
-                    tmp[a, b] = 0
-                    lab[a, b] = n
-                    continue
-            t0, l0 = dmax, 0
-            for di, dj, step in up:
-                t = np.int64(tmp[a + di, b + dj]) + step
-                if t0 > t:
-                    t0, l0 = t, lab[a + di, b + dj]
-            tmp[a, b] = t0
-            lab[a, b] = l0
-    dist = np.empty((H, W), np.float32)
-    ratio = np.empty((H, W), np.float32)
-    vertical = np.zeros((H, W) if orient else (1, 1), np.bool_)
-    if n == 0:
-        return dist, ratio, vertical, 0
-    scale = np.float32(1.0 / 65536)
-    for i in range(H - 1, -1, -1):
-        for j in range(W - 1, -1, -1):
-            a, b = i + 2, j + 2
-            t0, l0 = np.int64(tmp[a, b]), lab[a, b]
-            if t0 > hv:
-                for di, dj, step in down:
-                    t = np.int64(tmp[a + di, b + dj]) + step
-                    if t0 > t:
-                        t0, l0 = t, lab[a + di, b + dj]
-                tmp[a, b] = t0
-                lab[a, b] = l0
-            r = np.float32(t0) * scale
-            dist[i, j] = r
-            w = width_px + width_per_px * jumps[l0] if l0 > 0 else width_px
-            ratio[i, j] = r / w
-            if orient:
-                vertical[i, j] = upright[l0]
-    return dist, ratio, vertical, n
+    dmax = (1 << 32) - 1 - far
+    it = np.int32 if H + W < INT32_CHAMFER_MAX else np.int64
+    big = (1 << 31) - 1 - far if it is np.int32 else dmax
+    return _edge_band_ratio(z, np.float32(min_jump), np.float32(fb), np.float32(width_px),
+                            np.float32(width_per_px), it(hv), it(diag), it(far), it(big), dmax, bool(orient))
 
 
 def chamfer_steps() -> tuple[int, int, int]:

@@ -393,7 +393,7 @@ class IncidenceDropout(DropProbability):
     def probability(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         if self.p90 == 0:
             return np.zeros(z.shape, np.float32)
-        return self.curve(np.degrees(np.arccos(ctx.cos_incidence())))
+        return self.curve(ctx.incidence_deg())
 
 
 @dataclass(frozen=True)
@@ -504,8 +504,7 @@ class MissingData(Component):
         dist, e = (got[0], band._exp_neg(got[1])) if got is not None else (dummy, dummy)
         theta = dummy
         if inc.p90 != 0:
-            theta = np.arccos(ctx.cos_incidence())  # a new array: the context's cosine stays as it is
-            np.degrees(theta, out=theta)
+            theta = ctx.incidence_deg()
         q = np.array([got is not None, band.peak, band.max_px, 1e-3,
                       rng_.near_probability, rng_.near_m, max(rng_.near_m - rng_.z_min, 1e-9),
                       rng_.far_probability, rng_.far_m, rng_.far_end_m - rng_.far_m, rng_.z_min,
