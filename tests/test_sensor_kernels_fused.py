@@ -172,6 +172,32 @@ def test_lateral_table_kernel_is_gather_then_resample(frame, scalar):
     assert a.tobytes() == kernels.lateral_resample(z, s, np.full((1, 1), 0.25, np.float32), True).tobytes()
 
 
+@pytest.mark.parametrize("shape", [(120, 160), (1, 1), (1, 9), (9, 1), (2, 3)])
+def test_lateral_small_shift_path_is_the_gather(frame, shape):
+    """The vectorised small-shift path (every shift <= kernels.SMALL_SHIFT_PX) against the gather
+    kernel: kinect_v1's draw, per-pixel sigmas, and a table of exact halves and integers (rint's
+    ties to even, taps on the replicated border) on frames with holes, down to 1 x 1."""
+    z = np.ascontiguousarray(frame[0][:shape[0], :shape[1]])
+    z[::3, ::4] = 0
+    z[1:, -1] = np.inf  # non-finite border taps: their weight is 0, but 0 * inf is not 0
+    z[-1, :-1] = np.nan
+    rng = np.random.default_rng(11)
+    u = rng.integers(0, 1 << 16, size=(2,) + z.shape, dtype=np.uint16)
+    table = C._normal_table16()
+    ties = np.array([-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 1.25, -0.75], np.float32)
+    cases = [(table, np.full((1, 1), 0.25, np.float32), True),
+             (table, np.full((1, 1), 0.34, np.float32), True),
+             (table, rng.uniform(0.0, 0.34, z.shape).astype(np.float32), False),
+             (ties, np.ones((1, 1), np.float32), True)]
+    for tab, sig, scalar in cases:
+        uu = u if tab is table else (u % ties.size).astype(np.uint16)
+        assert float(np.abs(tab).max() * np.abs(sig).max()) <= kernels.SMALL_SHIFT_PX
+        got = kernels._lateral_small_shifts(z, uu, tab, sig, scalar)
+        want = kernels.lateral_resample(z, kernels.table_normal(uu, tab), sig, scalar)
+        assert got.tobytes() == want.tobytes()
+        assert kernels.lateral_resample_table(z, uu, tab, sig, scalar).tobytes() == want.tobytes()
+
+
 def test_speckle_select_is_numpy_where(frame):
     z, _ = frame
     for p in (0.0001, 0.3, 1.0):

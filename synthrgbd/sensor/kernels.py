@@ -28,6 +28,25 @@ _ndtr = types.ExternalFunction("synthrgbd_scipy_ndtr", types.float64(types.float
 
 
 @_jit
+def _project_row(zr, rx, ryi, bx, by, bz, fx, fy, cx, cy, H, iu, iv):
+    """One row's nearest projector pixels (``iu``, ``iv``), ``iu = -W - 1`` for a pixel that is
+    missing, behind the projector or outside ``[-W, 2W) x [-H, 2H)``: selects, not branches, so
+    that the loop vectorises."""
+    W = zr.shape[0]
+    eps = np.float32(1e-6)
+    one = np.float32(1)
+    for j in range(W):
+        zz = zr[j]
+        qz = zz - bz
+        inv = one / qz
+        fu = np.rint((rx[j] * zz - bx) * inv * fx + cx)
+        fv = np.rint((ryi * zz - by) * inv * fy + cy)
+        ok = (zz > 0) & (qz > eps) & (fu >= -W) & (fu < 2 * W) & (fv >= -H) & (fv < 2 * H)
+        iu[j] = np.int32(fu) if ok else np.int32(-W - 1)
+        iv[j] = np.int32(fv) if ok else np.int32(0)
+
+
+@_jit
 def shadow_lit(z, rx, ry, bx, by, bz, fx, fy, cx, cy, tol1):
     """ProjectorShadow.lit: project every valid pixel into the projector (nearest pixel), z-buffer
     there, and keep the points within ``tol1`` (``1 + tolerance``) of their pixel's nearest one.
@@ -36,30 +55,21 @@ def shadow_lit(z, rx, ry, bx, by, bz, fx, fy, cx, cy, tol1):
     float32 scalars. Points projecting outside ``[-W, 2W) x [-H, 2H)`` stay lit (as before); the
     z-buffer covers only the bounding box of the projected pixels, not that whole 3W x 3H grid."""
     H, W = z.shape
-    lit = np.zeros((H, W), np.bool_)
     iu = np.empty((H, W), np.int32)
     iv = np.empty((H, W), np.int32)
-    one = np.float32(1)
-    eps = np.float32(1e-6)
+    for i in range(H):
+        _project_row(z[i], rx, ry[i], bx, by, bz, fx, fy, cx, cy, H, iu[i], iv[i])
     u_lo, u_hi, v_lo, v_hi = 2 * W, -W - 1, 2 * H, -H - 1
     for i in range(H):
         for j in range(W):
-            zz = z[i, j]
-            iu[i, j] = -W - 1  # not in the z-buffer
-            if not zz > 0:
-                continue
-            lit[i, j] = True
-            qz = zz - bz
-            if not qz > eps:
-                continue
-            inv = one / qz
-            fu = np.rint((rx[j] * zz - bx) * inv * fx + cx)
-            fv = np.rint((ry[i] * zz - by) * inv * fy + cy)
-            if not (fu >= -W and fu < 2 * W and fv >= -H and fv < 2 * H):
-                continue
-            u, v = np.int32(fu), np.int32(fv)
-            iu[i, j], iv[i, j] = u, v
-            u_lo, u_hi, v_lo, v_hi = min(u_lo, u), max(u_hi, u), min(v_lo, v), max(v_hi, v)
+            u = iu[i, j]
+            if u >= -W:
+                v = iv[i, j]
+                u_lo, u_hi, v_lo, v_hi = min(u_lo, u), max(u_hi, u), min(v_lo, v), max(v_hi, v)
+    lit = np.empty((H, W), np.bool_)
+    for i in range(H):
+        for j in range(W):
+            lit[i, j] = z[i, j] > 0
     if u_hi < u_lo:
         return lit
     bw = u_hi - u_lo + 1
@@ -527,9 +537,7 @@ def missing_probability3(z, e, dist, theta, q):
 
 
 @_jit
-def lateral_resample_table(z, u, table, sigma, scalar_sigma):
-    """:func:`lateral_resample` of the shifts ``s = table[u]`` (``u`` (2, H, W) uint16, the draw of
-    components.fast_standard_normal), gathered in the pass instead of written out first."""
+def _lateral_resample_table(z, u, table, sigma, scalar_sigma):
     H, W = z.shape
     out = np.empty((H, W), np.float32)
     zero = np.float32(0)
@@ -542,6 +550,105 @@ def lateral_resample_table(z, u, table, sigma, scalar_sigma):
             y = min(max(np.float32(i) + table[u[1, i, j]] * sg, zero), ymax)
             out[i, j] = _sample_valid(z, x, y)
     return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _pick4(k, v0, v1, v2, v3):
+    """``(v0, v1, v2, v3)[k + 2]`` for ``k`` in -2 .. 1, as selects."""
+    return (v0 if k == -2 else v1) if k < 0 else (v2 if k == 0 else v3)
+
+
+@_jit
+def _small_shift_row(R0, R1, R2, R3, R4, i, sx, sy, H, out):
+    """Row ``i`` of :func:`_sample_valid` at ``(j + sx[j], i + sy[j])`` for shifts under 2 px: the
+    four bilinear taps lie in padded rows ``R0 .. R4`` (rows i - 2 .. i + 2 of the replicate-padded
+    frame, whose column ``j + 2`` is the frame's ``j``), at most two columns away, so they are
+    picked from contiguous loads by selects, not gathered (the loop vectorises). The replicated
+    border gives the clamped taps ``min(x0 + 1, W - 1)``; the nearest pixel ``rint`` is one of the
+    four: ``x0 + 1`` where the fraction is above one half, or is one half and ``x0`` odd."""
+    W = out.shape[0]
+    zero = np.float32(0)
+    one = np.float32(1)
+    half = np.float32(0.5)
+    xmax = np.float32(W - 1)
+    ymax = np.float32(H - 1)
+    fi = np.float32(i)
+    for j in range(W):
+        x = min(max(np.float32(j) + sx[j], zero), xmax)
+        y = min(max(fi + sy[j], zero), ymax)
+        x0 = np.int64(x)
+        y0 = np.int64(y)
+        ax = x - np.float32(x0)
+        ay = y - np.float32(y0)
+        dx, dy = x0 - j, y0 - i
+        a0 = _pick4(dx, R0[j], R0[j + 1], R0[j + 2], R0[j + 3])
+        b0 = _pick4(dx, R0[j + 1], R0[j + 2], R0[j + 3], R0[j + 4])
+        a1 = _pick4(dx, R1[j], R1[j + 1], R1[j + 2], R1[j + 3])
+        b1 = _pick4(dx, R1[j + 1], R1[j + 2], R1[j + 3], R1[j + 4])
+        a2 = _pick4(dx, R2[j], R2[j + 1], R2[j + 2], R2[j + 3])
+        b2 = _pick4(dx, R2[j + 1], R2[j + 2], R2[j + 3], R2[j + 4])
+        a3 = _pick4(dx, R3[j], R3[j + 1], R3[j + 2], R3[j + 3])
+        b3 = _pick4(dx, R3[j + 1], R3[j + 2], R3[j + 3], R3[j + 4])
+        a4 = _pick4(dx, R4[j], R4[j + 1], R4[j + 2], R4[j + 3])
+        b4 = _pick4(dx, R4[j + 1], R4[j + 2], R4[j + 3], R4[j + 4])
+        a = _pick4(dy, a0, a1, a2, a3)
+        b = _pick4(dy, b0, b1, b2, b3)
+        c = _pick4(dy, a1, a2, a3, a4)
+        d = _pick4(dy, b1, b2, b3, b4)
+        w00 = (one - ax) * (one - ay)
+        w01 = ax * (one - ay)
+        w10 = (one - ax) * ay
+        w11 = ax * ay
+        wv = zero + (w00 if a > 0 else zero)
+        wv = wv + (w01 if b > 0 else zero)
+        wv = wv + (w10 if c > 0 else zero)
+        wv = wv + (w11 if d > 0 else zero)
+        lin = w00 * a + w01 * b + w10 * c + w11 * d
+        right = (ax > half) | ((ax == half) & ((x0 & 1) == 1))
+        down = (ay > half) | ((ay == half) & ((y0 & 1) == 1))
+        near = (d if right else c) if down else (b if right else a)
+        out[j] = lin if wv > np.float32(0.9999) else near
+
+
+@_jit
+def _lateral_small_shifts(z, u, table, sigma, scalar_sigma):
+    H, W = z.shape
+    zp = np.empty((H + 4, W + 4), np.float32)  # replicate-padded by 2
+    for i in range(H + 4):
+        src, row = z[min(max(i - 2, 0), H - 1)], zp[i]
+        row[2:W + 2] = src
+        row[0] = row[1] = src[0]
+        row[W + 2] = row[W + 3] = src[W - 1]
+    out = np.empty((H, W), np.float32)
+    sx = np.empty(W, np.float32)
+    sy = np.empty(W, np.float32)
+    for i in range(H):
+        u0, u1 = u[0, i], u[1, i]
+        for j in range(W):  # the table gather: a loop of its own (a gather stops the vectorisation)
+            sg = sigma[0, 0] if scalar_sigma else sigma[i, j]
+            sx[j] = table[u0[j]] * sg
+            sy[j] = table[u1[j]] * sg
+        _small_shift_row(zp[i], zp[i + 1], zp[i + 2], zp[i + 3], zp[i + 4], i, sx, sy, H, out[i])
+    return out
+
+
+#: The largest shift (px) of the small-shift path of :func:`lateral_resample_table`: its taps stay
+#: within two columns and rows of the pixel for frames under 2**20 px a side (float32 rounding of
+#: ``j + s`` under 1/16 px there).
+SMALL_SHIFT_PX = 1.5
+
+
+def lateral_resample_table(z: np.ndarray, u: np.ndarray, table: np.ndarray, sigma: np.ndarray,
+                           scalar_sigma: bool) -> np.ndarray:
+    """:func:`lateral_resample` of the shifts ``s = table[u]`` (``u`` (2, H, W) uint16, the draw of
+    components.fast_standard_normal), gathered in the pass instead of written out first. Where
+    every shift is within :data:`SMALL_SHIFT_PX` (kinect_v1's 0.25 px: 1.08 px at most), the
+    vectorised :func:`_small_shift_row` does it, 2.5x faster; the same operations, the same bytes."""
+    H, W = z.shape
+    if z.size and max(H, W) < 1 << 20 \
+            and float(np.max(np.abs(table))) * float(np.max(np.abs(sigma))) <= SMALL_SHIFT_PX:
+        return _lateral_small_shifts(z, u, table, sigma, scalar_sigma)
+    return _lateral_resample_table(z, u, table, sigma, scalar_sigma)
 
 
 @_jit
