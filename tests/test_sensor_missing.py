@@ -266,16 +266,17 @@ def test_gupta2014_is_the_papers_model_unchanged():
     assert not any(isinstance(s, (M.DropProbability, M.MissingData, M.SpeckleDropout)) for s in steps)
 
 
-@pytest.mark.parametrize("sx, sy", [(1.5, 12.0), (16.0, 3.0)])
+@pytest.mark.parametrize("sx, sy", [(1.5, 12.0), (16.0, 3.0), (3.0, 32.0)])
 def test_oriented_normal_is_standard_normal_and_stretched(sx, sy):
-    """Every pixel standard normal (both interpolation phases), correlated longer along the
-    stretched axis."""
+    """Every pixel standard normal (every interpolation phase of the coarse grid: by 2 across, up
+    to 8 along), correlated longer along the stretched axis."""
     rng = np.random.default_rng(3)
-    g = np.stack([M.oriented_normal((120, 160), rng, sx, sy) for _ in range(120)])
+    g = np.stack([M.oriented_normal((120, 160), rng, sx, sy) for _ in range(160)])
     assert abs(g.mean()) < 0.06
     assert g.std() == pytest.approx(1.0, abs=0.03)
-    for rows, cols in ((slice(0, None, 2), slice(1, None, 2)), (slice(1, None, 2), slice(0, None, 2))):
-        assert g[:, rows, cols].std() == pytest.approx(1.0, abs=0.06)
+    for r in range(8):
+        assert g[:, r::8].std() == pytest.approx(1.0, abs=0.04)
+        assert g[:, :, r::8].std() == pytest.approx(1.0, abs=0.04)
     lag = 4
     cx = np.corrcoef(g[:, :, lag:].ravel(), g[:, :, :-lag].ravel())[0, 1]
     cy = np.corrcoef(g[:, lag:, :].ravel(), g[:, :-lag, :].ravel())[0, 1]
@@ -301,7 +302,7 @@ def test_edge_stretched_holes_keep_the_rate_and_run_along_the_edge():
     lost = {}
     for name, z in (("v", zv), ("h", zh)):
         for label, comp in (("iso", iso), ("str", stretched)):
-            outs = [comp(z, _ctx(z, seed)) for seed in range(6)]
+            outs = [comp(z, _ctx(z, seed)) for seed in range(24)]  # a stretched field has fewer, larger holes
             lost[name, label] = np.mean([~(o > 0) for o in outs])
             if label == "str":
                 miss = ~(outs[0] > 0)
@@ -315,7 +316,7 @@ def test_edge_stretched_holes_keep_the_rate_and_run_along_the_edge():
                 area, ratio = _holes_ratio(~(outs[0] > 0))
                 r_iso = np.average(ratio, weights=area)
         assert r_str > 2 * r_iso, (name, r_str, r_iso)
-        # the same expected rate: the two fields differ by well under the draws' spread
+        # the same expected rate: 15% is about three standard errors of the stretched field's mean
         assert lost[name, "str"] == pytest.approx(lost[name, "iso"], rel=0.15)
 
 

@@ -652,6 +652,18 @@ def lateral_resample_table(z: np.ndarray, u: np.ndarray, table: np.ndarray, sigm
 
 
 @_jit
+def stretch_field(g, g_v, g_h, e, dist, vertical, peak, threshold, max_px):
+    """MissingData's edge-stretched field, in place in ``g``: where the edge band's probability
+    ``pe = e * peak`` (float32, zero beyond ``max_px`` or below 1e-3, as EdgeBand._mask) is at
+    least ``threshold``, ``g_v`` for a vertical nearest edge, else ``g_h``."""
+    gf, vf, hf, ef, df, of = g.ravel(), g_v.ravel(), g_h.ravel(), e.ravel(), dist.ravel(), vertical.ravel()
+    for k in range(gf.size):
+        pe = ef[k] * peak
+        if pe >= threshold and not df[k] > max_px and not pe < np.float32(1e-3):
+            gf[k] = vf[k] if of[k] else hf[k]
+
+
+@_jit
 def zero_below(u, p, z):
     """``where(u < p, 0, z)`` for float32 ``u``, ``z`` (H, W) and scalar ``p`` (SpeckleDropout)."""
     out = np.empty(z.shape, np.float32)
@@ -663,4 +675,4 @@ def zero_below(u, p, z):
 
 __all__ = ["chamfer_steps", "cos_incidence", "cos_incidence_sep", "drop_coherent", "drop_thresholds",
            "edge_band_ratio", "lateral_resample", "lateral_resample_table", "missing_probability3",
-           "normal_table", "shadow_lit", "table_normal", "zero_below"]
+           "normal_table", "shadow_lit", "stretch_field", "table_normal", "zero_below"]

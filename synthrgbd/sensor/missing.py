@@ -105,34 +105,51 @@ def coherent_normal(shape: tuple[int, int], rng: np.random.Generator, blob_px: f
     return g
 
 
+def _coarse_axis(n: int, s: float) -> tuple[int, float, int, np.ndarray]:
+    """One axis of :func:`oriented_normal`: the upsampling factor ``f`` (2, 4 or 8: the largest that
+    keeps the coarse blur at 2 coarse px or more, 2 at least), the coarse blur, the coarse length
+    (one spare cell each side) and the variance factor of each of the ``n`` output positions."""
+    f = 2
+    while f < 8 and s / (2 * f) >= 2:
+        f *= 2
+    sc = max(s, 1.0) / f
+    pad = int(np.ceil(3 * sc))
+    k1 = cv2.getGaussianKernel(2 * pad + 1, sc, cv2.CV_64F).ravel()
+    k2 = float(np.sum(k1 ** 2))
+    rho1 = float(np.sum(k1[:-1] * k1[1:])) / k2
+    # cv2.resize's linear upsampling by f reads output i (offset f: past the spare cell) at coarse
+    # coordinate (i + 0.5) / f + 0.5, so its two taps weigh 1 - t and t, t that coordinate's fraction
+    t = np.modf((np.arange(n) + 0.5) / f + 0.5)[0]
+    var = k2 * ((1 - t) ** 2 + t ** 2 + 2 * t * (1 - t) * rho1)
+    return f, sc, -(-n // f) + 2, var
+
+
 def oriented_normal(shape: tuple[int, int], rng: np.random.Generator, sx: float, sy: float) -> np.ndarray:
     """A (H, W) float32 field, standard normal at every pixel, correlated over about ``sx`` pixels
     across the rows and ``sy`` down the columns (an axis-aligned anisotropic Gaussian blur of white
     noise, ``sx, sy >= 1``).
 
-    Drawn at half resolution (blur ``sx / 2``, ``sy / 2``) and upsampled bilinearly by 2, as in
-    :func:`coherent_normal`; the blur is separable, so the field's variance is the product of the
-    two axes' factors ``(a^2 + b^2 + 2 a b rho_1) * sum(k^2)`` and dividing by its root makes every
-    pixel exactly standard normal. Normal draws from the quantile table
-    (:func:`components.fast_standard_normal`): the field is used only through its threshold, where
-    the table's 2e-5 variance deficit is immaterial."""
+    Drawn on a coarse grid and upsampled bilinearly (``cv2.resize``), as in :func:`coherent_normal`,
+    but coarser along the stretched axis: by 2 across and by up to 8 along (:func:`_coarse_axis`),
+    a coarse blur of at least 2 coarse px, so the field is as smooth as the full-resolution one and
+    the long blur costs a sixteenth (a 32 x 3 px field: 1.8 -> 0.3 ms). The blur is separable, so
+    the variance of each output pixel is the product of its two axes' factors (the taps' weights
+    ``1 - t``, ``t`` and the coarse field's lag-1 correlation), which vary with the phase ``t``;
+    dividing each row and column by their root makes every pixel exactly standard normal. Normal
+    draws from the quantile table (:func:`components.fast_standard_normal`): the field is used only
+    through its threshold, where the table's 2e-5 variance deficit is immaterial."""
     H, W = shape
-    h, w = (H + 1) // 2 + 2, (W + 1) // 2 + 2
-    s = (max(sx, 1.0) / 2, max(sy, 1.0) / 2)
-    pads = [int(np.ceil(3 * t)) for t in s]
+    fy, sy_c, h, var_y = _coarse_axis(H, sy)
+    fx, sx_c, w, var_x = _coarse_axis(W, sx)
+    pads = (int(np.ceil(3 * sx_c)), int(np.ceil(3 * sy_c)))
     white = fast_standard_normal(rng, (h + 2 * pads[1], w + 2 * pads[0]))
-    var = 1.0
-    for t, pad in zip(s, pads, strict=True):
-        k1 = cv2.getGaussianKernel(2 * pad + 1, t, cv2.CV_64F).ravel()
-        k2 = float(np.sum(k1 ** 2))
-        rho1 = float(np.sum(k1[:-1] * k1[1:])) / k2
-        var *= k2 * (0.75 ** 2 + 0.25 ** 2 + 2 * 0.75 * 0.25 * rho1)
-    g = cv2.GaussianBlur(white, (2 * pads[0] + 1, 2 * pads[1] + 1), s[0], sigmaY=s[1],
+    g = cv2.GaussianBlur(white, (2 * pads[0] + 1, 2 * pads[1] + 1), sx_c, sigmaY=sy_c,
                          borderType=cv2.BORDER_REFLECT)[pads[1]:pads[1] + h, pads[0]:pads[0] + w]
-    up = cv2.resize(g, (2 * w, 2 * h), interpolation=cv2.INTER_LINEAR)
-    g = np.ascontiguousarray(up[2:2 + H, 2:2 + W])
-    g *= np.float32(1.0 / np.sqrt(var))
-    return g
+    up = cv2.resize(g, (fx * w, fy * h), interpolation=cv2.INTER_LINEAR)
+    out = np.ascontiguousarray(up[fy:fy + H, fx:fx + W])
+    out *= (1.0 / np.sqrt(var_y)).astype(np.float32)[:, None]
+    out *= (1.0 / np.sqrt(var_x)).astype(np.float32)[None, :]
+    return out
 
 
 def drop_with_field(z: np.ndarray, p: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -263,11 +280,15 @@ class EdgeBand(DropProbability):
         pixel, or None when the frame has no edge: :meth:`distance_and_width` and the division in
         one compiled pass pair (:func:`kernels.edge_band_ratio`: the edge pixels and OpenCV's
         labelled chamfer distance transform, reproduced), the same bytes."""
-        dist, ratio, _, n = kernels.edge_band_ratio(
-            np.ascontiguousarray(z, dtype=np.float32), np.float32(self.min_jump_px),
-            np.float32(self.focal_baseline), np.float32(self.width_px), np.float32(self.width_per_px),
-            *_CHAMFER)
-        return (dist, ratio) if n else None
+        got = self._transform(z, False)
+        return got[:2] if got is not None else None
+
+    def _transform(self, z: np.ndarray, orient: bool) -> tuple | None:
+        """:func:`kernels.edge_band_ratio`'s (distance, ratio, orientation), None without an edge."""
+        dist, ratio, vertical, n = kernels.edge_band_ratio(
+            np.ascontiguousarray(z, dtype=np.float32), self.min_jump_px, self.focal_baseline,
+            self.width_px, self.width_per_px, *_CHAMFER, orient)
+        return (dist, ratio, vertical) if n else None
 
     def band_and_orientation(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The drop probability (as :meth:`probability`) and, per pixel, whether its nearest edge
@@ -275,14 +296,10 @@ class EdgeBand(DropProbability):
         None when the frame has no edge. Holes grow along that direction (:class:`MissingData`).
         One compiled pass (:func:`kernels.edge_band_ratio` with ``orient``), the bytes of the numpy
         and OpenCV passes it replaced (``tests/_reference_sensor.band_and_orientation_before``)."""
-        z = np.ascontiguousarray(z, dtype=np.float32)
-        if not self.peak > 0:
+        got = self._transform(z, True) if self.peak > 0 else None
+        if got is None:
             return np.zeros(z.shape, np.float32), None
-        dist, ratio, vertical, n = kernels.edge_band_ratio(
-            z, np.float32(self.min_jump_px), np.float32(self.focal_baseline), np.float32(self.width_px),
-            np.float32(self.width_per_px), *_CHAMFER, True)
-        if not n:
-            return np.zeros(z.shape, np.float32), None
+        dist, ratio, vertical = got
         return self._mask(dist, self._exp_neg(ratio)), vertical
 
     def probability(self, z: np.ndarray, ctx: Context | None = None) -> np.ndarray:
@@ -483,23 +500,24 @@ class MissingData(Component):
     def probability(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         fused = self._fused_inputs(z, ctx)
         if fused is not None:
-            return kernels.missing_probability3(*fused)
+            return kernels.missing_probability3(*fused[0])
         keep = np.ones(z.shape, np.float32)
         for part in self.parts:
             keep *= np.float32(1) - part.probability(z, ctx)
         return np.float32(1) - keep
 
-    def _fused_inputs(self, z: np.ndarray, ctx: Context) -> tuple | None:
+    def _fused_inputs(self, z: np.ndarray, ctx: Context, orient: bool = False) -> tuple | None:
         """The arguments of :func:`kernels.missing_probability3` for kinect_v1's parts (an edge
-        band, a range and an incidence loss of power 2, in that order), or None for other parts:
-        the band's transcendental part and the incidence angle stay numpy (their rounding), the
-        range and incidence curves and the product are one compiled pass, the same bytes."""
+        band, a range and an incidence loss of power 2, in that order) and, with ``orient``, the
+        band's orientation (None without an edge), or None for other parts: the band's
+        transcendental part and the incidence angle stay numpy (their rounding), the range and
+        incidence curves and the product are one compiled pass, the same bytes."""
         if tuple(type(p) for p in self.parts) != (EdgeBand, RangeDropout, IncidenceDropout) \
                 or self.parts[2].power != 2:
             return None
         band, rng_, inc = self.parts
         z = np.ascontiguousarray(z, dtype=np.float32)
-        got = band.distance_and_ratio(z) if band.peak > 0 else None
+        got = band._transform(z, orient) if band.peak > 0 else None
         dummy = np.zeros((1, 1), np.float32)
         dist, e = (got[0], band._exp_neg(got[1])) if got is not None else (dummy, dummy)
         theta = dummy
@@ -509,23 +527,34 @@ class MissingData(Component):
                       rng_.near_probability, rng_.near_m, max(rng_.near_m - rng_.z_min, 1e-9),
                       rng_.far_probability, rng_.far_m, rng_.far_end_m - rng_.far_m, rng_.z_min,
                       inc.p90, inc.start_deg, 90.0 - inc.start_deg], np.float32)
-        return z, e, dist, theta, q
+        return (z, e, dist, theta, q), (got[2] if got is not None and orient else None)
 
     def __call__(self, z: np.ndarray, ctx: Context) -> np.ndarray:
         if not self.parts:
             return z
         if self.edge_along_px <= 0:
             return drop(z, self.probability(z, ctx), ctx.rng, self.blob_px, self.draw)
-        keep = np.ones(z.shape, np.float32)
-        vertical = band = None
-        for part in self.parts:
-            if isinstance(part, EdgeBand) and band is None:
-                pe, vertical = part.band_and_orientation(z)
-                band = pe >= np.float32(ORIENTED_FRACTION * part.peak)
-            else:
-                pe = part.probability(z, ctx)
-            keep *= np.float32(1) - pe
-        p = np.float32(1) - keep
+        fused = self._fused_inputs(z, ctx, orient=True)
+        if fused is not None:  # kinect_v1's parts: the probability of the fused kernel
+            args, vertical = fused
+            p = kernels.missing_probability3(*args)
+            e, dist, peak = args[1], args[2], self.parts[0]
+        else:
+            keep = np.ones(z.shape, np.float32)
+            vertical = peak = None
+            for part in self.parts:
+                if isinstance(part, EdgeBand) and peak is None:
+                    peak = part
+                    got = part._transform(z, True) if part.peak > 0 else None
+                    if got is None:
+                        pe = np.zeros(z.shape, np.float32)
+                    else:
+                        dist, e, vertical = got[0], part._exp_neg(got[1]), got[2]
+                        pe = part._mask(dist, e.copy())
+                else:
+                    pe = part.probability(z, ctx)
+                keep *= np.float32(1) - pe
+            p = np.float32(1) - keep
         if self.blob_px <= 0:
             g = ctx.rng.standard_normal(z.shape, dtype=np.float32)
         else:
@@ -534,7 +563,10 @@ class MissingData(Component):
             along, across = self.edge_along_px, self.edge_across_px
             g_v = oriented_normal(z.shape, ctx.rng, across, along)
             g_h = oriented_normal(z.shape, ctx.rng, along, across)
-            g = np.where(band, np.where(vertical, g_v, g_h), g)
+            # the band's near part (its probability at least ORIENTED_FRACTION of the peak, as
+            # EdgeBand._mask leaves it) draws from the field stretched along its nearest edge
+            kernels.stretch_field(g, g_v, g_h, e, dist, vertical, np.float32(peak.peak),
+                                  np.float32(ORIENTED_FRACTION * peak.peak), np.float32(peak.max_px))
         return drop_with_field(z, p, g)
 
 
