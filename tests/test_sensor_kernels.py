@@ -185,6 +185,9 @@ def test_lateral_method_option():
         get_model("lateral_noise", method="box-muller")
     with pytest.raises(InputError, match="'draw': expected 'uint16' with method 'opencv'"):
         C.LateralNoise(0.5, method="opencv", draw="uint64")
+    # kinect_v1's fast draws pack the compiled method's uniforms; the OpenCV method keeps its own
+    lat = [s for s in get_model("kinect_v1", lateral_method="opencv").steps if isinstance(s, C.LateralNoise)]
+    assert lat[0].method == "opencv" and lat[0].draw == "uint16"
 
 
 def test_draws_option(frame):

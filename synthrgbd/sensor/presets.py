@@ -87,8 +87,9 @@ def _kinect_v1(p: dict) -> list[C.Component]:
     fast = p["draws"] == "fast"
     return [_clip(p), C.ProjectorShadow(tuple(p["baseline"]), p["shadow_tolerance"]),
             *_missing_parts(p, fast),
+            # the packed draw is the compiled method's (OpenCV's shifts are float normals)
             C.LateralNoise(p["lateral_sigma_px"], method=p["lateral_method"],
-                           draw="uint64" if fast else "uint16"),
+                           draw="uint64" if fast and p["lateral_method"] == "compiled" else "uint16"),
             C.Quantize(_lattice(p), (C.LowResDisparityNoise(p["noise_sigma_px"], p["noise_factor"], fb),
                                      C.DisparityNoise(p["disparity_sigma_px"], fb))), _clip(p)]
 
