@@ -320,6 +320,33 @@ def test_edge_stretched_holes_keep_the_rate_and_run_along_the_edge():
         assert lost[name, "str"] == pytest.approx(lost[name, "iso"], rel=0.15)
 
 
+@pytest.mark.parametrize("blob_px", [1.5, 3.0])
+@pytest.mark.parametrize("kinect_parts", [False, True])
+def test_edge_stretched_field_is_the_band_pick(blob_px, kinect_parts):
+    """The stretched path draws the isotropic field, then the vertical and the horizontal one, and
+    the band's near part takes the stretched field of its edge's orientation: against np.where on
+    the same draws, for the fused kinect_v1 parts and for a band alone, also where the isotropic
+    field comes back strided (blob_px < 2: a crop of the full-resolution blur)."""
+    z = _step(1.0, 2.0)
+    z[200:, 100:400] = 3.0  # a horizontal edge too
+    band = M.EdgeBand(peak=0.5, width_px=4.0, width_per_px=0.2, power=0.75)
+    parts = (band, M.RangeDropout(), M.IncidenceDropout(start_deg=20.0, p90=0.2)) if kinect_parts else (band,)
+    comp = M.MissingData(parts, blob_px=blob_px, edge_along_px=12.0, edge_across_px=2.0)
+    got = comp(z, _ctx(z, 4))
+    ctx = _ctx(z, 4)
+    p = M.MissingData(parts, blob_px=blob_px).probability(z, ctx)
+    rng = ctx.rng
+    g = M.coherent_normal(z.shape, rng, blob_px, "ziggurat")
+    g_v = M.oriented_normal(z.shape, rng, 2.0, 12.0)
+    g_h = M.oriented_normal(z.shape, rng, 12.0, 2.0)
+    pe, vertical = band.band_and_orientation(z)
+    near = pe >= np.float32(M.ORIENTED_FRACTION * band.peak)
+    assert near.sum() > 1000 and 0 < vertical[near].mean() < 1
+    want = M.drop_with_field(z, p, np.where(near, np.where(vertical, g_v, g_h), g))
+    assert got.tobytes() == want.tobytes()
+    assert got.tobytes() != M.drop_with_field(z, p, g).tobytes()
+
+
 def test_edge_stretch_off_keeps_the_old_draw():
     z = _step(1.0, 2.0)
     band = M.EdgeBand(peak=0.5)

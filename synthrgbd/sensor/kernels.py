@@ -653,14 +653,16 @@ def lateral_resample_table(z: np.ndarray, u: np.ndarray, table: np.ndarray, sigm
 
 @_jit
 def stretch_field(g, g_v, g_h, e, dist, vertical, peak, threshold, max_px):
-    """MissingData's edge-stretched field, in place in ``g``: where the edge band's probability
-    ``pe = e * peak`` (float32, zero beyond ``max_px`` or below 1e-3, as EdgeBand._mask) is at
-    least ``threshold``, ``g_v`` for a vertical nearest edge, else ``g_h``."""
-    gf, vf, hf, ef, df, of = g.ravel(), g_v.ravel(), g_h.ravel(), e.ravel(), dist.ravel(), vertical.ravel()
-    for k in range(gf.size):
-        pe = ef[k] * peak
-        if pe >= threshold and not df[k] > max_px and not pe < np.float32(1e-3):
-            gf[k] = vf[k] if of[k] else hf[k]
+    """MissingData's edge-stretched field, in place in ``g`` (any layout: indexed in 2-D, since a
+    ravel of a strided array would be a copy): where the edge band's probability ``pe = e * peak``
+    (float32, zero beyond ``max_px`` or below 1e-3, as EdgeBand._mask) is at least ``threshold``,
+    ``g_v`` for a vertical nearest edge, else ``g_h``."""
+    H, W = g.shape
+    for i in range(H):
+        for j in range(W):
+            pe = e[i, j] * peak
+            if pe >= threshold and not dist[i, j] > max_px and not pe < np.float32(1e-3):
+                g[i, j] = g_v[i, j] if vertical[i, j] else g_h[i, j]
 
 
 @_jit

@@ -130,8 +130,9 @@ def oriented_normal(shape: tuple[int, int], rng: np.random.Generator, sx: float,
     noise, ``sx, sy >= 1``).
 
     Drawn on a coarse grid and upsampled bilinearly (``cv2.resize``), as in :func:`coherent_normal`,
-    but coarser along the stretched axis: by 2 across and by up to 8 along (:func:`_coarse_axis`),
-    a coarse blur of at least 2 coarse px, so the field is as smooth as the full-resolution one and
+    but coarser along a long correlation: each axis by 2, 4 or 8 (:func:`_coarse_axis`: the largest
+    that keeps a coarse blur of at least 2 coarse px; a 3 px axis by 2, a 32 px one by 8), so the
+    field is as smooth as the full-resolution one and
     the long blur costs a sixteenth (a 32 x 3 px field: 1.8 -> 0.3 ms). The blur is separable, so
     the variance of each output pixel is the product of its two axes' factors (the taps' weights
     ``1 - t``, ``t`` and the coarse field's lag-1 correlation), which vary with the phase ``t``;
