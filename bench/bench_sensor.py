@@ -11,7 +11,8 @@ Issue 28: kinect_v1 against gupta2014 on ``scenes/office_25.json`` camera 0 (640
 the code before the issue (``tests/_reference_sensor.kinect_v1_before_issue28``, the numpy passes
 kept verbatim) and before its second speed round (``kinect_v1_before_round2``: the compiled path
 before the fused kernels, "round 1") in one run, interleaved, with the time of every step and of
-the parts of the missing-data step (``--kinect-only`` prints only this). Target: kinect_v1 <= 3x
+the parts of the missing-data step (``--kinect-only`` prints only this), and the fourth round's
+kernels each against the code it must equal, with the bytes compared. Target: kinect_v1 <= 3x
 gupta2014.
 """
 
@@ -168,6 +169,54 @@ def kinect_section(repeats: int) -> None:
         print(f"    {k:32s} {b:7.2f}  {r1:7.2f}  {now:7.2f}   {r1 / now:6.2f}")
 
 
+def _cpu_ms(fn, repeats: int) -> float:
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t = time.process_time()
+        fn()
+        ts.append(time.process_time() - t)
+    return 1000 * float(np.median(ts))
+
+
+def kernel_section(repeats: int) -> None:
+    """Issue 28's fourth round, kernel by kernel against the code each one must equal, interleaved
+    in pairs, with the bytes compared: the edge band's compiled chamfer against
+    ``cv2.distanceTransformWithLabels`` + the numpy gather, the lateral shifts' small-shift path
+    against the gather kernel (still used for shifts over 1.5 px), the float32 degrees factor
+    against ``np.degrees``."""
+    from synthrgbd.sensor import kernels
+    from synthrgbd.sensor import missing as M
+
+    frame, _ = office_frame()
+    z = np.ascontiguousarray(np.where(np.isfinite(frame.depth) & (frame.depth > 0), frame.depth, 0),
+                             np.float32)
+    band = next(s for s in get_model("kinect_v1").steps if isinstance(s, M.MissingData)).parts[0]
+    u = C._uniform16(np.random.default_rng(0), (2,) + z.shape, True)
+    table, sig = C._normal_table16(), np.full((1, 1), 0.25, np.float32)
+    theta = np.arccos(C.Context(np.random.default_rng(0), frame.camera.intrinsics, frame.normals,
+                                z).cos_incidence())
+
+    def opencv_band():
+        dist, width = band.distance_and_width(z)
+        return dist, dist / width
+
+    pairs = [("edge band: distance, ratio", opencv_band, lambda: band.distance_and_ratio(z)),
+             ("lateral resampling, 0.25 px", lambda: kernels._lateral_resample_table(z, u, table, sig, True),
+              lambda: kernels.lateral_resample_table(z, u, table, sig, True)),
+             ("incidence angle in degrees", lambda: np.degrees(theta), lambda: theta * C.DEG_F32)]
+    print("  kernels against the code they equal (CPU ms, medians):    reference      now   ratio  bytes")
+    for name, ref, now in pairs:
+        a, b = (x if isinstance(x, tuple) else (x,) for x in (ref(), now()))
+        same = all(x.tobytes() == y.tobytes() for x, y in zip(a, b, strict=True))
+        t_ref, t_now = [], []
+        for _ in range(3):  # alternating blocks
+            t_ref.append(_cpu_ms(ref, max(repeats // 3, 3)))
+            t_now.append(_cpu_ms(now, max(repeats // 3, 3)))
+        r, n = float(np.median(t_ref)), float(np.median(t_now))
+        print(f"    {name:52s} {r:9.2f} {n:8.2f} {r / n:7.2f}  {'same' if same else 'DIFFER'}")
+
+
 def time_model(model, frame, repeats: int, before: bool = False) -> tuple[float, float]:
     """(median wall ms, median CPU ms) per apply. The CPU time of this process is the steadier figure
     on a shared machine: it does not count the time the process waits for a core."""
@@ -196,6 +245,7 @@ def main(argv=None) -> int:
         print(describe())
         print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
         kinect_section(args.repeats)
+        kernel_section(args.repeats)
         return 0
     frame, label = frame_for_bench()
     H, W = frame.depth.shape
@@ -220,6 +270,7 @@ def main(argv=None) -> int:
           f"{new[0] / old[0]:.2f}x wall, {new[1] / old[1]:.2f}x CPU; target <= 60 ms: ratio "
           f"{new[0] / 60:.2f} wall, {new[1] / 60:.2f} CPU")
     kinect_section(args.repeats)
+    kernel_section(args.repeats)
     print("components alone:")
     for name in list_components():
         med, cpu = time_model(get_model(name), frame, args.repeats)
