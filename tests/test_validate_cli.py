@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from synthrgbd.cli import main
+from synthrgbd.errors import InputError
 from tests.conftest import real_depth
 
 real = real_depth  # a path under ../shared/data/real_depth, or skip naming it
@@ -103,6 +104,14 @@ def test_margins_remove_the_registration_bands(tmp_path):
     assert rc == 0
     rep = json.loads((tmp_path / "o" / "report.json").read_text())
     assert rep["frames"][0]["shape"] == [240, 320]
+    # bad margins name the side, the value and the file, from the library as from the CLI
+    with pytest.raises(InputError, match=r"margins left=-1, top=0, right=0, bottom=0: expected whole "
+                                         r"numbers of pixels, 0 or more, for .*TUM_depth.png"):
+        crop_margins(tum, -1, 0, 0, 0)
+    with pytest.raises(InputError, match=r"right=600, bottom=0 leave 24x480 of the 640x480 frame"):
+        crop_margins(tum, 16, 0, 600, 0)
+    assert main(["validate-noise", "--real", str(real("open3d_testdata/TUM_depth.png")), "--sensor",
+                 "clean", "--margins=1,2,3", "--no-plots", "--out", str(tmp_path / "p")]) == 2
 
 
 def test_validate_noise_fuse_option(tmp_path):
@@ -121,8 +130,8 @@ def test_validate_noise_fuse_option(tmp_path):
     ("crop", ["--crop", "big"], "--crop 'big': expected WxH"),
     ("crop2", ["--crop", "9000x10"], "--crop 9000x10: expected 32x32 up to the frame size"),
     ("margins", ["--margins", "1,2,3"], "--margins '1,2,3': expected 4 whole numbers L,T,R,B"),
-    ("margins2", ["--margins", "10,10,30,10"], "--margins (10, 10, 30, 10): leave 24x44 of the 64x64 frame"),
-    ("margins3", ["--margins", "1,-2,3,4"], "expected 4 whole numbers of pixels, 0 or more"),
+    ("margins2", ["--margins", "10,10,30,10"], "right=30, bottom=10 leave 24x44 of the 64x64 frame"),
+    ("margins3", ["--margins", "1,-2,3,4"], "top=-2, right=3, bottom=4: expected whole numbers of pixels"),
     ("scale", ["--format", "tum", "--depth-scale", "0.001"], "--depth-scale applies to format 'mm' only"),
     ("intr", ["--camera", "1,2,3"], "--camera '1,2,3': expected 4 comma-separated numbers"),
     ("intr-old", ["--intrinsics", "1,2,3"], "--intrinsics is deprecated: use --camera"),

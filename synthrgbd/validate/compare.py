@@ -117,13 +117,12 @@ def crop_margins(real: RealDepth, left: int, top: int, right: int, bottom: int) 
     RealDepth
     """
     h, w = real.depth.shape
-    margins = (left, top, right, bottom)
-    if any(not isinstance(m, int | np.integer) or m < 0 for m in margins):
-        raise InputError(f"--margins {margins}: expected 4 whole numbers of pixels, 0 or more, "
-                         f"for {real.path}")
+    given = f"margins left={left!r}, top={top!r}, right={right!r}, bottom={bottom!r}"
+    if any(not isinstance(m, int | np.integer) or m < 0 for m in (left, top, right, bottom)):
+        raise InputError(f"{given}: expected whole numbers of pixels, 0 or more, for {real.path}")
     width, height = w - left - right, h - top - bottom
     if width < 32 or height < 32:
-        raise InputError(f"--margins {margins}: leave {width}x{height} of the {w}x{h} frame {real.path}; "
+        raise InputError(f"{given} leave {width}x{height} of the {w}x{h} frame {real.path}; "
                          "expected at least 32x32")
     return _crop(real, left, top, width, height, f"margins {left},{top},{right},{bottom} removed")
 
