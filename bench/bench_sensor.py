@@ -32,6 +32,8 @@ import numpy as np  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from _timing import thread_ms  # noqa: E402 - bench/ is the script's own folder
+
 from synthrgbd.camera import Camera, Intrinsics, pose_from_angles  # noqa: E402
 from synthrgbd.renderers import make_renderer  # noqa: E402
 from synthrgbd.scene import Cuboid, Room, Scene, SceneObject, load_scene, yaw_matrix  # noqa: E402
@@ -169,16 +171,6 @@ def kinect_section(repeats: int) -> None:
         print(f"    {k:32s} {b:7.2f}  {r1:7.2f}  {now:7.2f}   {r1 / now:6.2f}")
 
 
-def _cpu_ms(fn, repeats: int) -> float:
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.process_time()
-        fn()
-        ts.append(time.process_time() - t)
-    return 1000 * float(np.median(ts))
-
-
 def kernel_section(repeats: int) -> None:
     """Issue 28's fourth round, kernel by kernel against the code each one must equal, interleaved
     in pairs, with the bytes compared: the edge band's compiled chamfer against
@@ -205,16 +197,16 @@ def kernel_section(repeats: int) -> None:
              ("lateral resampling, 0.25 px", lambda: kernels._lateral_resample_table(z, u, table, sig, True),
               lambda: kernels.lateral_resample_table(z, u, table, sig, True)),
              ("incidence angle in degrees", lambda: np.degrees(theta), lambda: theta * C.DEG_F32)]
-    print("  kernels against the code they equal (CPU ms, medians):    reference      now   ratio  bytes")
+    print(f"  {'kernels against the code they equal (thread CPU ms):':64s}reference      now   ratio  bytes")
     for name, ref, now in pairs:
         a, b = (x if isinstance(x, tuple) else (x,) for x in (ref(), now()))
         same = all(x.tobytes() == y.tobytes() for x, y in zip(a, b, strict=True))
         t_ref, t_now = [], []
         for _ in range(3):  # alternating blocks
-            t_ref.append(_cpu_ms(ref, max(repeats // 3, 3)))
-            t_now.append(_cpu_ms(now, max(repeats // 3, 3)))
+            t_ref.append(thread_ms(ref, max(repeats // 3, 3)))
+            t_now.append(thread_ms(now, max(repeats // 3, 3)))
         r, n = float(np.median(t_ref)), float(np.median(t_now))
-        print(f"    {name:52s} {r:9.2f} {n:8.2f} {r / n:7.2f}  {'same' if same else 'DIFFER'}")
+        print(f"    {name:60s} {r:9.2f} {n:8.2f} {r / n:7.2f}  {'same' if same else 'DIFFER'}")
 
 
 def time_model(model, frame, repeats: int, before: bool = False) -> tuple[float, float]:

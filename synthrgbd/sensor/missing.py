@@ -291,24 +291,27 @@ class EdgeBand(DropProbability):
             self.width_px, self.width_per_px, *_CHAMFER, orient)
         return (dist, ratio, vertical) if n else None
 
+    def _falloff(self, z: np.ndarray, orient: bool) -> tuple | None:
+        """(distance, ``exp(-(r / w) ** power)`` before the peak and the mask, orientation) per
+        pixel, None when the band is off (peak 0) or the frame has no edge."""
+        got = self._transform(z, orient) if self.peak > 0 else None
+        return (got[0], self._exp_neg(got[1]), got[2]) if got is not None else None
+
     def band_and_orientation(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The drop probability (as :meth:`probability`) and, per pixel, whether its nearest edge
         pixel lies on a vertical edge (its largest disparity jump is to a left/right neighbour), or
         None when the frame has no edge. Holes grow along that direction (:class:`MissingData`).
         One compiled pass (:func:`kernels.edge_band_ratio` with ``orient``), the bytes of the numpy
         and OpenCV passes it replaced (``tests/_reference_sensor.band_and_orientation_before``)."""
-        got = self._transform(z, True) if self.peak > 0 else None
+        got = self._falloff(z, True)
         if got is None:
             return np.zeros(z.shape, np.float32), None
-        dist, ratio, vertical = got
-        return self._mask(dist, self._exp_neg(ratio)), vertical
+        dist, e, vertical = got
+        return self._mask(dist, e), vertical
 
     def probability(self, z: np.ndarray, ctx: Context | None = None) -> np.ndarray:
-        got = self.distance_and_ratio(z) if self.peak > 0 else None
-        if got is None:
-            return np.zeros(z.shape, np.float32)
-        dist, r = got
-        return self._mask(dist, self._exp_neg(r))
+        got = self._falloff(z, False)
+        return np.zeros(z.shape, np.float32) if got is None else self._mask(got[0], got[1])
 
     def _band(self, dist: np.ndarray, width: np.ndarray) -> np.ndarray:
         return self._mask(dist, self._exp_neg(dist / width))
@@ -518,9 +521,9 @@ class MissingData(Component):
             return None
         band, rng_, inc = self.parts
         z = np.ascontiguousarray(z, dtype=np.float32)
-        got = band._transform(z, orient) if band.peak > 0 else None
+        got = band._falloff(z, orient)
         dummy = np.zeros((1, 1), np.float32)
-        dist, e = (got[0], band._exp_neg(got[1])) if got is not None else (dummy, dummy)
+        dist, e = got[:2] if got is not None else (dummy, dummy)
         theta = dummy
         if inc.p90 != 0:
             theta = ctx.incidence_deg()
@@ -539,19 +542,19 @@ class MissingData(Component):
         if fused is not None:  # kinect_v1's parts: the probability of the fused kernel
             args, vertical = fused
             p = kernels.missing_probability3(*args)
-            e, dist, peak = args[1], args[2], self.parts[0]
+            e, dist, band = args[1], args[2], self.parts[0]
         else:
             keep = np.ones(z.shape, np.float32)
-            vertical = peak = None
+            vertical = band = None
             for part in self.parts:
-                if isinstance(part, EdgeBand) and peak is None:
-                    peak = part
-                    got = part._transform(z, True) if part.peak > 0 else None
+                if isinstance(part, EdgeBand) and band is None:
+                    band = part
+                    got = part._falloff(z, True)
                     if got is None:
                         pe = np.zeros(z.shape, np.float32)
                     else:
-                        dist, e, vertical = got[0], part._exp_neg(got[1]), got[2]
-                        pe = part._mask(dist, e.copy())
+                        dist, e, vertical = got
+                        pe = part._mask(dist, e.copy())  # e is kept for the field's pick
                 else:
                     pe = part.probability(z, ctx)
                 keep *= np.float32(1) - pe
@@ -566,8 +569,8 @@ class MissingData(Component):
             g_h = oriented_normal(z.shape, ctx.rng, along, across)
             # the band's near part (its probability at least ORIENTED_FRACTION of the peak, as
             # EdgeBand._mask leaves it) draws from the field stretched along its nearest edge
-            kernels.stretch_field(g, g_v, g_h, e, dist, vertical, np.float32(peak.peak),
-                                  np.float32(ORIENTED_FRACTION * peak.peak), np.float32(peak.max_px))
+            kernels.stretch_field(g, g_v, g_h, e, dist, vertical, np.float32(band.peak),
+                                  np.float32(ORIENTED_FRACTION * band.peak), np.float32(band.max_px))
         return drop_with_field(z, p, g)
 
 

@@ -107,10 +107,10 @@ KINECT_V1_MISSING = {
     "far_probability": 0.0001953,
     "angle_start_deg": 6.187, "angle_p90": 0.0707, "angle_power": 2.0,
     # the hole shapes (issue 28): coarser blobs and fewer speckles (were 3 px and 0.0005), chosen
-    # by bench/kinect_v1_holdout.py leaving one recording out at a time; with the refitted curves
-    # every fold also takes the edge-stretched field (32 x 3 px), which lowers hole_anisotropy on six
-    # of eight recordings but costs about 7 ms a frame, so it stays off (docs/validate.md, "Held
-    # out by sequence")
+    # by bench/kinect_v1_holdout.py leaving one recording out at a time; the folds also take an
+    # edge-stretched field, but which one moves with how that field is drawn, and held out it
+    # lowers the mean hole_anisotropy by 0.02-0.03 only, so it stays off (docs/sensor.md, "Hole
+    # shape"; docs/validate.md, "Held out by sequence")
     "speckle_probability": 0.0001, "blob_px": 10.0, "edge_along_px": 0.0, "edge_across_px": 2.0,
 }
 
